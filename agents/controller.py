@@ -1,0 +1,141 @@
+"""Geometric 3-D avoidance: goal seeking plus sampling-based reciprocal velocity
+obstacles (RVO, van den Berg et al. 2008) against neighbours, buildings and the ground.
+
+Each candidate velocity v' is scored by ``|v' - v_pref| + w / t_c(v')`` where t_c is
+the earliest time of collision with any neighbour (reciprocal: the relative velocity is
+``2 v' - v - v_j``), obstacle or the ground within the horizon; the lowest score wins.
+It is the reflexive manoeuvre and the fallback of the learned layers. Pure, vectorized,
+no I/O. ``avoid=False`` gives goal seeking only (the comparison mode).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    cruise_speed: float = 8.0
+    """preferred speed, m/s"""
+    v_max: float = 12.0
+    """largest commanded speed, m/s"""
+    arrive_time: float = 1.5
+    """slow down so as to reach the goal in about this time, s"""
+    safety_radius: float = 2.5
+    """UAV-UAV separation the avoidance keeps, m"""
+    obstacle_margin: float = 4.0
+    """clearance kept from buildings, m"""
+    ground_margin: float = 8.0
+    """lowest altitude the avoidance accepts, m"""
+    horizon: float = 6.0
+    """collisions further ahead than this are ignored, s"""
+    weight: float = 6.0
+    """weight w of 1 / time-to-collision"""
+    planar: bool = False
+    """only horizontal candidates (altitude held)"""
+
+
+def preferred_velocity(pos: np.ndarray, goal: np.ndarray, p: ControllerParams) -> np.ndarray:
+    d = goal - pos
+    dist = float(np.linalg.norm(d))
+    if dist < 1e-6:
+        return np.zeros(3)
+    speed = min(p.cruise_speed, dist / p.arrive_time)
+    return d / dist * speed
+
+
+def candidates(v_pref: np.ndarray, vel: np.ndarray, p: ControllerParams) -> np.ndarray:
+    """Candidate velocities (m, 3): v_pref, the current velocity, hover and a fan of
+    headings (and climb angles unless planar) at three speeds."""
+    base_yaw = math.atan2(v_pref[1], v_pref[0]) if np.linalg.norm(v_pref[:2]) > 1e-6 else math.atan2(vel[1], vel[0])
+    yaws = base_yaw + np.radians([0, 15, -15, 35, -35, 60, -60, 90, -90, 120, -120, 150, -150, 180])
+    pitches = np.radians([0.0]) if p.planar else np.radians([0.0, 25.0, -25.0, 55.0, -55.0, 90.0])
+    speeds = p.v_max * np.array([1.0, 0.7, 0.45, 0.2])
+    Y, P, S = np.meshgrid(yaws, pitches, speeds, indexing="ij")
+    Y, P, S = Y.ravel(), P.ravel(), S.ravel()
+    fan = np.stack([S * np.cos(P) * np.cos(Y), S * np.cos(P) * np.sin(Y), S * np.sin(P)], axis=1)
+    if p.planar:
+        fan[:, 2] = v_pref[2]  # hold the goal's altitude
+    vz = vel.copy()
+    if p.planar:
+        vz[2] = 0.0
+    return np.vstack([v_pref[None], vz[None], np.zeros((1, 3)), fan])
+
+
+def time_to_collision(rel_pos: np.ndarray, rel_vel: np.ndarray, radius: float) -> np.ndarray:
+    """Earliest t >= 0 with |rel_pos + rel_vel t| < radius. rel_pos (k, 3), rel_vel (m, k, 3)
+    -> (m, k); inf if never. Inside the radius: 0 when closing, inf when opening."""
+    a = np.einsum("mkd,mkd->mk", rel_vel, rel_vel)
+    b = np.einsum("kd,mkd->mk", rel_pos, rel_vel)
+    c = np.einsum("kd,kd->k", rel_pos, rel_pos) - radius ** 2
+    disc = b * b - a * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+    t = np.where((disc > 0) & (a > 1e-12) & (t >= 0), t, np.inf)
+    inside = c[None, :] <= 0
+    return np.where(inside, np.where(b < 0, 0.0, np.inf), t)
+
+
+def ray_box_time(pos: np.ndarray, vels: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float) -> np.ndarray:
+    """Time for pos moving at each of vels (m, 3) to come within ``margin`` of each box
+    (b, 3)/(b, 3) -> (m, b). Already within the margin: 0 for velocities that approach the
+    box's nearest point, inf for those that move away from it."""
+    lo_m, hi_m = lo - margin, hi + margin
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / vels[:, None, :]
+        t1 = (lo_m[None] - pos) * inv
+        t2 = (hi_m[None] - pos) * inv
+    zero = vels[:, None, :] == 0
+    in_slab = (pos >= lo_m) & (pos <= hi_m)
+    tmin = np.where(zero, np.where(in_slab[None], -np.inf, np.inf), np.minimum(t1, t2))
+    tmax = np.where(zero, np.where(in_slab[None], np.inf, -np.inf), np.maximum(t1, t2))
+    t_enter = tmin.max(axis=2)
+    t_exit = tmax.min(axis=2)
+    t = np.where((t_enter <= t_exit) & (t_exit >= 0), np.maximum(t_enter, 0.0), np.inf)
+    inside = np.all(in_slab, axis=1)[None, :]
+    away = pos - np.clip(pos, lo, hi)
+    deep = np.linalg.norm(away, axis=1) < 1e-9
+    away[deep] = pos - (lo[deep] + hi[deep]) / 2
+    outward = np.einsum("md,bd->mb", vels, away) > 0
+    return np.where(inside, np.where(outward, np.inf, 0.0), t)
+
+
+def choose_velocity(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,
+                    boxes: np.ndarray, p: ControllerParams, avoid: bool = True) -> tuple[np.ndarray, float]:
+    """Velocity command and the time to collision of the chosen velocity (inf if free).
+
+    Shapes: pos, vel, goal (3,); nbr_pos, nbr_vel (k, 3); boxes (b, 6).
+    """
+    v_pref = preferred_velocity(pos, goal, p)
+    if not avoid:
+        return v_pref, math.inf
+    cand = candidates(v_pref, vel, p)
+    m = len(cand)
+    tc = np.full(m, np.inf)
+    if len(nbr_pos):
+        rel_p = nbr_pos - pos
+        near = np.linalg.norm(rel_p, axis=1) < p.v_max * 2 * p.horizon + p.safety_radius
+        if near.any():
+            rel_p = rel_p[near]
+            rel_v = (2.0 * cand - vel)[:, None, :] - nbr_vel[near][None, :, :]
+            tc = np.minimum(tc, time_to_collision(rel_p, -rel_v, p.safety_radius).min(axis=1))
+    if len(boxes):
+        b = np.asarray(boxes).reshape(-1, 6)
+        lo, hi = b[:, :3], b[:, 3:]
+        reach = p.v_max * p.horizon + p.obstacle_margin
+        near = np.all((pos >= lo - reach) & (pos <= hi + reach), axis=1)
+        if near.any():
+            tc = np.minimum(tc, ray_box_time(pos, cand, lo[near], hi[near], p.obstacle_margin).min(axis=1))
+    above = pos[2] - p.ground_margin
+    with np.errstate(divide="ignore"):
+        t_ground = np.where(cand[:, 2] < 0, np.maximum(above, 0.0) / -cand[:, 2], np.inf)
+    tc = np.minimum(tc, t_ground)
+    penalty = np.where(tc < p.horizon, p.weight / np.maximum(tc, 1e-3), 0.0)
+    # a slight preference for turning right breaks head-on symmetry
+    left = np.cross(v_pref, cand)[:, 2] > 1e-9
+    cost = np.linalg.norm(cand - v_pref, axis=1) + penalty + 0.05 * left
+    best = int(np.argmin(cost))
+    return cand[best], float(tc[best])

@@ -1,0 +1,96 @@
+"""The ``hfgat`` command: run, scenarios, bench."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import ConfigError, RunError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad command line on one line and exits 2."""
+
+    def error(self, message: str):  # noqa: D401
+        print(f"{self.prog}: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", help="scenario name (hfgat scenarios) or a .toml file; default: swap")
+    p.add_argument("--uavs", type=int, help="number of UAV processes")
+    p.add_argument("--duration", type=float, help="mission time limit, simulated seconds")
+    p.add_argument("--seed", type=int, help="root seed")
+    p.add_argument("--clock", default="lockstep", choices=["realtime", "lockstep"], help="default: lockstep")
+    p.add_argument("--no-avoid", action="store_true", help="goal seeking only (comparison mode)")
+    p.add_argument("--out", help="results directory (default: runs/<time>-<scenario>-<run>)")
+    p.add_argument("--routers", type=int, default=0, help="Zenoh routers (default: one per 250 UAVs)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--no-figures", action="store_true", help="do not write PNG figures")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="hfgat", description="HF-GAT UAV swarm: multi-process runs over Zenoh")
+    sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    _run_args(sub.add_parser("run", help="run a swarm mission"))
+    sub.add_parser("scenarios", help="list the scenarios")
+    b = sub.add_parser("bench", help="benchmarks that write JSON (and PNG) results")
+    bs = b.add_subparsers(dest="bench", required=True, parser_class=_Parser)
+    sc = bs.add_parser("scale", help="10..500 UAV processes in lockstep, plus 100 in realtime")
+    sc.add_argument("--sizes", default="10,50,100,200,500", help="comma-separated UAV counts")
+    sc.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
+    sc.add_argument("--scenario", default="urban")
+    sc.add_argument("--realtime-uavs", type=int, default=100, help="UAVs of the realtime latency run (0: skip)")
+    sc.add_argument("--out", default="bench/results", help="directory of scale.json and scale.png")
+    return ap
+
+
+def _cmd_run(a) -> int:
+    from .launcher import Launcher, RunOptions, summary_lines
+
+    opts = RunOptions(a.scenario, a.uavs, a.duration, a.seed, a.clock, not a.no_avoid, a.out, a.routers, a.quiet,
+                      not a.no_figures)
+    launcher = Launcher(opts)
+    res = launcher.run()
+    if res.get("end_reason") == "interrupted":
+        return 130
+    for line in summary_lines(res):
+        print(line)
+    print(f"results: {launcher.out / 'results.json'}")
+    return 0
+
+
+def _cmd_scenarios(a) -> int:  # noqa: ARG001
+    from sim_world import scenarios
+
+    for name in scenarios.NAMES:
+        print(f"{name:10s} {scenarios.module(name).DESCRIPTION}  (defaults: {scenarios.default_toml(name).name})")
+    return 0
+
+
+def _cmd_bench(a) -> int:
+    from .bench import scale
+
+    sizes = []
+    for s in a.sizes.split(","):
+        if not s.strip().isdigit() or int(s) < 1:
+            raise ConfigError(f"--sizes: expected comma-separated positive integers (got {a.sizes!r})")
+        sizes.append(int(s))
+    scale(sizes, a.duration, a.scenario, a.realtime_uavs, a.out)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return {"run": _cmd_run, "scenarios": _cmd_scenarios, "bench": _cmd_bench}[args.cmd](args)
+    except ConfigError as exc:
+        print(f"hfgat: error: {exc}", file=sys.stderr)
+        return 2
+    except RunError as exc:
+        print(f"hfgat: run failed: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,46 @@
+"""Figures (PNG) written beside the JSON results."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def trajectory_figure(npz: Path, res: dict, out: Path) -> None:
+    """Top view of every UAV's path: start (circle), goal (cross), collisions (red)."""
+    if not Path(npz).exists():
+        return
+    plt = _plt()
+    d = np.load(npz)
+    pos = d["positions"]
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for b in d["boxes"]:
+        ax.add_patch(plt.Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1], color="0.8", zorder=0))
+    collided = {u["id"] for u in res["uavs"] if u["collided"]}
+    for i in range(pos.shape[1]):
+        ax.plot(pos[:, i, 0], pos[:, i, 1], lw=0.8, color="tab:red" if i in collided else "tab:blue", alpha=0.8)
+    ax.scatter(d["starts"][:, 0], d["starts"][:, 1], s=10, facecolors="none", edgecolors="k", label="start")
+    ax.scatter(d["goals"][:, 0], d["goals"][:, 1], s=12, marker="x", c="k", label="goal")
+    for e in res["collision"]["events"]:
+        tick = min(int(round(e["t"] / float(d["dt_decision"]))), len(pos) - 1)
+        p = pos[tick, e["uav"]]
+        ax.scatter([p[0]], [p[1]], s=40, marker="*", c="red")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{res['scenario']}, {res['n_uavs']} UAVs: collision rate {res['collision_rate']:.3f}, "
+                 f"success {res['success_rate']:.3f}")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)

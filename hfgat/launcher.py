@@ -1,0 +1,395 @@
+"""``hfgat run``: start routers, the world and the UAV processes, wait for readiness on
+liveliness tokens, supervise, stop everything cleanly, write ``results.json``."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import wire
+from .errors import ConfigError, RunError, WireError
+from .keys import Keys
+from .proc import pss_mb
+from .progress import ProgressBar
+
+UAVS_PER_ROUTER = 250
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    scenario: str | None = None
+    """scenario name or TOML file (None: the embedded default)"""
+    uavs: int | None = None
+    duration: float | None = None
+    seed: int | None = None
+    clock: str = "lockstep"
+    avoid: bool = True
+    out: str | None = None
+    routers: int = 0
+    """0: one per 250 UAVs"""
+    quiet: bool = False
+    figures: bool = True
+    start_timeout_s: float = 0.0
+    """0: 30 s + 0.3 s per UAV"""
+
+
+@dataclass
+class Child:
+    role: str
+    ident: int
+    proc: object
+    died_reported: bool = False
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def exitcode(self):
+        return self.proc.poll() if isinstance(self.proc, subprocess.Popen) else self.proc.exitcode
+
+
+def _describe_exit(code) -> str:
+    if code is None:
+        return "running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+class Launcher:
+    def __init__(self, opts: RunOptions) -> None:
+        from sim_world import spec as world_spec
+
+        if opts.clock not in ("lockstep", "realtime"):
+            raise ConfigError(f"--clock: expected lockstep or realtime (got {opts.clock!r})")
+        if opts.routers < 0:
+            raise ConfigError(f"--routers: expected a non-negative integer (got {opts.routers})")
+        self.opts = opts
+        self.spec = world_spec.load(opts.scenario, {"uavs": opts.uavs, "duration": opts.duration, "seed": opts.seed})
+        self.scenario = self.spec.build()
+        self.run_id = secrets.token_hex(4)
+        self.keys = Keys(self.run_id)
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        self.out = Path(opts.out or f"runs/{stamp}-{self.spec.scenario}-{self.run_id}")
+        self.stop = threading.Event()
+        self.children: list[Child] = []
+        self.uav_children: dict[int, Child] = {}
+        self.deaths: list[dict] = []
+        self.pss: dict[int, float] = {}
+        self.other_pss: dict[str, float] = {}
+        self.live: set[tuple[str, str]] = set()
+        self.cond = threading.Condition()
+        self.progress: wire.Progress | None = None
+        self.done: wire.Done | None = None
+        self.malformed = 0
+
+    # ------------------------------------------------------------ messages
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        try:
+            role, ident = self.keys.parse_alive(str(sample.key_expr))
+        except WireError:
+            return
+        with self.cond:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.live.discard((role, ident))
+            else:
+                self.live.add((role, ident))
+            self.cond.notify_all()
+
+    def _on_ctl(self, sample) -> None:
+        try:
+            msg = wire.decode(sample.payload.to_bytes())
+        except WireError:
+            with self.cond:
+                self.malformed += 1
+            return
+        with self.cond:
+            if isinstance(msg, wire.Progress):
+                self.progress = msg
+            elif isinstance(msg, wire.Done):
+                self.done = msg
+            self.cond.notify_all()
+
+    # ------------------------------------------------------------ processes
+    def _say(self, text: str) -> None:
+        if not self.opts.quiet:
+            print(text, file=sys.stderr, flush=True)
+
+    def _popen(self, role: str, ident: int, args: list[str]) -> Child:
+        log = open(self.out / "logs" / f"{role}-{ident}.log", "ab")
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        p = subprocess.Popen([sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, env=env,
+                             stdin=subprocess.DEVNULL, start_new_session=True)
+        log.close()
+        c = Child(role, ident, p)
+        self.children.append(c)
+        return c
+
+    def _start_routers(self) -> list[str]:
+        from .zconf import free_port, tcp_endpoint, wait_port
+
+        n = self.opts.routers or max(1, math.ceil(self.spec.uavs / UAVS_PER_ROUTER))
+        endpoints: list[str] = []
+        for i in range(n):
+            port = free_port()
+            ep = tcp_endpoint("127.0.0.1", port)
+            args = ["-m", "hfgat.router", "--listen", ep, "--run", self.run_id, "--id", str(i)]
+            if endpoints:
+                args += ["--connect", endpoints[0]]
+            self._popen("router", i, args)
+            wait_port("127.0.0.1", port, 20.0)
+            endpoints.append(ep)
+        return endpoints
+
+    def _wait_ready(self, expected: set[tuple[str, str]], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        last = -1
+        with self.cond:
+            while not expected <= self.live:
+                if self.stop.is_set():
+                    raise KeyboardInterrupt
+                self._check_children(startup=True)
+                have = len(expected & self.live)
+                if have != last and not self.opts.quiet and len(expected) > 1 and sys.stderr.isatty():
+                    last = have
+                    print(f"\r  {what}: {have}/{len(expected)} ready", end="", file=sys.stderr, flush=True)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    missing = sorted(expected - self.live)[:5]
+                    raise RunError(f"{what}: {len(expected - self.live)} not ready after {timeout:.0f} s (e.g. {missing})")
+                self.cond.wait(min(left, 0.2))
+        if not self.opts.quiet and len(expected) > 1 and sys.stderr.isatty():
+            print(file=sys.stderr)
+
+    def _check_children(self, startup: bool = False) -> None:
+        for c in self.children:
+            code = c.exitcode()
+            if code is None or c.died_reported:
+                continue
+            c.died_reported = True
+            if c.role == "uav":
+                t = self.progress.t if self.progress else 0.0
+                self.deaths.append({"uav": c.ident, "pid": c.pid, "exit": _describe_exit(code), "sim_t": t})
+                self._say(f"\n! UAV {c.ident} (pid {c.pid}) died: {_describe_exit(code)}; the run goes on")
+            else:
+                raise RunError(f"{c.role} {c.ident} (pid {c.pid}) exited unexpectedly: {_describe_exit(code)}; "
+                               f"see {self.out / 'logs'}")
+
+    def _sample_pss(self) -> None:
+        for uav, c in self.uav_children.items():
+            if c.exitcode() is None:
+                v = pss_mb(c.pid)
+                if v is not None:
+                    self.pss[uav] = max(self.pss.get(uav, 0.0), v)
+        for c in self.children:
+            if c.role != "uav" and c.exitcode() is None:
+                v = pss_mb(c.pid)
+                if v is not None:
+                    key = f"{c.role}-{c.ident}"
+                    self.other_pss[key] = max(self.other_pss.get(key, 0.0), v)
+
+    def _terminate_all(self) -> None:
+        """SIGTERM everything (UAVs first, routers last), then SIGKILL what is left."""
+        order = ([c for c in self.children if c.role == "uav"], [c for c in self.children if c.role == "world"],
+                 [c for c in self.children if c.role == "router"])
+        for group in order:
+            for c in group:
+                if c.exitcode() is None:
+                    try:
+                        os.kill(c.pid, signal.SIGTERM)
+                    except ProcessLookupError:
+                        pass
+            deadline = time.monotonic() + 8.0
+            for c in group:
+                while c.exitcode() is None and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                if c.exitcode() is None:
+                    try:
+                        os.kill(c.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+            for c in group:
+                if isinstance(c.proc, subprocess.Popen):
+                    try:
+                        c.proc.wait(timeout=5)
+                    except subprocess.TimeoutExpired:
+                        pass
+                else:
+                    c.proc.join(timeout=5)
+
+    # ------------------------------------------------------------ the run
+    def run(self) -> dict:
+        import zenoh
+
+        from agents import server
+        from agents.agent import AgentConfig
+        from agents.controller import ControllerParams
+
+        from .zconf import client_config
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "logs").mkdir(exist_ok=True)
+        spec, sc, opts = self.spec, self.scenario, self.opts
+        n = spec.uavs
+        t_begin = time.monotonic()
+        ctx = None
+        session = None
+        reason = "error"
+        prev = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+        def _interrupt(signum, frame):  # noqa: ARG001
+            self.stop.set()
+            with self.cond:
+                self.cond.notify_all()
+
+        for s in prev:
+            signal.signal(s, _interrupt)
+        try:
+            self._say(f"hfgat run {self.run_id}: {spec.scenario}, {n} UAVs, {spec.duration:.0f} s, "
+                      f"clock {opts.clock}, seed {spec.seed}, {'avoidance' if opts.avoid else 'NO avoidance'}")
+            endpoints = self._start_routers()
+            session = zenoh.open(client_config(endpoints[:1]))
+            subs = [session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True),
+                    session.declare_subscriber(self.keys.ctl_progress, self._on_ctl),
+                    session.declare_subscriber(self.keys.ctl_done, self._on_ctl)]
+            world_cfg = {"run": self.run_id, "connect": endpoints[:1], "spec": spec.to_dict(), "out": str(self.out),
+                         "clock": opts.clock}
+            (self.out / "world.json").write_text(json.dumps(world_cfg))
+            (self.out / "run.json").write_text(json.dumps({"run": self.run_id, "routers": endpoints,
+                                                           "keys": self.keys.base, "pid": os.getpid()}))
+            self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
+            # one thread per UAV process: BLAS and OpenMP pools would multiply by 500
+            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+                os.environ.setdefault(var, "1")
+            ctx = server.context()
+            cparams = ControllerParams(cruise_speed=sc.cruise_speed, v_max=spec.dynamics.v_max, planar=sc.planar)
+            boxes = tuple(tuple(float(v) for v in b) for b in sc.boxes)
+            log_path = str(self.out / "logs" / "uavs.log")
+            self._say(f"  starting {len(endpoints)} router(s), the world and {n} UAV processes")
+            for i in range(n):
+                if self.stop.is_set():
+                    raise KeyboardInterrupt
+                cfg = AgentConfig(self.run_id, i, (endpoints[i % len(endpoints)],), spec.seed, boxes, cparams, opts.avoid)
+                c = Child("uav", i, server.spawn(ctx, cfg, log_path))
+                self.children.append(c)
+                self.uav_children[i] = c
+            timeout = opts.start_timeout_s or 30.0 + 0.3 * n
+            expected = {("world", "0")} | {("uav", str(i)) for i in range(n)}
+            self._wait_ready(expected, timeout, "processes")
+            self._sample_pss()
+            ready = sorted(int(i) for r, i in self.live if r == "uav")
+            session.put(self.keys.ctl_start, wire.encode(wire.Start("launcher", tuple(ready))),
+                        congestion_control=zenoh.CongestionControl.BLOCK)
+            bar = ProgressBar(spec.duration, quiet=opts.quiet)
+            last_pss = time.monotonic()
+            with self.cond:
+                while self.done is None and not self.stop.is_set():
+                    self._check_children()
+                    if self.progress is not None:
+                        p = self.progress
+                        bar.update(p.t, f"alive {p.alive} reached {p.reached} collided {p.collided}")
+                    if time.monotonic() - last_pss > 5.0:
+                        self.cond.release()
+                        try:
+                            self._sample_pss()
+                        finally:
+                            self.cond.acquire()
+                        last_pss = time.monotonic()
+                    self.cond.wait(0.2)
+            self._sample_pss()
+            bar.close()
+            if self.done is None:
+                reason = "interrupted"
+                self._say("\ninterrupted: stopping every process")
+            else:
+                reason = self.done.reason
+            for s in subs:
+                s.undeclare()
+        except KeyboardInterrupt:
+            reason = "interrupted"
+            self._say("\ninterrupted: stopping every process")
+        finally:
+            self._terminate_all()
+            if ctx is not None:
+                server.stop_server()
+            if session is not None:
+                session.close()
+            for s, h in prev.items():
+                signal.signal(s, h)
+        if reason == "interrupted":
+            return {"end_reason": "interrupted", "out": str(self.out)}
+        res = self._results(reason, time.monotonic() - t_begin)
+        (self.out / "results.json").write_text(json.dumps(res, indent=1))
+        if opts.figures:
+            from .figures import trajectory_figure
+
+            trajectory_figure(self.out / "trajectory.npz", res, self.out / "trajectories.png")
+        return res
+
+    def _results(self, reason: str, wall: float) -> dict:
+        path = self.out / "world_results.json"
+        if not path.exists():
+            raise RunError(f"the world wrote no results ({path} missing); see {self.out / 'logs'}")
+        world = json.loads(path.read_text())
+        died = {d["uav"]: d for d in self.deaths}
+        for u in world["uavs"]:
+            c = self.uav_children.get(u["id"])
+            u["pid"] = c.pid if c else None
+            u["pss_mb"] = round(self.pss[u["id"]], 2) if u["id"] in self.pss else None
+            u["process_died"] = died.get(u["id"])
+        pss = np.array([v for v in self.pss.values()]) if self.pss else np.zeros(0)
+        res = {
+            "run": self.run_id,
+            "scenario": self.spec.scenario,
+            "n_uavs": self.spec.uavs,
+            "seed": self.spec.seed,
+            "duration_s": self.spec.duration,
+            "avoidance": self.opts.avoid,
+            "stack": "geometric" if self.opts.avoid else "goal-seeking",
+            **{k: v for k, v in world.items() if k != "uavs"},
+            "launcher_wall_s": round(wall, 2),
+            "process_deaths": self.deaths,
+            "memory": {"uav_pss_mb": {"mean": round(float(pss.mean()), 2) if pss.size else None,
+                                      "max": round(float(pss.max()), 2) if pss.size else None},
+                       "uav_pss_total_mb": round(float(pss.sum()), 1),
+                       "other_pss_mb": {k: round(v, 1) for k, v in self.other_pss.items()},
+                       "total_pss_mb": round(float(pss.sum()) + sum(self.other_pss.values()), 1)},
+            "distinct_uav_pids": len({u["pid"] for u in world["uavs"] if u["pid"]}),
+            "spec": self.spec.to_dict(),
+            "uavs": world["uavs"],
+        }
+        return res
+
+
+def summary_lines(res: dict) -> list[str]:
+    lat = res["decision_latency_ms"]
+    mem = res["memory"]["uav_pss_mb"]
+    return [
+        f"end: {res['end_reason']} at t = {res['sim_time_s']:.1f} s ({res['ticks']} ticks, {res['wall_s']:.1f} s wall, "
+        f"{res['wall_s_per_sim_s']:.2f} wall s per sim s)",
+        f"collision rate {res['collision_rate']:.3f}   success rate {res['success_rate']:.3f}   "
+        f"(collision < {res['collision']['collision_distance_m'] - res['collision']['tolerance_m']:.2f} m)",
+        f"agent compute p50/p95/p99 {lat['agent_compute']['p50']}/{lat['agent_compute']['p95']}/{lat['agent_compute']['p99']} ms   "
+        f"end-to-end p50/p95/p99 {lat['end_to_end']['p50']}/{lat['end_to_end']['p95']}/{lat['end_to_end']['p99']} ms",
+        f"{res['messages_per_uav_per_s']} msg and {res['bytes_per_uav_per_s']:.0f} B per UAV per s; "
+        f"malformed {res['malformed_messages']['total']}; UAV PSS mean {mem['mean']} MB max {mem['max']} MB; "
+        f"{res['distinct_uav_pids']} UAV pids; deaths {len(res['process_deaths'])}",
+    ]

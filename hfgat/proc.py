@@ -1,0 +1,52 @@
+"""Process plumbing shared by every entry point: stop signals, parent-death signal,
+per-process seeds, PSS readings."""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import signal
+import threading
+
+_PR_SET_PDEATHSIG = 1
+
+
+def install_stop_handlers() -> threading.Event:
+    """SIGINT and SIGTERM set the returned event; the main loop polls it and exits cleanly."""
+    stop = threading.Event()
+
+    def _handler(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    signal.signal(signal.SIGINT, _handler)
+    signal.signal(signal.SIGTERM, _handler)
+    return stop
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> None:
+    """Ask Linux to send ``sig`` to this process when its parent exits (no orphans even
+    if the launcher is killed with SIGKILL). A no-op where prctl is unavailable."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def derive_seed(root: int, role: str, ident: int | str = 0) -> int:
+    """A 63-bit seed for one process, from the run's root seed, its role and its id."""
+    h = hashlib.blake2b(f"{int(root)}/{role}/{ident}".encode(), digest_size=8).digest()
+    return int.from_bytes(h, "big") >> 1
+
+
+def pss_mb(pid: int) -> float | None:
+    """Proportional set size of a live process in MB (from smaps_rollup), None if gone."""
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None

@@ -1,0 +1,14 @@
+"""Small statistics helpers for results."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def percentiles(samples) -> dict:
+    """``{p50, p95, p99, n}`` of a sample (None values when empty)."""
+    a = np.asarray(list(samples), dtype=float)
+    if a.size == 0:
+        return {"p50": None, "p95": None, "p99": None, "n": 0}
+    p50, p95, p99 = np.percentile(a, [50, 95, 99])
+    return {"p50": round(float(p50), 4), "p95": round(float(p95), 4), "p99": round(float(p99), 4), "n": int(a.size)}

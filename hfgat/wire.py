@@ -1,0 +1,251 @@
+"""Typed wire messages: frozen dataclasses with paired ``to_wire``/``from_wire``.
+
+Every message is a msgpack map with a schema version ``v``, a type tag ``k`` and the
+sender ``src``. ``decode`` checks all three and every field's type and shape and raises
+:class:`hfgat.errors.WireError` for anything else, so a receiver can drop and count a
+malformed or foreign message without crashing.
+
+Vectors travel as flat lists of floats; a list of neighbour rows travels flat too
+(``sensed`` is 6 floats per detection: position then velocity).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import msgpack
+
+from .errors import WireError
+
+SCHEMA_VERSION = 1
+MAX_MESSAGE_BYTES = 1 << 20
+
+
+# ---------------------------------------------------------------- field checks
+def _get(d: dict, name: str, kind: str) -> Any:
+    if name not in d:
+        raise WireError(f"{kind}: missing field {name!r}")
+    return d[name]
+
+
+def _int(d: dict, name: str, kind: str, lo: int = 0) -> int:
+    x = _get(d, name, kind)
+    if not isinstance(x, int) or isinstance(x, bool) or x < lo:
+        raise WireError(f"{kind}.{name}: expected an integer >= {lo} (got {x!r:.40})")
+    return x
+
+
+def _float(d: dict, name: str, kind: str) -> float:
+    x = _get(d, name, kind)
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        raise WireError(f"{kind}.{name}: expected a finite number (got {x!r:.40})")
+    return float(x)
+
+
+def _floats(d: dict, name: str, kind: str, n: int | None = None, multiple: int = 1) -> tuple[float, ...]:
+    x = _get(d, name, kind)
+    if not isinstance(x, (list, tuple)):
+        raise WireError(f"{kind}.{name}: expected a list of numbers (got {type(x).__name__})")
+    if n is not None and len(x) != n:
+        raise WireError(f"{kind}.{name}: expected {n} numbers (got {len(x)})")
+    if len(x) % multiple:
+        raise WireError(f"{kind}.{name}: expected a multiple of {multiple} numbers (got {len(x)})")
+    for v in x:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise WireError(f"{kind}.{name}: expected finite numbers (got {v!r:.40})")
+    return tuple(float(v) for v in x)
+
+
+def _ints(d: dict, name: str, kind: str) -> tuple[int, ...]:
+    x = _get(d, name, kind)
+    if not isinstance(x, (list, tuple)) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in x):
+        raise WireError(f"{kind}.{name}: expected a list of non-negative integers")
+    return tuple(x)
+
+
+def _str(d: dict, name: str, kind: str, maxlen: int = 256) -> str:
+    x = _get(d, name, kind)
+    if not isinstance(x, str) or len(x) > maxlen:
+        raise WireError(f"{kind}.{name}: expected a string of at most {maxlen} characters")
+    return x
+
+
+def _vec(v) -> list[float]:
+    return [float(a) for a in v]
+
+
+# ---------------------------------------------------------------- messages
+@dataclass(frozen=True)
+class RadioReport:
+    """What a UAV broadcasts about itself each tick (its *reported* state)."""
+
+    sender: int
+    t: float
+    pos: tuple[float, float, float]
+    vel: tuple[float, float, float]
+
+    def to_list(self) -> list:
+        return [self.sender, self.t, *_vec(self.pos), *_vec(self.vel)]
+
+    @classmethod
+    def from_list(cls, x: Any) -> "RadioReport":
+        if not isinstance(x, (list, tuple)) or len(x) != 8:
+            raise WireError(f"RadioReport: expected [sender, t, 3 pos, 3 vel] (got {x!r:.60})")
+        d = {"sender": x[0], "t": x[1], "p": list(x[2:5]), "q": list(x[5:8])}
+        return cls(_int(d, "sender", "RadioReport"), _float(d, "t", "RadioReport"),
+                   _floats(d, "p", "RadioReport", 3), _floats(d, "q", "RadioReport", 3))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """World -> agent, once per decision tick: own (noisy) state, goal, sensed
+    neighbours (absolute position and velocity, 6 floats each, no identity) and the
+    radio reports the channel delivered to this UAV this tick."""
+
+    KIND: ClassVar[str] = "obs"
+    src: str
+    tick: int
+    t: float
+    uav: int
+    pos: tuple[float, ...]
+    vel: tuple[float, ...]
+    goal: tuple[float, ...]
+    sensed: tuple[float, ...] = ()
+    radio: tuple[RadioReport, ...] = ()
+
+    def body(self) -> dict:
+        return {"tick": self.tick, "t": self.t, "uav": self.uav, "pos": _vec(self.pos),
+                "vel": _vec(self.vel), "goal": _vec(self.goal), "sensed": _vec(self.sensed),
+                "radio": [r.to_list() for r in self.radio]}
+
+    @classmethod
+    def from_body(cls, src: str, d: dict) -> "Observation":
+        k = "Observation"
+        radio = _get(d, "radio", k)
+        if not isinstance(radio, list):
+            raise WireError("Observation.radio: expected a list")
+        return cls(src, _int(d, "tick", k), _float(d, "t", k), _int(d, "uav", k),
+                   _floats(d, "pos", k, 3), _floats(d, "vel", k, 3), _floats(d, "goal", k, 3),
+                   _floats(d, "sensed", k, multiple=6), tuple(RadioReport.from_list(r) for r in radio))
+
+
+@dataclass(frozen=True)
+class Action:
+    """Agent -> world, once per tick: velocity command, the agent's own compute time
+    for this decision, its running count of malformed messages, and its broadcast."""
+
+    KIND: ClassVar[str] = "act"
+    src: str
+    tick: int
+    uav: int
+    vcmd: tuple[float, ...]
+    compute_ms: float
+    malformed: int = 0
+    report: RadioReport | None = None
+
+    def body(self) -> dict:
+        return {"tick": self.tick, "uav": self.uav, "vcmd": _vec(self.vcmd),
+                "compute_ms": self.compute_ms, "malformed": self.malformed,
+                "report": None if self.report is None else self.report.to_list()}
+
+    @classmethod
+    def from_body(cls, src: str, d: dict) -> "Action":
+        k = "Action"
+        rep = _get(d, "report", k)
+        return cls(src, _int(d, "tick", k), _int(d, "uav", k), _floats(d, "vcmd", k, 3),
+                   _float(d, "compute_ms", k), _int(d, "malformed", k),
+                   None if rep is None else RadioReport.from_list(rep))
+
+
+@dataclass(frozen=True)
+class Start:
+    """Launcher -> world: every expected process is up; begin the mission."""
+
+    KIND: ClassVar[str] = "start"
+    src: str
+    uavs: tuple[int, ...] = ()
+
+    def body(self) -> dict:
+        return {"uavs": list(self.uavs)}
+
+    @classmethod
+    def from_body(cls, src: str, d: dict) -> "Start":
+        return cls(src, _ints(d, "uavs", "Start"))
+
+
+@dataclass(frozen=True)
+class Progress:
+    """World -> launcher, about twice a second."""
+
+    KIND: ClassVar[str] = "progress"
+    src: str
+    tick: int
+    t: float
+    duration: float
+    alive: int
+    reached: int
+    collided: int
+
+    def body(self) -> dict:
+        return {"tick": self.tick, "t": self.t, "duration": self.duration, "alive": self.alive,
+                "reached": self.reached, "collided": self.collided}
+
+    @classmethod
+    def from_body(cls, src: str, d: dict) -> "Progress":
+        k = "Progress"
+        return cls(src, _int(d, "tick", k), _float(d, "t", k), _float(d, "duration", k),
+                   _int(d, "alive", k), _int(d, "reached", k), _int(d, "collided", k))
+
+
+@dataclass(frozen=True)
+class Done:
+    """World -> launcher: the mission is over; results are at ``results_path``."""
+
+    KIND: ClassVar[str] = "done"
+    src: str
+    reason: str
+    results_path: str = ""
+
+    def body(self) -> dict:
+        return {"reason": self.reason, "results_path": self.results_path}
+
+    @classmethod
+    def from_body(cls, src: str, d: dict) -> "Done":
+        return cls(src, _str(d, "reason", "Done"), _str(d, "results_path", "Done", 4096))
+
+
+MESSAGES: dict[str, type] = {c.KIND: c for c in (Observation, Action, Start, Progress, Done)}
+
+
+def encode(msg: Any) -> bytes:
+    """Message -> msgpack bytes with the envelope (version, kind, sender)."""
+    return msgpack.packb({"v": SCHEMA_VERSION, "k": msg.KIND, "src": msg.src, "b": msg.body()},
+                         use_bin_type=True)
+
+
+def decode(data: bytes, expect: type | None = None) -> Any:
+    """msgpack bytes -> message; WireError on anything malformed, foreign or unexpected."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError(f"expected bytes (got {type(data).__name__})")
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise WireError(f"message of {len(data)} bytes exceeds the {MAX_MESSAGE_BYTES} limit")
+    try:
+        env = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise WireError(f"not msgpack: {type(exc).__name__}") from None
+    if not isinstance(env, dict):
+        raise WireError(f"expected a msgpack map envelope (got {type(env).__name__})")
+    if env.get("v") != SCHEMA_VERSION:
+        raise WireError(f"expected schema version {SCHEMA_VERSION} (got {env.get('v')!r:.20})")
+    kind = env.get("k")
+    cls = MESSAGES.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise WireError(f"unknown message kind {kind!r:.30}; accepted: {sorted(MESSAGES)}")
+    if expect is not None and cls is not expect:
+        raise WireError(f"expected a {expect.KIND} message (got {kind})")
+    src, body = env.get("src"), env.get("b")
+    if not isinstance(src, str) or not isinstance(body, dict):
+        raise WireError("envelope: expected a string 'src' and a map 'b'")
+    return cls.from_body(src, body)

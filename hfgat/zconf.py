@@ -1,0 +1,65 @@
+"""Zenoh session configuration shared by every process.
+
+Topology (see DESIGN.md): UAVs, the world and the launcher are *clients* of one or more
+router processes on explicit ``tcp/127.0.0.1`` endpoints; multicast scouting is off and
+shared memory is off (no /dev/shm segments to leak, and Docker's 64 MB /dev/shm is too
+small for it anyway). Ports are chosen free per run.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+
+import zenoh
+
+from .errors import RunError
+
+
+def _base(mode: str) -> "zenoh.Config":
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
+    return conf
+
+
+def client_config(connect: list[str]) -> "zenoh.Config":
+    conf = _base("client")
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+def router_config(listen: list[str], connect: list[str] = (), lease_ms: int | None = None) -> "zenoh.Config":
+    conf = _base("router")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if lease_ms is not None:
+        conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    return conf
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (the kernel picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def tcp_endpoint(host: str, port: int) -> str:
+    return f"tcp/{host}:{port}"
+
+
+def wait_port(host: str, port: int, timeout: float) -> None:
+    """Block until something accepts TCP connections on host:port, or raise RunError."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise RunError(f"nothing listens on {host}:{port} after {timeout:.0f} s") from None
+            time.sleep(0.02)

@@ -1,0 +1,5 @@
+import sys
+
+from .process import cli
+
+sys.exit(cli())

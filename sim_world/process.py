@@ -1,0 +1,308 @@
+"""The world process: runs :class:`sim_world.world.World` on a clock, over Zenoh.
+
+``lockstep``: tick t advances only when every live agent has answered t or the deadline
+passed. ``realtime``: physics runs on the wall clock and applies whatever action has
+arrived; late actions are late.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from hfgat import wire
+from hfgat.config import from_dict
+from hfgat.errors import ConfigError, WireError
+from hfgat.keys import Keys
+from hfgat.proc import die_with_parent, install_stop_handlers
+from hfgat.stats import percentiles
+
+from .spec import from_plain
+from .world import World
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    run: str
+    """run id (key-expression root)"""
+    connect: tuple[str, ...]
+    """Zenoh router endpoints"""
+    spec: dict
+    """the RunSpec as a plain dict"""
+    out: str
+    """directory for world results and the trajectory"""
+    clock: str = "lockstep"
+    """"lockstep" or "realtime\""""
+    start_timeout_s: float = 600.0
+    """give up if no start arrives within this"""
+
+
+class Link:
+    """The world's Zenoh side: actions in, observations out, liveliness of the UAVs."""
+
+    def __init__(self, session, keys: Keys, world: World) -> None:
+        self.s, self.k, self.world = session, keys, world
+        self.cond = threading.Condition()
+        self.pending: dict[int, wire.Action] = {}
+        self.answered: set[int] = set()
+        self.t_pub: dict[int, float] = {}
+        self.cur_tick = -1
+        self.e2e_ms: list[float] = []
+        self.compute_ms: list[float] = []
+        self.malformed = 0
+        self.agent_malformed: dict[int, int] = {}
+        self.msgs = np.zeros(world.n, dtype=np.int64)
+        self.bytes = np.zeros(world.n, dtype=np.int64)
+        self.live_tokens: set[int] = set()
+        self.dead: set[int] = set()
+        self.start: wire.Start | None = None
+        self.pubs = {}
+        self.subs = [
+            session.declare_subscriber(keys.act_all, self._on_act),
+            session.declare_subscriber(keys.ctl_start, self._on_start),
+            session.liveliness().declare_subscriber(keys.alive("uav", "*"), self._on_alive, history=True),
+        ]
+
+    def _on_act(self, sample) -> None:
+        now = time.monotonic()
+        data = sample.payload.to_bytes()
+        try:
+            uav = self.k.parse_uav(str(sample.key_expr), "act")
+            a = wire.decode(data, wire.Action)
+            if a.uav != uav or uav >= self.world.n:
+                raise WireError(f"action for UAV {a.uav} on the key of UAV {uav}")
+        except WireError:
+            with self.cond:
+                self.malformed += 1
+            return
+        with self.cond:
+            self.msgs[uav] += 1
+            self.bytes[uav] += len(data)
+            self.agent_malformed[uav] = a.malformed
+            prev = self.pending.get(uav)
+            if prev is None or a.tick >= prev.tick:
+                self.pending[uav] = a
+            if a.tick == self.cur_tick and uav in self.t_pub and uav not in self.answered:
+                self.answered.add(uav)
+                self.e2e_ms.append((now - self.t_pub[uav]) * 1000.0)
+                self.compute_ms.append(a.compute_ms)
+                self.cond.notify_all()
+
+    def _on_start(self, sample) -> None:
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), wire.Start)
+        except WireError:
+            with self.cond:
+                self.malformed += 1
+            return
+        with self.cond:
+            self.start = msg
+            self.cond.notify_all()
+
+    def _on_alive(self, sample) -> None:
+        try:
+            _, ident = self.k.parse_alive(str(sample.key_expr))
+            uav = int(ident)
+        except (WireError, ValueError):
+            with self.cond:
+                self.malformed += 1
+            return
+        with self.cond:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.live_tokens.discard(uav)
+                self.dead.add(uav)
+            else:
+                self.live_tokens.add(uav)
+            self.cond.notify_all()
+
+    def publish_obs(self, tick: int) -> None:
+        obs = self.world.observations()
+        with self.cond:
+            self.cur_tick = tick
+            self.answered = set()
+            self.t_pub = {}
+        for o in obs:
+            data = wire.encode(o)
+            pub = self.pubs.get(o.uav)
+            if pub is None:
+                pub = self.pubs[o.uav] = self.s.declare_publisher(self.k.obs(o.uav))
+            with self.cond:
+                self.t_pub[o.uav] = time.monotonic()
+            pub.put(data)
+            self.msgs[o.uav] += 1
+            self.bytes[o.uav] += len(data)
+
+    def apply_pending(self) -> None:
+        with self.cond:
+            pending, self.pending = self.pending, {}
+            dead = set(self.dead)
+        for uav in dead:
+            if self.world.alive[uav]:
+                self.world.kill(uav)
+        for a in pending.values():
+            self.world.apply_action(a)
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        for p in self.pubs.values():
+            p.undeclare()
+
+
+def _progress(link: Link, keys: Keys, session, world: World) -> None:
+    msg = wire.Progress("world", world.tick, round(world.t, 3), world.spec.duration, int(world.alive.sum()),
+                        int(world.reached.sum()), int(world.monitor.collided.sum()))
+    session.put(keys.ctl_progress, wire.encode(msg))
+
+
+def run_lockstep(link: Link, world: World, stop: threading.Event, keys: Keys, session) -> str:
+    deadline_s = world.wp.lockstep_deadline_s
+    last_progress = 0.0
+    missed = 0
+    while not stop.is_set():
+        reason = world.done()
+        if reason:
+            return reason
+        link.publish_obs(world.tick)
+        expected = set(int(i) for i in np.nonzero(world.alive)[0])
+        end = time.monotonic() + deadline_s
+        with link.cond:
+            while not stop.is_set():
+                waiting = expected - link.answered - link.dead
+                if not waiting:
+                    break
+                left = end - time.monotonic()
+                if left <= 0:
+                    missed += len(waiting)
+                    break
+                link.cond.wait(min(left, 0.2))
+        link.apply_pending()
+        world.advance_tick()
+        if time.monotonic() - last_progress > 0.5:
+            last_progress = time.monotonic()
+            _progress(link, keys, session, world)
+    link.missed_deadlines = missed
+    return "stopped"
+
+
+def run_realtime(link: Link, world: World, stop: threading.Event, keys: Keys, session) -> str:
+    dt = world.dt
+    sub = world.wp.substeps
+    t0 = time.monotonic()
+    last_progress = 0.0
+    overruns = 0
+    while not stop.is_set():
+        reason = world.done()
+        if reason:
+            link.overruns = overruns
+            return reason
+        if world.step_count % sub == 0:
+            link.publish_obs(world.tick)
+        link.apply_pending()
+        world.transmit()
+        world.physics_step()
+        if world.step_count % sub == 0:
+            world.end_tick()
+        wake = t0 + world.step_count * dt
+        slack = wake - time.monotonic()
+        if slack > 0:
+            stop.wait(slack)
+        else:
+            overruns += 1
+        if time.monotonic() - last_progress > 0.5:
+            last_progress = time.monotonic()
+            _progress(link, keys, session, world)
+    link.overruns = overruns
+    return "stopped"
+
+
+def main(cfg: WorldConfig) -> int:
+    from hfgat.zconf import client_config
+
+    die_with_parent()
+    stop = install_stop_handlers()
+    spec = from_plain(cfg.spec)
+    world = World(spec)
+    keys = Keys(cfg.run)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with zenoh.open(client_config(list(cfg.connect))) as session:
+        link = Link(session, keys, world)
+        token = session.liveliness().declare_token(keys.alive("world", 0))
+        try:
+            give_up = time.monotonic() + cfg.start_timeout_s
+            with link.cond:
+                while link.start is None and not stop.is_set() and time.monotonic() < give_up:
+                    link.cond.wait(0.2)
+            if link.start is None:
+                print("world: no start message arrived; exiting", file=sys.stderr)
+                return 1
+            for uav in range(world.n):
+                if uav not in link.start.uavs:
+                    world.kill(uav)
+            wall0 = time.monotonic()
+            runner = run_lockstep if cfg.clock == "lockstep" else run_realtime
+            reason = runner(link, world, stop, keys, session)
+            wall = time.monotonic() - wall0
+            _progress(link, keys, session, world)
+            path = out / "world_results.json"
+            res = collect(link, world, cfg, reason, wall)
+            path.write_text(json.dumps(res, indent=1))
+            np.savez_compressed(out / "trajectory.npz", positions=np.asarray(world.trajectory, dtype=np.float64),
+                                goals=world.sc.goals, starts=world.sc.starts, boxes=world.sc.boxes,
+                                dt_decision=1.0 / world.wp.decision_hz)
+            session.put(keys.ctl_done, wire.encode(wire.Done("world", reason, str(path))),
+                        congestion_control=zenoh.CongestionControl.BLOCK)
+            time.sleep(0.05)
+        finally:
+            token.undeclare()
+            link.close()
+    return 0
+
+
+def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float) -> dict:
+    sim = max(world.t, 1e-9)
+    n = world.n
+    res = world.summary()
+    res.update({
+        "end_reason": reason,
+        "clock": cfg.clock,
+        "wall_s": round(wall, 3),
+        "wall_s_per_sim_s": round(wall / sim, 4),
+        "decision_latency_ms": {"agent_compute": percentiles(link.compute_ms), "end_to_end": percentiles(link.e2e_ms)},
+        "messages_per_uav_per_s": round(float(link.msgs.sum()) / n / sim, 3),
+        "bytes_per_uav_per_s": round(float(link.bytes.sum()) / n / sim, 1),
+        "rates_basis": "per simulated second; counts every message to and from each UAV process",
+        "malformed_messages": {"world": link.malformed, "agents": int(sum(link.agent_malformed.values())),
+                               "total": link.malformed + int(sum(link.agent_malformed.values()))},
+        "missed_deadlines": getattr(link, "missed_deadlines", 0),
+        "realtime_overruns": getattr(link, "overruns", 0),
+    })
+    uavs = world.uav_results()
+    for u in uavs:
+        u["messages"] = int(link.msgs[u["id"]])
+        u["bytes"] = int(link.bytes[u["id"]])
+    res["uavs"] = uavs
+    return res
+
+
+def cli(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sim_world", description="HF-GAT world process")
+    ap.add_argument("--config", required=True, help="JSON file with the world config")
+    args = ap.parse_args(argv)
+    try:
+        cfg = from_dict(WorldConfig, json.loads(Path(args.config).read_text()), "world config")
+        if cfg.clock not in ("lockstep", "realtime"):
+            raise ConfigError(f"clock: expected lockstep or realtime (got {cfg.clock!r})")
+    except (OSError, ValueError, ConfigError) as exc:
+        print(f"sim_world: {exc}", file=sys.stderr)
+        return 2
+    return main(cfg)
