@@ -235,6 +235,11 @@ class Launcher:
                 else:
                     c.proc.join(timeout=5)
 
+    def _write_state(self, state: str, endpoints: list[str]) -> None:
+        """``run.json``: run id, router endpoints and state, for tools that attach to a run."""
+        (self.out / "run.json").write_text(json.dumps({"run": self.run_id, "routers": endpoints, "keys": self.keys.base,
+                                                       "pid": os.getpid(), "state": state}))
+
     # ------------------------------------------------------------ the run
     def run(self) -> dict:
         import zenoh
@@ -273,8 +278,7 @@ class Launcher:
             world_cfg = {"run": self.run_id, "connect": endpoints[:1], "spec": spec.to_dict(), "out": str(self.out),
                          "clock": opts.clock}
             (self.out / "world.json").write_text(json.dumps(world_cfg))
-            (self.out / "run.json").write_text(json.dumps({"run": self.run_id, "routers": endpoints,
-                                                           "keys": self.keys.base, "pid": os.getpid()}))
+            self._write_state("starting", endpoints)
             self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
             # one thread per UAV process: BLAS and OpenMP pools would multiply by 500
             for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -291,6 +295,13 @@ class Launcher:
                 c = Child("uav", i, server.spawn(ctx, cfg, log_path))
                 self.children.append(c)
                 self.uav_children[i] = c
+            from multiprocessing import forkserver
+
+            pids = {"launcher": os.getpid(), "forkserver": getattr(forkserver._forkserver, "_forkserver_pid", None),
+                    "routers": [c.pid for c in self.children if c.role == "router"],
+                    "world": [c.pid for c in self.children if c.role == "world"],
+                    "uavs": {str(i): c.pid for i, c in self.uav_children.items()}}
+            (self.out / "pids.json").write_text(json.dumps(pids))
             timeout = opts.start_timeout_s or 30.0 + 0.3 * n
             expected = {("world", "0")} | {("uav", str(i)) for i in range(n)}
             self._wait_ready(expected, timeout, "processes")
@@ -298,6 +309,7 @@ class Launcher:
             ready = sorted(int(i) for r, i in self.live if r == "uav")
             session.put(self.keys.ctl_start, wire.encode(wire.Start("launcher", tuple(ready))),
                         congestion_control=zenoh.CongestionControl.BLOCK)
+            self._write_state("running", endpoints)
             bar = ProgressBar(spec.duration, quiet=opts.quiet)
             last_pss = time.monotonic()
             with self.cond:

@@ -1,0 +1,57 @@
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def pytest_sessionfinish(session, exitstatus):
+    # no tests collected must fail, never pass silently
+    if exitstatus == 5:
+        session.exitstatus = 1
+
+
+def hfgat_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "hfgat", *args]
+
+
+def run_hfgat(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
+    """Run the real CLI in its own process group; kill the group on timeout."""
+    p = subprocess.Popen(hfgat_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         cwd=ROOT, start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        out, err = p.communicate()
+        raise AssertionError(f"hfgat {' '.join(args)} timed out\nstdout:\n{out}\nstderr:\n{err}")
+    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+
+
+def alive(pid: int) -> bool:
+    """True if pid exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def wait_for(cond, timeout: float, what: str, interval: float = 0.05):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = cond()
+        if v:
+            return v
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.fixture
+def shm_before():
+    return set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()

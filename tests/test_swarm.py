@@ -1,0 +1,170 @@
+"""Integration: real `hfgat run` processes (routers, world, one process per UAV) over Zenoh."""
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, alive, hfgat_cmd, run_hfgat, wait_for
+
+pytestmark = pytest.mark.slow
+
+
+def results(out):
+    return json.loads((out / "results.json").read_text())
+
+
+def all_pids(out):
+    p = json.loads((out / "pids.json").read_text())
+    return [p["launcher"], p["forkserver"], *p["routers"], *p["world"], *p["uavs"].values()]
+
+
+def test_swap_with_avoidance_has_no_collision_and_every_uav_arrives(tmp_path):
+    out = tmp_path / "avoid"
+    r = run_hfgat("run", "--scenario", "swap", "--uavs", "10", "--duration", "25", "--clock", "lockstep",
+                  "--seed", "1", "--out", str(out), "--no-figures")
+    assert r.returncode == 0, r.stderr
+    res = results(out)
+    assert res["collision_rate"] == 0.0
+    assert res["success_rate"] == 1.0
+    pids = [u["pid"] for u in res["uavs"]]
+    assert len(set(pids)) == 10 and os.getpid() not in pids
+    assert all(u["pss_mb"] and u["pss_mb"] > 1 for u in res["uavs"])
+    assert res["decision_latency_ms"]["end_to_end"]["n"] > 0
+    assert res["malformed_messages"]["total"] == 0
+    assert (out / "trajectory.npz").exists()
+
+
+def test_goal_seeking_only_collides(tmp_path):
+    out = tmp_path / "noavoid"
+    r = run_hfgat("run", "--scenario", "swap", "--uavs", "10", "--duration", "25", "--clock", "lockstep",
+                  "--seed", "1", "--no-avoid", "--out", str(out), "--no-figures")
+    assert r.returncode == 0, r.stderr
+    assert results(out)["collision_rate"] > 0
+
+
+def test_two_lockstep_runs_with_one_seed_have_identical_trajectories(tmp_path):
+    trajs = []
+    for k in range(2):
+        out = tmp_path / f"det{k}"
+        r = run_hfgat("run", "--scenario", "crossing", "--uavs", "8", "--duration", "8", "--seed", "5",
+                      "--out", str(out), "--no-figures", "--quiet")
+        assert r.returncode == 0, r.stderr
+        trajs.append(np.load(out / "trajectory.npz")["positions"])
+    assert trajs[0].shape[0] > 50
+    np.testing.assert_array_equal(trajs[0], trajs[1])
+    other = tmp_path / "det-other"
+    assert run_hfgat("run", "--scenario", "crossing", "--uavs", "8", "--duration", "8", "--seed", "6",
+                     "--out", str(other), "--no-figures", "--quiet").returncode == 0
+    assert not np.array_equal(np.load(other / "trajectory.npz")["positions"][:40], trajs[0][:40])
+
+
+def start_background(out, *extra):
+    return subprocess.Popen(hfgat_cmd("run", "--out", str(out), "--no-figures", *extra), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _state(out):
+    try:
+        return json.loads((out / "run.json").read_text()).get("state")
+    except (OSError, ValueError):
+        return None
+
+
+def wait_started(p, out, timeout=90):
+    """Until the launcher says the mission runs (every process ready, start sent)."""
+    wait_for(lambda: _state(out) == "running" or p.poll() is not None, timeout, "the mission to start")
+    assert p.poll() is None, p.communicate()
+
+
+def test_a_killed_uav_is_reported_and_the_run_completes(tmp_path):
+    out = tmp_path / "kill"
+    p = start_background(out, "--scenario", "swap", "--uavs", "8", "--duration", "8", "--clock", "realtime")
+    try:
+        wait_started(p, out)
+        pids = json.loads((out / "pids.json").read_text())
+        victim = pids["uavs"]["3"]
+        time.sleep(2.0)
+        os.kill(victim, signal.SIGKILL)
+        stdout, stderr = p.communicate(timeout=90)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 0, stderr
+    assert "UAV 3" in stderr and "died" in stderr
+    res = results(out)
+    deaths = res["process_deaths"]
+    assert [d["uav"] for d in deaths] == [3] and deaths[0]["pid"] == victim and "SIGKILL" in deaths[0]["exit"]
+    u3 = res["uavs"][3]
+    assert u3["process_died"] and not u3["process_alive_at_end"]
+    assert sum(u["process_alive_at_end"] for u in res["uavs"]) == 7
+    assert not any(alive(pid) for pid in all_pids(out))
+
+
+def test_sigint_stops_every_process_and_leaves_nothing(tmp_path, shm_before):
+    out = tmp_path / "sigint"
+    p = start_background(out, "--scenario", "swap", "--uavs", "10", "--duration", "60", "--clock", "realtime")
+    try:
+        wait_started(p, out)
+        time.sleep(1.0)
+        pids = all_pids(out)
+        assert all(alive(pid) for pid in pids if pid)
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130
+    wait_for(lambda: not any(alive(pid) for pid in pids if pid), 10, "every process of the run to exit")
+    assert set(os.listdir("/dev/shm")) - shm_before == set()
+
+
+def test_malformed_and_foreign_messages_are_dropped_and_counted(tmp_path):
+    import zenoh
+
+    from hfgat import wire
+    from hfgat.keys import Keys
+    from hfgat.zconf import client_config
+
+    out = tmp_path / "malformed"
+    p = start_background(out, "--scenario", "swap", "--uavs", "6", "--duration", "6", "--clock", "realtime")
+    try:
+        wait_started(p, out)
+        run = json.loads((out / "run.json").read_text())
+        keys = Keys(run["run"])
+        with zenoh.open(client_config(run["routers"][:1])) as s:
+            for _ in range(5):
+                s.put(keys.obs(0), b"\x00not msgpack")       # to agent 0
+                s.put(keys.act(1), b"\xc1")                   # to the world
+                s.put(keys.act(2), wire.encode(wire.Start("x", (1,))))   # foreign kind on the act key
+                s.put(keys.act(4), wire.encode(wire.Action("x", 1, 3, (0.0, 0.0, 0.0), 0.1)))  # wrong UAV
+                time.sleep(0.05)
+            s.put(keys.base + "/world/act/notanumber", b"zz")
+        stdout, stderr = p.communicate(timeout=90)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 0, stderr
+    res = results(out)
+    m = res["malformed_messages"]
+    assert m["agents"] == 5
+    assert m["world"] == 16
+    assert res["process_deaths"] == []
+    assert all(u["process_alive_at_end"] for u in res["uavs"])
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--uavs", "-3"], "uavs"),
+    (["--scenario", "nosuch"], "unknown scenario"),
+    (["--clock", "sometimes"], "invalid choice"),
+    (["--duration", "abc"], "invalid float"),
+])
+def test_bad_command_lines_exit_2_with_one_line(args, match):
+    r = run_hfgat("run", *args, timeout=60)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and match in lines[0], r.stderr

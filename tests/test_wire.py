@@ -1,0 +1,94 @@
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from hfgat import wire
+from hfgat.errors import ConfigError, WireError
+from hfgat.keys import Keys
+
+
+def rand_vec(rng, n=3):
+    return tuple(float(x) for x in rng.normal(0, 100, n))
+
+
+def rand_report(rng):
+    return wire.RadioReport(int(rng.integers(0, 500)), float(rng.uniform(0, 100)), rand_vec(rng), rand_vec(rng))
+
+
+def random_messages(seed):
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(0, 5))
+    return [
+        wire.Observation("world", int(rng.integers(0, 10**6)), float(rng.uniform(0, 1000)), int(rng.integers(0, 500)),
+                         rand_vec(rng), rand_vec(rng), rand_vec(rng), rand_vec(rng, 6 * k),
+                         tuple(rand_report(rng) for _ in range(int(rng.integers(0, 4))))),
+        wire.Action(f"uav/{seed}", int(rng.integers(0, 10**6)), int(rng.integers(0, 500)), rand_vec(rng),
+                    float(rng.uniform(0, 10)), int(rng.integers(0, 9)), rand_report(rng) if seed % 2 else None),
+        wire.Start("launcher", tuple(int(x) for x in rng.integers(0, 500, 5))),
+        wire.Progress("world", 3, 0.3, 25.0, 10, 2, 1),
+        wire.Done("world", "duration", "/x/world_results.json"),
+    ]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_round_trip(seed):
+    for msg in random_messages(seed):
+        assert wire.decode(wire.encode(msg)) == msg
+        assert wire.decode(wire.encode(msg), type(msg)) == msg
+
+
+def _env(kind="act", **body):
+    base = {"tick": 1, "uav": 2, "vcmd": [0.0, 1.0, 2.0], "compute_ms": 0.5, "malformed": 0, "report": None}
+    base.update(body)
+    return msgpack.packb({"v": wire.SCHEMA_VERSION, "k": kind, "src": "uav/2", "b": base})
+
+
+MALFORMED = [
+    b"",
+    b"\xff\xfe garbage",
+    msgpack.packb([1, 2, 3]),
+    msgpack.packb({"v": 99, "k": "act", "src": "x", "b": {}}),
+    msgpack.packb({"v": 1, "k": "nosuch", "src": "x", "b": {}}),
+    msgpack.packb({"v": 1, "k": "act", "src": 7, "b": {}}),
+    _env(vcmd=[0.0, 1.0]),
+    _env(vcmd=[0.0, float("nan"), 1.0]),
+    _env(vcmd=[0.0, float("inf"), 1.0]),
+    _env(vcmd="abc"),
+    _env(tick=-1),
+    _env(tick=True),
+    _env(uav=1.5),
+    _env(compute_ms="fast"),
+    _env(report=[1, 2, 3]),
+    _env(report=[1, 0.0, 1, 2, 3, 4, 5, "x"]),
+    msgpack.packb({"v": 1, "k": "act", "src": "x", "b": {"tick": 1}}),
+    msgpack.packb({"v": 1, "k": "obs", "src": "w", "b": {"tick": 1, "t": 0.0, "uav": 0, "pos": [0, 0, 0], "vel": [0, 0, 0],
+                                                        "goal": [0, 0, 0], "sensed": [1.0] * 7, "radio": []}}),
+    b"\x00" * (wire.MAX_MESSAGE_BYTES + 1),
+]
+
+
+@pytest.mark.parametrize("data", MALFORMED, ids=range(len(MALFORMED)))
+def test_malformed_input_raises_wire_error(data):
+    with pytest.raises(WireError):
+        wire.decode(data)
+
+
+def test_unexpected_kind_is_rejected():
+    msg = wire.Start("launcher", (1, 2))
+    with pytest.raises(WireError, match="expected a act"):
+        wire.decode(wire.encode(msg), wire.Action)
+
+
+def test_keys_are_scoped_by_run_and_parse_back():
+    k = Keys("abc123")
+    assert k.obs(7) == "hfgat/abc123/world/obs/7"
+    assert k.parse_uav(k.act(42), "act") == 42
+    assert k.parse_alive(k.alive("uav", 3)) == ("uav", "3")
+    for bad in ("hfgat/other/world/act/1", "hfgat/abc123/world/act/x", "hfgat/abc123/world/act/-1"):
+        with pytest.raises(WireError):
+            k.parse_uav(bad, "act")
+    with pytest.raises(ConfigError):
+        Keys("bad/run")
+    assert math.isfinite(wire.decode(_env()).compute_ms)
