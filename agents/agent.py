@@ -48,13 +48,16 @@ class Agent:
         self.malformed = 0
 
     def decide(self, obs: wire.Observation) -> wire.Action:
-        t0 = time.perf_counter()
+        """The decision for one observation. ``compute_ms`` is the CPU time of this thread
+        for the decision (what an edge board would spend; on a loaded host the wall time
+        also holds preemption, which the world's end-to-end latency shows)."""
+        t0 = time.thread_time()
         pos, vel, goal = np.asarray(obs.pos), np.asarray(obs.vel), np.asarray(obs.goal)
         self.table.update(obs.radio)
         npos, nvel, _ = self.table.neighbours(obs.t, np.asarray(obs.sensed))
         vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, self.cfg.controller, self.cfg.avoid)
         report = wire.RadioReport(self.cfg.uav, obs.t, tuple(pos), tuple(vel))
-        ms = (time.perf_counter() - t0) * 1000.0
+        ms = (time.thread_time() - t0) * 1000.0
         return wire.Action(f"uav/{self.cfg.uav}", obs.tick, self.cfg.uav, tuple(vcmd), round(ms, 4), self.malformed, report)
 
 

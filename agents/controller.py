@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -47,18 +48,33 @@ def preferred_velocity(pos: np.ndarray, goal: np.ndarray, p: ControllerParams) -
     return d / dist * speed
 
 
-def candidates(v_pref: np.ndarray, vel: np.ndarray, p: ControllerParams) -> np.ndarray:
-    """Candidate velocities (m, 3): v_pref, the current velocity, hover and a fan of
-    headings (and climb angles unless planar) at three speeds."""
-    base_yaw = math.atan2(v_pref[1], v_pref[0]) if np.linalg.norm(v_pref[:2]) > 1e-6 else math.atan2(vel[1], vel[0])
-    yaws = base_yaw + np.radians([0, 15, -15, 35, -35, 60, -60, 90, -90, 120, -120, 150, -150, 180])
-    pitches = np.radians([0.0]) if p.planar else np.radians([0.0, 25.0, -25.0, 55.0, -55.0, 90.0])
-    speeds = p.v_max * np.array([1.0, 0.7, 0.45, 0.2])
-    Y, P, S = np.meshgrid(yaws, pitches, speeds, indexing="ij")
+_YAWS = np.radians([0, 15, -15, 35, -35, 60, -60, 90, -90, 120, -120, 150, -150, 180])
+_SPEEDS = np.array([1.0, 0.7, 0.45, 0.2])
+
+
+@lru_cache(maxsize=8)
+def _fan(planar: bool) -> np.ndarray:
+    """Unit-speed candidate directions relative to heading 0 (k, 3), each at every speed
+    fraction (times v_max later). Cached: only a rotation remains per decision."""
+    pitches = np.radians([0.0]) if planar else np.radians([0.0, 25.0, -25.0, 55.0, -55.0, 90.0])
+    Y, P, S = np.meshgrid(_YAWS, pitches, _SPEEDS, indexing="ij")
     Y, P, S = Y.ravel(), P.ravel(), S.ravel()
     fan = np.stack([S * np.cos(P) * np.cos(Y), S * np.cos(P) * np.sin(Y), S * np.sin(P)], axis=1)
-    if p.planar:
-        fan[:, 2] = v_pref[2]  # hold the goal's altitude
+    # drop duplicates (straight up at every yaw)
+    return np.unique(np.round(fan, 9), axis=0)
+
+
+def candidates(v_pref: np.ndarray, vel: np.ndarray, p: ControllerParams) -> np.ndarray:
+    """Candidate velocities (m, 3): v_pref, the current velocity, hover and a fan of
+    headings (and climb angles unless planar) at four speeds around the goal heading."""
+    h = v_pref if v_pref[0] ** 2 + v_pref[1] ** 2 > 1e-12 else vel
+    yaw = math.atan2(h[1], h[0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    base = _fan(p.planar)
+    fan = np.empty_like(base)
+    fan[:, 0] = (c * base[:, 0] - s * base[:, 1]) * p.v_max
+    fan[:, 1] = (s * base[:, 0] + c * base[:, 1]) * p.v_max
+    fan[:, 2] = v_pref[2] if p.planar else base[:, 2] * p.v_max  # planar: hold the goal's altitude
     vz = vel.copy()
     if p.planar:
         vz[2] = 0.0
@@ -135,7 +151,8 @@ def choose_velocity(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, nbr_pos:
     tc = np.minimum(tc, t_ground)
     penalty = np.where(tc < p.horizon, p.weight / np.maximum(tc, 1e-3), 0.0)
     # a slight preference for turning right breaks head-on symmetry
-    left = np.cross(v_pref, cand)[:, 2] > 1e-9
-    cost = np.linalg.norm(cand - v_pref, axis=1) + penalty + 0.05 * left
+    left = (v_pref[0] * cand[:, 1] - v_pref[1] * cand[:, 0]) > 1e-9
+    dv = cand - v_pref
+    cost = np.sqrt(np.einsum("md,md->m", dv, dv)) + penalty + 0.05 * left
     best = int(np.argmin(cost))
     return cand[best], float(tc[best])

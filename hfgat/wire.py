@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import msgpack
+import numpy as np
 
 from .errors import WireError
 
@@ -44,18 +45,30 @@ def _float(d: dict, name: str, kind: str) -> float:
     return float(x)
 
 
-def _floats(d: dict, name: str, kind: str, n: int | None = None, multiple: int = 1) -> tuple[float, ...]:
-    x = _get(d, name, kind)
+def _float_array(x: Any, what: str) -> np.ndarray:
+    """A list of finite numbers (or of equal-length lists of them) as float64; one vectorized check."""
     if not isinstance(x, (list, tuple)):
-        raise WireError(f"{kind}.{name}: expected a list of numbers (got {type(x).__name__})")
-    if n is not None and len(x) != n:
-        raise WireError(f"{kind}.{name}: expected {n} numbers (got {len(x)})")
-    if len(x) % multiple:
-        raise WireError(f"{kind}.{name}: expected a multiple of {multiple} numbers (got {len(x)})")
-    for v in x:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise WireError(f"{kind}.{name}: expected finite numbers (got {v!r:.40})")
-    return tuple(float(v) for v in x)
+        raise WireError(f"{what}: expected a list of numbers (got {type(x).__name__})")
+    if any(isinstance(v, bool) for v in x):
+        raise WireError(f"{what}: expected numbers (got a boolean)")
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise WireError(f"{what}: expected finite numbers") from None
+    if not np.isfinite(a).all():
+        raise WireError(f"{what}: expected finite numbers (got NaN or infinity)")
+    return a
+
+
+def _floats(d: dict, name: str, kind: str, n: int | None = None, multiple: int = 1) -> tuple[float, ...]:
+    a = _float_array(_get(d, name, kind), f"{kind}.{name}")
+    if a.ndim != 1:
+        raise WireError(f"{kind}.{name}: expected a flat list of numbers")
+    if n is not None and len(a) != n:
+        raise WireError(f"{kind}.{name}: expected {n} numbers (got {len(a)})")
+    if len(a) % multiple:
+        raise WireError(f"{kind}.{name}: expected a multiple of {multiple} numbers (got {len(a)})")
+    return tuple(a.tolist())
 
 
 def _ints(d: dict, name: str, kind: str) -> tuple[int, ...]:
@@ -91,11 +104,21 @@ class RadioReport:
 
     @classmethod
     def from_list(cls, x: Any) -> "RadioReport":
-        if not isinstance(x, (list, tuple)) or len(x) != 8:
-            raise WireError(f"RadioReport: expected [sender, t, 3 pos, 3 vel] (got {x!r:.60})")
-        d = {"sender": x[0], "t": x[1], "p": list(x[2:5]), "q": list(x[5:8])}
-        return cls(_int(d, "sender", "RadioReport"), _float(d, "t", "RadioReport"),
-                   _floats(d, "p", "RadioReport", 3), _floats(d, "q", "RadioReport", 3))  # type: ignore[arg-type]
+        return cls.many([x])[0]
+
+    @classmethod
+    def many(cls, rows: Any) -> tuple["RadioReport", ...]:
+        """Decode a list of [sender, t, 3 pos, 3 vel] rows with one vectorized check."""
+        if not isinstance(rows, list):
+            raise WireError("RadioReport: expected a list of reports")
+        if not rows:
+            return ()
+        if not all(isinstance(r, (list, tuple)) and len(r) == 8 for r in rows):
+            raise WireError("RadioReport: expected [sender, t, 3 pos, 3 vel] per report")
+        if not all(isinstance(r[0], int) and not isinstance(r[0], bool) and r[0] >= 0 for r in rows):
+            raise WireError("RadioReport.sender: expected a non-negative integer")
+        a = _float_array(rows, "RadioReport")
+        return tuple(cls(int(r[0]), v[1], (v[2], v[3], v[4]), (v[5], v[6], v[7])) for r, v in zip(rows, a.tolist()))
 
 
 @dataclass(frozen=True)
@@ -123,12 +146,9 @@ class Observation:
     @classmethod
     def from_body(cls, src: str, d: dict) -> "Observation":
         k = "Observation"
-        radio = _get(d, "radio", k)
-        if not isinstance(radio, list):
-            raise WireError("Observation.radio: expected a list")
         return cls(src, _int(d, "tick", k), _float(d, "t", k), _int(d, "uav", k),
                    _floats(d, "pos", k, 3), _floats(d, "vel", k, 3), _floats(d, "goal", k, 3),
-                   _floats(d, "sensed", k, multiple=6), tuple(RadioReport.from_list(r) for r in radio))
+                   _floats(d, "sensed", k, multiple=6), RadioReport.many(_get(d, "radio", k)))
 
 
 @dataclass(frozen=True)

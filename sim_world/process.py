@@ -53,8 +53,7 @@ class Link:
         self.cond = threading.Condition()
         self.pending: dict[int, wire.Action] = {}
         self.answered: set[int] = set()
-        self.t_pub: dict[int, float] = {}
-        self.cur_tick = -1
+        self.t_pub: dict[int, tuple[int, float]] = {}
         self.e2e_ms: list[float] = []
         self.compute_ms: list[float] = []
         self.malformed = 0
@@ -64,7 +63,12 @@ class Link:
         self.live_tokens: set[int] = set()
         self.dead: set[int] = set()
         self.start: wire.Start | None = None
-        self.pubs = {}
+        self.phase_ms: dict[str, list[float]] = {"observe_publish": [], "wait_actions": [], "physics": []}
+        # BLOCK: a burst of one observation per UAV must not be dropped by the tx queue
+        self.pubs = {i: session.declare_publisher(keys.obs(i), congestion_control=zenoh.CongestionControl.BLOCK)
+                     for i in range(world.n)}
+        self.last_obs: dict[int, bytes] = {}
+        self.resent = 0
         self.subs = [
             session.declare_subscriber(keys.act_all, self._on_act),
             session.declare_subscriber(keys.ctl_start, self._on_start),
@@ -90,9 +94,10 @@ class Link:
             prev = self.pending.get(uav)
             if prev is None or a.tick >= prev.tick:
                 self.pending[uav] = a
-            if a.tick == self.cur_tick and uav in self.t_pub and uav not in self.answered:
+            tick, t_sent = self.t_pub.get(uav, (-1, 0.0))
+            if a.tick == tick and uav not in self.answered:
                 self.answered.add(uav)
-                self.e2e_ms.append((now - self.t_pub[uav]) * 1000.0)
+                self.e2e_ms.append((now - t_sent) * 1000.0)
                 self.compute_ms.append(a.compute_ms)
                 self.cond.notify_all()
 
@@ -123,22 +128,28 @@ class Link:
                 self.live_tokens.add(uav)
             self.cond.notify_all()
 
-    def publish_obs(self, tick: int) -> None:
-        obs = self.world.observations()
-        with self.cond:
-            self.cur_tick = tick
-            self.answered = set()
-            self.t_pub = {}
+    def publish_obs(self, slot: int | None = None, slots: int = 1) -> None:
+        """Publish the observations of this tick (of one slot of UAVs in realtime)."""
+        obs = self.world.observations(slot, slots)
+        if slot is None or slot == 0:
+            self.last_obs = {}
         for o in obs:
             data = wire.encode(o)
-            pub = self.pubs.get(o.uav)
-            if pub is None:
-                pub = self.pubs[o.uav] = self.s.declare_publisher(self.k.obs(o.uav))
             with self.cond:
-                self.t_pub[o.uav] = time.monotonic()
-            pub.put(data)
+                self.answered.discard(o.uav)
+                self.t_pub[o.uav] = (o.tick, time.monotonic())
+            self.pubs[o.uav].put(data)
+            self.last_obs[o.uav] = data
             self.msgs[o.uav] += 1
             self.bytes[o.uav] += len(data)
+
+    def resend(self, uavs: set[int]) -> None:
+        """Lockstep: publish this tick's observation again to UAVs that have not answered."""
+        for uav in uavs:
+            data = self.last_obs.get(uav)
+            if data is not None:
+                self.pubs[uav].put(data)
+                self.resent += 1
 
     def apply_pending(self) -> None:
         with self.cond:
@@ -165,27 +176,43 @@ def _progress(link: Link, keys: Keys, session, world: World) -> None:
 
 def run_lockstep(link: Link, world: World, stop: threading.Event, keys: Keys, session) -> str:
     deadline_s = world.wp.lockstep_deadline_s
+    resend_s = min(1.0, deadline_s / 3)
     last_progress = 0.0
     missed = 0
     while not stop.is_set():
         reason = world.done()
         if reason:
             return reason
-        link.publish_obs(world.tick)
+        t0 = time.perf_counter()
+        link.publish_obs()
+        t1 = time.perf_counter()
         expected = set(int(i) for i in np.nonzero(world.alive)[0])
         end = time.monotonic() + deadline_s
+        resend_at = time.monotonic() + resend_s
         with link.cond:
             while not stop.is_set():
                 waiting = expected - link.answered - link.dead
                 if not waiting:
                     break
-                left = end - time.monotonic()
-                if left <= 0:
+                now = time.monotonic()
+                if now >= end:
                     missed += len(waiting)
                     break
-                link.cond.wait(min(left, 0.2))
+                if now >= resend_at:
+                    link.cond.release()
+                    try:
+                        link.resend(waiting)
+                    finally:
+                        link.cond.acquire()
+                    resend_at = now + resend_s
+                link.cond.wait(min(end - now, resend_at - now, 0.2))
+        t2 = time.perf_counter()
         link.apply_pending()
         world.advance_tick()
+        t3 = time.perf_counter()
+        link.phase_ms["observe_publish"].append((t1 - t0) * 1e3)
+        link.phase_ms["wait_actions"].append((t2 - t1) * 1e3)
+        link.phase_ms["physics"].append((t3 - t2) * 1e3)
         if time.monotonic() - last_progress > 0.5:
             last_progress = time.monotonic()
             _progress(link, keys, session, world)
@@ -204,8 +231,9 @@ def run_realtime(link: Link, world: World, stop: threading.Event, keys: Keys, se
         if reason:
             link.overruns = overruns
             return reason
-        if world.step_count % sub == 0:
-            link.publish_obs(world.tick)
+        # each UAV has its own phase within the decision period (slot = id mod substeps),
+        # as unsynchronised onboard clocks would: no burst of n decisions at one instant
+        link.publish_obs(world.step_count % sub, sub)
         link.apply_pending()
         world.transmit()
         world.physics_step()
@@ -284,6 +312,8 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
         "malformed_messages": {"world": link.malformed, "agents": int(sum(link.agent_malformed.values())),
                                "total": link.malformed + int(sum(link.agent_malformed.values()))},
         "missed_deadlines": getattr(link, "missed_deadlines", 0),
+        "observations_resent": link.resent,
+        "world_tick_phases_ms": {k: percentiles(v) for k, v in link.phase_ms.items()},
         "realtime_overruns": getattr(link, "overruns", 0),
     })
     uavs = world.uav_results()

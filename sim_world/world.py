@@ -40,6 +40,7 @@ class World:
         self.gusts = dynamics.Gusts(n, spec.wind, wind_rng)
         self.channel = Channel(spec.radio, spec.faults, radio_rng)
         self._outbox: dict[int, RadioReport] = {}
+        self._inbox: dict[int, list[RadioReport]] = {}
         self.step_count = 0
         self.tick = 0
         self.trajectory: list[np.ndarray] = [self.pos.copy()]
@@ -49,14 +50,19 @@ class World:
         return self.step_count * self.dt
 
     # ------------------------------------------------------------ agents' side
-    def observations(self) -> list[Observation]:
-        """This tick's observation for every live UAV (delivers due radio messages)."""
-        inbox = self.channel.deliver(self.t)
-        idx = np.nonzero(self.alive)[0]
+    def observations(self, slot: int | None = None, slots: int = 1) -> list[Observation]:
+        """This tick's observation for every live UAV (``slot``: only UAVs with
+        ``id % slots == slot``), with the radio messages due for them."""
+        for recv, msgs in self.channel.deliver(self.t).items():
+            self._inbox.setdefault(recv, []).extend(msgs)
+        mask = self.alive.copy()
+        if slot is not None:
+            mask &= (np.arange(self.n) % slots) == slot
+        idx = np.nonzero(mask)[0]
         own_p, own_v, det = sense(self.pos, self.vel, idx, np.ones(self.n, dtype=bool), self.spec.sensors, self.sensor_rng)
         t = round(self.t, 6)
         return [Observation(self.src, self.tick, t, int(i), tuple(own_p[k]), tuple(own_v[k]), tuple(self.sc.goals[i]),
-                            tuple(det[k].ravel()), tuple(inbox.get(int(i), ())))
+                            tuple(det[k].ravel()), tuple(self._inbox.pop(int(i), ())))
                 for k, i in enumerate(idx)]
 
     def apply_action(self, a: Action) -> bool:
