@@ -86,7 +86,8 @@ def _str(d: dict, name: str, kind: str, maxlen: int = 256) -> str:
 
 
 def _vec(v) -> list[float]:
-    return [float(a) for a in v]
+    """A vector as a list for msgpack (float subclasses such as numpy.float64 pack as floats)."""
+    return v.tolist() if isinstance(v, np.ndarray) else list(v)
 
 
 # ---------------------------------------------------------------- messages
@@ -100,7 +101,7 @@ class RadioReport:
     vel: tuple[float, float, float]
 
     def to_list(self) -> list:
-        return [self.sender, self.t, *_vec(self.pos), *_vec(self.vel)]
+        return [self.sender, self.t, *self.pos, *self.vel]
 
     @classmethod
     def from_list(cls, x: Any) -> "RadioReport":

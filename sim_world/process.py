@@ -176,7 +176,7 @@ def _progress(link: Link, keys: Keys, session, world: World) -> None:
 
 def run_lockstep(link: Link, world: World, stop: threading.Event, keys: Keys, session) -> str:
     deadline_s = world.wp.lockstep_deadline_s
-    resend_s = min(1.0, deadline_s / 3)
+    resend_s = deadline_s / 3
     last_progress = 0.0
     missed = 0
     while not stop.is_set():

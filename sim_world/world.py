@@ -61,9 +61,10 @@ class World:
         idx = np.nonzero(mask)[0]
         own_p, own_v, det = sense(self.pos, self.vel, idx, np.ones(self.n, dtype=bool), self.spec.sensors, self.sensor_rng)
         t = round(self.t, 6)
-        return [Observation(self.src, self.tick, t, int(i), tuple(own_p[k]), tuple(own_v[k]), tuple(self.sc.goals[i]),
-                            tuple(det[k].ravel()), tuple(self._inbox.pop(int(i), ())))
-                for k, i in enumerate(idx)]
+        own_p, own_v, goals = own_p.tolist(), own_v.tolist(), self.sc.goals[idx].tolist()
+        return [Observation(self.src, self.tick, t, i, tuple(own_p[k]), tuple(own_v[k]), tuple(goals[k]),
+                            tuple(det[k].ravel().tolist()), tuple(self._inbox.pop(i, ())))
+                for k, i in enumerate(idx.tolist())]
 
     def apply_action(self, a: Action) -> bool:
         """Take a UAV's action; False (ignored) if it is older than one already applied."""
