@@ -1,0 +1,155 @@
+"""Temporal graph inputs of the learned layers, and self-labelling of past windows.
+
+A :class:`TrackTable` keeps, per neighbour id, the last ``window`` ticks of what the UAV
+knew of it (from its own sensor or from radio reports). :func:`window_features` turns
+the tracks into, per neighbour and per tick of the window, the features of DESIGN.md:
+relative position and velocity, distance, time and distance of closest approach, the
+age of the information, its source (0 sensor, 1 radio) and a presence flag.
+
+Shapes (N neighbours, T window ticks, F = N_FEATURES):
+    feats  (N, T, F) float32, normalised
+    mask   (N,) bool, True where the neighbour is real (rows are padded to a batch)
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+N_FEATURES = 12
+N_OWN = 6
+POS_SCALE = 100.0
+VEL_SCALE = 20.0
+T_SCALE = 10.0
+AGE_SCALE = 2.0
+
+
+def closest_approach(rel_p: np.ndarray, rel_v: np.ndarray, horizon: float = T_SCALE) -> tuple[np.ndarray, np.ndarray]:
+    """Time (clipped to [0, horizon]) and distance of closest approach of relative motion
+    rel_p + rel_v t. Shapes (..., 3) -> (...), (...)."""
+    vv = np.sum(rel_v * rel_v, axis=-1)
+    t = np.where(vv > 1e-9, -np.sum(rel_p * rel_v, axis=-1) / np.maximum(vv, 1e-9), 0.0)
+    t = np.clip(t, 0.0, horizon)
+    d = np.linalg.norm(rel_p + rel_v * t[..., None], axis=-1)
+    return t, d
+
+
+def pair_features(own_p, own_v, p, v, age, source) -> np.ndarray:
+    """Features of neighbours at one tick. own_p/own_v (..., 3) broadcast against p/v (..., 3)."""
+    rel_p = p - own_p
+    rel_v = v - own_v
+    tc, dc = closest_approach(rel_p, rel_v)
+    dist = np.linalg.norm(rel_p, axis=-1)
+    return np.concatenate([
+        rel_p / POS_SCALE, rel_v / VEL_SCALE, (dist / POS_SCALE)[..., None], (tc / T_SCALE)[..., None],
+        (dc / POS_SCALE)[..., None], (np.asarray(age) / AGE_SCALE)[..., None] * np.ones_like(dist)[..., None],
+        np.asarray(source, dtype=float)[..., None] * np.ones_like(dist)[..., None], np.ones_like(dist)[..., None],
+    ], axis=-1).astype(np.float32)
+
+
+def own_features(vel: np.ndarray, goal_dir: np.ndarray) -> np.ndarray:
+    """The UAV's own state h_i input: velocity and unit direction to its goal."""
+    return np.concatenate([vel / VEL_SCALE, goal_dir]).astype(np.float32)
+
+
+@dataclass
+class Sample:
+    """One neighbour's latest known state."""
+    t: float
+    pos: np.ndarray
+    vel: np.ndarray
+    source: int  # 0 sensor, 1 radio
+
+
+@dataclass
+class TrackTable:
+    """Per neighbour id: the state known at each of the last ``window`` decision ticks."""
+
+    window: int = 8
+    max_age: float = 2.0
+    tracks: dict[int, deque] = field(default_factory=dict)
+    own: deque = field(default_factory=deque)
+
+    def update(self, t: float, own_p: np.ndarray, own_v: np.ndarray, sensed: dict[int, Sample], radio: dict[int, Sample]) -> None:
+        """Record this tick. A sensor detection wins over a radio report of the same id;
+        a radio report carries its own timestamp (its age grows with latency)."""
+        self.own.append((t, own_p, own_v))
+        while len(self.own) > self.window:
+            self.own.popleft()
+        latest = {j: s for j, s in radio.items()}
+        latest.update(sensed)
+        for j, s in latest.items():
+            q = self.tracks.setdefault(j, deque(maxlen=self.window))
+            q.append((t, s))
+        for j in list(self.tracks):
+            q = self.tracks[j]
+            if j not in latest:
+                last_t, last = q[-1]
+                if t - last.t > self.max_age:
+                    del self.tracks[j]
+                else:
+                    q.append((t, last))  # carry the last known state; its age grows
+
+    def current(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """ids (k,), positions extrapolated to t (k, 3), velocities (k, 3), sources (k,)."""
+        ids = np.fromiter(self.tracks.keys(), dtype=np.int64, count=len(self.tracks))
+        if not len(ids):
+            z = np.zeros((0, 3))
+            return ids, z, z, np.zeros(0)
+        last = [self.tracks[j][-1][1] for j in ids]
+        pos = np.array([s.pos + s.vel * (t - s.t) for s in last])
+        vel = np.array([s.vel for s in last])
+        src = np.array([s.source for s in last], dtype=float)
+        return ids, pos, vel, src
+
+    def features(self, ids: np.ndarray) -> np.ndarray:
+        """(len(ids), window, N_FEATURES) for the given neighbour ids; missing ticks are zero
+        (presence flag 0). The newest tick is last."""
+        T = self.window
+        out = np.zeros((len(ids), T, N_FEATURES), dtype=np.float32)
+        own = list(self.own)
+        own_t = {round(o[0], 6): o for o in own}
+        for r, j in enumerate(ids):
+            q = self.tracks.get(int(j), ())
+            for k, (t, s) in enumerate(list(q)[-T:][::-1]):
+                o = own_t.get(round(t, 6))
+                if o is None:
+                    continue
+                age = t - s.t
+                p = s.pos + s.vel * age
+                out[r, T - 1 - k] = pair_features(o[1], o[2], p, s.vel, age, s.source)
+        return out
+
+
+@dataclass
+class SelfLabeler:
+    """Labels a UAV's own past windows from what it later observed: did that neighbour
+    come within ``radius`` within ``horizon`` seconds? (Used as training data for local
+    and federated learning.)"""
+
+    radius: float = 3.0
+    horizon: float = 3.0
+    pending: deque = field(default_factory=deque)
+    observed: dict[int, deque] = field(default_factory=dict)
+
+    def add(self, t: float, ids: np.ndarray, feats: np.ndarray, own: np.ndarray) -> None:
+        self.pending.append((t, ids.copy(), feats, own))
+
+    def observe(self, t: float, ids: np.ndarray, dist: np.ndarray) -> None:
+        for j, d in zip(ids.tolist(), dist.tolist()):
+            self.observed.setdefault(j, deque(maxlen=200)).append((t, d))
+
+    def ready(self, t: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Windows whose horizon has passed: (feats, own, labels) each."""
+        out = []
+        while self.pending and self.pending[0][0] + self.horizon <= t + 1e-9:
+            t0, ids, feats, own = self.pending.popleft()
+            labels = np.zeros(len(ids), dtype=np.float32)
+            for r, j in enumerate(ids.tolist()):
+                seen = [d for (tt, d) in self.observed.get(j, ()) if t0 < tt <= t0 + self.horizon + 1e-9]
+                labels[r] = float(bool(seen) and min(seen) < self.radius)
+            out.append((feats, own, labels))
+        return out
