@@ -6,6 +6,7 @@ import queue
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -14,8 +15,15 @@ from hfgat.errors import WireError
 from hfgat.keys import Keys
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
-from .controller import ControllerParams, choose_velocity
-from .perception import NeighbourTable
+from .controller import ControllerParams, choose_velocity, preferred_velocity
+from .features import Sample, TrackTable
+from .hierarchy import HierarchicalPolicy
+from .orca import orca_velocity
+from .privacy import privatize
+
+
+STACKS = ("hfgat", "geometric", "monolithic", "orca")
+DEFAULT_CHECKPOINT = Path(__file__).parent / "models" / "hfgat.pt"
 
 
 @dataclass(frozen=True)
@@ -33,6 +41,19 @@ class AgentConfig:
     controller: ControllerParams = ControllerParams()
     avoid: bool = True
     """False: goal seeking only (comparison mode)"""
+    stack: str = "hfgat"
+    """hfgat (Algorithm 2), geometric (controller only), monolithic (dense attention over
+    every UAV heard), orca (RVO2 via pyrvo, planar)"""
+    n_uavs: int = 1
+    """swarm size n (k = ceil(log2 n) regional neighbours)"""
+    region_size: int = 30
+    """UAVs per region; the coordinator of a region is its lowest live id"""
+    privacy_epsilon: float = 0.5
+    """layer-1 position privacy of broadcasts, per metre (0: off)"""
+    checkpoint: str = ""
+    """model checkpoint ("" : the one shipped in the package)"""
+    decision_dt: float = 0.1
+    """decision period, s"""
     idle_timeout_s: float = 900.0
     """exit if no observation arrives for this long after the first"""
 
@@ -40,12 +61,30 @@ class AgentConfig:
 class Agent:
     """The decision logic of one UAV, without transport (tests drive it directly)."""
 
-    def __init__(self, cfg: AgentConfig) -> None:
+    def __init__(self, cfg: AgentConfig, model=None) -> None:
+        if cfg.stack not in STACKS:
+            raise ValueError(f"stack must be one of {STACKS} (got {cfg.stack!r})")
         self.cfg = cfg
         self.rng = np.random.default_rng(derive_seed(cfg.seed, "uav", cfg.uav))
         self.boxes = np.asarray(cfg.boxes, dtype=float).reshape(-1, 6)
-        self.table = NeighbourTable()
+        self.tracks = TrackTable()
         self.malformed = 0
+        self.policy = None
+        if cfg.stack in ("hfgat", "monolithic") and cfg.avoid:
+            if model is None:
+                from .tgat import HFGATModel
+
+                model, _ = HFGATModel.load(cfg.checkpoint or DEFAULT_CHECKPOINT)
+            self.policy = HierarchicalPolicy(model, cfg.n_uavs, cfg.controller, self.boxes,
+                                             dense_all=cfg.stack == "monolithic")
+        region = cfg.uav // cfg.region_size
+        self.coordinators = (region * cfg.region_size,)
+
+    def perceive(self, obs: wire.Observation) -> None:
+        sensed = np.asarray(obs.sensed).reshape(-1, wire.SENSED_WIDTH)
+        det = {int(r[0]): Sample(obs.t, r[1:4], r[4:7], 0) for r in sensed if int(r[0]) != self.cfg.uav}
+        radio = {r.sender: Sample(r.t, np.asarray(r.pos), np.asarray(r.vel), 1) for r in obs.radio if r.sender != self.cfg.uav}
+        self.tracks.update(obs.t, np.asarray(obs.pos), np.asarray(obs.vel), det, radio)
 
     def decide(self, obs: wire.Observation) -> wire.Action:
         """The decision for one observation. ``compute_ms`` is the CPU time of this thread
@@ -53,12 +92,30 @@ class Agent:
         also holds preemption, which the world's end-to-end latency shows)."""
         t0 = time.thread_time()
         pos, vel, goal = np.asarray(obs.pos), np.asarray(obs.vel), np.asarray(obs.goal)
-        self.table.update(obs.radio)
-        npos, nvel, _ = self.table.neighbours(obs.t, np.asarray(obs.sensed))
-        vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, self.cfg.controller, self.cfg.avoid)
-        report = wire.RadioReport(self.cfg.uav, obs.t, tuple(pos), tuple(vel))
+        self.perceive(obs)
+        l1 = l2 = -1.0
+        reflexive = False
+        risks: tuple[float, ...] = ()
+        cp = self.cfg.controller
+        if self.policy is not None:
+            d = self.policy.decide(obs.t, pos, vel, goal, self.tracks, self.coordinators)
+            vcmd, reflexive, l1 = d.vcmd, d.reflexive, d.l1_ms
+            l2 = -1.0 if d.l2_ms is None else d.l2_ms
+            risks = tuple(np.column_stack([d.local_ids, d.local_risk]).ravel().tolist())
+        else:
+            _, npos, nvel, _ = self.tracks.current(obs.t)
+            if self.cfg.stack == "orca" and self.cfg.avoid:
+                vcmd = orca_velocity(pos, vel, preferred_velocity(pos, goal, cp), npos, nvel,
+                                     cp.safety_radius / 2 + 0.25, cp.v_max, self.cfg.decision_dt, self.boxes,
+                                     None if cp.planar else float(goal[2]))
+            else:
+                vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, cp, self.cfg.avoid)
+        eps = self.cfg.privacy_epsilon or None
+        shown = privatize(pos, self.rng, eps, cp.planar)
+        report = wire.RadioReport(self.cfg.uav, obs.t, tuple(shown.tolist()), tuple(vel.tolist()))
         ms = (time.thread_time() - t0) * 1000.0
-        return wire.Action(f"uav/{self.cfg.uav}", obs.tick, self.cfg.uav, tuple(vcmd), round(ms, 4), self.malformed, report)
+        return wire.Action(f"uav/{self.cfg.uav}", obs.tick, self.cfg.uav, tuple(np.asarray(vcmd).tolist()), round(ms, 4),
+                           self.malformed, report, round(l1, 4), round(l2, 4), bool(reflexive), risks)
 
 
 def main(cfg: AgentConfig) -> int:

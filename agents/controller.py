@@ -39,6 +39,76 @@ class ControllerParams:
     """only horizontal candidates (altitude held)"""
 
 
+def segment_hits(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Entry parameter s in [0, 1] of segment a->b into each box (b, 3)/(b, 3), inf if none."""
+    d = b - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo - a) / d
+        t2 = (hi - a) / d
+    zero = d == 0
+    inside = (a >= lo) & (a <= hi)
+    tmin = np.where(zero, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=1)
+    tmax = np.where(zero, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=1)
+    hit = (tmin <= tmax) & (tmax >= 0) & (tmin <= 1)
+    return np.where(hit, np.maximum(tmin, 0.0), np.inf)
+
+
+def route_target(pos: np.ndarray, goal: np.ndarray, boxes: np.ndarray, margin: float) -> np.ndarray:
+    """Where to head now: the goal if the straight line to it is free of (inflated)
+    buildings, else the next point of the shortest detour around the first building in
+    the way: over its roof, or along its four vertical edges (a visibility graph of that
+    one building, solved by Dijkstra on its few nodes). It escapes the local minima of a
+    purely reactive controller; the next building is handled when it is in the way."""
+    if len(boxes) == 0:
+        return goal
+    b = np.asarray(boxes).reshape(-1, 6)
+    lo, hi = b[:, :3] - margin, b[:, 3:] + margin
+    s = segment_hits(pos, goal, lo, hi)
+    first = int(np.argmin(s))
+    if not np.isfinite(s[first]):
+        return goal
+    blo, bhi = lo[first:first + 1], hi[first:first + 1]
+    ol, oh = blo[0] - margin, bhi[0] + margin
+    hitp = pos + s[first] * (goal - pos)
+    roof = np.array([hitp[0], hitp[1], oh[2] + 2.0])
+    corners = [np.array([x, y, pos[2]]) for x, y in ((ol[0], ol[1]), (oh[0], ol[1]), (oh[0], oh[1]), (ol[0], oh[1]))]
+    # corners inside another building's margin are no way round
+    corners = [c for c in corners if not np.any(np.all((c >= lo) & (c <= hi), axis=1))]
+    nodes = [pos, *corners, goal]
+    n = len(nodes)
+
+    def free(a, c):
+        return not np.isfinite(segment_hits(a, c, lo, hi)).any()
+
+    dist = np.full(n, np.inf)
+    prev = np.full(n, -1)
+    dist[0] = 0.0
+    done = np.zeros(n, dtype=bool)
+    for _ in range(n):
+        u = int(np.argmin(np.where(done, np.inf, dist)))
+        if not np.isfinite(dist[u]):
+            break
+        done[u] = True
+        for v in range(n):
+            if not done[v] and free(nodes[u], nodes[v]):
+                d = dist[u] + float(np.linalg.norm(nodes[v] - nodes[u]))
+                if d < dist[v]:
+                    dist[v], prev[v] = d, u
+    over = float(np.linalg.norm(roof - pos) + np.linalg.norm(goal - roof))
+    if not np.isfinite(dist[-1]) or over < dist[-1]:
+        return roof
+    v = n - 1
+    while prev[v] != 0:
+        v = int(prev[v])
+    if np.linalg.norm(nodes[v] - pos) < 3.0 and v != n - 1:
+        # at a corner already: head for the node after it
+        w = n - 1
+        while prev[w] != v and prev[w] != -1:
+            w = int(prev[w])
+        return nodes[w]
+    return nodes[v]
+
+
 def preferred_velocity(pos: np.ndarray, goal: np.ndarray, p: ControllerParams) -> np.ndarray:
     d = goal - pos
     dist = float(np.linalg.norm(d))
@@ -62,6 +132,13 @@ def _fan(planar: bool) -> np.ndarray:
     fan = np.stack([S * np.cos(P) * np.cos(Y), S * np.cos(P) * np.sin(Y), S * np.sin(P)], axis=1)
     # drop duplicates (straight up at every yaw)
     return np.unique(np.round(fan, 9), axis=0)
+
+
+def _cruise_towards(pos: np.ndarray, target: np.ndarray, goal: np.ndarray, p: ControllerParams) -> np.ndarray:
+    """Cruise toward a detour point without the slow-down that is meant for the goal."""
+    d = target - pos
+    n = float(np.linalg.norm(d))
+    return d / n * p.cruise_speed if n > 1e-6 else preferred_velocity(pos, goal, p)
 
 
 def candidates(v_pref: np.ndarray, vel: np.ndarray, p: ControllerParams) -> np.ndarray:
@@ -120,12 +197,17 @@ def ray_box_time(pos: np.ndarray, vels: np.ndarray, lo: np.ndarray, hi: np.ndarr
 
 
 def choose_velocity(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,
-                    boxes: np.ndarray, p: ControllerParams, avoid: bool = True) -> tuple[np.ndarray, float]:
+                    boxes: np.ndarray, p: ControllerParams, avoid: bool = True, radius: np.ndarray | None = None,
+                    v_pref: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """Velocity command and the time to collision of the chosen velocity (inf if free).
 
-    Shapes: pos, vel, goal (3,); nbr_pos, nbr_vel (k, 3); boxes (b, 6).
+    Shapes: pos, vel, goal (3,); nbr_pos, nbr_vel (k, 3); boxes (b, 6); ``radius`` (k,)
+    per-neighbour separation to keep (default ``p.safety_radius``); ``v_pref`` overrides
+    the goal-seeking preferred velocity.
     """
-    v_pref = preferred_velocity(pos, goal, p)
+    if v_pref is None:
+        target = route_target(pos, goal, boxes, p.obstacle_margin) if avoid else goal
+        v_pref = preferred_velocity(pos, goal, p) if target is goal else _cruise_towards(pos, target, goal, p)
     if not avoid:
         return v_pref, math.inf
     cand = candidates(v_pref, vel, p)
@@ -133,11 +215,12 @@ def choose_velocity(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, nbr_pos:
     tc = np.full(m, np.inf)
     if len(nbr_pos):
         rel_p = nbr_pos - pos
-        near = np.linalg.norm(rel_p, axis=1) < p.v_max * 2 * p.horizon + p.safety_radius
+        rad = np.full(len(nbr_pos), p.safety_radius) if radius is None else np.asarray(radius, dtype=float)
+        near = np.linalg.norm(rel_p, axis=1) < p.v_max * 2 * p.horizon + rad
         if near.any():
             rel_p = rel_p[near]
             rel_v = (2.0 * cand - vel)[:, None, :] - nbr_vel[near][None, :, :]
-            tc = np.minimum(tc, time_to_collision(rel_p, -rel_v, p.safety_radius).min(axis=1))
+            tc = np.minimum(tc, time_to_collision(rel_p, -rel_v, rad[near]).min(axis=1))
     if len(boxes):
         b = np.asarray(boxes).reshape(-1, 6)
         lo, hi = b[:, :3], b[:, 3:]

@@ -66,7 +66,11 @@ class Sample:
 
 @dataclass
 class TrackTable:
-    """Per neighbour id: the state known at each of the last ``window`` decision ticks."""
+    """Per neighbour id: the state known at each of the last ``window`` decision ticks
+    (rows [t_sample, pos, vel, source]); the UAV's own state per tick beside them. Every
+    track gets a row every tick (the last known state is carried while it is younger
+    than ``max_age``), so row k from the end of a track lines up with row k from the end
+    of the own history."""
 
     window: int = 8
     max_age: float = 2.0
@@ -76,22 +80,22 @@ class TrackTable:
     def update(self, t: float, own_p: np.ndarray, own_v: np.ndarray, sensed: dict[int, Sample], radio: dict[int, Sample]) -> None:
         """Record this tick. A sensor detection wins over a radio report of the same id;
         a radio report carries its own timestamp (its age grows with latency)."""
-        self.own.append((t, own_p, own_v))
+        self.own.append(np.array([t, *own_p, *own_v]))
         while len(self.own) > self.window:
             self.own.popleft()
-        latest = {j: s for j, s in radio.items()}
+        latest = dict(radio)
         latest.update(sensed)
         for j, s in latest.items():
-            q = self.tracks.setdefault(j, deque(maxlen=self.window))
-            q.append((t, s))
-        for j in list(self.tracks):
+            q = self.tracks.get(j)
+            if q is None:
+                q = self.tracks[j] = deque(maxlen=self.window)
+            q.append(np.array([s.t, *s.pos, *s.vel, s.source], dtype=float))
+        for j in [j for j in self.tracks if j not in latest]:
             q = self.tracks[j]
-            if j not in latest:
-                last_t, last = q[-1]
-                if t - last.t > self.max_age:
-                    del self.tracks[j]
-                else:
-                    q.append((t, last))  # carry the last known state; its age grows
+            if t - q[-1][0] > self.max_age:
+                del self.tracks[j]
+            else:
+                q.append(q[-1])
 
     def current(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """ids (k,), positions extrapolated to t (k, 3), velocities (k, 3), sources (k,)."""
@@ -99,28 +103,32 @@ class TrackTable:
         if not len(ids):
             z = np.zeros((0, 3))
             return ids, z, z, np.zeros(0)
-        last = [self.tracks[j][-1][1] for j in ids]
-        pos = np.array([s.pos + s.vel * (t - s.t) for s in last])
-        vel = np.array([s.vel for s in last])
-        src = np.array([s.source for s in last], dtype=float)
-        return ids, pos, vel, src
+        last = np.array([self.tracks[j][-1] for j in ids.tolist()])
+        pos = last[:, 1:4] + last[:, 4:7] * (t - last[:, 0:1])
+        return ids, pos, last[:, 4:7], last[:, 7]
 
     def features(self, ids: np.ndarray) -> np.ndarray:
-        """(len(ids), window, N_FEATURES) for the given neighbour ids; missing ticks are zero
-        (presence flag 0). The newest tick is last."""
+        """(len(ids), window, N_FEATURES) for the given neighbour ids, newest tick last;
+        ticks before a track began are zero (presence flag 0). One vectorized pass."""
         T = self.window
-        out = np.zeros((len(ids), T, N_FEATURES), dtype=np.float32)
-        own = list(self.own)
-        own_t = {round(o[0], 6): o for o in own}
-        for r, j in enumerate(ids):
-            q = self.tracks.get(int(j), ())
-            for k, (t, s) in enumerate(list(q)[-T:][::-1]):
-                o = own_t.get(round(t, 6))
-                if o is None:
-                    continue
-                age = t - s.t
-                p = s.pos + s.vel * age
-                out[r, T - 1 - k] = pair_features(o[1], o[2], p, s.vel, age, s.source)
+        n = len(ids)
+        if n == 0:
+            return np.zeros((0, T, N_FEATURES), dtype=np.float32)
+        own = np.zeros((T, 7))
+        o = np.asarray(self.own)
+        own[T - len(o):] = o
+        rows = np.zeros((n, T, 8))
+        present = np.zeros((n, T), dtype=bool)
+        for r, j in enumerate(ids.tolist()):
+            q = self.tracks.get(j)
+            if q:
+                L = min(len(q), len(o))
+                rows[r, T - L:] = np.asarray(q)[-L:]
+                present[r, T - L:] = True
+        age = own[None, :, 0] - rows[:, :, 0]
+        p = rows[:, :, 1:4] + rows[:, :, 4:7] * age[..., None]
+        out = pair_features(own[None, :, 1:4], own[None, :, 4:7], p, rows[:, :, 4:7], age, rows[:, :, 7])
+        out[~present] = 0.0
         return out
 
 

@@ -101,3 +101,126 @@ def _figure(doc: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def layers(out_dir: str, n_uavs: int = 100, ticks: int = 200, checkpoint: str = "") -> dict:
+    """Agent compute per decision in one process (torch one thread): layer 1 alone and
+    layers 1+2, on observations of an urban mission of ``n_uavs`` flown in-process."""
+    import numpy as np
+    import torch
+
+    from agents.agent import Agent, AgentConfig
+    from agents.controller import ControllerParams
+    from sim_world import spec as world_spec
+    from sim_world.world import World
+
+    from .stats import percentiles
+
+    torch.set_num_threads(1)
+    spec = world_spec.load("urban", {"uavs": n_uavs, "seed": 4})
+    w = World(spec)
+    cp = ControllerParams(cruise_speed=w.sc.cruise_speed, v_max=spec.dynamics.v_max, planar=w.sc.planar)
+    boxes = tuple(map(tuple, w.sc.boxes))
+    agents = [Agent(AgentConfig("bench", i, (), 4, boxes, cp, True, "hfgat", n_uavs, checkpoint=checkpoint))
+              for i in range(n_uavs)]
+    l1, l12, total, nbrs = [], [], [], []
+    print(f"bench layers: {n_uavs} agents in one process, {ticks} ticks ...", file=sys.stderr, flush=True)
+    for tick in range(ticks):
+        for o in w.observations():
+            a = agents[o.uav].decide(o)
+            w.apply_action(a)
+            if tick >= 10:
+                l1.append(a.l1_ms)
+                total.append(a.compute_ms)
+                nbrs.append(len(a.risks) // 2)
+                if a.l2_ms >= 0:
+                    l12.append(a.l1_ms + a.l2_ms)
+        w.advance_tick()
+    doc = {"benchmark": "layers", "n_uavs": n_uavs, "ticks": ticks, "clock": "thread CPU time per decision",
+           "layer1_ms": percentiles(l1), "layers_1_and_2_ms": percentiles(l12), "decision_total_ms": percentiles(total),
+           "local_neighbours": percentiles(nbrs),
+           "targets": {"layer1_p95_at_most_2_ms": percentiles(l1)["p95"] <= 2.0,
+                       "layers_1_and_2_p95_at_most_5_ms": percentiles(l12)["p95"] <= 5.0}}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "layers.json").write_text(json.dumps(doc, indent=1))
+    print(json.dumps(doc, indent=1))
+    return doc
+
+
+AVOIDANCE_FAULTS = {"radio": {"base_loss": 0.10, "latency_ms": 50.0, "jitter_ms": 0.0}}
+
+
+def avoidance(out_dir: str, n_urban: int = 100, seeds: tuple[int, ...] = (1, 2), planar_n: int = 30,
+              urban_duration: float = 120.0) -> dict:
+    """Collision and success rates: urban with HF-GAT (clean, and with 10 % loss, 50 ms
+    latency and the position noise), and planar scenarios with HF-GAT, ORCA and the
+    geometric controller side by side on the same seeds. Real multi-process runs."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs_dir = out / "avoidance-runs"
+
+    def one(scenario, n, stack, seed, duration=None, overrides=None, tag=""):
+        name = f"{scenario}-{n}-{stack}-s{seed}{tag}"
+        print(f"bench avoidance: {name} ...", file=sys.stderr, flush=True)
+        res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True, str(runs_dir / name), quiet=True,
+                                  figures=False, stack=stack, overrides=overrides)).run()
+        ra = res.get("risk_accuracy") or {}
+        return {"scenario": scenario, "uavs": n, "stack": stack, "seed": seed, "faults": bool(overrides),
+                "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],
+                "reflexive_share": res.get("reflexive_share"), "risk_auc": ra.get("auc"),
+                "max_overlap_m": res["collision"]["max_overlap_depth_m"],
+                "layer1_p95_ms": res["decision_latency_ms"]["layer1"]["p95"],
+                "layers_1_and_2_p95_ms": res["decision_latency_ms"]["layers_1_and_2"]["p95"],
+                "sim_s": res["sim_time_s"], "wall_s": res["wall_s"]}
+
+    urban = [one("urban", n_urban, "hfgat", seeds[0], urban_duration),
+             one("urban", n_urban, "hfgat", seeds[0], urban_duration, AVOIDANCE_FAULTS, "-faults")]
+    planar = []
+    for scenario in ("swap", "random"):
+        for seed in seeds:
+            for stack in ("hfgat", "orca", "geometric"):
+                planar.append(one(scenario, planar_n, stack, seed))
+
+    def mean(rows, key):
+        v = [r[key] for r in rows if r[key] is not None]
+        return round(sum(v) / len(v), 4) if v else None
+
+    side = {}
+    for scenario in ("swap", "random"):
+        side[scenario] = {stack: {"collision_rate": mean([r for r in planar if r["scenario"] == scenario and r["stack"] == stack], "collision_rate"),
+                                  "success_rate": mean([r for r in planar if r["scenario"] == scenario and r["stack"] == stack], "success_rate")}
+                          for stack in ("hfgat", "orca", "geometric")}
+    doc = {"benchmark": "avoidance", "clock": "lockstep", "seeds": list(seeds), "urban": urban, "planar": planar,
+           "planar_side_by_side": side,
+           "faults": AVOIDANCE_FAULTS | {"position_noise": "Laplace, epsilon 0.5 per m (on in every run)"},
+           "targets": {
+               "urban_collision_rate_at_most_0.005": urban[0]["collision_rate"] <= 0.005,
+               "urban_success_rate_at_least_0.97": urban[0]["success_rate"] >= 0.97,
+               "urban_faults_collision_rate_at_most_0.02": urban[1]["collision_rate"] <= 0.02,
+               "planar_at_least_as_good_as_orca": all(
+                   side[s]["hfgat"]["collision_rate"] <= side[s]["orca"]["collision_rate"]
+                   and side[s]["hfgat"]["success_rate"] >= side[s]["orca"]["success_rate"] for s in side),
+           }}
+    (out / "avoidance.json").write_text(json.dumps(doc, indent=1))
+    _avoid_figure(doc, out / "avoidance.png")
+    print(json.dumps({"planar_side_by_side": side, "urban": urban, "targets": doc["targets"]}, indent=1))
+    return doc
+
+
+def _avoid_figure(doc: dict, path: Path) -> None:
+    from .figures import _plt
+
+    plt = _plt()
+    side = doc["planar_side_by_side"]
+    stacks = ("hfgat", "orca", "geometric")
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    for k, metric in enumerate(("collision_rate", "success_rate")):
+        for s_i, scen in enumerate(side):
+            vals = [side[scen][st][metric] or 0.0 for st in stacks]
+            ax[k].bar([s_i * 4 + j for j in range(3)], vals, color=["tab:blue", "tab:orange", "tab:gray"])
+        ax[k].set_xticks([s_i * 4 + 1 for s_i in range(len(side))], list(side))
+        ax[k].set_title(metric.replace("_", " ") + " (blue HF-GAT, orange ORCA, grey geometric)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

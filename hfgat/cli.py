@@ -27,6 +27,12 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--routers", type=int, default=0, help="Zenoh routers (default: one per 250 UAVs)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--no-figures", action="store_true", help="do not write PNG figures")
+    p.add_argument("--stack", default="hfgat", choices=["hfgat", "geometric", "monolithic", "orca"],
+                   help="hfgat: Algorithm 2 with the learned layers (default); geometric: the avoidance controller "
+                        "alone; monolithic: dense attention over every UAV heard; orca: RVO2 (planar scenarios)")
+    p.add_argument("--privacy-epsilon", type=float, default=0.5,
+                   help="Laplace position privacy of broadcasts, per metre (default 0.5; 0 turns it off)")
+    p.add_argument("--checkpoint", default="", help="model checkpoint (default: the shipped one)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,6 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     _run_args(sub.add_parser("run", help="run a swarm mission"))
     sub.add_parser("scenarios", help="list the scenarios")
+    t = sub.add_parser("train", help="generate data, train layers 1 and 2, write a checkpoint")
+    t.add_argument("--budget", default="default", help="default or tiny")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", default="runs/train", help="directory of metrics and the learning curve")
+    t.add_argument("--checkpoint", default="", help="where to write the checkpoint (default: OUT/hfgat.pt)")
     b = sub.add_parser("bench", help="benchmarks that write JSON (and PNG) results")
     bs = b.add_subparsers(dest="bench", required=True, parser_class=_Parser)
     sc = bs.add_parser("scale", help="10..500 UAV processes in lockstep, plus 100 in realtime")
@@ -42,6 +53,17 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--scenario", default="urban")
     sc.add_argument("--realtime-uavs", type=int, default=100, help="UAVs of the realtime latency run (0: skip)")
     sc.add_argument("--out", default="bench/results", help="directory of scale.json and scale.png")
+    la = bs.add_parser("layers", help="agent compute per decision, layer 1 and layers 1+2, one process")
+    la.add_argument("--uavs", type=int, default=100)
+    la.add_argument("--ticks", type=int, default=200)
+    la.add_argument("--checkpoint", default="")
+    la.add_argument("--out", default="bench/results")
+    av = bs.add_parser("avoidance", help="collision/success: urban (clean, faults) and planar vs ORCA")
+    av.add_argument("--uavs", type=int, default=100, help="UAVs of the urban runs")
+    av.add_argument("--planar-uavs", type=int, default=30)
+    av.add_argument("--seeds", default="1,2")
+    av.add_argument("--urban-duration", type=float, default=120.0)
+    av.add_argument("--out", default="bench/results")
     return ap
 
 
@@ -49,7 +71,7 @@ def _cmd_run(a) -> int:
     from .launcher import Launcher, RunOptions, summary_lines
 
     opts = RunOptions(a.scenario, a.uavs, a.duration, a.seed, a.clock, not a.no_avoid, a.out, a.routers, a.quiet,
-                      not a.no_figures)
+                      not a.no_figures, stack=a.stack, privacy_epsilon=a.privacy_epsilon, checkpoint=a.checkpoint)
     launcher = Launcher(opts)
     res = launcher.run()
     if res.get("end_reason") == "interrupted":
@@ -68,22 +90,41 @@ def _cmd_scenarios(a) -> int:  # noqa: ARG001
     return 0
 
 
+def _cmd_train(a) -> int:
+    from agents.training import train
+
+    if a.seed < 0:
+        raise ConfigError(f"--seed: expected a non-negative integer (got {a.seed})")
+    train(a.out, a.budget, a.seed, a.checkpoint or None)
+    return 0
+
+
 def _cmd_bench(a) -> int:
-    from .bench import scale
+    from . import bench
+
+    if a.bench == "layers":
+        bench.layers(a.out, a.uavs, a.ticks, a.checkpoint)
+        return 0
+    if a.bench == "avoidance":
+        seeds = tuple(int(s) for s in a.seeds.split(",") if s.strip().isdigit())
+        if not seeds:
+            raise ConfigError(f"--seeds: expected comma-separated non-negative integers (got {a.seeds!r})")
+        bench.avoidance(a.out, a.uavs, seeds, a.planar_uavs, a.urban_duration)
+        return 0
 
     sizes = []
     for s in a.sizes.split(","):
         if not s.strip().isdigit() or int(s) < 1:
             raise ConfigError(f"--sizes: expected comma-separated positive integers (got {a.sizes!r})")
         sizes.append(int(s))
-    scale(sizes, a.duration, a.scenario, a.realtime_uavs, a.out)
+    bench.scale(sizes, a.duration, a.scenario, a.realtime_uavs, a.out)
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {"run": _cmd_run, "scenarios": _cmd_scenarios, "bench": _cmd_bench}[args.cmd](args)
+        return {"run": _cmd_run, "scenarios": _cmd_scenarios, "train": _cmd_train, "bench": _cmd_bench}[args.cmd](args)
     except ConfigError as exc:
         print(f"hfgat: error: {exc}", file=sys.stderr)
         return 2

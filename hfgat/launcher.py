@@ -42,6 +42,14 @@ class RunOptions:
     figures: bool = True
     start_timeout_s: float = 0.0
     """0: 30 s + 0.3 s per UAV"""
+    stack: str = "hfgat"
+    """hfgat, geometric, monolithic or orca"""
+    privacy_epsilon: float = 0.5
+    """layer-1 position privacy of broadcasts, per metre (0: off)"""
+    checkpoint: str = ""
+    """model checkpoint ("": the one shipped in the package)"""
+    overrides: dict | None = None
+    """extra scenario overrides (nested tables, as in a TOML file)"""
 
 
 @dataclass
@@ -78,8 +86,23 @@ class Launcher:
             raise ConfigError(f"--clock: expected lockstep or realtime (got {opts.clock!r})")
         if opts.routers < 0:
             raise ConfigError(f"--routers: expected a non-negative integer (got {opts.routers})")
+        from agents.agent import DEFAULT_CHECKPOINT, STACKS
+
+        if opts.stack not in STACKS:
+            raise ConfigError(f"--stack: expected one of {', '.join(STACKS)} (got {opts.stack!r})")
+        if opts.privacy_epsilon < 0:
+            raise ConfigError(f"--privacy-epsilon: expected >= 0 (got {opts.privacy_epsilon})")
+        ck = Path(opts.checkpoint) if opts.checkpoint else DEFAULT_CHECKPOINT
+        if opts.stack in ("hfgat", "monolithic") and opts.avoid and not ck.is_file():
+            raise ConfigError(f"--checkpoint: no model checkpoint at {ck} (train one with hfgat train)")
         self.opts = opts
-        self.spec = world_spec.load(opts.scenario, {"uavs": opts.uavs, "duration": opts.duration, "seed": opts.seed})
+        over = {"uavs": opts.uavs, "duration": opts.duration, "seed": opts.seed, **(opts.overrides or {})}
+        self.spec = world_spec.load(opts.scenario, over)
+        if opts.stack == "monolithic":
+            # the non-hierarchical baseline hears every UAV in range: O(n) per UAV, O(n^2) in all
+            from dataclasses import replace
+
+            self.spec = replace(self.spec, radio=replace(self.spec.radio, max_neighbours=max(self.spec.uavs, 1)))
         self.scenario = self.spec.build()
         self.run_id = secrets.token_hex(4)
         self.keys = Keys(self.run_id)
@@ -269,7 +292,7 @@ class Launcher:
             signal.signal(s, _interrupt)
         try:
             self._say(f"hfgat run {self.run_id}: {spec.scenario}, {n} UAVs, {spec.duration:.0f} s, "
-                      f"clock {opts.clock}, seed {spec.seed}, {'avoidance' if opts.avoid else 'NO avoidance'}")
+                      f"clock {opts.clock}, seed {spec.seed}, stack {opts.stack if opts.avoid else 'goal-seeking (no avoidance)'}")
             endpoints = self._start_routers()
             session = zenoh.open(client_config(endpoints[:1]))
             subs = [session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True),
@@ -291,7 +314,9 @@ class Launcher:
             for i in range(n):
                 if self.stop.is_set():
                     raise KeyboardInterrupt
-                cfg = AgentConfig(self.run_id, i, (endpoints[i % len(endpoints)],), spec.seed, boxes, cparams, opts.avoid)
+                cfg = AgentConfig(self.run_id, i, (endpoints[i % len(endpoints)],), spec.seed, boxes, cparams, opts.avoid,
+                                  opts.stack, n, spec.world.region_size, opts.privacy_epsilon, opts.checkpoint,
+                                  1.0 / spec.world.decision_hz)
                 c = Child("uav", i, server.spawn(ctx, cfg, log_path))
                 self.children.append(c)
                 self.uav_children[i] = c
@@ -375,7 +400,8 @@ class Launcher:
             "seed": self.spec.seed,
             "duration_s": self.spec.duration,
             "avoidance": self.opts.avoid,
-            "stack": "geometric" if self.opts.avoid else "goal-seeking",
+            "stack": self.opts.stack if self.opts.avoid else "goal-seeking",
+            "privacy_epsilon_per_m": self.opts.privacy_epsilon or None,
             **{k: v for k, v in world.items() if k != "uavs"},
             "launcher_wall_s": round(wall, 2),
             "process_deaths": self.deaths,
@@ -394,7 +420,14 @@ class Launcher:
 def summary_lines(res: dict) -> list[str]:
     lat = res["decision_latency_ms"]
     mem = res["memory"]["uav_pss_mb"]
-    return [
+    extra = []
+    if lat.get("layer1", {}).get("n"):
+        ra = res.get("risk_accuracy") or {}
+        auc = ra.get("auc")
+        extra.append(f"layer 1 p95 {lat['layer1']['p95']} ms, layers 1+2 p95 {lat['layers_1_and_2']['p95']} ms; "
+                     f"reflexive share {res['reflexive_share']:.4f}; risk AUC "
+                     f"{'n/a' if auc is None else f'{auc:.4f}'} ({ra.get('predictions', 0)} predictions)")
+    return extra + [
         f"end: {res['end_reason']} at t = {res['sim_time_s']:.1f} s ({res['ticks']} ticks, {res['wall_s']:.1f} s wall, "
         f"{res['wall_s_per_sim_s']:.2f} wall s per sim s)",
         f"collision rate {res['collision_rate']:.3f}   success rate {res['success_rate']:.3f}   "

@@ -6,7 +6,7 @@ sender ``src``. ``decode`` checks all three and every field's type and shape and
 malformed or foreign message without crashing.
 
 Vectors travel as flat lists of floats; a list of neighbour rows travels flat too
-(``sensed`` is 6 floats per detection: position then velocity).
+(``sensed`` is 7 floats per detection: track id, position, velocity).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import numpy as np
 from .errors import WireError
 
 SCHEMA_VERSION = 1
+SENSED_WIDTH = 7
 MAX_MESSAGE_BYTES = 1 << 20
 
 
@@ -125,8 +126,8 @@ class RadioReport:
 @dataclass(frozen=True)
 class Observation:
     """World -> agent, once per decision tick: own (noisy) state, goal, sensed
-    neighbours (absolute position and velocity, 6 floats each, no identity) and the
-    radio reports the channel delivered to this UAV this tick."""
+    neighbours (7 floats each: track id, absolute position, velocity) and the radio
+    reports the channel delivered to this UAV this tick."""
 
     KIND: ClassVar[str] = "obs"
     src: str
@@ -149,13 +150,15 @@ class Observation:
         k = "Observation"
         return cls(src, _int(d, "tick", k), _float(d, "t", k), _int(d, "uav", k),
                    _floats(d, "pos", k, 3), _floats(d, "vel", k, 3), _floats(d, "goal", k, 3),
-                   _floats(d, "sensed", k, multiple=6), RadioReport.many(_get(d, "radio", k)))
+                   _floats(d, "sensed", k, multiple=SENSED_WIDTH), RadioReport.many(_get(d, "radio", k)))
 
 
 @dataclass(frozen=True)
 class Action:
-    """Agent -> world, once per tick: velocity command, the agent's own compute time
-    for this decision, its running count of malformed messages, and its broadcast."""
+    """Agent -> world, once per tick: velocity command, the agent's CPU time for this
+    decision (in total and per layer; -1 where a layer did not run), whether it was a
+    reflexive manoeuvre, its running count of malformed messages, its broadcast, and
+    its layer-1 risk per local neighbour (flat [id, risk, ...], for evaluation)."""
 
     KIND: ClassVar[str] = "act"
     src: str
@@ -165,19 +168,29 @@ class Action:
     compute_ms: float
     malformed: int = 0
     report: RadioReport | None = None
+    l1_ms: float = -1.0
+    l2_ms: float = -1.0
+    reflexive: bool = False
+    risks: tuple[float, ...] = ()
 
     def body(self) -> dict:
         return {"tick": self.tick, "uav": self.uav, "vcmd": _vec(self.vcmd),
                 "compute_ms": self.compute_ms, "malformed": self.malformed,
-                "report": None if self.report is None else self.report.to_list()}
+                "report": None if self.report is None else self.report.to_list(),
+                "l1_ms": self.l1_ms, "l2_ms": self.l2_ms, "reflexive": self.reflexive, "risks": _vec(self.risks)}
 
     @classmethod
     def from_body(cls, src: str, d: dict) -> "Action":
         k = "Action"
         rep = _get(d, "report", k)
+        refl = d.get("reflexive", False)
+        if not isinstance(refl, bool):
+            raise WireError("Action.reflexive: expected true or false")
         return cls(src, _int(d, "tick", k), _int(d, "uav", k), _floats(d, "vcmd", k, 3),
                    _float(d, "compute_ms", k), _int(d, "malformed", k),
-                   None if rep is None else RadioReport.from_list(rep))
+                   None if rep is None else RadioReport.from_list(rep),
+                   _float(d, "l1_ms", k) if "l1_ms" in d else -1.0, _float(d, "l2_ms", k) if "l2_ms" in d else -1.0,
+                   refl, _floats(d, "risks", k, multiple=2) if "risks" in d else ())
 
 
 @dataclass(frozen=True)

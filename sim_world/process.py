@@ -22,6 +22,7 @@ from hfgat import wire
 from hfgat.config import from_dict
 from hfgat.errors import ConfigError, WireError
 from hfgat.keys import Keys
+from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall, truth_labels
 from hfgat.proc import die_with_parent, install_stop_handlers
 from hfgat.stats import percentiles
 
@@ -56,6 +57,12 @@ class Link:
         self.t_pub: dict[int, tuple[int, float]] = {}
         self.e2e_ms: list[float] = []
         self.compute_ms: list[float] = []
+        self.l1_ms: list[float] = []
+        self.l2_ms: list[float] = []
+        self.l12_ms: list[float] = []
+        self.reflexive = 0
+        self.layered = 0
+        self.pred: list[np.ndarray] = []
         self.malformed = 0
         self.agent_malformed: dict[int, int] = {}
         self.msgs = np.zeros(world.n, dtype=np.int64)
@@ -99,6 +106,16 @@ class Link:
                 self.answered.add(uav)
                 self.e2e_ms.append((now - t_sent) * 1000.0)
                 self.compute_ms.append(a.compute_ms)
+                if a.l1_ms >= 0:
+                    self.l1_ms.append(a.l1_ms)
+                    self.reflexive += a.reflexive
+                    self.layered += 1
+                if a.l2_ms >= 0:
+                    self.l2_ms.append(a.l2_ms)
+                    self.l12_ms.append(a.l1_ms + a.l2_ms)
+                if a.risks:
+                    r = np.asarray(a.risks).reshape(-1, 2)
+                    self.pred.append(np.column_stack([np.full(len(r), a.tick), np.full(len(r), uav), r]))
                 self.cond.notify_all()
 
     def _on_start(self, sample) -> None:
@@ -305,7 +322,11 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
         "clock": cfg.clock,
         "wall_s": round(wall, 3),
         "wall_s_per_sim_s": round(wall / sim, 4),
-        "decision_latency_ms": {"agent_compute": percentiles(link.compute_ms), "end_to_end": percentiles(link.e2e_ms)},
+        "decision_latency_ms": {"agent_compute": percentiles(link.compute_ms), "end_to_end": percentiles(link.e2e_ms),
+                                "layer1": percentiles(link.l1_ms), "layer2": percentiles(link.l2_ms),
+                                "layers_1_and_2": percentiles(link.l12_ms)},
+        "reflexive_share": round(link.reflexive / link.layered, 6) if link.layered else None,
+        "risk_accuracy": risk_accuracy(link, world),
         "messages_per_uav_per_s": round(float(link.msgs.sum()) / n / sim, 3),
         "bytes_per_uav_per_s": round(float(link.bytes.sum()) / n / sim, 1),
         "rates_basis": "per simulated second; counts every message to and from each UAV process",
@@ -322,6 +343,22 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
         u["bytes"] = int(link.bytes[u["id"]])
     res["uavs"] = uavs
     return res
+
+
+def risk_accuracy(link: Link, world: World) -> dict | None:
+    """Layer-1 risk predictions of the agents against the world's ground truth: did that
+    neighbour come within RISK_RADIUS_M within RISK_HORIZON_S of the prediction?"""
+    if not link.pred:
+        return None
+    p = np.concatenate(link.pred)
+    traj = np.asarray(world.trajectory)
+    k, i, j = p[:, 0].astype(int), p[:, 1].astype(int), p[:, 2].astype(int)
+    ok = (j >= 0) & (j < world.n) & (k < len(traj))
+    k, i, j, s = k[ok], i[ok], j[ok], p[ok, 3]
+    labels = truth_labels(traj, k, i, j, int(round(RISK_HORIZON_S * world.wp.decision_hz)), RISK_RADIUS_M)
+    pr = precision_recall(labels, s, 0.8)
+    return {"auc": auc(labels, s), "predictions": int(len(labels)), "positives": int(labels.sum()),
+            "label": f"neighbour within {RISK_RADIUS_M} m within {RISK_HORIZON_S} s (ground truth)", **pr}
 
 
 def cli(argv: list[str] | None = None) -> int:

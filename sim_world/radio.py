@@ -142,9 +142,12 @@ class Channel:
             loss = np.where((ps[:, axis] < at) != (pr[:, axis] < at), 1.0, loss)
         return loss
 
-    def transmit(self, t: float, senders: np.ndarray, positions: np.ndarray, payloads: list, receivers_alive: np.ndarray) -> None:
+    def transmit(self, t: float, senders: np.ndarray, positions: np.ndarray, payloads: list, receivers_alive: np.ndarray,
+                 extra: np.ndarray | None = None) -> None:
         """Broadcast ``payloads[k]`` of UAV ``senders[k]`` at time t. ``positions`` are the
-        true positions of all UAVs (n, 3); ``receivers_alive`` a mask of UAVs that listen."""
+        true positions of all UAVs (n, 3); ``receivers_alive`` a mask of UAVs that listen;
+        ``extra`` (m, 2) [receiver, sender] links a receiver also listens to beyond its
+        nearest senders (its region's coordinator), still subject to range and loss."""
         self.apply_faults(t)
         if len(senders) == 0:
             return
@@ -169,6 +172,13 @@ class Channel:
         rank = np.arange(len(r)) - np.repeat(first, np.diff(np.r_[first, len(r)]))
         ok = rank < self.p.max_neighbours
         r, s = r[ok], s[ok]
+        if extra is not None and len(extra):
+            ex = np.asarray(extra, dtype=int).reshape(-1, 2)
+            ex = ex[receivers_alive[ex[:, 0]] & np.isin(ex[:, 1], senders) & (ex[:, 0] != ex[:, 1])]
+            ex = ex[np.linalg.norm(positions[ex[:, 0]] - positions[ex[:, 1]], axis=1) <= self.p.range_m]
+            have = set(zip(r.tolist(), s.tolist()))
+            ex = np.array([e for e in ex.tolist() if tuple(e) not in have], dtype=int).reshape(-1, 2)
+            r, s = np.r_[r, ex[:, 0]], np.r_[s, ex[:, 1]]
         self.sent += len(r)
         if len(r) == 0:
             return

@@ -39,12 +39,13 @@ def sense(pos: np.ndarray, vel: np.ndarray, observers: np.ndarray, visible: np.n
 
     Shapes: pos, vel (n, 3); observers: indices (m,); visible: mask (n,) of UAVs that can
     be detected. Returns own_pos (m, 3), own_vel (m, 3) and per observer an array
-    (d, 6) of detected [position, velocity] rows.
+    (d, 7) of detected [track id, position, velocity] rows. The track id is the
+    detected UAV's id: the simulation stands in for a perfect onboard tracker.
     """
     m = len(observers)
     own_p = pos[observers] + rng.normal(0.0, p.own_pos_sigma, (m, 3))
     own_v = vel[observers] + rng.normal(0.0, p.own_vel_sigma, (m, 3))
-    det: list[np.ndarray] = [np.zeros((0, 6)) for _ in range(m)]
+    det: list[np.ndarray] = [np.zeros((0, 7)) for _ in range(m)]
     cand = np.nonzero(visible)[0]
     if len(cand) == 0 or p.max_detections == 0 or m == 0:
         return own_p, own_v, det
@@ -59,5 +60,5 @@ def sense(pos: np.ndarray, vel: np.ndarray, observers: np.ndarray, visible: np.n
         j = j[j != o][: p.max_detections]
         if len(j):
             noise = np.concatenate([rng.normal(0, p.pos_sigma, (len(j), 3)), rng.normal(0, p.vel_sigma, (len(j), 3))], axis=1)
-            det[row] = np.concatenate([pos[j], vel[j]], axis=1) + noise
+            det[row] = np.concatenate([j[:, None].astype(float), pos[j] + noise[:, :3], vel[j] + noise[:, 3:]], axis=1)
     return own_p, own_v, det

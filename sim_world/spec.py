@@ -39,6 +39,8 @@ class WorldParams:
     """lockstep: wall seconds to wait for a tick's actions before going on without them"""
     stop_when_done: bool = True
     """end the mission early once every UAV has reached its goal, collided or died"""
+    region_size: int = 30
+    """UAVs per region (20-50 in the paper); a region's coordinator is its first id"""
 
     def __post_init__(self) -> None:
         require(self.decision_hz > 0 and self.physics_hz >= self.decision_hz, "world",
@@ -48,6 +50,7 @@ class WorldParams:
         require(self.uav_radius > 0 and 0 <= self.collision_tolerance < 2 * self.uav_radius, "world",
                 "need uav_radius > 0 and 0 <= collision_tolerance < 2 * uav_radius")
         require(self.goal_radius > 0 and self.lockstep_deadline_s > 0, "world", "goal_radius and lockstep_deadline_s must be > 0")
+        require(self.region_size >= 1, "world.region_size", f"expected >= 1 (got {self.region_size})")
 
     @property
     def substeps(self) -> int:

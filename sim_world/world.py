@@ -41,6 +41,7 @@ class World:
         self.channel = Channel(spec.radio, spec.faults, radio_rng)
         self._outbox: dict[int, RadioReport] = {}
         self._inbox: dict[int, list[RadioReport]] = {}
+        self._coord_links = self.coordinator_links()
         self.step_count = 0
         self.tick = 0
         self.trajectory: list[np.ndarray] = [self.pos.copy()]
@@ -85,10 +86,17 @@ class World:
             self.cmd[uav] = 0.0
 
     # ------------------------------------------------------------ time
+    def coordinator_links(self) -> np.ndarray:
+        """[receiver, coordinator] for every UAV: a region's coordinator is its first id."""
+        rs = self.wp.region_size
+        rec = np.arange(self.n)
+        return np.column_stack([rec, (rec // rs) * rs])
+
     def transmit(self) -> None:
         if self._outbox:
             senders = np.fromiter(self._outbox.keys(), dtype=int)
-            self.channel.transmit(self.t, senders, self.pos, list(self._outbox.values()), self.alive)
+            self.channel.transmit(self.t, senders, self.pos, list(self._outbox.values()), self.alive,
+                                  self._coord_links)
             self._outbox = {}
 
     def physics_step(self) -> None:

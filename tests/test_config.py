@@ -8,7 +8,7 @@ def test_defaults_and_overrides():
     s = spec.load(None)
     assert s.scenario == "swap" and s.uavs == 20
     s = spec.load("urban", {"uavs": 7, "seed": 3, "duration": None})
-    assert (s.scenario, s.uavs, s.seed, s.duration) == ("urban", 7, 3, 120.0)
+    assert (s.scenario, s.uavs, s.seed, s.duration) == ("urban", 7, 3, 180.0)
     assert spec.from_plain(s.to_dict()) == s
 
 

@@ -38,7 +38,8 @@ def run_world(name, n, avoid, seed=1, **over):
     s = spec.load(name, {"uavs": n, "seed": seed, **over})
     w = World(s)
     cp = ControllerParams(cruise_speed=w.sc.cruise_speed, v_max=s.dynamics.v_max, planar=w.sc.planar)
-    agents = [Agent(AgentConfig("t", i, (), seed, tuple(map(tuple, w.sc.boxes)), cp, avoid)) for i in range(n)]
+    agents = [Agent(AgentConfig("t", i, (), seed, tuple(map(tuple, w.sc.boxes)), cp, avoid, "geometric", n))
+              for i in range(n)]
     while not w.done():
         for o in w.observations():
             w.apply_action(agents[o.uav].decide(o))

@@ -22,10 +22,11 @@ def random_messages(seed):
     k = int(rng.integers(0, 5))
     return [
         wire.Observation("world", int(rng.integers(0, 10**6)), float(rng.uniform(0, 1000)), int(rng.integers(0, 500)),
-                         rand_vec(rng), rand_vec(rng), rand_vec(rng), rand_vec(rng, 6 * k),
+                         rand_vec(rng), rand_vec(rng), rand_vec(rng), rand_vec(rng, 7 * k),
                          tuple(rand_report(rng) for _ in range(int(rng.integers(0, 4))))),
         wire.Action(f"uav/{seed}", int(rng.integers(0, 10**6)), int(rng.integers(0, 500)), rand_vec(rng),
-                    float(rng.uniform(0, 10)), int(rng.integers(0, 9)), rand_report(rng) if seed % 2 else None),
+                    float(rng.uniform(0, 10)), int(rng.integers(0, 9)), rand_report(rng) if seed % 2 else None,
+                    float(rng.uniform(0, 2)), -1.0 if seed % 3 else 0.5, bool(seed % 2), rand_vec(rng, 2 * k)),
         wire.Start("launcher", tuple(int(x) for x in rng.integers(0, 500, 5))),
         wire.Progress("world", 3, 0.3, 25.0, 10, 2, 1),
         wire.Done("world", "duration", "/x/world_results.json"),
@@ -64,7 +65,7 @@ MALFORMED = [
     _env(report=[1, 0.0, 1, 2, 3, 4, 5, "x"]),
     msgpack.packb({"v": 1, "k": "act", "src": "x", "b": {"tick": 1}}),
     msgpack.packb({"v": 1, "k": "obs", "src": "w", "b": {"tick": 1, "t": 0.0, "uav": 0, "pos": [0, 0, 0], "vel": [0, 0, 0],
-                                                        "goal": [0, 0, 0], "sensed": [1.0] * 7, "radio": []}}),
+                                                        "goal": [0, 0, 0], "sensed": [1.0] * 8, "radio": []}}),
     b"\x00" * (wire.MAX_MESSAGE_BYTES + 1),
 ]
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .base import Scenario
 
-NAMES = ("swap", "urban", "crossing")
+NAMES = ("swap", "urban", "crossing", "random")
 HERE = Path(__file__).parent
 
 

@@ -1,0 +1,145 @@
+"""Algorithm 2 of the paper: the hierarchical decision of one UAV, per tick.
+
+    Layer 1: N_local <- neighbours within 100 m; risk_local <- DenseT-GAT(s_i, N_local)
+             if risk_local > tau_critical (0.8): return reflexiveManeuver(risks)
+    Layer 2: N_regional <- k = ceil(log2 n) sparse neighbours; context <- SparseT-GAT(...)
+             action from the context
+    (Layer 2 learning and layer 3 proofs plug in after the action: issues 4 and 5.)
+
+The reflexive manoeuvre is the geometric controller steered by the per-neighbour risks
+(the separation kept from a neighbour grows with its risk). The regional action is the
+same controller given the local neighbours, plus the regional neighbours whose
+long-horizon conflict probability is high (avoidance beyond the local radius), with a
+preferred velocity nudged toward the attention-weighted velocity of velocity-aligned
+regional neighbours (coherent group motion).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .controller import ControllerParams, choose_velocity, preferred_velocity
+from .features import TrackTable, own_features
+from .tgat import HFGATModel
+
+LOCAL_RADIUS = 100.0
+TAU_CRITICAL = 0.8
+MAX_LOCAL = 16
+
+
+def k_regional(n: int) -> int:
+    """k = ceil(log2 n), at least 1."""
+    return max(1, math.ceil(math.log2(max(n, 2))))
+
+
+def select_regional(ids: np.ndarray, pos: np.ndarray, vel: np.ndarray, own_p: np.ndarray, own_v: np.ndarray,
+                    k: int, coordinators: tuple[int, ...] = ()) -> np.ndarray:
+    """Indices (into ids) of the sparse neighbours: 3 nearest, 2 most velocity-aligned,
+    the region's coordinator(s) heard, then the next nearest up to k."""
+    if len(ids) == 0 or k <= 0:
+        return np.zeros(0, dtype=int)
+    d = np.linalg.norm(pos - own_p, axis=1)
+    order = np.argsort(d, kind="stable")
+    chosen: list[int] = [int(i) for i in order[:3]]
+    sp = np.linalg.norm(vel, axis=1) * max(np.linalg.norm(own_v), 1e-9)
+    cos = np.where(sp > 1e-9, vel @ own_v / np.maximum(sp, 1e-9), -1.0)
+    for i in np.argsort(-cos, kind="stable"):
+        if len(chosen) >= 5:
+            break
+        if int(i) not in chosen:
+            chosen.append(int(i))
+    for c in coordinators:
+        hit = np.nonzero(ids == c)[0]
+        if len(hit) and int(hit[0]) not in chosen:
+            chosen.append(int(hit[0]))
+    for i in order:
+        if len(chosen) >= k:
+            break
+        if int(i) not in chosen:
+            chosen.append(int(i))
+    return np.asarray(chosen[:k], dtype=int)
+
+
+@dataclass
+class Decision:
+    vcmd: np.ndarray
+    reflexive: bool
+    risk_local: float
+    local_ids: np.ndarray
+    local_risk: np.ndarray
+    l1_ms: float
+    l2_ms: float | None
+    regional_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+
+class HierarchicalPolicy:
+    def __init__(self, model: HFGATModel, n_uavs: int, ctrl: ControllerParams, boxes: np.ndarray,
+                 tau_critical: float = TAU_CRITICAL, dense_all: bool = False, align_gain: float = 0.15) -> None:
+        self.model = model
+        self.k = k_regional(n_uavs)
+        self.ctrl = ctrl
+        self.boxes = boxes
+        self.tau = tau_critical
+        self.dense_all = dense_all
+        self.align_gain = align_gain
+        self.layer2_calls = 0
+
+    def _infer(self, block, tracks: TrackTable, ids: np.ndarray, own: np.ndarray):
+        feats = torch.from_numpy(tracks.features(ids))[None]
+        mask = torch.ones(1, len(ids), dtype=torch.bool)
+        with torch.inference_mode():
+            logit, alpha, _ = block(feats, torch.from_numpy(own)[None], mask)
+        return torch.sigmoid(logit)[0].numpy(), alpha[0].numpy(), feats[0].numpy()
+
+    def decide(self, t: float, pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, tracks: TrackTable,
+               coordinators: tuple[int, ...] = ()) -> Decision:
+        c0 = time.thread_time()
+        ids, npos, nvel, _ = tracks.current(t)
+        gd = goal - pos
+        own = own_features(vel, gd / max(np.linalg.norm(gd), 1e-9))
+        # ---------------- layer 1: dense T-GAT over the local neighbourhood
+        dist = np.linalg.norm(npos - pos, axis=1) if len(ids) else np.zeros(0)
+        if self.dense_all:
+            local = np.argsort(dist)
+        else:
+            local = np.argsort(dist)[: MAX_LOCAL]
+            local = local[dist[local] < LOCAL_RADIUS]
+        if len(local):
+            risk, _, _ = self._infer(self.model.local, tracks, ids[local], own)
+        else:
+            risk = np.zeros(0, dtype=np.float32)
+        risk_local = float(risk.max()) if len(risk) else 0.0
+        c1 = time.thread_time()
+        if risk_local > self.tau:
+            # reflexive manoeuvre: keep more room from the neighbours the layer finds risky
+            radius = self.ctrl.safety_radius * (1.0 + risk)
+            v, _ = choose_velocity(pos, vel, goal, npos[local], nvel[local], self.boxes, self.ctrl, True, radius)
+            return Decision(v, True, risk_local, ids[local], risk, (time.thread_time() - c0) * 1e3, None)
+        # ---------------- layer 2: sparse T-GAT over k regional neighbours
+        self.layer2_calls += 1
+        reg = select_regional(ids, npos, nvel, pos, vel, self.k, coordinators) if not self.dense_all else np.zeros(0, int)
+        v_pref = preferred_velocity(pos, goal, self.ctrl)
+        extra = np.zeros(0, dtype=int)
+        if len(reg):
+            conflict, alpha, _ = self._infer(self.model.regional, tracks, ids[reg], own)
+            # avoidance beyond the local radius: regional neighbours in long-horizon conflict
+            extra = reg[(conflict > 0.5) & ~np.isin(reg, local)]
+            # coherent group motion: toward the attention-weighted velocity of aligned neighbours
+            rv = nvel[reg]
+            sp = np.linalg.norm(rv, axis=1) * max(np.linalg.norm(vel), 1e-9)
+            aligned = (rv @ vel) > 0.7 * sp
+            if aligned.any() and np.linalg.norm(v_pref) > 1e-6:
+                w = alpha * aligned
+                w = w / max(w.sum(), 1e-9)
+                nudge = (w[:, None] * (rv - vel)).sum(axis=0)
+                nudge[2] = 0.0
+                v_pref = v_pref + self.align_gain * nudge
+        use = np.concatenate([local, extra])
+        v, _ = choose_velocity(pos, vel, goal, npos[use], nvel[use], self.boxes, self.ctrl, True, v_pref=v_pref)
+        c2 = time.thread_time()
+        return Decision(v, False, risk_local, ids[local], risk, (c1 - c0) * 1e3, (c2 - c1) * 1e3, ids[reg])

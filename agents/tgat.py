@@ -1,0 +1,102 @@
+"""Layers 1 and 2: temporal graph attention (torch).
+
+Both layers share one block: a temporal encoder (a GRU over the T ticks of each
+neighbour's window) gives h_j; the UAV's own state gives h_i; eq. 1 of the paper gives
+the attention of i over its neighbours,
+
+    alpha_ij = softmax_j( (W_q h_i)^T (W_k h_j) / sqrt(d_k) ),
+
+and the attention-weighted values form the context c_i = sum_j alpha_ij W_v h_j. A risk
+head reads [h_j, c_i, h_i] and gives each neighbour's probability of coming within the
+safety radius inside the horizon.
+
+- Layer 1 (``DenseTGAT``): dense over the local neighbours (within 100 m).
+- Layer 2 (``SparseTGAT``): over the k = ceil(log2 n) regional neighbours, with a longer
+  horizon; its context and per-neighbour conflict probabilities shape the action.
+
+Shapes:
+    feats (B, N, T, F)   own (B, N_OWN)   mask (B, N) bool
+    -> risk (B, N) in [0, 1], alpha (B, N) (rows sum to 1 over the mask), context (B, D)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from .features import N_FEATURES, N_OWN
+
+
+@dataclass(frozen=True)
+class TGATConfig:
+    hidden: int = 32
+    """temporal embedding size"""
+    d_k: int = 16
+    """query/key size of eq. 1"""
+    window: int = 8
+    """ticks per neighbour window"""
+    radius: float = 3.0
+    """safety radius of the labels, m"""
+    horizon: float = 3.0
+    """label horizon, s"""
+
+
+class TGATBlock(nn.Module):
+    def __init__(self, cfg: TGATConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        h = cfg.hidden
+        self.temporal = nn.GRU(N_FEATURES, h, batch_first=True)
+        self.own = nn.Sequential(nn.Linear(N_OWN, h), nn.ReLU(), nn.Linear(h, h))
+        self.W_q = nn.Linear(h, cfg.d_k, bias=False)
+        self.W_k = nn.Linear(h, cfg.d_k, bias=False)
+        self.W_v = nn.Linear(h, h, bias=False)
+        self.head = nn.Sequential(nn.Linear(3 * h, h), nn.ReLU(), nn.Linear(h, 1))
+
+    def forward(self, feats: torch.Tensor, own: torch.Tensor, mask: torch.Tensor):
+        B, N, T, F = feats.shape
+        _, h_last = self.temporal(feats.reshape(B * N, T, F))
+        h_j = h_last[-1].reshape(B, N, -1)                      # (B, N, h)
+        h_i = self.own(own)                                      # (B, h)
+        logits = torch.einsum("bd,bnd->bn", self.W_q(h_i), self.W_k(h_j)) / math.sqrt(self.cfg.d_k)
+        logits = logits.masked_fill(~mask, float("-inf"))
+        alpha = torch.softmax(logits, dim=1)
+        alpha = torch.nan_to_num(alpha, nan=0.0)                 # a row with no neighbour
+        context = torch.einsum("bn,bnd->bd", alpha, self.W_v(h_j))
+        x = torch.cat([h_j, context[:, None, :].expand(B, N, -1), h_i[:, None, :].expand(B, N, -1)], dim=-1)
+        risk_logit = self.head(x).squeeze(-1)
+        return risk_logit, alpha, context
+
+
+class DenseTGAT(TGATBlock):
+    """Layer 1: dense attention over the local neighbourhood."""
+
+
+class SparseTGAT(TGATBlock):
+    """Layer 2: sparse attention over k = ceil(log2 n) regional neighbours."""
+
+
+class HFGATModel(nn.Module):
+    """Both layers, saved and loaded together as one checkpoint."""
+
+    def __init__(self, local: TGATConfig, regional: TGATConfig) -> None:
+        super().__init__()
+        self.local_cfg, self.regional_cfg = local, regional
+        self.local = DenseTGAT(local)
+        self.regional = SparseTGAT(regional)
+
+    def save(self, path, meta: dict) -> None:
+        torch.save({"local": asdict(self.local_cfg), "regional": asdict(self.regional_cfg),
+                    "state": {k: v.half() if v.is_floating_point() else v for k, v in self.state_dict().items()},
+                    "meta": meta}, path)
+
+    @classmethod
+    def load(cls, path) -> tuple["HFGATModel", dict]:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+        m = cls(TGATConfig(**ck["local"]), TGATConfig(**ck["regional"]))
+        m.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ck["state"].items()})
+        m.eval()
+        return m, ck.get("meta", {})

@@ -1,0 +1,185 @@
+"""Layers 1 and 2: attention, features, Algorithm 2, neighbour selection, labels."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agents.agent import DEFAULT_CHECKPOINT
+from agents.controller import ControllerParams
+from agents.features import N_FEATURES, N_OWN, Sample, SelfLabeler, TrackTable, closest_approach, own_features
+from agents.hierarchy import HierarchicalPolicy, k_regional, select_regional
+from agents.privacy import laplace_noise
+from agents.tgat import HFGATModel, TGATConfig
+from hfgat.metrics import auc, precision_recall, truth_labels
+
+
+def random_batch(B=4, N=6, T=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    feats = torch.randn(B, N, T, N_FEATURES, generator=g)
+    own = torch.randn(B, N_OWN, generator=g)
+    mask = torch.ones(B, N, dtype=torch.bool)
+    mask[1, 4:] = False
+    return feats, own, mask
+
+
+def test_attention_weights_are_a_distribution_over_each_neighbourhood():
+    m = HFGATModel(TGATConfig(), TGATConfig())
+    feats, own, mask = random_batch()
+    logit, alpha, ctx = m.local(feats, own, mask)
+    assert logit.shape == (4, 6) and alpha.shape == (4, 6) and ctx.shape == (4, 32)
+    assert torch.all(alpha >= 0) and torch.all(alpha <= 1)
+    torch.testing.assert_close(alpha.sum(dim=1), torch.ones(4))
+    assert torch.all(alpha[1, 4:] == 0)
+
+
+def test_output_is_invariant_to_the_order_of_neighbours():
+    m = HFGATModel(TGATConfig(), TGATConfig())
+    feats, own, mask = random_batch()
+    perm = torch.tensor([3, 0, 5, 1, 4, 2])
+    l1, a1, c1 = m.local(feats, own, torch.ones_like(mask))
+    l2, a2, c2 = m.local(feats[:, perm], own, torch.ones_like(mask))
+    torch.testing.assert_close(l1[:, perm], l2, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(a1[:, perm], a2, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(c1, c2, atol=1e-5, rtol=1e-5)
+
+
+def tracks_for(rel_p0, rel_v, own_v=(0.0, 0.0, 0.0), ticks=8, dt=0.1):
+    tt = TrackTable()
+    own_v = np.asarray(own_v, dtype=float)
+    for k in range(ticks):
+        t = k * dt
+        own_p = np.array([0.0, 0.0, 50.0]) + own_v * t
+        det = {}
+        for j, (p0, v) in enumerate(zip(rel_p0, rel_v)):
+            p = own_p + np.asarray(p0) + (np.asarray(v)) * t
+            det[j + 1] = Sample(t, p, own_v + np.asarray(v), 0)
+        tt.update(t, own_p, own_v, det, {})
+    return tt
+
+
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="no shipped checkpoint")
+def test_shipped_checkpoint_ranks_a_collision_course_above_a_receding_neighbour():
+    model, meta = HFGATModel.load(DEFAULT_CHECKPOINT)
+    assert DEFAULT_CHECKPOINT.stat().st_size <= 1 << 20
+    # neighbour 1 heads straight at us (8 m/s closing from 20 m), neighbour 2 recedes
+    tt = tracks_for([(20.0, 0, 0), (-20.0, 0, 0)], [(-8.0, 0, 0), (-8.0, 0, 0)])
+    ids = np.array([1, 2])
+    feats = torch.from_numpy(tt.features(ids))[None]
+    own = torch.from_numpy(own_features(np.zeros(3), np.array([1.0, 0, 0])))[None]
+    with torch.inference_mode():
+        logit, _, _ = model.local(feats, own, torch.ones(1, 2, dtype=torch.bool))
+    risk = torch.sigmoid(logit)[0]
+    assert risk[0] > risk[1] + 0.3, risk
+
+
+class CountingBlock(torch.nn.Module):
+    """Wraps a block and counts calls (to see whether layer 2 ran)."""
+
+    def __init__(self, block):
+        super().__init__()
+        self.block = block
+        self.calls = 0
+
+    def forward(self, *a):
+        self.calls += 1
+        return self.block(*a)
+
+
+class FixedRisk(torch.nn.Module):
+    def __init__(self, value):
+        super().__init__()
+        self.value = value
+
+    def forward(self, feats, own, mask):
+        B, N = mask.shape
+        logit = torch.full((B, N), math.log(self.value / (1 - self.value)))
+        return logit, torch.full((B, N), 1.0 / N), torch.zeros(B, 32)
+
+
+@pytest.mark.parametrize("risk,reflexive", [(0.95, True), (0.5, False)])
+def test_algorithm_2_returns_the_reflexive_manoeuvre_above_tau_without_layer_2(risk, reflexive):
+    model = HFGATModel(TGATConfig(), TGATConfig())
+    model.local = FixedRisk(risk)
+    model.regional = CountingBlock(model.regional)
+    pol = HierarchicalPolicy(model, 100, ControllerParams(), np.zeros((0, 6)))
+    tt = tracks_for([(15.0, 2.0, 0), (40.0, -5.0, 0), (-30.0, 0, 0), (0, 60.0, 0)], [(-5.0, 0, 0)] * 4)
+    d = pol.decide(0.7, np.array([0.0, 0, 50.0]), np.zeros(3), np.array([200.0, 0, 50]), tt)
+    assert d.reflexive is reflexive
+    assert (model.regional.calls == 0) is reflexive
+    assert (d.l2_ms is None) is reflexive
+    assert d.risk_local == pytest.approx(risk, abs=1e-5)
+    assert d.l1_ms >= 0
+
+
+def test_regional_selection_mixes_nearest_aligned_and_coordinator_with_k_log2_n():
+    assert [k_regional(n) for n in (2, 10, 20, 50, 100, 500)] == [1, 4, 5, 6, 7, 9]
+    own_p, own_v = np.zeros(3), np.array([10.0, 0, 0])
+    rng = np.random.default_rng(0)
+    ids = np.arange(100, 140)
+    pos = rng.uniform(-300, 300, (40, 3))
+    vel = rng.normal(0, 5, (40, 3))
+    vel[[30, 31]] = [[9.0, 0.1, 0], [11.0, -0.2, 0]]      # the two most aligned, far away
+    pos[[30, 31]] = [[280.0, 250, 0], [-260.0, 270, 0]]
+    coordinator = 117
+    k = k_regional(500)
+    sel = select_regional(ids, pos, vel, own_p, own_v, k, (coordinator,))
+    d = np.linalg.norm(pos - own_p, axis=1)
+    assert len(sel) == k == 9 and len(set(sel.tolist())) == k
+    assert set(sel[:3].tolist()) == set(np.argsort(d)[:3].tolist())
+    assert set(sel[3:5].tolist()) == {30, 31}
+    assert ids[sel[5]] == coordinator
+
+
+def test_closest_approach_and_labels_agree_with_hand_computation():
+    # relative position (10, 5, 0), relative velocity (-2, 0, 0): closest at t = 5 s, 5 m
+    t, d = closest_approach(np.array([10.0, 5.0, 0.0]), np.array([-2.0, 0.0, 0.0]))
+    assert t == pytest.approx(5.0) and d == pytest.approx(5.0)
+    # ground-truth labeller: j approaches i to 2 m at tick 20 (2 s), horizon 3 s (30 ticks)
+    K, n = 60, 2
+    traj = np.zeros((K, n, 3))
+    ts = np.arange(K) * 0.1
+    traj[:, 1, 0] = np.abs(ts - 2.0) * 4.0 + 2.0          # distance 2 m at t = 2 s
+    lab = truth_labels(traj, np.array([0, 15, 25, 19]), np.array([0, 0, 0, 0]), np.array([1, 1, 1, 1]), 30, 3.0)
+    # from tick 0 the closest approach (t=2 s) is inside 3 s; from 25 it is past; 19 sees tick 20
+    assert lab.tolist() == [1.0, 1.0, 0.0, 1.0]
+    # the UAV's self-labeller sees the same from its own observations
+    sl = SelfLabeler(radius=3.0, horizon=3.0)
+    sl.add(0.0, np.array([1]), np.zeros((1, 8, N_FEATURES)), np.zeros(N_OWN))
+    sl.add(2.5, np.array([1]), np.zeros((1, 8, N_FEATURES)), np.zeros(N_OWN))
+    for k in range(K):
+        sl.observe(ts[k], np.array([1]), np.array([traj[k, 1, 0]]))
+    done = sl.ready(5.9)
+    assert [float(x[2][0]) for x in done] == [1.0, 0.0]
+
+
+def test_auc_and_precision_recall_by_hand():
+    y = np.array([0, 0, 1, 1, 0, 1])
+    s = np.array([0.1, 0.4, 0.35, 0.8, 0.2, 0.9])
+    # positive scores 0.35, 0.8, 0.9 vs negatives 0.1, 0.4, 0.2: 8 of 9 pairs ordered
+    assert auc(y, s) == pytest.approx(8 / 9)
+    pr = precision_recall(y, s, 0.5)
+    assert pr["precision"] == 1.0 and pr["recall"] == pytest.approx(2 / 3)
+
+
+def test_position_privacy_noise_has_the_laplace_radius():
+    rng = np.random.default_rng(0)
+    r = np.array([np.linalg.norm(laplace_noise(rng, 0.5)) for _ in range(20000)])
+    assert r.mean() == pytest.approx(3 / 0.5, rel=0.03)     # Gamma(3, 1/eps): mean 3 / eps
+
+
+def test_features_mark_missing_ticks_and_age():
+    tt = TrackTable(window=8)
+    for k in range(5):
+        t = k * 0.1
+        det = {7: Sample(t, np.array([10.0, 0, 50]), np.zeros(3), 0)} if k >= 2 else {}
+        rad = {9: Sample(t - 0.3, np.array([0.0, 50, 50]), np.zeros(3), 1)}
+        tt.update(t, np.array([0.0, 0, 50]), np.zeros(3), det, rad)
+    f = tt.features(np.array([7, 9]))
+    assert f.shape == (2, 8, N_FEATURES)
+    assert f[0, :, -1].tolist() == [0, 0, 0, 0, 0, 1, 1, 1]     # presence
+    assert f[1, -1, 9] == pytest.approx(0.3 / 2.0)              # age of the radio report
+    assert f[1, -1, 10] == 1.0 and f[0, -1, 10] == 0.0           # source flags
+    assert f[0, -1, 6] == pytest.approx(10.0 / 100.0)           # distance
