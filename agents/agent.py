@@ -15,7 +15,7 @@ from hfgat.errors import WireError
 from hfgat.keys import Keys
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
-from .controller import ControllerParams, choose_velocity, preferred_velocity
+from .controller import ControllerParams, choose_velocity, goal_velocity
 from .features import Sample, TrackTable
 from .hierarchy import HierarchicalPolicy
 from .orca import orca_velocity
@@ -105,7 +105,7 @@ class Agent:
         else:
             _, npos, nvel, _ = self.tracks.current(obs.t)
             if self.cfg.stack == "orca" and self.cfg.avoid:
-                vcmd = orca_velocity(pos, vel, preferred_velocity(pos, goal, cp), npos, nvel,
+                vcmd = orca_velocity(pos, vel, goal_velocity(pos, goal, self.boxes, cp), npos, nvel,
                                      cp.safety_radius / 2 + 0.25, cp.v_max, self.cfg.decision_dt, self.boxes,
                                      None if cp.planar else float(goal[2]))
             else:

@@ -134,6 +134,13 @@ def _fan(planar: bool) -> np.ndarray:
     return np.unique(np.round(fan, 9), axis=0)
 
 
+def goal_velocity(pos: np.ndarray, goal: np.ndarray, boxes: np.ndarray, p: ControllerParams) -> np.ndarray:
+    """Preferred velocity: toward the goal, or toward the next detour point around a
+    building in the way (at cruise speed, without the slow-down meant for the goal)."""
+    target = route_target(pos, goal, boxes, p.obstacle_margin)
+    return preferred_velocity(pos, goal, p) if target is goal else _cruise_towards(pos, target, goal, p)
+
+
 def _cruise_towards(pos: np.ndarray, target: np.ndarray, goal: np.ndarray, p: ControllerParams) -> np.ndarray:
     """Cruise toward a detour point without the slow-down that is meant for the goal."""
     d = target - pos
@@ -206,8 +213,7 @@ def choose_velocity(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, nbr_pos:
     the goal-seeking preferred velocity.
     """
     if v_pref is None:
-        target = route_target(pos, goal, boxes, p.obstacle_margin) if avoid else goal
-        v_pref = preferred_velocity(pos, goal, p) if target is goal else _cruise_towards(pos, target, goal, p)
+        v_pref = goal_velocity(pos, goal, boxes, p) if avoid else preferred_velocity(pos, goal, p)
     if not avoid:
         return v_pref, math.inf
     cand = candidates(v_pref, vel, p)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .controller import ControllerParams, choose_velocity, preferred_velocity
+from .controller import ControllerParams, choose_velocity, goal_velocity
 from .features import TrackTable, own_features
 from .tgat import HFGATModel
 
@@ -123,7 +123,7 @@ class HierarchicalPolicy:
         # ---------------- layer 2: sparse T-GAT over k regional neighbours
         self.layer2_calls += 1
         reg = select_regional(ids, npos, nvel, pos, vel, self.k, coordinators) if not self.dense_all else np.zeros(0, int)
-        v_pref = preferred_velocity(pos, goal, self.ctrl)
+        v_pref = goal_velocity(pos, goal, self.boxes, self.ctrl)
         extra = np.zeros(0, dtype=int)
         if len(reg):
             conflict, alpha, _ = self._infer(self.model.regional, tracks, ids[reg], own)

@@ -357,7 +357,9 @@ def risk_accuracy(link: Link, world: World) -> dict | None:
     k, i, j, s = k[ok], i[ok], j[ok], p[ok, 3]
     labels = truth_labels(traj, k, i, j, int(round(RISK_HORIZON_S * world.wp.decision_hz)), RISK_RADIUS_M)
     pr = precision_recall(labels, s, 0.8)
-    return {"auc": auc(labels, s), "predictions": int(len(labels)), "positives": int(labels.sum()),
+    a = auc(labels, s)
+    return {"auc": a, "predictions": int(len(labels)), "positives": int(labels.sum()),
+            "note": None if a is not None else "AUC undefined: no neighbour came that close (no positive label)",
             "label": f"neighbour within {RISK_RADIUS_M} m within {RISK_HORIZON_S} s (ground truth)", **pr}
 
 
