@@ -1,0 +1,101 @@
+"""The maths of Algorithm 1 and equations 2, 4-6, as pure functions over arrays.
+
+The regional-server loop only moves messages; everything that decides is here and is
+tested with hand-computed values.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def byzantine_bound(n: int) -> int:
+    """The largest f with f < n / 3 (Algorithm 1: f = floor(n / 3) would allow n = 3f)."""
+    return max(0, (n - 1) // 3)
+
+
+def trimmed_mean(grads: np.ndarray, f: int) -> np.ndarray:
+    """Eq. 6: per coordinate, drop the f smallest and f largest values and average the
+    rest. grads (n, d) -> (d,). Needs n > 2f.
+
+    Sum of all minus the f extremes on each side, with two partial sorts (np.partition),
+    so the cost is O(n d), not O(n log n d)."""
+    g = np.asarray(grads, dtype=np.float64 if grads.dtype == np.float64 else np.float32)
+    n = g.shape[0]
+    if n <= 2 * f:
+        raise ValueError(f"trimmed mean needs more than 2f = {2 * f} values (got {n})")
+    if f == 0:
+        return g.mean(axis=0)
+    part = np.partition(g, (f - 1, n - f), axis=0)
+    middle = part[f:n - f]
+    return middle.sum(axis=0) / (n - 2 * f)
+
+
+def fedavg(grads: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Plain (weighted) mean: the FedAvg baseline, no filter."""
+    g = np.asarray(grads)
+    if weights is None:
+        return g.mean(axis=0)
+    w = np.asarray(weights, dtype=float)
+    return (w[:, None] * g).sum(axis=0) / w.sum()
+
+
+def staleness_weight(staleness: int, a: float = 0.5) -> float:
+    """FedAsync polynomial staleness weight (1 + s)^-a; 1 for a fresh update."""
+    if staleness < 0:
+        raise ValueError(f"staleness must be >= 0 (got {staleness})")
+    return (1.0 + staleness) ** (-a)
+
+
+def _mad(x: np.ndarray) -> float:
+    med = np.median(x)
+    return float(1.4826 * np.median(np.abs(x - med)))
+
+
+def anomaly_score(grad: np.ndarray, reference: np.ndarray, z_scale: float = 3.5) -> float:
+    """A relative anomaly score in [0, 1] of one update against a reference set (the
+    buffer or recent accepted updates), from robust z-scores of its log-norm and of its
+    cosine to the reference's coordinate-wise median direction:
+
+        z = max(|log|g| - med| / MAD, (med_cos - cos) / MAD_cos),  score = min(1, z / (z_scale / 0.3) )
+
+    so a robust z of ``z_scale`` maps to the paper's threshold 0.3. With fewer than 3
+    reference updates the score is 0 (nothing to compare with)."""
+    ref = np.asarray(reference, dtype=np.float64)
+    g = np.asarray(grad, dtype=np.float64)
+    if ref.ndim != 2 or len(ref) < 3:
+        return 0.0
+    eps = 1e-12
+    norms = np.log(np.linalg.norm(ref, axis=1) + eps)
+    ln = math.log(np.linalg.norm(g) + eps)
+    z_norm = abs(ln - np.median(norms)) / max(_mad(norms), 0.05)
+    center = np.median(ref, axis=0)
+    cn = np.linalg.norm(center)
+    if cn < eps:
+        z_dir = 0.0
+    else:
+        cos_ref = ref @ center / (np.linalg.norm(ref, axis=1) * cn + eps)
+        cos_g = float(g @ center / (np.linalg.norm(g) * cn + eps))
+        z_dir = max(0.0, (np.median(cos_ref) - cos_g) / max(_mad(cos_ref), 0.05))
+    z = max(z_norm, z_dir)
+    return float(min(1.0, z * 0.3 / z_scale))
+
+
+def threat_score(r_reject: float, d_anomaly: float, c_comm: float,
+                 alpha: float = 0.5, beta: float = 0.3, gamma: float = 0.2) -> float:
+    """Eq. 4: theta = alpha r_reject + beta d_anomaly + gamma c_comm, each in [0, 1]."""
+    for name, v in (("r_reject", r_reject), ("d_anomaly", d_anomaly), ("c_comm", c_comm)):
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1] (got {v})")
+    if min(alpha, beta, gamma) < 0 or abs(alpha + beta + gamma - 1.0) > 1e-9:
+        raise ValueError("alpha, beta, gamma must be non-negative and sum to 1")
+    return alpha * r_reject + beta * d_anomaly + gamma * c_comm
+
+
+def epsilon_adaptive(theta: float, eps_min: float = 0.1, eps_max: float = 1.0) -> float:
+    """Eq. 5: eps = eps_min + (1 - theta) (eps_max - eps_min)."""
+    if not 0.0 <= theta <= 1.0:
+        raise ValueError(f"theta must be in [0, 1] (got {theta})")
+    return eps_min + (1.0 - theta) * (eps_max - eps_min)

@@ -1,0 +1,121 @@
+"""Pure maths of layer-2 learning: eq. 4-6, Algorithm 1 pieces, DP accounting, attacks."""
+
+import math
+
+import numpy as np
+import pytest
+
+from agents import attacks
+from regional_server.aggregate import (anomaly_score, byzantine_bound, epsilon_adaptive, fedavg, staleness_weight,
+                                       threat_score, trimmed_mean)
+from regional_server.privacy import Accountant, clip, gaussian_sigma, privatize_update, rdp_to_dp, rdp_gaussian
+
+
+def test_trimmed_mean_by_hand():
+    g = np.array([[1.0, 10], [2, 20], [3, 30], [4, 40], [100, -100]])
+    np.testing.assert_allclose(trimmed_mean(g, 1), [3.0, 20.0])
+    np.testing.assert_allclose(trimmed_mean(g, 2), [3.0, 20.0])
+    np.testing.assert_allclose(trimmed_mean(g, 0), g.mean(axis=0))
+    with pytest.raises(ValueError):
+        trimmed_mean(g, 3)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_f_byzantine_senders_at_plus_minus_1e6_do_not_move_the_trimmed_mean(seed):
+    rng = np.random.default_rng(seed)
+    f = 4
+    honest = rng.normal(0, 1, (2 * f + 3, 50))
+    byz = np.where(rng.random((f, 50)) < 0.5, -1e6, 1e6)
+    got = trimmed_mean(np.vstack([honest, byz]), f)
+    # each coordinate: the f Byzantine values are all on the extremes, so what remains
+    # is the honest values minus (f - b) lowest and b highest... bounded by the honest range
+    assert np.all(got >= honest.min(axis=0) - 1e-9) and np.all(got <= honest.max(axis=0) + 1e-9)
+    # and when the attackers all push one way, it equals the honest trimmed mean shifted by
+    # dropping f of the honest top values instead
+    same = np.vstack([honest, np.full((f, 50), 1e6)])
+    srt = np.sort(honest, axis=0)
+    np.testing.assert_allclose(trimmed_mean(same, f), srt[f:].mean(axis=0) * 0 + srt[f:len(honest)].mean(axis=0))
+    assert abs(fedavg(same).mean()) > 1e5      # the plain mean is destroyed
+
+
+def test_byzantine_bound_is_strictly_below_a_third():
+    assert [byzantine_bound(n) for n in (1, 3, 4, 6, 7, 10, 50)] == [0, 0, 1, 1, 2, 3, 16]
+
+
+def test_staleness_weight():
+    assert staleness_weight(0) == 1.0
+    assert staleness_weight(3) == pytest.approx(0.5)
+    assert staleness_weight(8) < staleness_weight(2)
+
+
+def test_anomaly_score_is_relative_and_flags_outliers():
+    rng = np.random.default_rng(0)
+    base = rng.normal(0, 1, 100)
+    buf = base + rng.normal(0, 0.5, (12, 100))
+    honest = base + rng.normal(0, 0.5, 100)
+    assert anomaly_score(honest, buf) < 0.3
+    assert anomaly_score(-honest, buf) >= 0.3            # sign flip
+    assert anomaly_score(50 * honest, buf) >= 0.3        # scaling
+    assert anomaly_score(rng.normal(0, 10, 100), buf) >= 0.3
+    assert anomaly_score(honest, buf[:2]) == 0.0         # nothing to compare with
+    # relative: a uniformly 100x larger (but consistent) population is still normal
+    assert anomaly_score(100 * honest, 100 * buf) < 0.3
+
+
+def test_threat_and_adaptive_epsilon_match_eqs_4_and_5():
+    assert threat_score(0.2, 0.5, 1.0) == pytest.approx(0.5 * 0.2 + 0.3 * 0.5 + 0.2 * 1.0)
+    assert epsilon_adaptive(0.0) == pytest.approx(1.0)
+    assert epsilon_adaptive(1.0) == pytest.approx(0.1)
+    assert epsilon_adaptive(0.45) == pytest.approx(0.1 + 0.55 * 0.9)
+    with pytest.raises(ValueError):
+        threat_score(1.5, 0, 0)
+    with pytest.raises(ValueError):
+        threat_score(0, 0, 0, 0.5, 0.5, 0.5)
+
+
+def test_accountant_grows_with_releases_and_the_budget_stops_them():
+    rng = np.random.default_rng(0)
+    acct = Accountant(delta=1e-5, budget=3.0)
+    eps = []
+    sent = 0
+    for _ in range(100):
+        out = privatize_update(rng.normal(0, 1, 10), 1.0, 1.0, 1e-5, rng, acct)
+        if out is None:
+            break
+        sent += 1
+        eps.append(acct.epsilon)
+    assert all(b > a for a, b in zip(eps, eps[1:]))
+    assert 1 < sent < 100 and eps[-1] <= 3.0
+    assert privatize_update(np.ones(10), 1.0, 1.0, 1e-5, rng, acct) is None
+    # one Gaussian release at the classical sigma costs about its epsilon by RDP too (the
+    # RDP conversion is a little looser for a single release, tighter under composition)
+    s = gaussian_sigma(1.0, 1e-5, 2.0)
+    assert rdp_to_dp(rdp_gaussian(s, 2.0), 1e-5) == pytest.approx(1.0, abs=0.05)
+    # composition: 8 such releases cost far less than 8 epsilon
+    assert rdp_to_dp(8 * rdp_gaussian(s, 2.0), 1e-5) < 4.0
+
+
+def test_clip():
+    np.testing.assert_allclose(np.linalg.norm(clip(np.full(4, 10.0), 1.0)), 1.0)
+    np.testing.assert_array_equal(clip(np.full(4, 0.1), 1.0), np.full(4, 0.1))
+
+
+def test_attacks_produce_their_defining_statistics():
+    rng = np.random.default_rng(1)
+    honest = rng.normal(1.0, 0.2, (20, 200))
+    g = honest[0]
+    assert np.allclose(attacks.signflip(g), -g)
+    assert np.allclose(attacks.scale(g, 50), 50 * g)
+    gs = attacks.gaussian(g, rng, 10.0)
+    assert gs.std() == pytest.approx(10.0, rel=0.15)
+    z = attacks.alie_z(50, 15)
+    assert z == pytest.approx(-0.0 + float(__import__("scipy").stats.norm.ppf((50 - (26 - 15)) / 50)))
+    a = attacks.alie(honest, 50, 15)
+    np.testing.assert_allclose(a, honest.mean(0) - z * honest.std(0))
+    ip = attacks.ipm(honest, 0.5)
+    assert float(ip @ honest.mean(0)) < 0
+    np.testing.assert_array_equal(attacks.flip_labels(np.array([0.0, 1.0])), [1.0, 0.0])
+    p = np.array([0.0, 0, 50])
+    assert np.linalg.norm(attacks.false_position(p, 0, rng, "offset") - p) > 10
+    ghost = attacks.false_position(p, 0, rng, "ghost", target=np.array([100.0, 0, 50]))
+    assert np.linalg.norm(ghost - [100, 0, 50]) < np.linalg.norm(p - [100, 0, 50])
