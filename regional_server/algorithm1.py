@@ -1,0 +1,120 @@
+"""Algorithm 1 of the paper, without transport: the asynchronous Byzantine-robust
+buffer of one regional server.
+
+- An update is a delta against a model version; an unknown (future or too old) version
+  is rejected, a stale one is weighted down (FedAsync polynomial weight).
+- Each update gets a relative anomaly score in [0, 1] against the latest submissions of
+  the other UAVs of the region (robust statistics: median and MAD, so a Byzantine
+  minority cannot define "normal"; scoring only against accepted updates would let the
+  first few, possibly Byzantine, arrivals set the reference). Below tau_anomaly (0.3) it
+  enters the buffer, else it is rejected and counted against its sender (the threat
+  score's rejection rate). Until three other UAVs have submitted, updates wait.
+- At most one update per UAV per buffer, so that f < n/3 holds inside each buffer even
+  if a Byzantine sender floods.
+- When the buffer holds at least 2f + 1 updates (f = the Byzantine bound of the region),
+  theta <- theta - eta * TrimmedMean(buffer, f) (eq. 2 and 6), the version increments
+  and the buffer clears; the caller broadcasts the new model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .aggregate import anomaly_score, byzantine_bound, fedavg, staleness_weight, trimmed_mean
+
+
+@dataclass
+class Verdict:
+    accepted: bool
+    reason: str
+    score: float = 0.0
+    aggregated: bool = False
+
+
+@dataclass
+class RegionalAggregator:
+    theta: np.ndarray
+    region_size: int
+    """UAVs of the region (sets f)"""
+    eta: float = 1.0
+    tau_anomaly: float = 0.3
+    max_staleness: int = 5
+    aggregation: str = "trimmed-mean"
+    """"trimmed-mean" (the paper) or "fedavg" (baseline: plain mean, no filter)"""
+    f_override: int | None = None
+    version: int = 0
+    buffer: dict = field(default_factory=dict)
+    latest: dict = field(default_factory=dict)
+    pending: list = field(default_factory=list)
+    min_reference: int = 3
+    accepted: dict = field(default_factory=dict)
+    rejected: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)
+
+    @property
+    def f(self) -> int:
+        return self.f_override if self.f_override is not None else byzantine_bound(self.region_size)
+
+    @property
+    def quorum(self) -> int:
+        return 2 * self.f + 1
+
+    def rejection_rate(self) -> float:
+        a, r = sum(self.accepted.values()), sum(self.rejected.values())
+        return r / (a + r) if a + r else 0.0
+
+    def _reject(self, uav: int, reason: str, score: float = 1.0) -> Verdict:
+        self.rejected[uav] = self.rejected.get(uav, 0) + 1
+        return Verdict(False, reason, score)
+
+    def submit(self, uav: int, base_version: int, delta: np.ndarray) -> Verdict:
+        delta = np.asarray(delta, dtype=np.float64)
+        if delta.shape != self.theta.shape or not np.isfinite(delta).all():
+            return self._reject(uav, f"expected {self.theta.shape[0]} finite values")
+        staleness = self.version - base_version
+        if staleness < 0 or staleness > self.max_staleness:
+            return self._reject(uav, f"unknown model version {base_version} (current {self.version})")
+        if uav in self.buffer or any(p[0] == uav for p in self.pending):
+            return Verdict(False, "one update per UAV per aggregation", 0.0)
+        self.latest[uav] = delta
+        if self.aggregation == "fedavg":
+            return self._admit(uav, delta, staleness, 0.0)
+        self.pending.append((uav, delta, staleness))
+        verdict = Verdict(True, "waiting for reference updates", 0.0)
+        ready, self.pending = self.pending, []
+        for u, d, s in ready:
+            others = [v for k, v in self.latest.items() if k != u]
+            if len(others) < self.min_reference:
+                self.pending.append((u, d, s))
+                continue
+            score = anomaly_score(d, np.stack(others)) if others else 0.0
+            if score >= self.tau_anomaly:
+                v = self._reject(u, "anomalous", score)
+            else:
+                v = self._admit(u, d, s, score)
+            if u == uav:
+                verdict = v
+            elif v.aggregated:
+                verdict.aggregated = True
+        return verdict
+
+    def _admit(self, uav: int, delta: np.ndarray, staleness: int, score: float) -> Verdict:
+        self.accepted[uav] = self.accepted.get(uav, 0) + 1
+        self.buffer[uav] = (delta, staleness_weight(staleness))
+        if len(self.buffer) >= self.quorum:
+            self._aggregate()
+            return Verdict(True, "accepted", score, aggregated=True)
+        return Verdict(True, "accepted", score)
+
+    def _aggregate(self) -> None:
+        deltas = np.stack([d * w for d, w in self.buffer.values()])
+        if self.aggregation == "fedavg":
+            agg = fedavg(deltas)
+        else:
+            agg = trimmed_mean(deltas, self.f)
+        self.theta = self.theta - self.eta * agg
+        self.version += 1
+        self.history.append({"version": self.version, "n": len(self.buffer), "norm": float(np.linalg.norm(agg))})
+        self.buffer = {}

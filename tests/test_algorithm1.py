@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from regional_server.algorithm1 import RegionalAggregator
+
+
+def test_the_buffer_aggregates_at_exactly_2f_plus_1():
+    agg = RegionalAggregator(np.zeros(4), region_size=10, min_reference=0)   # f = 3, quorum 7
+    assert agg.f == 3 and agg.quorum == 7
+    rng = np.random.default_rng(0)
+    for u in range(6):
+        v = agg.submit(u, 0, rng.normal(1.0, 0.1, 4))
+        assert v.accepted and not v.aggregated and agg.version == 0
+    v = agg.submit(6, 0, rng.normal(1.0, 0.1, 4))
+    assert v.aggregated and agg.version == 1 and agg.buffer == {}
+    assert np.all(agg.theta < -0.5)                                  # theta - eta * ~1
+
+
+def test_one_update_per_uav_per_buffer():
+    agg = RegionalAggregator(np.zeros(3), region_size=10)
+    assert agg.submit(1, 0, np.ones(3)).accepted
+    assert not agg.submit(1, 0, np.ones(3)).accepted
+    assert len(agg.buffer) + len(agg.pending) == 1
+
+
+def test_stale_updates_are_weighted_down_and_unknown_versions_rejected():
+    agg = RegionalAggregator(np.zeros(2), region_size=4, f_override=0, eta=1.0, min_reference=0)   # quorum 1
+    agg.submit(0, 0, np.array([1.0, 1.0]))
+    assert agg.version == 1
+    np.testing.assert_allclose(agg.theta, [-1.0, -1.0])
+    agg.submit(1, 0, np.array([1.0, 1.0]))                            # staleness 1: weight 2^-0.5
+    np.testing.assert_allclose(agg.theta, [-1 - 2 ** -0.5] * 2)
+    v = agg.submit(2, 7, np.ones(2))                                  # from the future
+    assert not v.accepted and "unknown model version" in v.reason
+    agg.version = 20
+    assert not agg.submit(3, 2, np.ones(2)).accepted                  # too old
+
+
+def test_byzantine_updates_are_rejected_and_fedavg_takes_them():
+    rng = np.random.default_rng(1)
+    truth = rng.normal(0, 1, 40)
+    for mode in ("trimmed-mean", "fedavg"):
+        agg = RegionalAggregator(np.zeros(40), region_size=10, aggregation=mode)
+        for rnd in range(6):
+            for u in range(10):
+                g = truth + rng.normal(0, 0.3, 40)
+                if u < 3:
+                    g = -20 * g                                       # scaled sign flip
+                agg.submit(u, agg.version, g)
+        if mode == "trimmed-mean":
+            byz = sum(agg.rejected.get(u, 0) for u in range(3)) / 18
+            honest = sum(agg.rejected.get(u, 0) for u in range(3, 10)) / 42
+            assert byz > 0.8 and honest < 0.1, (byz, honest)
+            cos = agg.theta @ -truth / (np.linalg.norm(agg.theta) * np.linalg.norm(truth))
+            assert cos > 0.9                                           # moved along -gradient
+        else:
+            assert agg.rejected == {}
+            cos = agg.theta @ -truth / (np.linalg.norm(agg.theta) * np.linalg.norm(truth))
+            assert cos < 0                                             # poisoned
+
+
+def test_malformed_updates_are_rejected():
+    agg = RegionalAggregator(np.zeros(3), region_size=10)
+    assert not agg.submit(0, 0, np.ones(4)).accepted
+    assert not agg.submit(0, 0, np.array([1.0, np.nan, 0])).accepted
