@@ -12,6 +12,9 @@ world/act/<uav>            agent -> world   :class:`hfgat.wire.Action` (with the
 ctl/start                  launcher -> all  :class:`hfgat.wire.Start`
 ctl/progress               world -> launch  :class:`hfgat.wire.Progress`
 ctl/done                   world -> launch  :class:`hfgat.wire.Done`
+fl/<region>/grad/<uav>     agent -> region  :class:`hfgat.wire.GradUpdate`
+fl/<region>/model          region -> agents :class:`hfgat.wire.ModelUpdate`
+fl/<region>/threat         region -> agents :class:`hfgat.wire.Threat`
 alive/<role>/<id>          liveliness       tokens: readiness and failure detection
 =========================  ===============  =========================================
 """
@@ -68,6 +71,18 @@ class Keys:
     def ctl_done(self) -> str:
         return f"{self.base}/ctl/done"
 
+    def grad(self, region: int, uav: int) -> str:
+        return f"{self.base}/fl/{int(region)}/grad/{int(uav)}"
+
+    def grad_all(self, region: int) -> str:
+        return f"{self.base}/fl/{int(region)}/grad/*"
+
+    def model(self, region: int) -> str:
+        return f"{self.base}/fl/{int(region)}/model"
+
+    def threat(self, region: int) -> str:
+        return f"{self.base}/fl/{int(region)}/threat"
+
     def alive(self, role: str, ident: int | str) -> str:
         if role not in ROLES:
             raise ValueError(f"role must be one of {ROLES} (got {role!r})")
@@ -86,6 +101,13 @@ class Keys:
         if len(parts) != 2 or parts[0] not in ROLES:
             raise WireError(f"expected alive/<role>/<id> with role in {ROLES} (got {key!r})")
         return parts[0], parts[1]
+
+    def parse_grad(self, key: str, region: int) -> int:
+        """The UAV id at the end of ``fl/<region>/grad/<uav>``; WireError if the key is foreign."""
+        prefix = f"{self.base}/fl/{int(region)}/grad/"
+        if not key.startswith(prefix) or not key[len(prefix):].isdigit():
+            raise WireError(f"expected a key {prefix}<uav> (got {key!r})")
+        return int(key[len(prefix):])
 
     def parse_uav(self, key: str, kind: str = "act") -> int:
         """The UAV id at the end of ``world/<kind>/<uav>``; WireError if the key is foreign."""

@@ -250,7 +250,97 @@ class Done:
         return cls(src, _str(d, "reason", "Done"), _str(d, "results_path", "Done", 4096))
 
 
-MESSAGES: dict[str, type] = {c.KIND: c for c in (Observation, Action, Start, Progress, Done)}
+def _array(d: dict, name: str, kind: str, max_len: int = 1 << 20) -> np.ndarray:
+    """float32 vector carried as little-endian bytes."""
+    x = _get(d, name, kind)
+    if not isinstance(x, (bytes, bytearray)) or len(x) % 4 or len(x) > 4 * max_len:
+        raise WireError(f"{kind}.{name}: expected float32 bytes (got {type(x).__name__})")
+    a = np.frombuffer(bytes(x), dtype="<f4")
+    if not np.isfinite(a).all():
+        raise WireError(f"{kind}.{name}: expected finite values")
+    return a
+
+
+def _pack(a) -> bytes:
+    return np.asarray(a, dtype="<f4").tobytes()
+
+
+@dataclass(frozen=True, eq=False)
+class GradUpdate:
+    """UAV -> regional server: a privatised model delta against ``base_version``, with
+    the UAV's evidence for the threat score (false-position discrepancies it saw)."""
+
+    KIND: ClassVar[str] = "grad"
+    src: str
+    uav: int
+    region: int
+    base_version: int
+    delta: np.ndarray
+    samples: int = 0
+    epsilon: float = 0.0
+    discrepancies: tuple[int, ...] = ()
+
+    def body(self) -> dict:
+        return {"uav": self.uav, "region": self.region, "base_version": self.base_version, "delta": _pack(self.delta),
+                "samples": self.samples, "epsilon": self.epsilon, "discrepancies": list(self.discrepancies)}
+
+    @classmethod
+    def from_body(cls, src: str, d: dict) -> "GradUpdate":
+        k = "GradUpdate"
+        return cls(src, _int(d, "uav", k), _int(d, "region", k), _int(d, "base_version", k), _array(d, "delta", k),
+                   _int(d, "samples", k), _float(d, "epsilon", k), _ints(d, "discrepancies", k))
+
+
+@dataclass(frozen=True, eq=False)
+class ModelUpdate:
+    """Regional server -> its UAVs: the versioned model (or the global model, region -1)."""
+
+    KIND: ClassVar[str] = "model"
+    src: str
+    region: int
+    version: int
+    theta: np.ndarray
+    server: str = ""
+
+    def body(self) -> dict:
+        return {"region": self.region, "version": self.version, "theta": _pack(self.theta), "server": self.server}
+
+    @classmethod
+    def from_body(cls, src: str, d: dict) -> "ModelUpdate":
+        k = "ModelUpdate"
+        region = _get(d, "region", k)
+        if not isinstance(region, int) or isinstance(region, bool) or region < -1:
+            raise WireError("ModelUpdate.region: expected an integer >= -1")
+        return cls(src, region, _int(d, "version", k), _array(d, "theta", k), _str(d, "server", k))
+
+
+@dataclass(frozen=True)
+class Threat:
+    """Regional server -> its UAVs: the threat score of eq. 4 and its components."""
+
+    KIND: ClassVar[str] = "threat"
+    src: str
+    region: int
+    theta: float
+    r_reject: float
+    d_anomaly: float
+    c_comm: float
+
+    def body(self) -> dict:
+        return {"region": self.region, "theta": self.theta, "r_reject": self.r_reject, "d_anomaly": self.d_anomaly,
+                "c_comm": self.c_comm}
+
+    @classmethod
+    def from_body(cls, src: str, d: dict) -> "Threat":
+        k = "Threat"
+        vals = [_float(d, n, k) for n in ("theta", "r_reject", "d_anomaly", "c_comm")]
+        if not all(0.0 <= v <= 1.0 for v in vals):
+            raise WireError("Threat: expected values in [0, 1]")
+        return cls(src, _int(d, "region", k), *vals)
+
+
+MESSAGES: dict[str, type] = {c.KIND: c for c in (Observation, Action, Start, Progress, Done, GradUpdate, ModelUpdate,
+                                                 Threat)}
 
 
 def encode(msg: Any) -> bytes:

@@ -1,5 +1,3 @@
-"""Regional server processes (layer 2 federated learning, Algorithm 1).
-
-Not implemented yet: this package is a placeholder in the layout; the asynchronous
-Byzantine-robust aggregation, threat score and adaptive privacy arrive with issue 4.
-"""
+"""Regional server processes (layer 2 federated learning, Algorithm 1): the asynchronous
+Byzantine-robust buffer, the threat score (eq. 4), model broadcasts, failover to a
+standby, and the global merge across regions."""

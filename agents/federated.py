@@ -1,0 +1,164 @@
+"""The UAV side of layer-2 learning: local training of the federated part (the final
+layer of the layer-1 risk head) on the UAV's own self-labelled experience, clipping,
+Gaussian noise at epsilon_adaptive (eq. 5) from its region's threat score, an RDP
+accountant with an optional total budget, asynchronous sends, model broadcasts applied;
+and, for a Byzantine UAV, its attack.
+
+Only the last linear layer (hidden + 1 parameters) is federated: local DP at epsilon <= 1
+drowns a large gradient in noise, a small one can still be learned (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+
+from hfgat import wire
+from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M
+from regional_server.aggregate import byzantine_bound, epsilon_adaptive
+from regional_server.privacy import Accountant, clip as clip_norm, privatize_update
+
+from . import attacks
+from .features import SelfLabeler
+
+
+def parse_dp(text: str) -> tuple[str, float | None]:
+    """'adaptive' | 'static:<eps>' | 'off' -> (mode, epsilon)."""
+    if text in ("adaptive", "off"):
+        return text, None
+    mode, _, eps = text.partition(":")
+    try:
+        value = float(eps)
+    except ValueError:
+        value = -1.0
+    if mode != "static" or not 0 < value:
+        from hfgat.errors import ConfigError
+
+        raise ConfigError(f"--dp: expected adaptive, off or static:<epsilon > 0> (got {text!r})")
+    return "static", value
+
+
+class FederatedClient:
+    def __init__(self, model, uav: int, region: int, region_size: int, rng: np.random.Generator,
+                 dp: str = "adaptive", budget: float | None = None, attack: str | None = None,
+                 n_byzantine_region: int = 0, clip: float = 1.0, delta: float = 1e-5, period_s: float = 2.0) -> None:
+        self.model, self.uav, self.region = model, uav, region
+        self.region_size = region_size
+        self.rng = rng
+        self.dp_mode, self.dp_eps = parse_dp(dp)
+        self.acct = Accountant(delta=delta, budget=budget)
+        self.attack = attack
+        self.n_byz = n_byzantine_region
+        self.clip, self.delta, self.period = clip, delta, period_s
+        self.head = model.local.head[-1]
+        for p in model.parameters():
+            p.requires_grad_(False)
+        for p in self.head.parameters():
+            p.requires_grad_(True)
+        self.version = 0
+        self.threat = 0.0
+        self.labeler = SelfLabeler(radius=RISK_RADIUS_M, horizon=RISK_HORIZON_S)
+        self.data: deque = deque(maxlen=64)
+        self.history: deque = deque(maxlen=10)
+        self.last_send = 0.0
+        self.sent = 0
+        self.refused = 0
+        self.suspects: set[int] = set()
+
+    # ------------------------------------------------------------ parameters
+    def params(self) -> np.ndarray:
+        return torch.cat([self.head.weight.detach().ravel(), self.head.bias.detach().ravel()]).numpy().astype(np.float64)
+
+    def set_params(self, theta: np.ndarray) -> None:
+        w = self.head.weight
+        with torch.no_grad():
+            w.copy_(torch.from_numpy(np.asarray(theta[: w.numel()], dtype=np.float32)).reshape(w.shape))
+            self.head.bias.copy_(torch.from_numpy(np.asarray(theta[w.numel():], dtype=np.float32)))
+
+    def on_model(self, m: wire.ModelUpdate) -> None:
+        if m.region == self.region and m.version >= self.version and m.theta.size == self.params().size:
+            self.set_params(m.theta)
+            self.version = m.version
+
+    def on_threat(self, t: wire.Threat) -> None:
+        if t.region == self.region:
+            self.threat = t.theta
+
+    # ------------------------------------------------------------ experience
+    def record(self, t: float, ids: np.ndarray, feats: np.ndarray, own: np.ndarray, all_ids: np.ndarray,
+               all_dist: np.ndarray) -> None:
+        if len(ids):
+            self.labeler.add(t, ids, feats, own)
+        self.labeler.observe(t, all_ids, all_dist)
+        for f, o, y in self.labeler.ready(t):
+            self.data.append((f, o, y))
+
+    def _gradient(self, flip: bool = False) -> np.ndarray:
+        rows = list(self.data)
+        N = max(len(r[0]) for r in rows)
+        T, F = rows[0][0].shape[1:]
+        feats = np.zeros((len(rows), N, T, F), dtype=np.float32)
+        mask = np.zeros((len(rows), N), dtype=bool)
+        y = np.zeros((len(rows), N), dtype=np.float32)
+        for i, (f, _, lab) in enumerate(rows):
+            feats[i, :len(f)] = f
+            mask[i, :len(f)] = True
+            y[i, :len(f)] = attacks.flip_labels(lab) if flip else lab
+        own = torch.from_numpy(np.stack([r[1] for r in rows]))
+        self.head.zero_grad()
+        with torch.enable_grad():
+            logit, _, _ = self.model.local(torch.from_numpy(feats), own, torch.from_numpy(mask))
+            m = torch.from_numpy(mask)
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(logit[m], torch.from_numpy(y)[m])
+            loss.backward()
+        return torch.cat([self.head.weight.grad.ravel(), self.head.bias.grad.ravel()]).numpy().astype(np.float64)
+
+    def epsilon_now(self) -> float | None:
+        if self.dp_mode == "off":
+            return None
+        if self.dp_mode == "static":
+            return self.dp_eps
+        return epsilon_adaptive(self.threat)
+
+    def maybe_update(self, t: float) -> wire.GradUpdate | None:
+        """The update to send now, or None (too early, too little data, budget spent)."""
+        if t - self.last_send < self.period or len(self.data) < 8:
+            return None
+        self.last_send = t
+        g = self._gradient(flip=self.attack == "labelflip")
+        honest = g.copy()
+        self.history.append(honest)
+        eps = self.epsilon_now()
+        if self.attack in (None, "labelflip", "false-position"):
+            if eps is None:
+                out = clip_norm(g, self.clip)
+            else:
+                out = privatize_update(g, self.clip, eps, self.delta, self.rng, self.acct)
+                if out is None:
+                    self.refused += 1
+                    return None
+        else:
+            out = self._attack(g)
+        self.sent += 1
+        disc = tuple(sorted(self.suspects))
+        self.suspects.clear()
+        return wire.GradUpdate(f"uav/{self.uav}", self.uav, self.region, self.version, out.astype(np.float32),
+                               len(self.data), round(self.acct.epsilon, 6), disc)
+
+    def _attack(self, g: np.ndarray) -> np.ndarray:
+        a = self.attack
+        if a == "signflip":
+            return attacks.signflip(g) * 5.0
+        if a == "scale":
+            return attacks.scale(g, 50.0)
+        if a == "gaussian":
+            return attacks.gaussian(g, self.rng, 10.0 * max(float(np.abs(g).mean()), 1e-3) + 1.0)
+        hist = np.stack(self.history) if len(self.history) >= 2 else np.stack([g, g * 1.01])
+        if a == "alie":
+            f = max(self.n_byz, 1)
+            return attacks.alie(hist, max(self.region_size, 2 * f + 1), min(f, byzantine_bound(self.region_size) or 1))
+        if a == "ipm":
+            return attacks.ipm(hist, 0.5)
+        raise ValueError(f"unknown gradient attack {a!r}")

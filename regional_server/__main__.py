@@ -1,0 +1,5 @@
+import sys
+
+from .server import cli
+
+sys.exit(cli())

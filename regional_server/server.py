@@ -1,0 +1,269 @@
+"""The regional server process: Algorithm 1 over Zenoh, the threat score, failover, and
+(region 0) the global merge.
+
+Each region runs an active server (index 0) and a standby (index 1). Both receive every
+update of the region and run the same deterministic Algorithm 1 on it, so the standby's
+state mirrors the active's; only the leader (the lowest index whose liveliness token is
+alive) publishes the model and the threat score. When the active server dies its token
+disappears (a SIGKILL is seen through the router in milliseconds) and the standby starts
+publishing at once: the UAVs need not do anything to fail over.
+
+The leader of region 0 also merges the regions' latest models into a global model by a
+coordinate-wise median every ``global_period_s`` and publishes it; every regional server
+adopts a new global model as its next version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from hfgat import wire
+from hfgat.config import from_dict
+from hfgat.errors import ConfigError, WireError
+from hfgat.keys import Keys
+from hfgat.proc import die_with_parent, install_stop_handlers
+
+from .aggregate import threat_score
+from .algorithm1 import RegionalAggregator
+
+GLOBAL_REGION = -1
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    run: str
+    """run id"""
+    connect: tuple[str, ...]
+    """Zenoh router endpoints"""
+    region: int
+    """region id"""
+    index: int
+    """0 active, 1 standby, ..."""
+    members: tuple[int, ...]
+    """UAV ids of the region"""
+    theta0: tuple[float, ...]
+    """initial parameters of the federated part"""
+    out: str
+    """directory for this server's results"""
+    aggregation: str = "trimmed-mean"
+    """trimmed-mean or fedavg"""
+    eta: float = 0.5
+    """server learning rate"""
+    send_period_s: float = 2.0
+    """how often each UAV sends an update (for the communication anomaly)"""
+    threat_period_s: float = 1.0
+    """how often the threat score is published"""
+    global_period_s: float = 10.0
+    """region 0: how often the global model is merged"""
+    regions: int = 1
+    """number of regions (region 0 merges them)"""
+
+
+class RegionalServer:
+    def __init__(self, cfg: ServerConfig, session, keys: Keys) -> None:
+        self.cfg, self.s, self.k = cfg, session, keys
+        self.name = f"region{cfg.region}.{cfg.index}"
+        self.lock = threading.Lock()
+        theta = np.asarray(cfg.theta0, dtype=np.float64)
+        self.agg = RegionalAggregator(theta, region_size=max(len(cfg.members), 1), eta=cfg.eta,
+                                      aggregation=cfg.aggregation)
+        self.members = set(cfg.members)
+        self.verdicts: deque = deque(maxlen=200)
+        self.arrivals: deque = deque(maxlen=2000)
+        self.discrepancy_msgs: deque = deque(maxlen=200)
+        self.epsilon: dict[int, float] = {}
+        self.malformed = 0
+        self.live_servers: set[int] = set()
+        self.regional_models: dict[int, np.ndarray] = {}
+        self.global_version = 0
+        self.threat_log: list[dict] = []
+        self.model_log: list[dict] = []
+        self.published = 0
+        self.leader_since: float | None = None
+        self.t0 = time.monotonic()
+        self.pub_model = session.declare_publisher(keys.model(cfg.region), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.pub_threat = session.declare_publisher(keys.threat(cfg.region))
+        self.subs = [
+            session.declare_subscriber(keys.grad_all(cfg.region), self._on_grad),
+            session.liveliness().declare_subscriber(keys.alive("region", f"{cfg.region}.*"), self._on_alive, history=True),
+            session.declare_subscriber(keys.model(GLOBAL_REGION), self._on_global),
+        ]
+        if cfg.region == 0 and cfg.regions > 1:
+            self.subs.append(session.declare_subscriber(f"{keys.base}/fl/*/model", self._on_regional_model))
+
+    # ------------------------------------------------------------ inputs
+    def _on_grad(self, sample) -> None:
+        try:
+            uav = self.k.parse_grad(str(sample.key_expr), self.cfg.region)
+            g = wire.decode(sample.payload.to_bytes(), wire.GradUpdate)
+            if g.uav != uav or g.region != self.cfg.region or uav not in self.members:
+                raise WireError(f"update of UAV {g.uav} for region {g.region} on the key of UAV {uav}")
+        except WireError:
+            with self.lock:
+                self.malformed += 1
+            return
+        with self.lock:
+            before = self.agg.version
+            v = self.agg.submit(uav, g.base_version, g.delta)
+            self.verdicts.append(v.accepted or v.reason.startswith("waiting"))
+            self.arrivals.append(time.monotonic())
+            self.discrepancy_msgs.append(bool(g.discrepancies))
+            self.epsilon[uav] = g.epsilon
+            changed = self.agg.version != before
+        if changed:
+            self._publish_model()
+
+    def _on_alive(self, sample) -> None:
+        try:
+            _, ident = self.k.parse_alive(str(sample.key_expr))
+            idx = int(ident.split(".")[1])
+        except (WireError, ValueError, IndexError):
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.live_servers.discard(idx)
+            else:
+                self.live_servers.add(idx)
+
+    def _on_global(self, sample) -> None:
+        try:
+            m = wire.decode(sample.payload.to_bytes(), wire.ModelUpdate)
+        except WireError:
+            with self.lock:
+                self.malformed += 1
+            return
+        if m.region != GLOBAL_REGION or m.theta.shape != self.agg.theta.shape or m.version <= self.global_version:
+            return
+        with self.lock:
+            self.global_version = m.version
+            self.agg.theta = m.theta.astype(np.float64)
+            self.agg.version += 1
+            self.agg.buffer = {}
+        self._publish_model()
+
+    def _on_regional_model(self, sample) -> None:
+        try:
+            m = wire.decode(sample.payload.to_bytes(), wire.ModelUpdate)
+        except WireError:
+            return
+        if m.region >= 0 and m.theta.shape == self.agg.theta.shape:
+            with self.lock:
+                self.regional_models[m.region] = m.theta.astype(np.float64)
+
+    # ------------------------------------------------------------ outputs
+    @property
+    def leader(self) -> bool:
+        with self.lock:
+            live = set(self.live_servers) | {self.cfg.index}
+        return self.cfg.index == min(live)
+
+    def _publish_model(self) -> None:
+        if not self.leader:
+            return
+        with self.lock:
+            msg = wire.ModelUpdate(self.name, self.cfg.region, self.agg.version, self.agg.theta.astype(np.float32), self.name)
+            self.model_log.append({"t": round(time.monotonic() - self.t0, 3), "version": self.agg.version})
+        self.pub_model.put(wire.encode(msg))
+        self.published += 1
+
+    def threat(self) -> wire.Threat:
+        with self.lock:
+            v = list(self.verdicts)
+            r_reject = 1.0 - (sum(v) / len(v)) if v else 0.0
+            d = list(self.discrepancy_msgs)
+            d_anomaly = sum(d) / len(d) if d else 0.0
+            now = time.monotonic()
+            window = 10.0
+            got = sum(1 for t in self.arrivals if now - t <= window)
+            span = min(window, now - self.t0)
+            expected = len(self.members) * span / self.cfg.send_period_s
+            c_comm = float(np.clip(1.0 - got / expected, 0.0, 1.0)) if expected >= len(self.members) else 0.0
+        theta = threat_score(r_reject, d_anomaly, c_comm)
+        return wire.Threat(self.name, self.cfg.region, theta, r_reject, d_anomaly, c_comm)
+
+    def tick(self, last: dict) -> None:
+        now = time.monotonic()
+        if now - last["threat"] >= self.cfg.threat_period_s:
+            last["threat"] = now
+            th = self.threat()
+            self.threat_log.append({"t": round(now - self.t0, 3), "theta": round(th.theta, 4), "r_reject": round(th.r_reject, 4),
+                                    "d_anomaly": round(th.d_anomaly, 4), "c_comm": round(th.c_comm, 4),
+                                    "leader": self.leader})
+            if self.leader:
+                if self.leader_since is None:
+                    self.leader_since = now - self.t0
+                self.pub_threat.put(wire.encode(th))
+        if self.cfg.region == 0 and self.cfg.regions > 1 and now - last["global"] >= self.cfg.global_period_s:
+            last["global"] = now
+            with self.lock:
+                models = dict(self.regional_models)
+                models[0] = self.agg.theta.copy()
+            if len(models) >= 2 and self.leader:
+                merged = np.median(np.stack(list(models.values())), axis=0)
+                version = self.global_version + 1
+                self.s.put(self.k.model(GLOBAL_REGION), wire.encode(
+                    wire.ModelUpdate(self.name, GLOBAL_REGION, version, merged.astype(np.float32), self.name)))
+
+    def results(self) -> dict:
+        with self.lock:
+            return {"server": self.name, "region": self.cfg.region, "index": self.cfg.index, "aggregation": self.cfg.aggregation,
+                    "members": sorted(self.members), "version": self.agg.version, "f": self.agg.f, "quorum": self.agg.quorum,
+                    "accepted": {str(k): v for k, v in self.agg.accepted.items()},
+                    "rejected": {str(k): v for k, v in self.agg.rejected.items()},
+                    "epsilon_spent": {str(k): round(v, 4) for k, v in self.epsilon.items()},
+                    "threat": self.threat_log, "models": self.model_log, "published": self.published,
+                    "leader_since_s": self.leader_since, "malformed": self.malformed,
+                    "theta": self.agg.theta.round(6).tolist()}
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.pub_model.undeclare()
+        self.pub_threat.undeclare()
+
+
+def main(cfg: ServerConfig) -> int:
+    from hfgat.zconf import client_config
+
+    die_with_parent()
+    stop = install_stop_handlers()
+    keys = Keys(cfg.run)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with zenoh.open(client_config(list(cfg.connect))) as session:
+        srv = RegionalServer(cfg, session, keys)
+        token = session.liveliness().declare_token(keys.alive("region", f"{cfg.region}.{cfg.index}"))
+        last = {"threat": 0.0, "global": time.monotonic()}
+        try:
+            srv._publish_model()  # the initial model, version 0
+            while not stop.wait(0.1):
+                srv.tick(last)
+        finally:
+            (out / f"{srv.name}.json").write_text(json.dumps(srv.results(), indent=1))
+            token.undeclare()
+            srv.close()
+    return 0
+
+
+def cli(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m regional_server", description="HF-GAT regional server")
+    ap.add_argument("--config", required=True, help="JSON file with the server config")
+    args = ap.parse_args(argv)
+    try:
+        cfg = from_dict(ServerConfig, json.loads(Path(args.config).read_text()), "server config")
+        if cfg.aggregation not in ("trimmed-mean", "fedavg"):
+            raise ConfigError(f"aggregation: expected trimmed-mean or fedavg (got {cfg.aggregation!r})")
+    except (OSError, ValueError, ConfigError) as exc:
+        print(f"regional_server: {exc}", file=sys.stderr)
+        return 2
+    return main(cfg)
