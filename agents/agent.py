@@ -15,6 +15,7 @@ from hfgat.errors import WireError
 from hfgat.keys import Keys
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
+from .attacks import false_position
 from .controller import ControllerParams, choose_velocity, goal_velocity
 from .features import Sample, TrackTable
 from .hierarchy import HierarchicalPolicy
@@ -23,6 +24,7 @@ from .privacy import privatize
 
 
 STACKS = ("hfgat", "geometric", "monolithic", "orca")
+DISCREPANCY_M = 25.0
 DEFAULT_CHECKPOINT = Path(__file__).parent / "models" / "hfgat.pt"
 
 
@@ -54,6 +56,18 @@ class AgentConfig:
     """model checkpoint ("" : the one shipped in the package)"""
     decision_dt: float = 0.1
     """decision period, s"""
+    fl: bool = False
+    """take part in layer-2 federated learning (hfgat stack)"""
+    dp: str = "adaptive"
+    """DP of the updates: adaptive (eq. 5), static:<eps>, off"""
+    privacy_budget: float = 0.0
+    """total epsilon a UAV may spend on updates (0: no limit)"""
+    attack: str = ""
+    """this UAV is Byzantine with this attack ("" honest)"""
+    byzantine_in_region: int = 0
+    """Byzantine UAVs in this UAV's region (colluding attacks use it)"""
+    region_members: int = 0
+    """UAVs in this UAV's region"""
     idle_timeout_s: float = 900.0
     """exit if no observation arrives for this long after the first"""
 
@@ -77,13 +91,27 @@ class Agent:
                 model, _ = HFGATModel.load(cfg.checkpoint or DEFAULT_CHECKPOINT)
             self.policy = HierarchicalPolicy(model, cfg.n_uavs, cfg.controller, self.boxes,
                                              dense_all=cfg.stack == "monolithic")
-        region = cfg.uav // cfg.region_size
-        self.coordinators = (region * cfg.region_size,)
+        self.region = cfg.uav // cfg.region_size
+        self.coordinators = (self.region * cfg.region_size,)
+        self.fed = None
+        if cfg.fl and self.policy is not None:
+            from .federated import FederatedClient
+
+            self.fed = FederatedClient(self.policy.model, cfg.uav, self.region, cfg.region_members or cfg.region_size,
+                                       np.random.default_rng(derive_seed(cfg.seed, "uav-fl", cfg.uav)), cfg.dp,
+                                       cfg.privacy_budget or None, cfg.attack or None, cfg.byzantine_in_region)
 
     def perceive(self, obs: wire.Observation) -> None:
         sensed = np.asarray(obs.sensed).reshape(-1, wire.SENSED_WIDTH)
         det = {int(r[0]): Sample(obs.t, r[1:4], r[4:7], 0) for r in sensed if int(r[0]) != self.cfg.uav}
         radio = {r.sender: Sample(r.t, np.asarray(r.pos), np.asarray(r.vel), 1) for r in obs.radio if r.sender != self.cfg.uav}
+        if self.fed is not None:
+            # cross-check: a report far from what our own sensor sees of that UAV is a lie
+            # (beyond the privacy noise: P(|Laplace noise| > 25 m) < 1e-3 at epsilon 0.5)
+            for j, s in radio.items():
+                d = det.get(j)
+                if d is not None and np.linalg.norm(s.pos + s.vel * (obs.t - s.t) - d.pos) > DISCREPANCY_M:
+                    self.fed.suspects.add(j)
         self.tracks.update(obs.t, np.asarray(obs.pos), np.asarray(obs.vel), det, radio)
 
     def decide(self, obs: wire.Observation) -> wire.Action:
@@ -102,6 +130,11 @@ class Agent:
             vcmd, reflexive, l1 = d.vcmd, d.reflexive, d.l1_ms
             l2 = -1.0 if d.l2_ms is None else d.l2_ms
             risks = tuple(np.column_stack([d.local_ids, d.local_risk]).ravel().tolist())
+            if self.fed is not None:
+                all_ids, all_pos, _, _ = self.tracks.current(obs.t)
+                dist = np.linalg.norm(all_pos - pos, axis=1) if len(all_ids) else np.zeros(0)
+                self.fed.record(obs.t, d.local_ids, d.local_feats if d.local_feats is not None else np.zeros((0,)),
+                                d.own, all_ids, dist)
         else:
             _, npos, nvel, _ = self.tracks.current(obs.t)
             if self.cfg.stack == "orca" and self.cfg.avoid:
@@ -112,6 +145,11 @@ class Agent:
                 vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, cp, self.cfg.avoid)
         eps = self.cfg.privacy_epsilon or None
         shown = privatize(pos, self.rng, eps, cp.planar)
+        if self.cfg.attack == "false-position":
+            mode = ("offset", "jump", "ghost")[self.cfg.uav % 3]
+            ids, npos, _, _ = self.tracks.current(obs.t)
+            target = npos[np.argmin(np.linalg.norm(npos - pos, axis=1))] if len(ids) else None
+            shown = false_position(pos, obs.t, self.rng, mode, target)
         report = wire.RadioReport(self.cfg.uav, obs.t, tuple(shown.tolist()), tuple(vel.tolist()))
         ms = (time.thread_time() - t0) * 1000.0
         return wire.Action(f"uav/{self.cfg.uav}", obs.tick, self.cfg.uav, tuple(np.asarray(vcmd).tolist()), round(ms, 4),
@@ -139,6 +177,19 @@ def main(cfg: AgentConfig) -> int:
         sub = session.declare_subscriber(keys.obs(cfg.uav), lambda s: inbox.put(s.payload.to_bytes()))
         pub = session.declare_publisher(keys.act(cfg.uav), congestion_control=zenoh.CongestionControl.BLOCK)
         token = session.liveliness().declare_token(keys.alive("uav", cfg.uav))
+        fl_subs, grad_pub = [], None
+        fl_inbox: queue.SimpleQueue = queue.SimpleQueue()
+        if agent.fed is not None:
+            fed = agent.fed
+
+            def _on_fl(sample, kind):
+                # applied by the main loop between decisions (the model is not thread-safe)
+                fl_inbox.put((kind, sample.payload.to_bytes()))
+
+            fl_subs = [session.declare_subscriber(keys.model(agent.region), lambda s: _on_fl(s, wire.ModelUpdate)),
+                       session.declare_subscriber(keys.threat(agent.region), lambda s: _on_fl(s, wire.Threat))]
+            grad_pub = session.declare_publisher(keys.grad(agent.region, cfg.uav),
+                                                 congestion_control=zenoh.CongestionControl.BLOCK)
         last = None
         try:
             while not stop.is_set():
@@ -150,6 +201,14 @@ def main(cfg: AgentConfig) -> int:
                         break
                     continue
                 last = time.monotonic()
+                while not fl_inbox.empty():
+                    kind, raw = fl_inbox.get()
+                    try:
+                        m = wire.decode(raw, kind)
+                    except WireError:
+                        agent.malformed += 1
+                        continue
+                    (agent.fed.on_model if kind is wire.ModelUpdate else agent.fed.on_threat)(m)
                 try:
                     obs = wire.decode(data, wire.Observation)
                     if obs.uav != cfg.uav:
@@ -158,7 +217,15 @@ def main(cfg: AgentConfig) -> int:
                     agent.malformed += 1
                     continue
                 pub.put(wire.encode(agent.decide(obs)))
+                if grad_pub is not None:
+                    upd = agent.fed.maybe_update(obs.t)
+                    if upd is not None:
+                        grad_pub.put(wire.encode(upd))
         finally:
+            for s in fl_subs:
+                s.undeclare()
+            if grad_pub is not None:
+                grad_pub.undeclare()
             token.undeclare()
             sub.undeclare()
             pub.undeclare()

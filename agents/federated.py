@@ -53,10 +53,6 @@ class FederatedClient:
         self.n_byz = n_byzantine_region
         self.clip, self.delta, self.period = clip, delta, period_s
         self.head = model.local.head[-1]
-        for p in model.parameters():
-            p.requires_grad_(False)
-        for p in self.head.parameters():
-            p.requires_grad_(True)
         self.version = 0
         self.threat = 0.0
         self.labeler = SelfLabeler(radius=RISK_RADIUS_M, horizon=RISK_HORIZON_S)
@@ -74,8 +70,8 @@ class FederatedClient:
     def set_params(self, theta: np.ndarray) -> None:
         w = self.head.weight
         with torch.no_grad():
-            w.copy_(torch.from_numpy(np.asarray(theta[: w.numel()], dtype=np.float32)).reshape(w.shape))
-            self.head.bias.copy_(torch.from_numpy(np.asarray(theta[w.numel():], dtype=np.float32)))
+            w.copy_(torch.from_numpy(np.array(theta[: w.numel()], dtype=np.float32)).reshape(w.shape))
+            self.head.bias.copy_(torch.from_numpy(np.array(theta[w.numel():], dtype=np.float32)))
 
     def on_model(self, m: wire.ModelUpdate) -> None:
         if m.region == self.region and m.version >= self.version and m.theta.size == self.params().size:
@@ -107,13 +103,15 @@ class FederatedClient:
             mask[i, :len(f)] = True
             y[i, :len(f)] = attacks.flip_labels(lab) if flip else lab
         own = torch.from_numpy(np.stack([r[1] for r in rows]))
-        self.head.zero_grad()
-        with torch.enable_grad():
-            logit, _, _ = self.model.local(torch.from_numpy(feats), own, torch.from_numpy(mask))
-            m = torch.from_numpy(mask)
-            loss = torch.nn.functional.binary_cross_entropy_with_logits(logit[m], torch.from_numpy(y)[m])
-            loss.backward()
-        return torch.cat([self.head.weight.grad.ravel(), self.head.bias.grad.ravel()]).numpy().astype(np.float64)
+        # the gradient of the mean BCE w.r.t. the last linear layer, in closed form:
+        # d/dw = mean (sigmoid(w z + b) - y) z, d/db = mean (sigmoid(w z + b) - y); no autograd
+        # (its first use would cost each UAV process ~15 MB more memory)
+        with torch.inference_mode():
+            z, _, _ = self.model.local.penultimate(torch.from_numpy(feats), own, torch.from_numpy(mask))
+            logit = self.head(z).squeeze(-1)
+        z = z.numpy()[mask].astype(np.float64)
+        err = 1.0 / (1.0 + np.exp(-logit.numpy()[mask].astype(np.float64))) - y[mask]
+        return np.concatenate([(err[:, None] * z).mean(axis=0), [err.mean()]])
 
     def epsilon_now(self) -> float | None:
         if self.dp_mode == "off":

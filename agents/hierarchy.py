@@ -75,6 +75,9 @@ class Decision:
     l1_ms: float
     l2_ms: float | None
     regional_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    local_feats: np.ndarray | None = None
+    """the layer-1 input windows (experience for local training)"""
+    own: np.ndarray | None = None
 
 
 class HierarchicalPolicy:
@@ -109,8 +112,9 @@ class HierarchicalPolicy:
         else:
             local = np.argsort(dist)[: MAX_LOCAL]
             local = local[dist[local] < LOCAL_RADIUS]
+        feats = None
         if len(local):
-            risk, _, _ = self._infer(self.model.local, tracks, ids[local], own)
+            risk, _, feats = self._infer(self.model.local, tracks, ids[local], own)
         else:
             risk = np.zeros(0, dtype=np.float32)
         risk_local = float(risk.max()) if len(risk) else 0.0
@@ -119,7 +123,8 @@ class HierarchicalPolicy:
             # reflexive manoeuvre: keep more room from the neighbours the layer finds risky
             radius = self.ctrl.safety_radius * (1.0 + risk)
             v, _ = choose_velocity(pos, vel, goal, npos[local], nvel[local], self.boxes, self.ctrl, True, radius)
-            return Decision(v, True, risk_local, ids[local], risk, (time.thread_time() - c0) * 1e3, None)
+            return Decision(v, True, risk_local, ids[local], risk, (time.thread_time() - c0) * 1e3, None,
+                            local_feats=feats, own=own)
         # ---------------- layer 2: sparse T-GAT over k regional neighbours
         self.layer2_calls += 1
         reg = select_regional(ids, npos, nvel, pos, vel, self.k, coordinators) if not self.dense_all else np.zeros(0, int)
@@ -142,4 +147,5 @@ class HierarchicalPolicy:
         use = np.concatenate([local, extra])
         v, _ = choose_velocity(pos, vel, goal, npos[use], nvel[use], self.boxes, self.ctrl, True, v_pref=v_pref)
         c2 = time.thread_time()
-        return Decision(v, False, risk_local, ids[local], risk, (c1 - c0) * 1e3, (c2 - c1) * 1e3, ids[reg])
+        return Decision(v, False, risk_local, ids[local], risk, (c1 - c0) * 1e3, (c2 - c1) * 1e3, ids[reg],
+                        local_feats=feats, own=own)

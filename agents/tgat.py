@@ -57,6 +57,12 @@ class TGATBlock(nn.Module):
         self.head = nn.Sequential(nn.Linear(3 * h, h), nn.ReLU(), nn.Linear(h, 1))
 
     def forward(self, feats: torch.Tensor, own: torch.Tensor, mask: torch.Tensor):
+        z, alpha, context = self.penultimate(feats, own, mask)
+        return self.head[-1](z).squeeze(-1), alpha, context
+
+    def penultimate(self, feats: torch.Tensor, own: torch.Tensor, mask: torch.Tensor):
+        """The risk head's last hidden activations z (B, N, h), with alpha and the context;
+        the risk logit is head[-1](z) (the federated part is that last linear layer)."""
         B, N, T, F = feats.shape
         _, h_last = self.temporal(feats.reshape(B * N, T, F))
         h_j = h_last[-1].reshape(B, N, -1)                      # (B, N, h)
@@ -67,8 +73,7 @@ class TGATBlock(nn.Module):
         alpha = torch.nan_to_num(alpha, nan=0.0)                 # a row with no neighbour
         context = torch.einsum("bn,bnd->bd", alpha, self.W_v(h_j))
         x = torch.cat([h_j, context[:, None, :].expand(B, N, -1), h_i[:, None, :].expand(B, N, -1)], dim=-1)
-        risk_logit = self.head(x).squeeze(-1)
-        return risk_logit, alpha, context
+        return self.head[:-1](x), alpha, context
 
 
 class DenseTGAT(TGATBlock):

@@ -33,6 +33,12 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--privacy-epsilon", type=float, default=0.5,
                    help="Laplace position privacy of broadcasts, per metre (default 0.5; 0 turns it off)")
     p.add_argument("--checkpoint", default="", help="model checkpoint (default: the shipped one)")
+    p.add_argument("--no-fl", action="store_true", help="no regional servers / federated learning")
+    p.add_argument("--byzantine", type=int, default=0, help="number of Byzantine UAVs")
+    p.add_argument("--attack", default="", help="signflip, scale, gaussian, labelflip, alie, ipm, false-position")
+    p.add_argument("--aggregation", default="trimmed-mean", choices=["trimmed-mean", "fedavg"])
+    p.add_argument("--dp", default="adaptive", help="adaptive (eq. 5), static:<epsilon> or off")
+    p.add_argument("--privacy-budget", type=float, default=0.0, help="total epsilon per UAV (0: no limit)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,7 +77,9 @@ def _cmd_run(a) -> int:
     from .launcher import Launcher, RunOptions, summary_lines
 
     opts = RunOptions(a.scenario, a.uavs, a.duration, a.seed, a.clock, not a.no_avoid, a.out, a.routers, a.quiet,
-                      not a.no_figures, stack=a.stack, privacy_epsilon=a.privacy_epsilon, checkpoint=a.checkpoint)
+                      not a.no_figures, stack=a.stack, privacy_epsilon=a.privacy_epsilon, checkpoint=a.checkpoint,
+                      fl=not a.no_fl, byzantine=a.byzantine, attack=a.attack, aggregation=a.aggregation, dp=a.dp,
+                      privacy_budget=a.privacy_budget)
     launcher = Launcher(opts)
     res = launcher.run()
     if res.get("end_reason") == "interrupted":

@@ -50,6 +50,18 @@ class RunOptions:
     """model checkpoint ("": the one shipped in the package)"""
     overrides: dict | None = None
     """extra scenario overrides (nested tables, as in a TOML file)"""
+    fl: bool = True
+    """run regional servers and federated learning (hfgat stack)"""
+    byzantine: int = 0
+    """number of Byzantine UAVs"""
+    attack: str = ""
+    """their attack (agents.attacks.ATTACKS)"""
+    aggregation: str = "trimmed-mean"
+    """trimmed-mean (the paper) or fedavg (baseline)"""
+    dp: str = "adaptive"
+    """adaptive, static:<eps> or off"""
+    privacy_budget: float = 0.0
+    """total epsilon per UAV for its updates (0: no limit)"""
 
 
 @dataclass
@@ -58,6 +70,7 @@ class Child:
     ident: int
     proc: object
     died_reported: bool = False
+    label: str = ""
 
     @property
     def pid(self) -> int:
@@ -95,6 +108,20 @@ class Launcher:
         ck = Path(opts.checkpoint) if opts.checkpoint else DEFAULT_CHECKPOINT
         if opts.stack in ("hfgat", "monolithic") and opts.avoid and not ck.is_file():
             raise ConfigError(f"--checkpoint: no model checkpoint at {ck} (train one with hfgat train)")
+        from agents.attacks import ATTACKS
+        from agents.federated import parse_dp
+
+        if opts.byzantine < 0 or (opts.uavs is not None and opts.byzantine >= max(opts.uavs, 1)):
+            raise ConfigError(f"--byzantine: expected 0 <= F < the number of UAVs (got {opts.byzantine})")
+        if opts.byzantine and opts.attack not in ATTACKS:
+            raise ConfigError(f"--attack: expected one of {', '.join(ATTACKS)} with --byzantine (got {opts.attack!r})")
+        if opts.attack and opts.attack not in ATTACKS:
+            raise ConfigError(f"--attack: expected one of {', '.join(ATTACKS)} (got {opts.attack!r})")
+        if opts.aggregation not in ("trimmed-mean", "fedavg"):
+            raise ConfigError(f"--aggregation: expected trimmed-mean or fedavg (got {opts.aggregation!r})")
+        parse_dp(opts.dp)
+        if opts.privacy_budget < 0:
+            raise ConfigError(f"--privacy-budget: expected >= 0 (got {opts.privacy_budget})")
         self.opts = opts
         over = {"uavs": opts.uavs, "duration": opts.duration, "seed": opts.seed, **(opts.overrides or {})}
         self.spec = world_spec.load(opts.scenario, over)
@@ -104,6 +131,12 @@ class Launcher:
 
             self.spec = replace(self.spec, radio=replace(self.spec.radio, max_neighbours=max(self.spec.uavs, 1)))
         self.scenario = self.spec.build()
+        if opts.byzantine >= self.spec.uavs:
+            raise ConfigError(f"--byzantine: expected 0 <= F < {self.spec.uavs} UAVs (got {opts.byzantine})")
+        self.fl = opts.fl and opts.stack == "hfgat" and opts.avoid
+        rng = np.random.default_rng([self.spec.seed, 0xB42])
+        self.byzantine = sorted(int(i) for i in rng.choice(self.spec.uavs, opts.byzantine, replace=False)) \
+            if opts.byzantine else []
         self.run_id = secrets.token_hex(4)
         self.keys = Keys(self.run_id)
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -112,6 +145,7 @@ class Launcher:
         self.children: list[Child] = []
         self.uav_children: dict[int, Child] = {}
         self.deaths: list[dict] = []
+        self.server_deaths: list[dict] = []
         self.pss: dict[int, float] = {}
         self.other_pss: dict[str, float] = {}
         self.live: set[tuple[str, str]] = set()
@@ -212,6 +246,9 @@ class Launcher:
                 t = self.progress.t if self.progress else 0.0
                 self.deaths.append({"uav": c.ident, "pid": c.pid, "exit": _describe_exit(code), "sim_t": t})
                 self._say(f"\n! UAV {c.ident} (pid {c.pid}) died: {_describe_exit(code)}; the run goes on")
+            elif c.role == "region":
+                self.server_deaths.append({"server": c.label, "pid": c.pid, "exit": _describe_exit(code)})
+                self._say(f"\n! regional server {c.label} (pid {c.pid}) died: {_describe_exit(code)}; its standby takes over")
             else:
                 raise RunError(f"{c.role} {c.ident} (pid {c.pid}) exited unexpectedly: {_describe_exit(code)}; "
                                f"see {self.out / 'logs'}")
@@ -229,10 +266,35 @@ class Launcher:
                     key = f"{c.role}-{c.ident}"
                     self.other_pss[key] = max(self.other_pss.get(key, 0.0), v)
 
+    def _start_regional_servers(self, endpoints: list[str]) -> set[tuple[str, str]]:
+        """An active and a standby server per region, each its own process."""
+        from agents.agent import DEFAULT_CHECKPOINT
+        from agents.tgat import HFGATModel
+
+        model, _ = HFGATModel.load(self.opts.checkpoint or DEFAULT_CHECKPOINT)
+        head = model.local.head[-1]
+        theta0 = [float(v) for v in list(head.weight.detach().ravel()) + list(head.bias.detach().ravel())]
+        rs = self.spec.world.region_size
+        n = self.spec.uavs
+        regions = (n + rs - 1) // rs
+        tokens = set()
+        for r in range(regions):
+            members = [u for u in range(n) if u // rs == r]
+            for k in range(2):
+                cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k, "members": members,
+                       "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
+                       "regions": regions}
+                path = self.out / f"region{r}.{k}.json"
+                path.write_text(json.dumps(cfg))
+                c = self._popen("region", r * 10 + k, ["-m", "regional_server", "--config", str(path)])
+                c.label = f"{r}.{k}"
+                tokens.add(("region", f"{r}.{k}"))
+        return tokens
+
     def _terminate_all(self) -> None:
         """SIGTERM everything (UAVs first, routers last), then SIGKILL what is left."""
-        order = ([c for c in self.children if c.role == "uav"], [c for c in self.children if c.role == "world"],
-                 [c for c in self.children if c.role == "router"])
+        order = ([c for c in self.children if c.role == "uav"], [c for c in self.children if c.role == "region"],
+                 [c for c in self.children if c.role == "world"], [c for c in self.children if c.role == "router"])
         for group in order:
             for c in group:
                 if c.exitcode() is None:
@@ -257,6 +319,42 @@ class Launcher:
                         pass
                 else:
                     c.proc.join(timeout=5)
+
+    def _fl_results(self) -> dict:
+        """Per region (from the server that led at the end), the detection rates of
+        Byzantine versus honest updates, threat over time, epsilon spent per UAV."""
+        regions = {}
+        byz = set(self.byzantine)
+        tot = {"byz_rej": 0, "byz_all": 0, "hon_rej": 0, "hon_all": 0}
+        eps: dict[str, float] = {}
+        for f in sorted((self.out / "regions").glob("region*.json")):
+            d = json.loads(f.read_text())
+            regions.setdefault(d["region"], []).append(d)
+        out = {"aggregation": self.opts.aggregation, "dp": self.opts.dp, "byzantine_uavs": self.byzantine,
+               "attack": self.opts.attack or None, "server_deaths": self.server_deaths, "regions": []}
+        for r, servers in sorted(regions.items()):
+            lead = max(servers, key=lambda d: (d["published"], -d["index"]))
+            acc = {int(k): v for k, v in lead["accepted"].items()}
+            rej = {int(k): v for k, v in lead["rejected"].items()}
+            per_uav = []
+            for u in lead["members"]:
+                a, j = acc.get(u, 0), rej.get(u, 0)
+                kind = "byz" if u in byz else "hon"
+                tot[f"{kind}_rej"] += j
+                tot[f"{kind}_all"] += a + j
+                per_uav.append({"uav": u, "byzantine": u in byz, "accepted": a, "rejected": j})
+            eps.update(lead["epsilon_spent"])
+            out["regions"].append({"region": r, "led_by": lead["server"], "model_version": lead["version"],
+                                   "f": lead["f"], "quorum": lead["quorum"], "per_uav": per_uav,
+                                   "threat": lead["threat"], "models": lead["models"],
+                                   "servers": [{"server": s["server"], "published": s["published"],
+                                                "leader_since_s": s["leader_since_s"]} for s in servers]})
+        out["detection"] = {"byzantine_rejection_rate": _rate(tot["byz_rej"], tot["byz_all"]),
+                            "honest_rejection_rate": _rate(tot["hon_rej"], tot["hon_all"]), **tot}
+        vals = [v for v in eps.values()]
+        out["epsilon_spent"] = {"per_uav": eps, "mean": round(float(np.mean(vals)), 4) if vals else None,
+                                "max": round(float(np.max(vals)), 4) if vals else None}
+        return out
 
     def _write_state(self, state: str, endpoints: list[str]) -> None:
         """``run.json``: run id, router endpoints and state, for tools that attach to a run."""
@@ -303,6 +401,7 @@ class Launcher:
             (self.out / "world.json").write_text(json.dumps(world_cfg))
             self._write_state("starting", endpoints)
             self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
+            region_tokens = self._start_regional_servers(endpoints) if self.fl else set()
             # one thread per UAV process: BLAS and OpenMP pools would multiply by 500
             for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
                 os.environ.setdefault(var, "1")
@@ -314,9 +413,13 @@ class Launcher:
             for i in range(n):
                 if self.stop.is_set():
                     raise KeyboardInterrupt
+                rs = spec.world.region_size
+                members = [u for u in range(n) if u // rs == i // rs]
                 cfg = AgentConfig(self.run_id, i, (endpoints[i % len(endpoints)],), spec.seed, boxes, cparams, opts.avoid,
-                                  opts.stack, n, spec.world.region_size, opts.privacy_epsilon, opts.checkpoint,
-                                  1.0 / spec.world.decision_hz)
+                                  opts.stack, n, rs, opts.privacy_epsilon, opts.checkpoint,
+                                  1.0 / spec.world.decision_hz, self.fl, opts.dp, opts.privacy_budget,
+                                  opts.attack if i in self.byzantine else "",
+                                  sum(1 for u in members if u in self.byzantine), len(members))
                 c = Child("uav", i, server.spawn(ctx, cfg, log_path))
                 self.children.append(c)
                 self.uav_children[i] = c
@@ -324,11 +427,12 @@ class Launcher:
 
             pids = {"launcher": os.getpid(), "forkserver": getattr(forkserver._forkserver, "_forkserver_pid", None),
                     "routers": [c.pid for c in self.children if c.role == "router"],
+                    "regions": {c.label: c.pid for c in self.children if c.role == "region"},
                     "world": [c.pid for c in self.children if c.role == "world"],
                     "uavs": {str(i): c.pid for i, c in self.uav_children.items()}}
             (self.out / "pids.json").write_text(json.dumps(pids))
             timeout = opts.start_timeout_s or 30.0 + 0.3 * n
-            expected = {("world", "0")} | {("uav", str(i)) for i in range(n)}
+            expected = {("world", "0")} | {("uav", str(i)) for i in range(n)} | region_tokens
             self._wait_ready(expected, timeout, "processes")
             self._sample_pss()
             ready = sorted(int(i) for r, i in self.live if r == "uav")
@@ -411,10 +515,15 @@ class Launcher:
                        "other_pss_mb": {k: round(v, 1) for k, v in self.other_pss.items()},
                        "total_pss_mb": round(float(pss.sum()) + sum(self.other_pss.values()), 1)},
             "distinct_uav_pids": len({u["pid"] for u in world["uavs"] if u["pid"]}),
+            "federated": self._fl_results() if self.fl else None,
             "spec": self.spec.to_dict(),
             "uavs": world["uavs"],
         }
         return res
+
+
+def _rate(num: int, den: int):
+    return round(num / den, 4) if den else None
 
 
 def summary_lines(res: dict) -> list[str]:
@@ -427,6 +536,13 @@ def summary_lines(res: dict) -> list[str]:
         extra.append(f"layer 1 p95 {lat['layer1']['p95']} ms, layers 1+2 p95 {lat['layers_1_and_2']['p95']} ms; "
                      f"reflexive share {res['reflexive_share']:.4f}; risk AUC "
                      f"{'n/a' if auc is None else f'{auc:.4f}'} ({ra.get('predictions', 0)} predictions)")
+    fl = res.get("federated")
+    if fl:
+        det = fl["detection"]
+        extra.append(f"federated ({fl['aggregation']}, dp {fl['dp']}): {len(fl['byzantine_uavs'])} Byzantine "
+                     f"({fl['attack']}); rejected Byzantine {det['byzantine_rejection_rate']}, honest "
+                     f"{det['honest_rejection_rate']}; epsilon spent mean {fl['epsilon_spent']['mean']} "
+                     f"max {fl['epsilon_spent']['max']}")
     return extra + [
         f"end: {res['end_reason']} at t = {res['sim_time_s']:.1f} s ({res['ticks']} ticks, {res['wall_s']:.1f} s wall, "
         f"{res['wall_s_per_sim_s']:.2f} wall s per sim s)",

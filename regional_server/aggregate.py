@@ -70,7 +70,7 @@ def anomaly_score(grad: np.ndarray, reference: np.ndarray, z_scale: float = 3.5)
     eps = 1e-12
     norms = np.log(np.linalg.norm(ref, axis=1) + eps)
     ln = math.log(np.linalg.norm(g) + eps)
-    z_norm = abs(ln - np.median(norms)) / max(_mad(norms), 0.05)
+    z_norm = abs(ln - np.median(norms)) / max(_mad(norms), 0.15)
     center = np.median(ref, axis=0)
     cn = np.linalg.norm(center)
     if cn < eps:
@@ -78,7 +78,10 @@ def anomaly_score(grad: np.ndarray, reference: np.ndarray, z_scale: float = 3.5)
     else:
         cos_ref = ref @ center / (np.linalg.norm(ref, axis=1) * cn + eps)
         cos_g = float(g @ center / (np.linalg.norm(g) * cn + eps))
-        z_dir = max(0.0, (np.median(cos_ref) - cos_g) / max(_mad(cos_ref), 0.05))
+        # the direction test only means something when the reference updates agree (under
+        # heavy DP noise honest updates point anywhere; then the norm test carries)
+        agree = np.median(cos_ref) >= 0.2
+        z_dir = max(0.0, (np.median(cos_ref) - cos_g) / max(_mad(cos_ref), 0.05)) if agree else 0.0
     z = max(z_norm, z_dir)
     return float(min(1.0, z * 0.3 / z_scale))
 

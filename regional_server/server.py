@@ -57,7 +57,7 @@ class ServerConfig:
     """directory for this server's results"""
     aggregation: str = "trimmed-mean"
     """trimmed-mean or fedavg"""
-    eta: float = 0.5
+    eta: float = 0.02
     """server learning rate"""
     send_period_s: float = 2.0
     """how often each UAV sends an update (for the communication anomaly)"""
@@ -95,7 +95,7 @@ class RegionalServer:
         self.pub_threat = session.declare_publisher(keys.threat(cfg.region))
         self.subs = [
             session.declare_subscriber(keys.grad_all(cfg.region), self._on_grad),
-            session.liveliness().declare_subscriber(keys.alive("region", f"{cfg.region}.*"), self._on_alive, history=True),
+            session.liveliness().declare_subscriber(keys.alive("region", "*"), self._on_alive, history=True),
             session.declare_subscriber(keys.model(GLOBAL_REGION), self._on_global),
         ]
         if cfg.region == 0 and cfg.regions > 1:
@@ -126,8 +126,10 @@ class RegionalServer:
     def _on_alive(self, sample) -> None:
         try:
             _, ident = self.k.parse_alive(str(sample.key_expr))
-            idx = int(ident.split(".")[1])
-        except (WireError, ValueError, IndexError):
+            region, idx = (int(x) for x in ident.split("."))
+        except (WireError, ValueError):
+            return
+        if region != self.cfg.region:
             return
         with self.lock:
             if sample.kind == zenoh.SampleKind.DELETE:

@@ -358,7 +358,14 @@ def risk_accuracy(link: Link, world: World) -> dict | None:
     labels = truth_labels(traj, k, i, j, int(round(RISK_HORIZON_S * world.wp.decision_hz)), RISK_RADIUS_M)
     pr = precision_recall(labels, s, 0.8)
     a = auc(labels, s)
-    return {"auc": a, "predictions": int(len(labels)), "positives": int(labels.sum()),
+    window = int(10 * world.wp.decision_hz)
+    over_time = []
+    for w0 in range(0, int(k.max()) + 1 if len(k) else 0, window):
+        m = (k >= w0) & (k < w0 + window)
+        if m.sum() and labels[m].sum():
+            over_time.append({"t": round(w0 / world.wp.decision_hz, 1), "auc": auc(labels[m], s[m]),
+                              "balanced_accuracy": round(precision_recall(labels[m], s[m], 0.8)["balanced_accuracy"], 4)})
+    return {"auc": a, "predictions": int(len(labels)), "positives": int(labels.sum()), "over_time": over_time,
             "note": None if a is not None else "AUC undefined: no neighbour came that close (no positive label)",
             "label": f"neighbour within {RISK_RADIUS_M} m within {RISK_HORIZON_S} s (ground truth)", **pr}
 

@@ -33,6 +33,28 @@ def random_messages(seed):
     ]
 
 
+def test_federated_messages_round_trip_and_reject_bad_arrays():
+    g = wire.GradUpdate("uav/1", 1, 0, 3, np.arange(5, dtype=np.float32), 10, 0.5, (2, 3))
+    d = wire.decode(wire.encode(g))
+    np.testing.assert_array_equal(d.delta, g.delta)
+    assert (d.uav, d.region, d.base_version, d.samples, d.discrepancies) == (1, 0, 3, 10, (2, 3))
+    m = wire.decode(wire.encode(wire.ModelUpdate("r", -1, 4, np.ones(3, np.float32), "region0.0")))
+    assert m.region == -1 and m.version == 4 and m.theta.tolist() == [1.0, 1.0, 1.0]
+    t = wire.Threat("r", 0, 0.2, 0.1, 0.3, 0.2)
+    assert wire.decode(wire.encode(t)) == t
+    bad = msgpack.packb({"v": 1, "k": "grad", "src": "x", "b": {"uav": 1, "region": 0, "base_version": 0,
+                                                                "delta": b"abc", "samples": 0, "epsilon": 0.0,
+                                                                "discrepancies": []}})
+    with pytest.raises(WireError, match="float32"):
+        wire.decode(bad)
+    nan = np.array([np.nan], dtype="<f4").tobytes()
+    with pytest.raises(WireError, match="finite"):
+        wire.decode(msgpack.packb({"v": 1, "k": "model", "src": "x", "b": {"region": 0, "version": 0, "theta": nan,
+                                                                          "server": ""}}))
+    with pytest.raises(WireError, match=r"\[0, 1\]"):
+        wire.decode(wire.encode(wire.Threat("r", 0, 1.5, 0.1, 0.3, 0.2)))
+
+
 @pytest.mark.parametrize("seed", range(20))
 def test_round_trip(seed):
     for msg in random_messages(seed):

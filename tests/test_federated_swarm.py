@@ -1,0 +1,83 @@
+"""Integration: regional servers and federated learning with real processes."""
+
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import pytest
+
+from conftest import ROOT, hfgat_cmd, run_hfgat, wait_for
+
+pytestmark = pytest.mark.slow
+
+
+def test_a_region_of_10_with_3_byzantine_rejects_them_far_more_often(tmp_path):
+    out = tmp_path / "byz"
+    r = run_hfgat("run", "--scenario", "swap", "--uavs", "10", "--duration", "25", "--seed", "1",
+                  "--byzantine", "3", "--attack", "scale", "--out", str(out), "--no-figures")
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "results.json").read_text())
+    fl = res["federated"]
+    assert len(fl["byzantine_uavs"]) == 3
+    det = fl["detection"]
+    assert det["byz_all"] > 5 and det["hon_all"] > 10
+    assert det["byzantine_rejection_rate"] > 0.8
+    assert det["byzantine_rejection_rate"] > 2 * det["honest_rejection_rate"]
+    assert fl["epsilon_spent"]["max"] > 0
+    assert fl["regions"][0]["threat"], "threat published over time"
+
+
+def test_killing_the_active_regional_server_hands_over_to_the_standby_within_2_s(tmp_path):
+    import zenoh
+
+    from hfgat import wire
+    from hfgat.keys import Keys
+    from hfgat.zconf import client_config
+
+    out = tmp_path / "failover"
+    p = subprocess.Popen(hfgat_cmd("run", "--scenario", "swap", "--uavs", "8", "--duration", "20", "--clock", "realtime",
+                                   "--out", str(out), "--no-figures"), cwd=ROOT, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    seen: list[tuple[float, str]] = []
+    lock = threading.Lock()
+
+    def on_threat(sample):
+        try:
+            m = wire.decode(sample.payload.to_bytes(), wire.Threat)
+        except Exception:
+            return
+        with lock:
+            seen.append((time.monotonic(), m.src))
+
+    try:
+        def running():
+            try:
+                return json.loads((out / "run.json").read_text()).get("state") == "running"
+            except (OSError, ValueError):
+                return p.poll() is not None
+        wait_for(running, 120, "the mission to start")
+        assert p.poll() is None
+        run = json.loads((out / "run.json").read_text())
+        keys = Keys(run["run"])
+        with zenoh.open(client_config(run["routers"][:1])) as s:
+            sub = s.declare_subscriber(keys.threat(0), on_threat)
+            wait_for(lambda: any(src == "region0.0" for _, src in seen), 10, "the active server's threat score")
+            active = json.loads((out / "pids.json").read_text())["regions"]["0.0"]
+            t_kill = time.monotonic()
+            os.kill(active, signal.SIGKILL)
+            wait_for(lambda: any(src == "region0.1" and t > t_kill for t, src in seen), 5, "the standby to publish")
+            with lock:
+                t_standby = min(t for t, src in seen if src == "region0.1" and t > t_kill)
+                late_active = [t for t, src in seen if src == "region0.0" and t > t_kill + 0.1]
+            sub.undeclare()
+        assert t_standby - t_kill < 2.0
+        assert not late_active
+        _, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 0, stderr
+    assert "regional server 0.0" in stderr
