@@ -164,7 +164,7 @@ def avoidance(out_dir: str, n_urban: int = 100, seeds: tuple[int, ...] = (1, 2),
         name = f"{scenario}-{n}-{stack}-s{seed}{tag}"
         print(f"bench avoidance: {name} ...", file=sys.stderr, flush=True)
         res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True, str(runs_dir / name), quiet=True,
-                                  figures=False, stack=stack, overrides=overrides)).run()
+                                  figures=False, stack=stack, overrides=overrides, fl=False)).run()
         ra = res.get("risk_accuracy") or {}
         return {"scenario": scenario, "uavs": n, "stack": stack, "seed": seed, "faults": bool(overrides),
                 "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],
@@ -191,7 +191,8 @@ def avoidance(out_dir: str, n_urban: int = 100, seeds: tuple[int, ...] = (1, 2),
         side[scenario] = {stack: {"collision_rate": mean([r for r in planar if r["scenario"] == scenario and r["stack"] == stack], "collision_rate"),
                                   "success_rate": mean([r for r in planar if r["scenario"] == scenario and r["stack"] == stack], "success_rate")}
                           for stack in ("hfgat", "orca", "geometric")}
-    doc = {"benchmark": "avoidance", "clock": "lockstep", "seeds": list(seeds), "urban": urban, "planar": planar,
+    doc = {"benchmark": "avoidance", "clock": "lockstep", "seeds": list(seeds), "federated_learning": False,
+           "urban": urban, "planar": planar,
            "planar_side_by_side": side,
            "faults": AVOIDANCE_FAULTS | {"position_noise": "Laplace, epsilon 0.5 per m (on in every run)"},
            "targets": {
@@ -224,3 +225,63 @@ def _avoid_figure(doc: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, seed: int = 1,
+              attacks_: tuple[str, ...] = ("signflip", "scale", "gaussian", "labelflip", "alie", "ipm")) -> dict:
+    """Layer-2 learning under attack: for each gradient attack with f of n UAVs Byzantine,
+    trimmed mean (the paper) and FedAvg side by side; the clean run; the false-position
+    attack; static epsilon 0.1 and 1.0 beside adaptive in the clean run; and the trimmed
+    mean's speed on 50 updates of 100 000 parameters. Real multi-process runs (lockstep)."""
+    import time as _time
+
+    import numpy as np
+
+    from regional_server.aggregate import trimmed_mean
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs_dir = out / "federated-runs"
+
+    def one(tag, **kw):
+        print(f"bench federated: {tag} ...", file=sys.stderr, flush=True)
+        res = Launcher(RunOptions("swap", n, duration, seed, "lockstep", True, str(runs_dir / tag), quiet=True,
+                                  figures=False, **kw)).run()
+        ra = res.get("risk_accuracy") or {}
+        fl = res.get("federated") or {}
+        det = fl.get("detection", {})
+        honest = [u for u in res["uavs"] if u["id"] not in set(fl.get("byzantine_uavs", []))]
+        return {"run": tag, "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],
+                "honest_collision_rate": round(sum(u["collided"] for u in honest) / max(len(honest), 1), 4),
+                "balanced_accuracy": ra.get("balanced_accuracy"), "auc": ra.get("auc"),
+                "byzantine_rejection_rate": det.get("byzantine_rejection_rate"),
+                "honest_rejection_rate": det.get("honest_rejection_rate"),
+                "epsilon_spent_mean": (fl.get("epsilon_spent") or {}).get("mean"),
+                "epsilon_spent_max": (fl.get("epsilon_spent") or {}).get("max"),
+                "model_versions": [r["model_version"] for r in fl.get("regions", [])],
+                "threat_last": [r["threat"][-1]["theta"] if r["threat"] else None for r in fl.get("regions", [])]}
+
+    clean = one("clean")
+    rows = []
+    for a in attacks_:
+        for agg in ("trimmed-mean", "fedavg"):
+            rows.append({"attack": a, "aggregation": agg, **one(f"{a}-{agg}", byzantine=f, attack=a, aggregation=agg)})
+    fp = one("false-position", byzantine=f, attack="false-position")
+    static = {eps: one(f"static-{eps}", dp=f"static:{eps}") for eps in ("0.1", "1.0")}
+    g = np.random.default_rng(0).normal(size=(50, 100_000)).astype(np.float32)
+    trimmed_mean(g, 16)
+    times = []
+    for _ in range(20):
+        t0 = _time.perf_counter()
+        trimmed_mean(g, 16)
+        times.append((_time.perf_counter() - t0) * 1e3)
+    doc = {"benchmark": "federated", "uavs": n, "byzantine": f, "duration_s": duration, "seed": seed,
+           "scenario": "swap", "clean_adaptive": clean, "attacks": rows, "false_position": fp,
+           "static_dp": static, "trimmed_mean_50x100k_ms": {"median": round(float(np.median(times)), 3),
+                                                          "max": round(float(np.max(times)), 3)}}
+    (out / "federated.json").write_text(json.dumps(doc, indent=1))
+    print(json.dumps({k: v for k, v in doc.items() if k != "attacks"}, indent=1))
+    for r in rows:
+        print(r["attack"], r["aggregation"], r["collision_rate"], r["balanced_accuracy"], r["byzantine_rejection_rate"],
+              r["honest_rejection_rate"])
+    return doc

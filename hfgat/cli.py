@@ -70,6 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
     av.add_argument("--seeds", default="1,2")
     av.add_argument("--urban-duration", type=float, default=120.0)
     av.add_argument("--out", default="bench/results")
+    fe = bs.add_parser("federated", help="attacks x aggregation, static vs adaptive DP, trimmed-mean speed")
+    fe.add_argument("--uavs", type=int, default=50)
+    fe.add_argument("--byzantine", type=int, default=15)
+    fe.add_argument("--duration", type=float, default=40.0)
+    fe.add_argument("--out", default="bench/results")
     return ap
 
 
@@ -112,6 +117,9 @@ def _cmd_bench(a) -> int:
 
     if a.bench == "layers":
         bench.layers(a.out, a.uavs, a.ticks, a.checkpoint)
+        return 0
+    if a.bench == "federated":
+        bench.federated(a.out, a.uavs, a.byzantine, a.duration)
         return 0
     if a.bench == "avoidance":
         seeds = tuple(int(s) for s in a.seeds.split(",") if s.strip().isdigit())
