@@ -51,15 +51,17 @@ def test_two_lockstep_runs_with_one_seed_have_identical_trajectories(tmp_path):
     trajs = []
     for k in range(2):
         out = tmp_path / f"det{k}"
+        # federated learning is asynchronous on the wall clock (model versions depend on
+        # arrival order), so bitwise reproducibility holds for the swarm without it
         r = run_hfgat("run", "--scenario", "crossing", "--uavs", "8", "--duration", "8", "--seed", "5",
-                      "--out", str(out), "--no-figures", "--quiet")
+                      "--out", str(out), "--no-figures", "--quiet", "--no-fl")
         assert r.returncode == 0, r.stderr
         trajs.append(np.load(out / "trajectory.npz")["positions"])
     assert trajs[0].shape[0] > 50
     np.testing.assert_array_equal(trajs[0], trajs[1])
     other = tmp_path / "det-other"
     assert run_hfgat("run", "--scenario", "crossing", "--uavs", "8", "--duration", "8", "--seed", "6",
-                     "--out", str(other), "--no-figures", "--quiet").returncode == 0
+                     "--out", str(other), "--no-figures", "--quiet", "--no-fl").returncode == 0
     assert not np.array_equal(np.load(other / "trajectory.npz")["positions"][:40], trajs[0][:40])
 
 
