@@ -180,8 +180,6 @@ def main(cfg: AgentConfig) -> int:
         fl_subs, grad_pub = [], None
         fl_inbox: queue.SimpleQueue = queue.SimpleQueue()
         if agent.fed is not None:
-            fed = agent.fed
-
             def _on_fl(sample, kind):
                 # applied by the main loop between decisions (the model is not thread-safe)
                 fl_inbox.put((kind, sample.payload.to_bytes()))

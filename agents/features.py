@@ -13,7 +13,6 @@ Shapes (N neighbours, T window ticks, F = N_FEATURES):
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, field
 

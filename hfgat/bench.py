@@ -106,7 +106,6 @@ def _figure(doc: dict, path: Path) -> None:
 def layers(out_dir: str, n_uavs: int = 100, ticks: int = 200, checkpoint: str = "") -> dict:
     """Agent compute per decision in one process (torch one thread): layer 1 alone and
     layers 1+2, on observations of an urban mission of ``n_uavs`` flown in-process."""
-    import numpy as np
     import torch
 
     from agents.agent import Agent, AgentConfig

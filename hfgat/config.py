@@ -77,3 +77,25 @@ def require(cond: bool, where: str, msg: str) -> None:
     """Raise ConfigError(``where: msg``) unless ``cond``."""
     if not cond:
         raise ConfigError(f"{where}: {msg}")
+
+
+def config_file_cli(prog: str, description: str, cls: type[T], argv: list[str] | None,
+                    validate=None) -> T | int:
+    """The command line of a child process: ``--config FILE.json`` into dataclass ``cls``.
+    Returns the config, or 2 after one clear line on stderr when it is invalid."""
+    import argparse
+    import json
+    import sys
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    ap.add_argument("--config", required=True, help="JSON file with the process config")
+    args = ap.parse_args(argv)
+    try:
+        cfg = from_dict(cls, json.loads(Path(args.config).read_text()), f"{prog} config")
+        if validate is not None:
+            validate(cfg)
+    except (OSError, ValueError, ConfigError) as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    return cfg

@@ -15,9 +15,7 @@ adopts a new global model as its next version.
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 import threading
 import time
 from collections import deque
@@ -28,7 +26,7 @@ import numpy as np
 import zenoh
 
 from hfgat import wire
-from hfgat.config import from_dict
+from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
@@ -257,15 +255,11 @@ def main(cfg: ServerConfig) -> int:
     return 0
 
 
+def _validate(cfg: ServerConfig) -> None:
+    if cfg.aggregation not in ("trimmed-mean", "fedavg"):
+        raise ConfigError(f"aggregation: expected trimmed-mean or fedavg (got {cfg.aggregation!r})")
+
+
 def cli(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m regional_server", description="HF-GAT regional server")
-    ap.add_argument("--config", required=True, help="JSON file with the server config")
-    args = ap.parse_args(argv)
-    try:
-        cfg = from_dict(ServerConfig, json.loads(Path(args.config).read_text()), "server config")
-        if cfg.aggregation not in ("trimmed-mean", "fedavg"):
-            raise ConfigError(f"aggregation: expected trimmed-mean or fedavg (got {cfg.aggregation!r})")
-    except (OSError, ValueError, ConfigError) as exc:
-        print(f"regional_server: {exc}", file=sys.stderr)
-        return 2
-    return main(cfg)
+    cfg = config_file_cli("regional_server", "HF-GAT regional server", ServerConfig, argv, _validate)
+    return cfg if isinstance(cfg, int) else main(cfg)

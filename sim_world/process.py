@@ -7,7 +7,6 @@ arrived; late actions are late.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import threading
@@ -19,7 +18,7 @@ import numpy as np
 import zenoh
 
 from hfgat import wire
-from hfgat.config import from_dict
+from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
 from hfgat.keys import Keys
 from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall, truth_labels
@@ -370,15 +369,11 @@ def risk_accuracy(link: Link, world: World) -> dict | None:
             "label": f"neighbour within {RISK_RADIUS_M} m within {RISK_HORIZON_S} s (ground truth)", **pr}
 
 
+def _validate(cfg: WorldConfig) -> None:
+    if cfg.clock not in ("lockstep", "realtime"):
+        raise ConfigError(f"clock: expected lockstep or realtime (got {cfg.clock!r})")
+
+
 def cli(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim_world", description="HF-GAT world process")
-    ap.add_argument("--config", required=True, help="JSON file with the world config")
-    args = ap.parse_args(argv)
-    try:
-        cfg = from_dict(WorldConfig, json.loads(Path(args.config).read_text()), "world config")
-        if cfg.clock not in ("lockstep", "realtime"):
-            raise ConfigError(f"clock: expected lockstep or realtime (got {cfg.clock!r})")
-    except (OSError, ValueError, ConfigError) as exc:
-        print(f"sim_world: {exc}", file=sys.stderr)
-        return 2
-    return main(cfg)
+    cfg = config_file_cli("sim_world", "HF-GAT world process", WorldConfig, argv, _validate)
+    return cfg if isinstance(cfg, int) else main(cfg)

@@ -1,3 +1,4 @@
+import json
 import os
 import signal
 import subprocess
@@ -50,6 +51,25 @@ def wait_for(cond, timeout: float, what: str, interval: float = 0.05):
             return v
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def start_background(out, *extra):
+    """`hfgat run --out OUT ...` in the background, in its own process group."""
+    return subprocess.Popen(hfgat_cmd("run", "--out", str(out), "--no-figures", *extra), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _state(out):
+    try:
+        return json.loads((out / "run.json").read_text()).get("state")
+    except (OSError, ValueError):
+        return None
+
+
+def wait_started(p, out, timeout=90):
+    """Until the launcher says the mission runs (every process ready, start sent)."""
+    wait_for(lambda: _state(out) == "running" or p.poll() is not None, timeout, "the mission to start")
+    assert p.poll() is None, p.communicate()
 
 
 @pytest.fixture

@@ -1,5 +1,4 @@
 import numpy as np
-import pytest
 
 from regional_server.algorithm1 import RegionalAggregator
 

@@ -1,7 +1,5 @@
 """Pure maths of layer-2 learning: eq. 4-6, Algorithm 1 pieces, DP accounting, attacks."""
 
-import math
-
 import numpy as np
 import pytest
 

@@ -3,13 +3,12 @@
 import json
 import os
 import signal
-import subprocess
 import threading
 import time
 
 import pytest
 
-from conftest import ROOT, hfgat_cmd, run_hfgat, wait_for
+from conftest import run_hfgat, start_background, wait_for, wait_started
 
 pytestmark = pytest.mark.slow
 
@@ -38,9 +37,7 @@ def test_killing_the_active_regional_server_hands_over_to_the_standby_within_2_s
     from hfgat.zconf import client_config
 
     out = tmp_path / "failover"
-    p = subprocess.Popen(hfgat_cmd("run", "--scenario", "swap", "--uavs", "8", "--duration", "20", "--clock", "realtime",
-                                   "--out", str(out), "--no-figures"), cwd=ROOT, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    p = start_background(out, "--scenario", "swap", "--uavs", "8", "--duration", "20", "--clock", "realtime")
     seen: list[tuple[float, str]] = []
     lock = threading.Lock()
 
@@ -53,13 +50,7 @@ def test_killing_the_active_regional_server_hands_over_to_the_standby_within_2_s
             seen.append((time.monotonic(), m.src))
 
     try:
-        def running():
-            try:
-                return json.loads((out / "run.json").read_text()).get("state") == "running"
-            except (OSError, ValueError):
-                return p.poll() is not None
-        wait_for(running, 120, "the mission to start")
-        assert p.poll() is None
+        wait_started(p, out, 120)
         run = json.loads((out / "run.json").read_text())
         keys = Keys(run["run"])
         with zenoh.open(client_config(run["routers"][:1])) as s:

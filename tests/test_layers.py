@@ -1,7 +1,6 @@
 """Layers 1 and 2: attention, features, Algorithm 2, neighbour selection, labels."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest

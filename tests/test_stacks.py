@@ -5,7 +5,6 @@ import json
 
 import pytest
 
-from agents.agent import DEFAULT_CHECKPOINT
 from conftest import run_hfgat
 
 pytestmark = pytest.mark.slow

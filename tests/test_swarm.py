@@ -3,13 +3,12 @@
 import json
 import os
 import signal
-import subprocess
 import time
 
 import numpy as np
 import pytest
 
-from conftest import ROOT, alive, hfgat_cmd, run_hfgat, wait_for
+from conftest import alive, run_hfgat, start_background, wait_for, wait_started
 
 pytestmark = pytest.mark.slow
 
@@ -63,24 +62,6 @@ def test_two_lockstep_runs_with_one_seed_have_identical_trajectories(tmp_path):
     assert run_hfgat("run", "--scenario", "crossing", "--uavs", "8", "--duration", "8", "--seed", "6",
                      "--out", str(other), "--no-figures", "--quiet", "--no-fl").returncode == 0
     assert not np.array_equal(np.load(other / "trajectory.npz")["positions"][:40], trajs[0][:40])
-
-
-def start_background(out, *extra):
-    return subprocess.Popen(hfgat_cmd("run", "--out", str(out), "--no-figures", *extra), cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-
-
-def _state(out):
-    try:
-        return json.loads((out / "run.json").read_text()).get("state")
-    except (OSError, ValueError):
-        return None
-
-
-def wait_started(p, out, timeout=90):
-    """Until the launcher says the mission runs (every process ready, start sent)."""
-    wait_for(lambda: _state(out) == "running" or p.poll() is not None, timeout, "the mission to start")
-    assert p.poll() is None, p.communicate()
 
 
 def test_a_killed_uav_is_reported_and_the_run_completes(tmp_path):
