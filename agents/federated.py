@@ -24,6 +24,23 @@ from . import attacks
 from .features import SelfLabeler
 
 
+def _trim_heap() -> None:
+    """Give the batch's freed memory back to the OS (glibc keeps it otherwise, and each
+    UAV process's PSS would creep up by ~10 MB over a mission)."""
+    try:
+        _LIBC.malloc_trim(0)
+    except AttributeError:
+        pass
+
+
+try:
+    import ctypes
+
+    _LIBC = ctypes.CDLL(None)
+except OSError:  # not glibc
+    _LIBC = None
+
+
 def parse_dp(text: str) -> tuple[str, float | None]:
     """'adaptive' | 'static:<eps>' | 'off' -> (mode, epsilon)."""
     if text in ("adaptive", "off"):
@@ -56,7 +73,7 @@ class FederatedClient:
         self.version = 0
         self.threat = 0.0
         self.labeler = SelfLabeler(radius=RISK_RADIUS_M, horizon=RISK_HORIZON_S)
-        self.data: deque = deque(maxlen=64)
+        self.data: deque = deque(maxlen=32)
         self.history: deque = deque(maxlen=10)
         self.last_send = 0.0
         self.sent = 0
@@ -111,7 +128,9 @@ class FederatedClient:
             logit = self.head(z).squeeze(-1)
         z = z.numpy()[mask].astype(np.float64)
         err = 1.0 / (1.0 + np.exp(-logit.numpy()[mask].astype(np.float64))) - y[mask]
-        return np.concatenate([(err[:, None] * z).mean(axis=0), [err.mean()]])
+        grad = np.concatenate([(err[:, None] * z).mean(axis=0), [err.mean()]])
+        _trim_heap()
+        return grad
 
     def epsilon_now(self) -> float | None:
         if self.dp_mode == "off":

@@ -12,7 +12,8 @@ from dataclasses import replace
 
 from .agent import AgentConfig
 
-PRELOAD = ["numpy", "scipy.spatial", "msgpack", "zenoh", "torch", "agents.agent"]
+PRELOAD = ["numpy", "scipy.spatial", "scipy.stats", "msgpack", "zenoh", "torch", "agents.agent", "agents.federated",
+           "agents.warm"]
 
 
 def context() -> mp.context.BaseContext:
