@@ -12,12 +12,15 @@ from pathlib import Path
 from .launcher import Launcher, RunOptions
 
 
-def _run(tmp: Path, scenario: str, n: int, duration: float, clock: str, seed: int = 1) -> dict:
-    out = tmp / f"{scenario}-{n}-{clock}"
-    res = Launcher(RunOptions(scenario, n, duration, seed, clock, True, str(out), quiet=True, figures=False)).run()
+def _run(tmp: Path, scenario: str, n: int, duration: float, clock: str, seed: int = 1, stack: str = "hfgat") -> dict:
+    out = tmp / f"{scenario}-{n}-{clock}-{stack}"
+    res = Launcher(RunOptions(scenario, n, duration, seed, clock, True, str(out), quiet=True, figures=False,
+                              stack=stack)).run()
     return {
         "uavs": n,
         "clock": clock,
+        "stack": stack,
+        "federated_learning": res.get("federated") is not None,
         "sim_s": res["sim_time_s"],
         "wall_s": res["wall_s"],
         "wall_s_per_sim_s": res["wall_s_per_sim_s"],
@@ -37,7 +40,8 @@ def _run(tmp: Path, scenario: str, n: int, duration: float, clock: str, seed: in
     }
 
 
-def scale(sizes: list[int], duration: float, scenario: str, realtime_uavs: int, out_dir: str) -> dict:
+def scale(sizes: list[int], duration: float, scenario: str, realtime_uavs: int, out_dir: str,
+          stack: str = "hfgat") -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs_dir = out / "scale-runs"
@@ -45,14 +49,14 @@ def scale(sizes: list[int], duration: float, scenario: str, realtime_uavs: int, 
     for n in sizes:
         t0 = time.monotonic()
         print(f"bench scale: {n} UAV processes, lockstep, {duration:.0f} s simulated ...", file=sys.stderr, flush=True)
-        rows.append(_run(runs_dir, scenario, n, duration, "lockstep"))
+        rows.append(_run(runs_dir, scenario, n, duration, "lockstep", stack=stack))
         r = rows[-1]
         print(f"  {time.monotonic() - t0:.0f} s: {r['wall_s_per_sim_s']} wall s/sim s, PSS/UAV {r['uav_pss_mb']['mean']} MB, "
               f"{r['messages_per_uav_per_s']} msg/UAV/s", file=sys.stderr, flush=True)
     realtime = None
     if realtime_uavs:
         print(f"bench scale: {realtime_uavs} UAV processes, realtime ...", file=sys.stderr, flush=True)
-        realtime = _run(runs_dir, scenario, realtime_uavs, duration, "realtime")
+        realtime = _run(runs_dir, scenario, realtime_uavs, duration, "realtime", stack=stack)
     msg = {r["uavs"]: r["messages_per_uav_per_s"] for r in rows}
     mid = [v for n, v in msg.items() if n >= 50]
     spread = (max(mid) - min(mid)) / min(mid) if len(mid) > 1 else 0.0
@@ -60,6 +64,7 @@ def scale(sizes: list[int], duration: float, scenario: str, realtime_uavs: int, 
     doc = {
         "benchmark": "scale",
         "scenario": scenario,
+        "stack": stack,
         "duration_s": duration,
         "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count(), "platform": platform.platform()},
         "lockstep": rows,
@@ -75,10 +80,11 @@ def scale(sizes: list[int], duration: float, scenario: str, realtime_uavs: int, 
             "realtime_p95_at_most_20_ms": (realtime["end_to_end_ms"]["p95"] <= 20.0) if realtime else None,
         },
     }
-    (out / "scale.json").write_text(json.dumps(doc, indent=1))
-    _figure(doc, out / "scale.png")
+    name = "scale" if stack == "hfgat" else f"scale-{stack}"
+    (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
+    _figure(doc, out / f"{name}.png")
     print(json.dumps(doc["targets"], indent=1))
-    print(f"wrote {out / 'scale.json'} and {out / 'scale.png'}")
+    print(f"wrote {out / (name + '.json')} and {out / (name + '.png')}")
     return doc
 
 

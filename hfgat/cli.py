@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--scenario", default="urban")
     sc.add_argument("--realtime-uavs", type=int, default=100, help="UAVs of the realtime latency run (0: skip)")
     sc.add_argument("--out", default="bench/results", help="directory of scale.json and scale.png")
+    sc.add_argument("--stack", default="hfgat", choices=["hfgat", "geometric", "monolithic", "orca"],
+                    help="decision stack of the UAVs (default hfgat, with federated learning)")
     la = bs.add_parser("layers", help="agent compute per decision, layer 1 and layers 1+2, one process")
     la.add_argument("--uavs", type=int, default=100)
     la.add_argument("--ticks", type=int, default=200)
@@ -133,7 +135,7 @@ def _cmd_bench(a) -> int:
         if not s.strip().isdigit() or int(s) < 1:
             raise ConfigError(f"--sizes: expected comma-separated positive integers (got {a.sizes!r})")
         sizes.append(int(s))
-    bench.scale(sizes, a.duration, a.scenario, a.realtime_uavs, a.out)
+    bench.scale(sizes, a.duration, a.scenario, a.realtime_uavs, a.out, a.stack)
     return 0
 
 
