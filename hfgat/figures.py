@@ -44,3 +44,29 @@ def trajectory_figure(npz: Path, res: dict, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
+
+
+def federated_figure(res: dict, out: Path) -> None:
+    """Model accuracy (balanced accuracy of the layer-1 risk at 0.8, per 10 s) and each
+    region's threat score over time."""
+    fl = res.get("federated")
+    if not fl:
+        return
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
+    acc = (res.get("risk_accuracy") or {}).get("over_time") or []
+    if acc:
+        ax[0].plot([a["t"] for a in acc], [a["balanced_accuracy"] for a in acc], "o-", label="balanced accuracy")
+        ax[0].plot([a["t"] for a in acc], [a["auc"] for a in acc], "s--", label="AUC")
+    ax[0].set(xlabel="simulated time (s)", ylabel="layer-1 risk vs ground truth", title="model accuracy over time",
+              ylim=(0, 1.02))
+    ax[0].legend(fontsize=8)
+    for r in fl["regions"]:
+        th = r["threat"]
+        ax[1].plot([x["t"] for x in th], [x["theta"] for x in th], label=f"region {r['region']}")
+    ax[1].set(xlabel="wall time of the server (s)", ylabel="threat score (eq. 4)", title="threat over time", ylim=(0, 1))
+    ax[1].legend(fontsize=8)
+    fig.suptitle(f"{fl['aggregation']}, dp {fl['dp']}, {len(fl['byzantine_uavs'])} Byzantine ({fl['attack']})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)

@@ -480,9 +480,10 @@ class Launcher:
         res = self._results(reason, time.monotonic() - t_begin)
         (self.out / "results.json").write_text(json.dumps(res, indent=1))
         if opts.figures:
-            from .figures import trajectory_figure
+            from .figures import federated_figure, trajectory_figure
 
             trajectory_figure(self.out / "trajectory.npz", res, self.out / "trajectories.png")
+            federated_figure(res, self.out / "federated.png")
         return res
 
     def _results(self, reason: str, wall: float) -> dict:
