@@ -1,5 +1,5 @@
 """Signed mutable records of the DHT, in the manner of BitTorrent's BEP 44: a record is
-stored under target = SHA-1... here SHA-256(public key || salt), carries a sequence
+stored under target = SHA-256(public key || salt), carries a sequence
 number and an Ed25519 signature over (salt, seq, value), and is validated on put and on
 get. A put must carry a higher sequence number than the stored record (a stale one is
 rejected) and, with compare-and-swap, name the sequence number it replaces."""

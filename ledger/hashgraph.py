@@ -1,0 +1,239 @@
+"""Hashgraph consensus (Baird 2016, "The Swirlds hashgraph consensus algorithm"), the
+pure algorithm without transport: signed events with self- and other-parent hashes,
+rounds, witnesses, strongly seeing, fame by virtual voting with coin rounds, round
+received, median consensus timestamp and a total order.
+
+Ancestry is incremental: every event carries, per member, the highest sequence number of
+that member's events among its ancestors (``last``), so "x is a descendant of y" is one
+comparison. Forks (a member signing two events with the same self-parent) are detected
+on insertion; the forking member is excluded from then on (its later events are refused)
+and an event never "sees" an event whose creator is known to fork.
+
+Members are 0..n-1 with Ed25519 keys fixed per run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+COIN_PERIOD = 10
+
+
+@dataclass(frozen=True)
+class Event:
+    creator: int
+    seq: int
+    self_parent: bytes
+    other_parent: bytes
+    timestamp: int
+    """creator's clock, ns"""
+    transactions: tuple[bytes, ...]
+    signature: bytes = b""
+
+    def content(self) -> bytes:
+        h = hashlib.sha256()
+        for part in (self.creator.to_bytes(2, "big"), self.seq.to_bytes(8, "big"), self.self_parent,
+                     self.other_parent, self.timestamp.to_bytes(8, "big", signed=True),
+                     len(self.transactions).to_bytes(4, "big"), *self.transactions):
+            h.update(len(part).to_bytes(4, "big") + part)
+        return h.digest()
+
+    @property
+    def hash(self) -> bytes:
+        return hashlib.sha256(self.content() + self.signature).digest()
+
+
+def make_event(key: Ed25519PrivateKey, creator: int, seq: int, self_parent: bytes, other_parent: bytes,
+               timestamp: int, transactions: tuple[bytes, ...] = ()) -> Event:
+    e = Event(creator, seq, self_parent, other_parent, timestamp, transactions)
+    return Event(creator, seq, self_parent, other_parent, timestamp, transactions, key.sign(e.content()))
+
+
+class HashgraphError(Exception):
+    """An event that is refused (bad signature, unknown parents, forker)."""
+
+
+@dataclass
+class _Node:
+    ev: Event
+    last: list[int]
+    round: int = 0
+    witness: bool = False
+    famous: bool | None = None
+    votes: dict = field(default_factory=dict)
+    round_received: int | None = None
+    consensus_ts: int | None = None
+
+
+class Hashgraph:
+    def __init__(self, public_keys: list[bytes]) -> None:
+        self.keys = [Ed25519PublicKey.from_public_bytes(k) for k in public_keys]
+        self.n = len(public_keys)
+        self.supermajority = 2 * self.n // 3 + 1          # more than 2n/3
+        self.nodes: dict[bytes, _Node] = {}
+        self.by_creator: list[dict[int, bytes]] = [dict() for _ in range(self.n)]
+        self.heads: list[bytes | None] = [None] * self.n
+        self.forkers: set[int] = set()
+        self.witnesses: dict[int, list[bytes]] = {}
+        self.order: list[bytes] = []
+        self._ordered: set[bytes] = set()
+        self.max_round = 0
+        self._decided_upto = -1
+
+    # ------------------------------------------------------------ insertion
+    def has(self, h: bytes) -> bool:
+        return h in self.nodes
+
+    def insert(self, ev: Event) -> None:
+        if ev.hash in self.nodes:
+            return
+        if not 0 <= ev.creator < self.n:
+            raise HashgraphError(f"creator must be in [0, {self.n}) (got {ev.creator})")
+        if ev.creator in self.forkers:
+            raise HashgraphError(f"member {ev.creator} forked: its events are excluded")
+        try:
+            self.keys[ev.creator].verify(ev.signature, ev.content())
+        except InvalidSignature:
+            raise HashgraphError("bad signature") from None
+        for p in (ev.self_parent, ev.other_parent):
+            if p and p not in self.nodes:
+                raise HashgraphError("unknown parent")
+        sp = self.nodes.get(ev.self_parent) if ev.self_parent else None
+        if sp is not None and sp.ev.creator != ev.creator:
+            raise HashgraphError("self-parent by another creator")
+        expect = sp.ev.seq + 1 if sp else 0
+        if ev.seq != expect:
+            raise HashgraphError(f"sequence number {ev.seq}, expected {expect}")
+        if ev.seq in self.by_creator[ev.creator]:
+            self.forkers.add(ev.creator)  # two events with one self-parent: a fork
+            raise HashgraphError(f"fork by member {ev.creator} detected")
+        last = list(sp.last) if sp else [-1] * self.n
+        op = self.nodes.get(ev.other_parent) if ev.other_parent else None
+        if op is not None:
+            last = [max(a, b) for a, b in zip(last, op.last)]
+        last[ev.creator] = ev.seq
+        node = _Node(ev, last)
+        self.nodes[ev.hash] = node
+        self.by_creator[ev.creator][ev.seq] = ev.hash
+        self.heads[ev.creator] = ev.hash
+        self._divide_round(node)
+        self._decide_fame()
+        self._find_order()
+
+    # ------------------------------------------------------------ relations
+    def is_ancestor(self, y: bytes, x: bytes) -> bool:
+        """y is x or an ancestor of x."""
+        ny, nx = self.nodes[y], self.nodes[x]
+        return nx.last[ny.ev.creator] >= ny.ev.seq
+
+    def sees(self, x: bytes, y: bytes) -> bool:
+        return self.nodes[y].ev.creator not in self.forkers and self.is_ancestor(y, x)
+
+    def strongly_sees(self, x: bytes, y: bytes) -> bool:
+        """x sees events by more than 2n/3 members that each see y: for each member c, the
+        latest event of c that x has as ancestor is a descendant of y iff some event of c
+        between y and x is (ancestry is monotone along c's chain)."""
+        ny, nx = self.nodes[y], self.nodes[x]
+        if ny.ev.creator in self.forkers:
+            return False
+        count = 0
+        for c in range(self.n):
+            s = nx.last[c]
+            if s < 0 or c in self.forkers:
+                continue
+            z = self.nodes[self.by_creator[c][s]]
+            if z.last[ny.ev.creator] >= ny.ev.seq:
+                count += 1
+        return count >= self.supermajority
+
+    # ------------------------------------------------------------ rounds and fame
+    def _divide_round(self, node: _Node) -> None:
+        ev = node.ev
+        parents = [self.nodes[p] for p in (ev.self_parent, ev.other_parent) if p]
+        r = max((p.round for p in parents), default=0)
+        h = ev.hash
+        strongly = sum(1 for w in self.witnesses.get(r, []) if self.strongly_sees(h, w))
+        if parents and strongly >= self.supermajority:
+            r += 1
+        node.round = r
+        sp = self.nodes.get(ev.self_parent) if ev.self_parent else None
+        node.witness = sp is None or r > sp.round
+        if node.witness:
+            self.witnesses.setdefault(r, []).append(h)
+        self.max_round = max(self.max_round, r)
+
+    def _decide_fame(self) -> None:
+        for r in sorted(self.witnesses):
+            for y in self.witnesses[r]:
+                ny = self.nodes[y]
+                if ny.famous is not None:
+                    continue
+                for rx in range(r + 1, self.max_round + 1):
+                    d = rx - r
+                    for x in self.witnesses.get(rx, []):
+                        nx = self.nodes[x]
+                        if d == 1:
+                            nx.votes[y] = self.sees(x, y)
+                            continue
+                        s = [w for w in self.witnesses.get(rx - 1, []) if self.strongly_sees(x, w)]
+                        yes = sum(1 for w in s if self.nodes[w].votes.get(y, False))
+                        no = len(s) - yes
+                        v = yes >= no
+                        t = max(yes, no)
+                        if d % COIN_PERIOD:
+                            if t >= self.supermajority:
+                                ny.famous = v
+                                nx.votes[y] = v
+                                break
+                            nx.votes[y] = v
+                        else:
+                            nx.votes[y] = v if t >= self.supermajority else bool(nx.ev.signature[len(nx.ev.signature) // 2] & 1)
+                    if ny.famous is not None:
+                        break
+
+    def _round_decided(self, r: int) -> bool:
+        ws = self.witnesses.get(r)
+        return bool(ws) and all(self.nodes[w].famous is not None for w in ws) and r < self.max_round
+
+    def _find_order(self) -> None:
+        r = self._decided_upto + 1
+        while self._round_decided(r):
+            famous = [w for w in self.witnesses[r] if self.nodes[w].famous]
+            # unique famous witnesses (at most one per creator; forkers are excluded)
+            fresh = []
+            for h, node in self.nodes.items():
+                if h in self._ordered or node.round_received is not None:
+                    continue
+                if famous and all(self.is_ancestor(h, w) for w in famous):
+                    times = []
+                    for w in famous:
+                        # the earliest self-ancestor of w that has h as ancestor
+                        c = self.nodes[w].ev.creator
+                        lo, hi = 0, self.nodes[w].ev.seq
+                        while lo < hi:
+                            mid = (lo + hi) // 2
+                            if self.is_ancestor(h, self.by_creator[c][mid]):
+                                hi = mid
+                            else:
+                                lo = mid + 1
+                        times.append(self.nodes[self.by_creator[c][lo]].ev.timestamp)
+                    times.sort()
+                    node.round_received = r
+                    node.consensus_ts = times[len(times) // 2] if len(times) % 2 else times[len(times) // 2 - 1]
+                    fresh.append(h)
+            # whitening: XOR of the famous witnesses' signatures, taken in a peer-independent order
+            whiten = hashlib.sha256(b"".join(self.nodes[w].ev.signature for w in
+                                             sorted(famous, key=lambda w: self.nodes[w].ev.creator))).digest()
+            fresh.sort(key=lambda h: (self.nodes[h].consensus_ts,
+                                      bytes(a ^ b for a, b in zip(self.nodes[h].ev.signature[:32], whiten)), h))
+            self.order.extend(fresh)
+            self._ordered.update(fresh)
+            self._decided_upto = r
+            r += 1
+
+    def ordered_transactions(self) -> list[bytes]:
+        return [t for h in self.order for t in self.nodes[h].ev.transactions]
