@@ -51,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/train", help="directory of metrics and the learning curve")
     t.add_argument("--checkpoint", default="", help="where to write the checkpoint (default: OUT/hfgat.pt)")
+    au = sub.add_parser("audit", help="audit records of critical events")
+    aus = au.add_subparsers(dest="audit", required=True, parser_class=_Parser)
+    av_ = aus.add_parser("verify", help="check a record offline: signature, proof, inclusion, co-signed tree head")
+    av_.add_argument("record", help="an audit record (JSON)")
+    av_.add_argument("--peers", required=True, help="JSON list of the ledger peers' public keys (hex)")
     b = sub.add_parser("bench", help="benchmarks that write JSON (and PNG) results")
     bs = b.add_subparsers(dest="bench", required=True, parser_class=_Parser)
     sc = bs.add_parser("scale", help="10..500 UAV processes in lockstep, plus 100 in realtime")
@@ -114,6 +119,26 @@ def _cmd_train(a) -> int:
     return 0
 
 
+def _cmd_audit(a) -> int:
+    import json
+    from pathlib import Path
+
+    from ledger.audit import AuditRecord, verify
+
+    try:
+        rec = AuditRecord.from_json(Path(a.record).read_text())
+        keys = [bytes.fromhex(k) for k in json.loads(Path(a.peers).read_text())]
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"audit verify: {exc}") from None
+    problems = verify(rec, keys)
+    if problems:
+        print(f"REJECTED {a.record}: " + "; ".join(problems))
+        return 1
+    print(f"OK {a.record}: UAV {rec.uav}, event {rec.event!r}, leaf {rec.leaf_index} of {rec.tree_size}, "
+          f"key {rec.key.hex()[:16]}..., co-signed by {len(rec.cosignatures)} of {len(keys)} peers")
+    return 0
+
+
 def _cmd_bench(a) -> int:
     from . import bench
 
@@ -142,7 +167,8 @@ def _cmd_bench(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {"run": _cmd_run, "scenarios": _cmd_scenarios, "train": _cmd_train, "bench": _cmd_bench}[args.cmd](args)
+        return {"run": _cmd_run, "scenarios": _cmd_scenarios, "train": _cmd_train, "audit": _cmd_audit,
+                "bench": _cmd_bench}[args.cmd](args)
     except ConfigError as exc:
         print(f"hfgat: error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,129 @@
+"""Audit records of critical events and their offline verification.
+
+A record carries the UAV's compliance proof (``ledger.zk``) for one critical event, the
+UAV's Ed25519 signature over it, and its place in the RFC 9162 audit log: leaf index,
+inclusion path, and the signed tree head (root and size) co-signed by ledger peers.
+``verify`` checks everything offline given the peers' public keys: the signature, the
+proof, the inclusion of the record's leaf in the tree head, and that at least 2/3 of the
+peers signed that tree head.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+from dataclasses import dataclass
+
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+from . import merkle
+from .records import public_bytes
+from .zk import ComplianceProof, verify_at_most
+
+
+def _b64(b: bytes) -> str:
+    return base64.b64encode(b).decode()
+
+
+def _unb64(s: str) -> bytes:
+    return base64.b64decode(s.encode(), validate=True)
+
+
+def sth_message(size: int, root: bytes) -> bytes:
+    return b"hfgat-sth/1|" + size.to_bytes(8, "big") + root
+
+
+@dataclass(frozen=True)
+class AuditRecord:
+    uav: int
+    uav_pub: bytes
+    event: str
+    """what happened and when (the proof's context), e.g. 'reflexive|t=12.3'"""
+    proof: bytes
+    signature: bytes
+    leaf_index: int
+    tree_size: int
+    path: tuple[bytes, ...]
+    root: bytes
+    cosignatures: tuple[tuple[int, bytes], ...]
+    """(peer index, Ed25519 signature of the tree head)"""
+
+    def signed_part(self) -> bytes:
+        return b"hfgat-audit/1|" + self.uav.to_bytes(4, "big") + self.event.encode() + b"|" + self.proof
+
+    @property
+    def leaf(self) -> bytes:
+        return self.signed_part() + self.signature
+
+    @property
+    def key(self) -> bytes:
+        """The DHT key of the record: hash(proof), as in Algorithm 2."""
+        return hashlib.sha256(self.proof).digest()
+
+    def to_json(self) -> str:
+        return json.dumps({"uav": self.uav, "uav_pub": _b64(self.uav_pub), "event": self.event,
+                           "proof": _b64(self.proof), "signature": _b64(self.signature),
+                           "leaf_index": self.leaf_index, "tree_size": self.tree_size,
+                           "path": [_b64(p) for p in self.path], "root": _b64(self.root),
+                           "cosignatures": [[i, _b64(s)] for i, s in self.cosignatures]}, indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> "AuditRecord":
+        try:
+            d = json.loads(text)
+            return cls(int(d["uav"]), _unb64(d["uav_pub"]), str(d["event"]), _unb64(d["proof"]),
+                       _unb64(d["signature"]), int(d["leaf_index"]), int(d["tree_size"]),
+                       tuple(_unb64(p) for p in d["path"]), _unb64(d["root"]),
+                       tuple((int(i), _unb64(s)) for i, s in d["cosignatures"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"not an audit record: {exc}") from None
+
+
+def verify(rec: AuditRecord, peer_keys: list[bytes]) -> list[str]:
+    """Problems found (empty: the record verifies)."""
+    problems = []
+    try:
+        Ed25519PublicKey.from_public_bytes(rec.uav_pub).verify(rec.signature, rec.signed_part())
+    except (InvalidSignature, ValueError):
+        problems.append("the UAV's signature does not verify")
+    try:
+        proof = ComplianceProof.from_bytes(rec.proof)
+        if not verify_at_most(proof, rec.event.encode()):
+            problems.append("the compliance proof does not verify")
+    except (ValueError, IndexError, UnicodeDecodeError):
+        problems.append("the compliance proof does not parse")
+    if not merkle.verify_inclusion(merkle.leaf_hash(rec.leaf), rec.leaf_index, rec.tree_size, list(rec.path), rec.root):
+        problems.append("the record is not included in the tree head")
+    good = set()
+    msg = sth_message(rec.tree_size, rec.root)
+    for i, sig in rec.cosignatures:
+        if 0 <= i < len(peer_keys):
+            try:
+                Ed25519PublicKey.from_public_bytes(peer_keys[i]).verify(sig, msg)
+                good.add(i)
+            except (InvalidSignature, ValueError):
+                pass
+    if 3 * len(good) < 2 * len(peer_keys):
+        problems.append(f"the tree head is co-signed by {len(good)} of {len(peer_keys)} peers (needs 2/3)")
+    return problems
+
+
+def build_log(entries: list[tuple[int, Ed25519PrivateKey, str, bytes]], peer_keys: list[Ed25519PrivateKey],
+              signers: int | None = None) -> list[AuditRecord]:
+    """Append (uav, uav key, event, proof bytes) entries to a fresh log, co-sign its head
+    by ``signers`` peers (default all), and return every entry's record. (What the
+    ledger peers do together; used by tests and demos.)"""
+    parts = []
+    for uav, key, event, proof in entries:
+        signed = b"hfgat-audit/1|" + uav.to_bytes(4, "big") + event.encode() + b"|" + proof
+        parts.append((uav, key, event, proof, key.sign(signed)))
+    leaves = [b"hfgat-audit/1|" + u.to_bytes(4, "big") + e.encode() + b"|" + p + s for u, _, e, p, s in parts]
+    hashes = [merkle.leaf_hash(x) for x in leaves]
+    root = merkle.root_from_hashes(hashes)
+    msg = sth_message(len(leaves), root)
+    n = len(peer_keys) if signers is None else signers
+    cos = tuple((i, peer_keys[i].sign(msg)) for i in range(n))
+    return [AuditRecord(u, public_bytes(k), e, p, s, i, len(leaves), tuple(merkle.inclusion_path(i, hashes)), root, cos)
+            for i, (u, k, e, p, s) in enumerate(parts)]

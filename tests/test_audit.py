@@ -1,0 +1,56 @@
+import json
+
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+from ledger.audit import AuditRecord, build_log, verify
+from ledger.records import public_bytes
+from ledger.zk import prove_at_most
+from conftest import run_hfgat
+
+
+def make_log(signers=None):
+    peers = [Ed25519PrivateKey.generate() for _ in range(5)]
+    uav = Ed25519PrivateKey.generate()
+    entries = []
+    for k in range(5):
+        event = f"reflexive|uav=3|t={10 + k}.0"
+        proof, _ = prove_at_most("altitude_dm", 900 + k, 1500, 16, event.encode())
+        entries.append((3, uav, event, proof.to_bytes()))
+    return build_log(entries, peers, signers), [public_bytes(p) for p in peers]
+
+
+def test_a_record_verifies_and_tampered_copies_do_not():
+    recs, keys = make_log()
+    assert all(verify(r, keys) == [] for r in recs)
+    r = recs[2]
+    d = json.loads(r.to_json())
+    assert AuditRecord.from_json(r.to_json()) == r
+    tampered_event = AuditRecord.from_json(json.dumps({**d, "event": "reflexive|uav=3|t=99.0"}))
+    assert "signature" in " ".join(verify(tampered_event, keys))
+    other = recs[3]
+    swapped = AuditRecord.from_json(json.dumps({**d, "path": json.loads(other.to_json())["path"]}))
+    assert "not included" in " ".join(verify(swapped, keys))
+
+
+def test_a_tree_head_without_two_thirds_of_the_peers_is_refused():
+    recs, keys = make_log(signers=3)            # 3 of 5 < 2/3
+    assert "co-signed by 3 of 5" in " ".join(verify(recs[0], keys))
+    recs, keys = make_log(signers=4)
+    assert verify(recs[0], keys) == []
+
+
+def test_audit_verify_cli_accepts_a_record_and_rejects_a_tampered_copy(tmp_path):
+    recs, keys = make_log()
+    (tmp_path / "peers.json").write_text(json.dumps([k.hex() for k in keys]))
+    good = tmp_path / "record.json"
+    good.write_text(recs[1].to_json())
+    d = json.loads(recs[1].to_json())
+    d["leaf_index"] = 0
+    bad = tmp_path / "tampered.json"
+    bad.write_text(json.dumps(d))
+    r = run_hfgat("audit", "verify", str(good), "--peers", str(tmp_path / "peers.json"), timeout=60)
+    assert r.returncode == 0 and "OK" in r.stdout, r.stderr
+    r = run_hfgat("audit", "verify", str(bad), "--peers", str(tmp_path / "peers.json"), timeout=60)
+    assert r.returncode == 1 and "not included" in r.stdout
+    r = run_hfgat("audit", "verify", str(tmp_path / "nope.json"), "--peers", str(tmp_path / "peers.json"), timeout=60)
+    assert r.returncode == 2
