@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from ledger.audit import AuditRecord, build_log, verify
@@ -39,6 +41,7 @@ def test_a_tree_head_without_two_thirds_of_the_peers_is_refused():
     assert verify(recs[0], keys) == []
 
 
+@pytest.mark.slow
 def test_audit_verify_cli_accepts_a_record_and_rejects_a_tampered_copy(tmp_path):
     recs, keys = make_log()
     (tmp_path / "peers.json").write_text(json.dumps([k.hex() for k in keys]))
