@@ -83,6 +83,7 @@ class Hashgraph:
         self._ordered: set[bytes] = set()
         self.max_round = 0
         self._decided_upto = -1
+        self._fame_floor = 0
 
     # ------------------------------------------------------------ insertion
     def has(self, h: bytes) -> bool:
@@ -168,6 +169,8 @@ class Hashgraph:
 
     def _decide_fame(self) -> None:
         for r in sorted(self.witnesses):
+            if r < self._fame_floor:
+                continue
             for y in self.witnesses[r]:
                 ny = self.nodes[y]
                 if ny.famous is not None:
@@ -194,6 +197,14 @@ class Hashgraph:
                             nx.votes[y] = v if t >= self.supermajority else bool(nx.ev.signature[len(nx.ev.signature) // 2] & 1)
                     if ny.famous is not None:
                         break
+        # rounds whose witnesses are all decided need no more voting; the floor follows the
+        # ordering (a witness arriving later for a round already ordered cannot be famous,
+        # Baird 2016, and no longer matters)
+        floor = self._fame_floor
+        while floor in self.witnesses and all(self.nodes[w].famous is not None for w in self.witnesses[floor]) \
+                and floor + 1 < self.max_round:
+            floor += 1
+        self._fame_floor = floor
 
     def _round_decided(self, r: int) -> bool:
         ws = self.witnesses.get(r)
