@@ -290,3 +290,108 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
         print(r["attack"], r["aggregation"], r["collision_rate"], r["balanced_accuracy"], r["byzantine_rejection_rate"],
               r["honest_rejection_rate"])
     return doc
+
+
+def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: float = 20.0) -> dict:
+    """Consensus latency of the ledger peers on loopback: from submitting a transaction
+    (through a random peer) to its final order at every peer; plus ZK range-proof timing.
+    (Crashed/forking peers, packet loss, the DHT and the audit-overhead comparison are not
+    measured yet.)"""
+    import os
+    import random
+    import signal
+    import subprocess
+    import tempfile
+    import threading
+    import time as _time
+
+    import msgpack
+    import zenoh
+
+    from ledger.zk import prove_at_most, verify_at_most
+
+    from .keys import Keys
+    from .stats import percentiles
+    from .zconf import client_config, free_port, tcp_endpoint, wait_port
+
+    port = free_port()
+    ep = tcp_endpoint("127.0.0.1", port)
+    run = "benchledger"
+    tmp = Path(tempfile.mkdtemp(prefix="hfgat-ledger-"))
+    procs = [subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", run],
+                              start_new_session=True)]
+    lock = threading.Lock()
+    seen: dict[bytes, dict[int, float]] = {}
+    orders: dict[int, list] = {i: [] for i in range(peers)}
+    try:
+        wait_port("127.0.0.1", port, 20)
+        for i in range(peers):
+            cfg = tmp / f"peer{i}.json"
+            cfg.write_text(json.dumps({"run": run, "connect": [ep], "index": i, "peers": peers, "seed": 1}))
+            procs.append(subprocess.Popen([sys.executable, "-m", "ledger", "--config", str(cfg)], start_new_session=True))
+        keys = Keys(run)
+
+        def on_order(sample):
+            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+            with lock:
+                seen.setdefault(m["tx"], {})[m["peer"]] = _time.monotonic()
+                orders[m["peer"]].append((m["index"], m["tx"]))
+
+        sent: dict[bytes, float] = {}
+        with zenoh.open(client_config([ep])) as s:
+            alive = set()
+            ls = s.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
+                                                   history=True)
+            sub = s.declare_subscriber(f"{keys.base}/ledger/ordered/*", on_order)
+            t_end = _time.monotonic() + 60
+            while len(alive) < peers and _time.monotonic() < t_end:
+                _time.sleep(0.05)
+            _time.sleep(1.0)
+            rng = random.Random(0)
+            print(f"bench ledger: {peers} peers, {transactions} transactions ...", file=sys.stderr, flush=True)
+            for k in range(transactions):
+                tx = f"adopt-model {k}".encode()
+                sent[tx] = _time.monotonic()
+                s.put(f"{keys.base}/ledger/submit/{rng.randrange(peers)}", tx)
+                _time.sleep(interval_ms / 1000.0)
+            t_end = _time.monotonic() + 30
+            while _time.monotonic() < t_end:
+                with lock:
+                    if all(len(seen.get(tx, {})) == peers for tx in sent):
+                        break
+                _time.sleep(0.05)
+            sub.undeclare()
+            ls.undeclare()
+    finally:
+        for p in procs[1:] + procs[:1]:
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    lat = [(max(seen[tx].values()) - t0) * 1000.0 for tx, t0 in sent.items() if len(seen.get(tx, {})) == peers]
+    seqs = [[tx for _, tx in sorted(orders[i])] for i in range(peers)]
+    k = min(len(x) for x in seqs)
+    agree = all(x[:k] == seqs[0][:k] for x in seqs)
+    prove, verify = [], []
+    for v in range(20):
+        t0 = _time.perf_counter()
+        p, _ = prove_at_most("altitude_dm", 1000 + v, 1500, 16, b"bench")
+        t1 = _time.perf_counter()
+        verify_at_most(p, b"bench")
+        verify.append((_time.perf_counter() - t1) * 1e3)
+        prove.append((t1 - t0) * 1e3)
+    doc = {"benchmark": "ledger", "peers": peers, "transactions": transactions, "interval_ms": interval_ms,
+           "ordered_at_every_peer": len(lat), "orders_agree": agree,
+           "consensus_latency_ms": percentiles(lat),
+           "range_proof_16_bit_ms": {"prove": percentiles(prove), "verify": percentiles(verify),
+                                     "bytes": len(p.to_bytes())},
+           "not_measured": ["1 crashed and 1 forking peer", "10 % packet loss", "DHT get latency",
+                            "audit overhead vs blockchain logging"]}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ledger.json").write_text(json.dumps(doc, indent=1))
+    print(json.dumps(doc, indent=1))
+    return doc

@@ -77,6 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
     av.add_argument("--seeds", default="1,2")
     av.add_argument("--urban-duration", type=float, default=120.0)
     av.add_argument("--out", default="bench/results")
+    lg = bs.add_parser("ledger", help="consensus latency of ledger peer processes; ZK proof timing")
+    lg.add_argument("--peers", type=int, default=7)
+    lg.add_argument("--transactions", type=int, default=200)
+    lg.add_argument("--out", default="bench/results")
     fe = bs.add_parser("federated", help="attacks x aggregation, static vs adaptive DP, trimmed-mean speed")
     fe.add_argument("--uavs", type=int, default=50)
     fe.add_argument("--byzantine", type=int, default=15)
@@ -144,6 +148,9 @@ def _cmd_bench(a) -> int:
 
     if a.bench == "layers":
         bench.layers(a.out, a.uavs, a.ticks, a.checkpoint)
+        return 0
+    if a.bench == "ledger":
+        bench.ledger(a.out, a.peers, a.transactions)
         return 0
     if a.bench == "federated":
         bench.federated(a.out, a.uavs, a.byzantine, a.duration)

@@ -1,0 +1,5 @@
+import sys
+
+from .peer import cli
+
+sys.exit(cli())
