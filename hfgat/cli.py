@@ -39,6 +39,7 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--aggregation", default="trimmed-mean", choices=["trimmed-mean", "fedavg"])
     p.add_argument("--dp", default="adaptive", help="adaptive (eq. 5), static:<epsilon> or off")
     p.add_argument("--privacy-budget", type=float, default=0.0, help="total epsilon per UAV (0: no limit)")
+    p.add_argument("--ledger-peers", type=int, default=0, help="ledger peer processes (4-10; 0: none)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -95,7 +96,7 @@ def _cmd_run(a) -> int:
     opts = RunOptions(a.scenario, a.uavs, a.duration, a.seed, a.clock, not a.no_avoid, a.out, a.routers, a.quiet,
                       not a.no_figures, stack=a.stack, privacy_epsilon=a.privacy_epsilon, checkpoint=a.checkpoint,
                       fl=not a.no_fl, byzantine=a.byzantine, attack=a.attack, aggregation=a.aggregation, dp=a.dp,
-                      privacy_budget=a.privacy_budget)
+                      privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers)
     launcher = Launcher(opts)
     res = launcher.run()
     if res.get("end_reason") == "interrupted":

@@ -21,6 +21,7 @@ from . import wire
 from .errors import ConfigError, RunError, WireError
 from .keys import Keys
 from .proc import pss_mb
+from .stats import percentiles
 from .progress import ProgressBar
 
 UAVS_PER_ROUTER = 250
@@ -62,6 +63,8 @@ class RunOptions:
     """adaptive, static:<eps> or off"""
     privacy_budget: float = 0.0
     """total epsilon per UAV for its updates (0: no limit)"""
+    ledger_peers: int = 0
+    """ledger peer processes (0: none; else 4-10)"""
 
 
 @dataclass
@@ -120,6 +123,8 @@ class Launcher:
         if opts.aggregation not in ("trimmed-mean", "fedavg"):
             raise ConfigError(f"--aggregation: expected trimmed-mean or fedavg (got {opts.aggregation!r})")
         parse_dp(opts.dp)
+        if opts.ledger_peers and not 4 <= opts.ledger_peers <= 10:
+            raise ConfigError(f"--ledger-peers: expected 0 or 4 to 10 (got {opts.ledger_peers})")
         if opts.privacy_budget < 0:
             raise ConfigError(f"--privacy-budget: expected >= 0 (got {opts.privacy_budget})")
         self.opts = opts
@@ -246,6 +251,8 @@ class Launcher:
                 t = self.progress.t if self.progress else 0.0
                 self.deaths.append({"uav": c.ident, "pid": c.pid, "exit": _describe_exit(code), "sim_t": t})
                 self._say(f"\n! UAV {c.ident} (pid {c.pid}) died: {_describe_exit(code)}; the run goes on")
+            elif c.role == "ledger":
+                self._say(f"\n! ledger peer {c.ident} (pid {c.pid}) died: {_describe_exit(code)}; the others go on")
             elif c.role == "region":
                 self.server_deaths.append({"server": c.label, "pid": c.pid, "exit": _describe_exit(code)})
                 self._say(f"\n! regional server {c.label} (pid {c.pid}) died: {_describe_exit(code)}; its standby takes over")
@@ -283,7 +290,7 @@ class Launcher:
             for k in range(2):
                 cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k, "members": members,
                        "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
-                       "regions": regions}
+                       "regions": regions, "ledger_peers": self.opts.ledger_peers}
                 path = self.out / f"region{r}.{k}.json"
                 path.write_text(json.dumps(cfg))
                 c = self._popen("region", r * 10 + k, ["-m", "regional_server", "--config", str(path)])
@@ -291,10 +298,36 @@ class Launcher:
                 tokens.add(("region", f"{r}.{k}"))
         return tokens
 
+    def _start_ledger_peers(self, endpoints: list[str]) -> set[tuple[str, str]]:
+        tokens = set()
+        for i in range(self.opts.ledger_peers):
+            path = self.out / f"ledger{i}.json"
+            path.write_text(json.dumps({"run": self.run_id, "connect": endpoints[:1], "index": i,
+                                        "peers": self.opts.ledger_peers, "seed": self.spec.seed,
+                                        "out": str(self.out / "ledger")}))
+            self._popen("ledger", i, ["-m", "ledger", "--config", str(path)])
+            tokens.add(("ledger", str(i)))
+        return tokens
+
+    def _ledger_results(self) -> dict | None:
+        files = sorted((self.out / "ledger").glob("ledger-*.json"))
+        if not files:
+            return None
+        peers = [json.loads(f.read_text()) for f in files]
+        orders = [p["order"] for p in peers]
+        k = min(len(o) for o in orders)
+        return {"peers": len(peers), "events": [p["events"] for p in peers],
+                "ordered_events": [p["ordered_events"] for p in peers],
+                "ordered_decisions": [p["ordered_transactions"] for p in peers],
+                "orders_agree": all(o[:k] == orders[0][:k] for o in orders),
+                "consensus_latency_ms": percentiles([x for p in peers for x in p["consensus_latency_ms"]]),
+                "not_yet": "proof storage in the DHT and the audit log are not wired into runs"}
+
     def _terminate_all(self) -> None:
         """SIGTERM everything (UAVs first, routers last), then SIGKILL what is left."""
         order = ([c for c in self.children if c.role == "uav"], [c for c in self.children if c.role == "region"],
-                 [c for c in self.children if c.role == "world"], [c for c in self.children if c.role == "router"])
+                 [c for c in self.children if c.role == "ledger"], [c for c in self.children if c.role == "world"],
+                 [c for c in self.children if c.role == "router"])
         for group in order:
             for c in group:
                 if c.exitcode() is None:
@@ -402,6 +435,7 @@ class Launcher:
             self._write_state("starting", endpoints)
             self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
             region_tokens = self._start_regional_servers(endpoints) if self.fl else set()
+            region_tokens |= self._start_ledger_peers(endpoints)
             # one thread per UAV process: BLAS and OpenMP pools would multiply by 500
             for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
                 os.environ.setdefault(var, "1")
@@ -517,6 +551,7 @@ class Launcher:
                        "total_pss_mb": round(float(pss.sum()) + sum(self.other_pss.values()), 1)},
             "distinct_uav_pids": len({u["pid"] for u in world["uavs"] if u["pid"]}),
             "federated": self._fl_results() if self.fl else None,
+            "ledger": self._ledger_results() if self.opts.ledger_peers else None,
             "spec": self.spec.to_dict(),
             "uavs": world["uavs"],
         }

@@ -69,7 +69,7 @@ class PeerConfig:
     """number of members"""
     seed: int = 0
     """run seed (identities)"""
-    gossip_ms: float = 10.0
+    gossip_ms: float = 20.0
     """gossip period, ms"""
     out: str = ""
     """directory for this peer's results ("" : none)"""

@@ -65,6 +65,10 @@ class ServerConfig:
     """region 0: how often the global model is merged"""
     regions: int = 1
     """number of regions (region 0 merges them)"""
+    ledger_peers: int = 0
+    """ledger peers of the run (0: none); the leader submits quarantine decisions to them"""
+    quarantine_after: int = 3
+    """rejected updates after which a UAV is proposed for quarantine"""
 
 
 class RegionalServer:
@@ -87,6 +91,7 @@ class RegionalServer:
         self.threat_log: list[dict] = []
         self.model_log: list[dict] = []
         self.published = 0
+        self.proposed: list[int] = []
         self.leader_since: float | None = None
         self.t0 = time.monotonic()
         self.pub_model = session.declare_publisher(keys.model(cfg.region), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -112,7 +117,10 @@ class RegionalServer:
             return
         with self.lock:
             before = self.agg.version
+            rejected_before = self.agg.rejected.get(uav, 0)
             v = self.agg.submit(uav, g.base_version, g.delta)
+            propose = (self.cfg.ledger_peers and rejected_before < self.cfg.quarantine_after
+                       <= self.agg.rejected.get(uav, 0))
             self.verdicts.append(v.accepted or v.reason.startswith("waiting"))
             self.arrivals.append(time.monotonic())
             self.discrepancy_msgs.append(bool(g.discrepancies))
@@ -120,6 +128,13 @@ class RegionalServer:
             changed = self.agg.version != before
         if changed:
             self._publish_model()
+        if propose and self.leader:
+            # a critical decision for layer 3: it takes effect once the ledger orders it
+            tx = f"quarantine uav={uav} region={self.cfg.region} by={self.name}".encode()
+            peer = uav % self.cfg.ledger_peers
+            self.s.put(f"{self.k.base}/ledger/submit/{peer}", tx)
+            with self.lock:
+                self.proposed.append(uav)
 
     def _on_alive(self, sample) -> None:
         try:
@@ -223,6 +238,7 @@ class RegionalServer:
                     "epsilon_spent": {str(k): round(v, 4) for k, v in self.epsilon.items()},
                     "threat": self.threat_log, "models": self.model_log, "published": self.published,
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
+                    "quarantine_proposed": self.proposed,
                     "theta": self.agg.theta.round(6).tolist()}
 
     def close(self) -> None:
