@@ -19,7 +19,7 @@ COPY sim_world ./sim_world
 COPY regional_server ./regional_server
 COPY ledger ./ledger
 RUN pip install . && useradd --system --uid 10001 --no-create-home hfgat
-USER hfgat
+USER 10001
 WORKDIR /data
 ENTRYPOINT ["hfgat"]
 CMD ["run", "--out", "/data/run"]
