@@ -124,12 +124,15 @@ class Agent:
         l1 = l2 = -1.0
         reflexive = False
         risks: tuple[float, ...] = ()
+        rrisks: tuple[float, ...] = ()
         cp = self.cfg.controller
         if self.policy is not None:
             d = self.policy.decide(obs.t, pos, vel, goal, self.tracks, self.coordinators)
             vcmd, reflexive, l1 = d.vcmd, d.reflexive, d.l1_ms
             l2 = -1.0 if d.l2_ms is None else d.l2_ms
             risks = tuple(np.column_stack([d.local_ids, d.local_risk]).ravel().tolist())
+            if len(d.regional_conflict):
+                rrisks = tuple(np.column_stack([d.regional_ids, d.regional_conflict]).ravel().tolist())
             if self.fed is not None:
                 all_ids, all_pos, _, _ = self.tracks.current(obs.t)
                 dist = np.linalg.norm(all_pos - pos, axis=1) if len(all_ids) else np.zeros(0)
@@ -153,7 +156,7 @@ class Agent:
         report = wire.RadioReport(self.cfg.uav, obs.t, tuple(shown.tolist()), tuple(vel.tolist()))
         ms = (time.thread_time() - t0) * 1000.0
         return wire.Action(f"uav/{self.cfg.uav}", obs.tick, self.cfg.uav, tuple(np.asarray(vcmd).tolist()), round(ms, 4),
-                           self.malformed, report, round(l1, 4), round(l2, 4), bool(reflexive), risks)
+                           self.malformed, report, round(l1, 4), round(l2, 4), bool(reflexive), risks, rrisks)
 
 
 def main(cfg: AgentConfig) -> int:

@@ -78,6 +78,8 @@ class Decision:
     local_feats: np.ndarray | None = None
     """the layer-1 input windows (experience for local training)"""
     own: np.ndarray | None = None
+    regional_conflict: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
+    """layer 2: each regional neighbour's long-horizon conflict probability"""
 
 
 class HierarchicalPolicy:
@@ -130,6 +132,7 @@ class HierarchicalPolicy:
         reg = select_regional(ids, npos, nvel, pos, vel, self.k, coordinators) if not self.dense_all else np.zeros(0, int)
         v_pref = goal_velocity(pos, goal, self.boxes, self.ctrl)
         extra = np.zeros(0, dtype=int)
+        conflict = np.zeros(0, dtype=np.float32)
         if len(reg):
             conflict, alpha, _ = self._infer(self.model.regional, tracks, ids[reg], own)
             # avoidance beyond the local radius: regional neighbours in long-horizon conflict
@@ -148,4 +151,4 @@ class HierarchicalPolicy:
         v, _ = choose_velocity(pos, vel, goal, npos[use], nvel[use], self.boxes, self.ctrl, True, v_pref=v_pref)
         c2 = time.thread_time()
         return Decision(v, False, risk_local, ids[local], risk, (c1 - c0) * 1e3, (c2 - c1) * 1e3, ids[reg],
-                        local_feats=feats, own=own)
+                        local_feats=feats, own=own, regional_conflict=conflict)

@@ -24,12 +24,13 @@ import torch
 from .agent import Agent, AgentConfig
 from .controller import ControllerParams
 from .hierarchy import LOCAL_RADIUS, MAX_LOCAL, k_regional, select_regional
-from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall, truth_labels
+from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc,
+                           precision_recall, truth_labels)
 from .tgat import HFGATModel, TGATConfig
 from .features import own_features
 
 LOCAL = TGATConfig(radius=RISK_RADIUS_M, horizon=RISK_HORIZON_S)
-REGIONAL = TGATConfig(radius=10.0, horizon=10.0)
+REGIONAL = TGATConfig(radius=REGIONAL_RADIUS_M, horizon=REGIONAL_HORIZON_S)
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,9 @@ def precision_recall(labels: np.ndarray, scores: np.ndarray, threshold: float) -
 # the layer-1 risk label: a neighbour comes within RISK_RADIUS_M within RISK_HORIZON_S
 RISK_RADIUS_M = 3.0
 RISK_HORIZON_S = 3.0
+# the layer-2 conflict label: within REGIONAL_RADIUS_M within REGIONAL_HORIZON_S
+REGIONAL_RADIUS_M = 10.0
+REGIONAL_HORIZON_S = 10.0
 
 
 def truth_labels(traj: np.ndarray, k: np.ndarray, i: np.ndarray, j: np.ndarray, horizon_ticks: int,

@@ -172,12 +172,15 @@ class Action:
     l2_ms: float = -1.0
     reflexive: bool = False
     risks: tuple[float, ...] = ()
+    regional_risks: tuple[float, ...] = ()
+    """layer 2's conflict probability per regional neighbour, flat [id, p, ...]"""
 
     def body(self) -> dict:
         return {"tick": self.tick, "uav": self.uav, "vcmd": _vec(self.vcmd),
                 "compute_ms": self.compute_ms, "malformed": self.malformed,
                 "report": None if self.report is None else self.report.to_list(),
-                "l1_ms": self.l1_ms, "l2_ms": self.l2_ms, "reflexive": self.reflexive, "risks": _vec(self.risks)}
+                "l1_ms": self.l1_ms, "l2_ms": self.l2_ms, "reflexive": self.reflexive, "risks": _vec(self.risks),
+                "rrisks": _vec(self.regional_risks)}
 
     @classmethod
     def from_body(cls, src: str, d: dict) -> "Action":
@@ -190,7 +193,8 @@ class Action:
                    _float(d, "compute_ms", k), _int(d, "malformed", k),
                    None if rep is None else RadioReport.from_list(rep),
                    _float(d, "l1_ms", k) if "l1_ms" in d else -1.0, _float(d, "l2_ms", k) if "l2_ms" in d else -1.0,
-                   refl, _floats(d, "risks", k, multiple=2) if "risks" in d else ())
+                   refl, _floats(d, "risks", k, multiple=2) if "risks" in d else (),
+                   _floats(d, "rrisks", k, multiple=2) if "rrisks" in d else ())
 
 
 @dataclass(frozen=True)

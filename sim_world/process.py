@@ -21,7 +21,8 @@ from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
 from hfgat.keys import Keys
-from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall, truth_labels
+from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall,
+                           truth_labels)
 from hfgat.proc import die_with_parent, install_stop_handlers
 from hfgat.stats import percentiles
 
@@ -62,6 +63,7 @@ class Link:
         self.reflexive = 0
         self.layered = 0
         self.pred: list[np.ndarray] = []
+        self.rpred: list[np.ndarray] = []
         self.malformed = 0
         self.agent_malformed: dict[int, int] = {}
         self.msgs = np.zeros(world.n, dtype=np.int64)
@@ -115,6 +117,9 @@ class Link:
                 if a.risks:
                     r = np.asarray(a.risks).reshape(-1, 2)
                     self.pred.append(np.column_stack([np.full(len(r), a.tick), np.full(len(r), uav), r]))
+                if a.regional_risks:
+                    r = np.asarray(a.regional_risks).reshape(-1, 2)
+                    self.rpred.append(np.column_stack([np.full(len(r), a.tick), np.full(len(r), uav), r]))
                 self.cond.notify_all()
 
     def _on_start(self, sample) -> None:
@@ -326,6 +331,7 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
                                 "layers_1_and_2": percentiles(link.l12_ms)},
         "reflexive_share": round(link.reflexive / link.layered, 6) if link.layered else None,
         "risk_accuracy": risk_accuracy(link, world),
+        "regional_risk_accuracy": risk_accuracy(link, world, regional=True),
         "messages_per_uav_per_s": round(float(link.msgs.sum()) / n / sim, 3),
         "bytes_per_uav_per_s": round(float(link.bytes.sum()) / n / sim, 1),
         "rates_basis": "per simulated second; counts every message to and from each UAV process",
@@ -344,17 +350,20 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
     return res
 
 
-def risk_accuracy(link: Link, world: World) -> dict | None:
-    """Layer-1 risk predictions of the agents against the world's ground truth: did that
-    neighbour come within RISK_RADIUS_M within RISK_HORIZON_S of the prediction?"""
-    if not link.pred:
+def risk_accuracy(link: Link, world: World, regional: bool = False) -> dict | None:
+    """Risk predictions of the agents against the world's ground truth: layer 1, did that
+    neighbour come within RISK_RADIUS_M within RISK_HORIZON_S of the prediction? layer 2
+    (``regional``), within REGIONAL_RADIUS_M within REGIONAL_HORIZON_S?"""
+    preds = link.rpred if regional else link.pred
+    if not preds:
         return None
-    p = np.concatenate(link.pred)
+    radius, horizon = (REGIONAL_RADIUS_M, REGIONAL_HORIZON_S) if regional else (RISK_RADIUS_M, RISK_HORIZON_S)
+    p = np.concatenate(preds)
     traj = np.asarray(world.trajectory)
     k, i, j = p[:, 0].astype(int), p[:, 1].astype(int), p[:, 2].astype(int)
     ok = (j >= 0) & (j < world.n) & (k < len(traj))
     k, i, j, s = k[ok], i[ok], j[ok], p[ok, 3]
-    labels = truth_labels(traj, k, i, j, int(round(RISK_HORIZON_S * world.wp.decision_hz)), RISK_RADIUS_M)
+    labels = truth_labels(traj, k, i, j, int(round(horizon * world.wp.decision_hz)), radius)
     pr = precision_recall(labels, s, 0.8)
     a = auc(labels, s)
     window = int(10 * world.wp.decision_hz)
@@ -366,7 +375,7 @@ def risk_accuracy(link: Link, world: World) -> dict | None:
                               "balanced_accuracy": round(precision_recall(labels[m], s[m], 0.8)["balanced_accuracy"], 4)})
     return {"auc": a, "predictions": int(len(labels)), "positives": int(labels.sum()), "over_time": over_time,
             "note": None if a is not None else "AUC undefined: no neighbour came that close (no positive label)",
-            "label": f"neighbour within {RISK_RADIUS_M} m within {RISK_HORIZON_S} s (ground truth)", **pr}
+            "label": f"neighbour within {radius} m within {horizon} s (ground truth)", **pr}
 
 
 def _validate(cfg: WorldConfig) -> None:
