@@ -298,9 +298,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
     (through a random peer) to its final order at every peer; plus ZK range-proof timing.
     (Crashed/forking peers, packet loss, the DHT and the audit-overhead comparison are not
     measured yet.)"""
-    import os
     import random
-    import signal
     import subprocess
     import tempfile
     import threading
@@ -312,6 +310,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
     from ledger.zk import prove_at_most, verify_at_most
 
     from .keys import Keys
+    from .proc import stop_processes
     from .stats import percentiles
     from .zconf import client_config, free_port, tcp_endpoint, wait_port
 
@@ -364,14 +363,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
             sub.undeclare()
             ls.undeclare()
     finally:
-        for p in procs[1:] + procs[:1]:
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
     lat = [(max(seen[tx].values()) - t0) * 1000.0 for tx, t0 in sent.items() if len(seen.get(tx, {})) == peers]
     seqs = [[tx for _, tx in sorted(orders[i])] for i in range(peers)]
     k = min(len(x) for x in seqs)

@@ -49,3 +49,20 @@ def pss_mb(pid: int) -> float | None:
     except OSError:
         return None
     return None
+
+
+def stop_processes(procs: list, timeout: float = 10.0) -> None:
+    """SIGTERM ``subprocess.Popen`` children (the first one last: by convention the router
+    the others talk through), wait, and SIGKILL what does not exit in time."""
+    import os
+    import subprocess
+
+    for p in procs[1:] + procs[:1]:
+        if p.poll() is None:
+            os.kill(p.pid, signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()

@@ -1,8 +1,6 @@
 """Integration: ledger peer processes reach one order over Zenoh gossip."""
 
 import json
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -19,6 +17,7 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path):
     import zenoh
 
     from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
     from hfgat.zconf import client_config, free_port, tcp_endpoint, wait_port
 
     port = free_port()
@@ -59,14 +58,7 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path):
         assert all(o == orders[0] for o in orders)
         assert sorted(orders[0]) == sorted(txs)
     finally:
-        for p in procs[1:] + procs[:1]:
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
     res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(4)]
     lat = [x for r in res for x in r["consensus_latency_ms"]]
     assert lat and all(r["forkers"] == [] for r in res)
