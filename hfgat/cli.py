@@ -52,6 +52,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/train", help="directory of metrics and the learning curve")
     t.add_argument("--checkpoint", default="", help="where to write the checkpoint (default: OUT/hfgat.pt)")
+    lp = sub.add_parser("ledger-peer", help="run one ledger peer (e.g. on another host)")
+    lp.add_argument("--run", required=True, help="run id (key-expression root)")
+    lp.add_argument("--connect", action="append", required=True, help="Zenoh router endpoint, e.g. tcp/10.0.0.2:7447")
+    lp.add_argument("--index", type=int, required=True, help="this peer's index in the membership")
+    lp.add_argument("--peers", type=int, required=True, help="number of members (4-10)")
+    lp.add_argument("--seed", type=int, default=0, help="run seed (the members' identities)")
+    lp.add_argument("--gossip-ms", type=float, default=20.0)
+    lp.add_argument("--out", default="", help="directory for the peer's results at exit")
     au = sub.add_parser("audit", help="audit records of critical events")
     aus = au.add_subparsers(dest="audit", required=True, parser_class=_Parser)
     av_ = aus.add_parser("verify", help="check a record offline: signature, proof, inclusion, co-signed tree head")
@@ -124,6 +132,19 @@ def _cmd_train(a) -> int:
     return 0
 
 
+def _cmd_ledger_peer(a) -> int:
+    from ledger.peer import PeerConfig, _validate, main as peer_main
+
+    from .keys import Keys
+
+    Keys(a.run)
+    if a.gossip_ms <= 0:
+        raise ConfigError(f"--gossip-ms: expected > 0 (got {a.gossip_ms})")
+    cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.out)
+    _validate(cfg)
+    return peer_main(cfg)
+
+
 def _cmd_audit(a) -> int:
     import json
     from pathlib import Path
@@ -176,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return {"run": _cmd_run, "scenarios": _cmd_scenarios, "train": _cmd_train, "audit": _cmd_audit,
-                "bench": _cmd_bench}[args.cmd](args)
+                "ledger-peer": _cmd_ledger_peer, "bench": _cmd_bench}[args.cmd](args)
     except ConfigError as exc:
         print(f"hfgat: error: {exc}", file=sys.stderr)
         return 2

@@ -62,3 +62,13 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path):
     res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(4)]
     lat = [x for r in res for x in r["consensus_latency_ms"]]
     assert lat and all(r["forkers"] == [] for r in res)
+
+
+def test_ledger_peer_command_line_errors_exit_2():
+    from conftest import run_hfgat
+
+    r = run_hfgat("ledger-peer", "--run", "x", "--connect", "tcp/127.0.0.1:1", "--index", "5", "--peers", "4", timeout=60)
+    assert r.returncode == 2 and "index" in r.stderr
+    r = run_hfgat("ledger-peer", "--run", "bad/run", "--connect", "tcp/127.0.0.1:1", "--index", "0", "--peers", "4",
+                  timeout=60)
+    assert r.returncode == 2 and "run id" in r.stderr
