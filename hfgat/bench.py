@@ -234,7 +234,8 @@ def _avoid_figure(doc: dict, path: Path) -> None:
 
 
 def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, seed: int = 1,
-              attacks_: tuple[str, ...] = ("signflip", "scale", "gaussian", "labelflip", "alie", "ipm")) -> dict:
+              attacks_: tuple[str, ...] = ("signflip", "scale", "gaussian", "labelflip", "alie", "ipm"),
+              scenario: str = "swap", name: str = "federated") -> dict:
     """Layer-2 learning under attack: for each gradient attack with f of n UAVs Byzantine,
     trimmed mean (the paper) and FedAvg side by side; the clean run; the false-position
     attack; static epsilon 0.1 and 1.0 beside adaptive in the clean run; and the trimmed
@@ -251,7 +252,7 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
 
     def one(tag, **kw):
         print(f"bench federated: {tag} ...", file=sys.stderr, flush=True)
-        res = Launcher(RunOptions("swap", n, duration, seed, "lockstep", True, str(runs_dir / tag), quiet=True,
+        res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True, str(runs_dir / tag), quiet=True,
                                   figures=False, **kw)).run()
         ra = res.get("risk_accuracy") or {}
         fl = res.get("federated") or {}
@@ -282,10 +283,10 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
         trimmed_mean(g, 16)
         times.append((_time.perf_counter() - t0) * 1e3)
     doc = {"benchmark": "federated", "uavs": n, "byzantine": f, "duration_s": duration, "seed": seed,
-           "scenario": "swap", "clean_adaptive": clean, "attacks": rows, "false_position": fp,
+           "scenario": scenario, "clean_adaptive": clean, "attacks": rows, "false_position": fp,
            "static_dp": static, "trimmed_mean_50x100k_ms": {"median": round(float(np.median(times)), 3),
                                                           "max": round(float(np.max(times)), 3)}}
-    (out / "federated.json").write_text(json.dumps(doc, indent=1))
+    (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
     print(json.dumps({k: v for k, v in doc.items() if k != "attacks"}, indent=1))
     for r in rows:
         print(r["attack"], r["aggregation"], r["collision_rate"], r["balanced_accuracy"], r["byzantine_rejection_rate"],

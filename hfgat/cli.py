@@ -94,6 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--uavs", type=int, default=50)
     fe.add_argument("--byzantine", type=int, default=15)
     fe.add_argument("--duration", type=float, default=40.0)
+    fe.add_argument("--scenario", default="swap")
+    fe.add_argument("--attacks", default="signflip,scale,gaussian,labelflip,alie,ipm")
+    fe.add_argument("--name", default="federated", help="results file name (NAME.json)")
     fe.add_argument("--out", default="bench/results")
     return ap
 
@@ -175,7 +178,13 @@ def _cmd_bench(a) -> int:
         bench.ledger(a.out, a.peers, a.transactions)
         return 0
     if a.bench == "federated":
-        bench.federated(a.out, a.uavs, a.byzantine, a.duration)
+        from agents.attacks import GRADIENT_ATTACKS
+
+        chosen = tuple(x for x in a.attacks.split(",") if x)
+        bad = [x for x in chosen if x not in GRADIENT_ATTACKS]
+        if bad:
+            raise ConfigError(f"--attacks: unknown {bad[0]!r}; accepted: {', '.join(GRADIENT_ATTACKS)}")
+        bench.federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name)
         return 0
     if a.bench == "avoidance":
         seeds = tuple(int(s) for s in a.seeds.split(",") if s.strip().isdigit())
