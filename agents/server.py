@@ -8,7 +8,6 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import sys
-from dataclasses import replace
 
 from .agent import AgentConfig
 
@@ -48,4 +47,4 @@ def stop_server() -> None:
         stopper()
 
 
-__all__ = ["context", "spawn", "stop_server", "replace"]
+__all__ = ["context", "spawn", "stop_server"]
