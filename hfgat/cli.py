@@ -29,7 +29,8 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-figures", action="store_true", help="do not write PNG figures")
     p.add_argument("--stack", default="hfgat", choices=["hfgat", "geometric", "monolithic", "orca"],
                    help="hfgat: Algorithm 2 with the learned layers (default); geometric: the avoidance controller "
-                        "alone; monolithic: dense attention over every UAV heard; orca: RVO2 (planar scenarios)")
+                        "alone; monolithic: dense attention over every UAV heard; orca: RVO2 (exact in planar scenarios, "
+                        "per-altitude slices in 3-D ones)")
     p.add_argument("--privacy-epsilon", type=float, default=0.5,
                    help="Laplace position privacy of broadcasts, per metre (default 0.5; 0 turns it off)")
     p.add_argument("--checkpoint", default="", help="model checkpoint (default: the shipped one)")
