@@ -134,10 +134,8 @@ class Agent:
             if len(d.regional_conflict):
                 rrisks = tuple(np.column_stack([d.regional_ids, d.regional_conflict]).ravel().tolist())
             if self.fed is not None:
-                all_ids, all_pos, _, _ = self.tracks.current(obs.t)
-                dist = np.linalg.norm(all_pos - pos, axis=1) if len(all_ids) else np.zeros(0)
                 self.fed.record(obs.t, d.local_ids, d.local_feats if d.local_feats is not None else np.zeros((0,)),
-                                d.own, all_ids, dist)
+                                d.own, d.neighbour_ids, d.neighbour_dist)
         else:
             _, npos, nvel, _ = self.tracks.current(obs.t)
             if self.cfg.stack == "orca" and self.cfg.avoid:

@@ -24,21 +24,23 @@ from . import attacks
 from .features import SelfLabeler
 
 
+def _load_malloc_trim():
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+_MALLOC_TRIM = _load_malloc_trim()
+
+
 def _trim_heap() -> None:
     """Give the batch's freed memory back to the OS (glibc keeps it otherwise, and each
     UAV process's PSS would creep up by ~10 MB over a mission)."""
-    try:
-        _LIBC.malloc_trim(0)
-    except AttributeError:
-        pass
-
-
-try:
-    import ctypes
-
-    _LIBC = ctypes.CDLL(None)
-except OSError:  # not glibc
-    _LIBC = None
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
 
 
 def parse_dp(text: str) -> tuple[str, float | None]:

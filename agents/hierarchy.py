@@ -80,6 +80,9 @@ class Decision:
     own: np.ndarray | None = None
     regional_conflict: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
     """layer 2: each regional neighbour's long-horizon conflict probability"""
+    neighbour_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    """every tracked neighbour, and its distance now (the experience labeller observes them)"""
+    neighbour_dist: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 class HierarchicalPolicy:
@@ -92,7 +95,6 @@ class HierarchicalPolicy:
         self.tau = tau_critical
         self.dense_all = dense_all
         self.align_gain = align_gain
-        self.layer2_calls = 0
 
     def _infer(self, block, tracks: TrackTable, ids: np.ndarray, own: np.ndarray):
         feats = torch.from_numpy(tracks.features(ids))[None]
@@ -126,9 +128,8 @@ class HierarchicalPolicy:
             radius = self.ctrl.safety_radius * (1.0 + risk)
             v, _ = choose_velocity(pos, vel, goal, npos[local], nvel[local], self.boxes, self.ctrl, True, radius)
             return Decision(v, True, risk_local, ids[local], risk, (time.thread_time() - c0) * 1e3, None,
-                            local_feats=feats, own=own)
+                            local_feats=feats, own=own, neighbour_ids=ids, neighbour_dist=dist)
         # ---------------- layer 2: sparse T-GAT over k regional neighbours
-        self.layer2_calls += 1
         reg = select_regional(ids, npos, nvel, pos, vel, self.k, coordinators) if not self.dense_all else np.zeros(0, int)
         v_pref = goal_velocity(pos, goal, self.boxes, self.ctrl)
         extra = np.zeros(0, dtype=int)
@@ -151,4 +152,4 @@ class HierarchicalPolicy:
         v, _ = choose_velocity(pos, vel, goal, npos[use], nvel[use], self.boxes, self.ctrl, True, v_pref=v_pref)
         c2 = time.thread_time()
         return Decision(v, False, risk_local, ids[local], risk, (c1 - c0) * 1e3, (c2 - c1) * 1e3, ids[reg],
-                        local_feats=feats, own=own, regional_conflict=conflict)
+                        local_feats=feats, own=own, regional_conflict=conflict, neighbour_ids=ids, neighbour_dist=dist)
