@@ -190,6 +190,7 @@ def main(cfg: AgentConfig) -> int:
             grad_pub = session.declare_publisher(keys.grad(agent.region, cfg.uav),
                                                  congestion_control=zenoh.CongestionControl.BLOCK)
         last = None
+        last_tick, last_action = -1, None
         try:
             while not stop.is_set():
                 try:
@@ -200,6 +201,14 @@ def main(cfg: AgentConfig) -> int:
                         break
                     continue
                 last = time.monotonic()
+                # a controller acts on the newest observation: under load, older ones still
+                # queued are stale and are skipped (the world counts observations left
+                # unanswered), never answered late one by one
+                while True:
+                    try:
+                        data = inbox.get_nowait()
+                    except queue.Empty:
+                        break
                 while not fl_inbox.empty():
                     kind, raw = fl_inbox.get()
                     try:
@@ -215,7 +224,14 @@ def main(cfg: AgentConfig) -> int:
                 except WireError:
                     agent.malformed += 1
                     continue
-                pub.put(wire.encode(agent.decide(obs)))
+                if obs.tick <= last_tick:
+                    # lockstep re-sent an observation already answered (the answer was lost or
+                    # late): send that answer again rather than decide twice on one tick
+                    if obs.tick == last_tick and last_action is not None:
+                        pub.put(last_action)
+                    continue
+                last_tick, last_action = obs.tick, wire.encode(agent.decide(obs))
+                pub.put(last_action)
                 if grad_pub is not None:
                     upd = agent.fed.maybe_update(obs.t)
                     if upd is not None:

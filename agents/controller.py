@@ -40,15 +40,16 @@ class ControllerParams:
 
 
 def segment_hits(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Entry parameter s in [0, 1] of segment a->b into each box (b, 3)/(b, 3), inf if none."""
+    """Entry parameter s in [0, 1] of segment a->b into each box (b, 3)/(b, 3), inf if none.
+    ``a`` and ``b`` may also be (m, 1, 3) stacks of m segments: the result is then (m, b)."""
     d = b - a
     with np.errstate(divide="ignore", invalid="ignore"):
         t1 = (lo - a) / d
         t2 = (hi - a) / d
     zero = d == 0
     inside = (a >= lo) & (a <= hi)
-    tmin = np.where(zero, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=1)
-    tmax = np.where(zero, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=1)
+    tmin = np.where(zero, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=-1)
+    tmax = np.where(zero, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=-1)
     hit = (tmin <= tmax) & (tmax >= 0) & (tmin <= 1)
     return np.where(hit, np.maximum(tmin, 0.0), np.inf)
 
@@ -76,9 +77,12 @@ def route_target(pos: np.ndarray, goal: np.ndarray, boxes: np.ndarray, margin: f
     corners = [c for c in corners if not np.any(np.all((c >= lo) & (c <= hi), axis=1))]
     nodes = [pos, *corners, goal]
     n = len(nodes)
-
-    def free(a, c):
-        return not np.isfinite(segment_hits(a, c, lo, hi)).any()
+    # visibility of every node pair in one vectorized test (free[u, v]: no building between)
+    pts = np.asarray(nodes)
+    iu, iv = np.triu_indices(n, 1)
+    blocked = np.isfinite(segment_hits(pts[iu][:, None, :], pts[iv][:, None, :], lo, hi)).any(axis=1)
+    free = np.zeros((n, n), dtype=bool)
+    free[iu, iv] = free[iv, iu] = ~blocked
 
     dist = np.full(n, np.inf)
     prev = np.full(n, -1)
@@ -90,7 +94,7 @@ def route_target(pos: np.ndarray, goal: np.ndarray, boxes: np.ndarray, margin: f
             break
         done[u] = True
         for v in range(n):
-            if not done[v] and free(nodes[u], nodes[v]):
+            if not done[v] and free[u, v]:
                 d = dist[u] + float(np.linalg.norm(nodes[v] - nodes[u]))
                 if d < dist[v]:
                     dist[v], prev[v] = d, u

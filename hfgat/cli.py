@@ -68,14 +68,19 @@ def build_parser() -> argparse.ArgumentParser:
     av_.add_argument("--peers", required=True, help="JSON list of the ledger peers' public keys (hex)")
     b = sub.add_parser("bench", help="benchmarks that write JSON (and PNG) results")
     bs = b.add_subparsers(dest="bench", required=True, parser_class=_Parser)
-    sc = bs.add_parser("scale", help="10..500 UAV processes in lockstep, plus 100 in realtime")
+    sc = bs.add_parser("scale", help="10..500 UAV processes in lockstep")
     sc.add_argument("--sizes", default="10,50,100,200,500", help="comma-separated UAV counts")
     sc.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
     sc.add_argument("--scenario", default="urban")
-    sc.add_argument("--realtime-uavs", type=int, default=100, help="UAVs of the realtime latency run (0: skip)")
     sc.add_argument("--out", default="bench/results", help="directory of scale.json and scale.png")
     sc.add_argument("--stack", default="hfgat", choices=["hfgat", "geometric", "monolithic", "orca"],
                     help="decision stack of the UAVs (default hfgat, with federated learning)")
+    rt = bs.add_parser("realtime", help="end-to-end latency and CPU per role against swarm size, realtime clock")
+    rt.add_argument("--sizes", default="10,20,30,40,50,100", help="comma-separated UAV counts")
+    rt.add_argument("--stacks", default="geometric,hfgat", help="comma-separated decision stacks")
+    rt.add_argument("--duration", type=float, default=10.0, help="simulated (= wall) seconds per run")
+    rt.add_argument("--scenario", default="urban")
+    rt.add_argument("--out", default="bench/results", help="directory of realtime.json and realtime.png")
     la = bs.add_parser("layers", help="agent compute per decision, layer 1 and layers 1+2, one process")
     la.add_argument("--uavs", type=int, default=100)
     la.add_argument("--ticks", type=int, default=200)
@@ -199,7 +204,14 @@ def _cmd_bench(a) -> int:
         if not s.strip().isdigit() or int(s) < 1:
             raise ConfigError(f"--sizes: expected comma-separated positive integers (got {a.sizes!r})")
         sizes.append(int(s))
-    bench.scale(sizes, a.duration, a.scenario, a.realtime_uavs, a.out, a.stack)
+    if a.bench == "realtime":
+        stacks = [x for x in a.stacks.split(",") if x]
+        bad = [x for x in stacks if x not in ("hfgat", "geometric", "monolithic", "orca")]
+        if bad or not stacks:
+            raise ConfigError(f"--stacks: unknown {bad[0] if bad else a.stacks!r}; accepted: hfgat, geometric, monolithic, orca")
+        bench.realtime(sizes, a.duration, a.scenario, stacks, a.out)
+        return 0
+    bench.scale(sizes, a.duration, a.scenario, a.out, a.stack)
     return 0
 
 

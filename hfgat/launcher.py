@@ -20,7 +20,7 @@ import numpy as np
 from . import wire
 from .errors import ConfigError, RunError, WireError
 from .keys import Keys
-from .proc import pss_mb
+from .proc import cpu_s, pss_mb
 from .stats import percentiles
 from .progress import ProgressBar
 
@@ -153,6 +153,7 @@ class Launcher:
         self.server_deaths: list[dict] = []
         self.pss: dict[int, float] = {}
         self.other_pss: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
         self.live: set[tuple[str, str]] = set()
         self.cond = threading.Condition()
         self.progress: wire.Progress | None = None
@@ -272,6 +273,15 @@ class Launcher:
                 if v is not None:
                     key = f"{c.role}-{c.ident}"
                     self.other_pss[key] = max(self.other_pss.get(key, 0.0), v)
+
+    def _cpu_by_role(self) -> dict[str, float]:
+        """CPU seconds used so far by the live children, summed per role."""
+        out: dict[str, float] = {}
+        for c in self.children:
+            v = cpu_s(c.pid) if c.exitcode() is None else None
+            if v is not None:
+                out[c.role] = out.get(c.role, 0.0) + v
+        return out
 
     def _start_regional_servers(self, endpoints: list[str]) -> set[tuple[str, str]]:
         """An active and a standby server per region, each its own process."""
@@ -469,6 +479,7 @@ class Launcher:
             expected = {("world", "0")} | {("uav", str(i)) for i in range(n)} | region_tokens
             self._wait_ready(expected, timeout, "processes")
             self._sample_pss()
+            cpu0 = self._cpu_by_role()
             ready = sorted(int(i) for r, i in self.live if r == "uav")
             session.put(self.keys.ctl_start, wire.encode(wire.Start("launcher", tuple(ready))),
                         congestion_control=zenoh.CongestionControl.BLOCK)
@@ -490,6 +501,8 @@ class Launcher:
                         last_pss = time.monotonic()
                     self.cond.wait(0.2)
             self._sample_pss()
+            cpu1 = self._cpu_by_role()
+            self.cpu = {r: round(cpu1[r] - cpu0.get(r, 0.0), 3) for r in cpu1}
             bar.close()
             if self.done is None:
                 reason = "interrupted"
@@ -549,6 +562,11 @@ class Launcher:
                        "uav_pss_total_mb": round(float(pss.sum()), 1),
                        "other_pss_mb": {k: round(v, 1) for k, v in self.other_pss.items()},
                        "total_pss_mb": round(float(pss.sum()) + sum(self.other_pss.values()), 1)},
+            "cpu_seconds": {**self.cpu, "basis": "user + system CPU of each role's processes from the start "
+                                                 "message to the end of the mission (this machine: "
+                                                 f"{os.cpu_count()} CPUs)"},
+            "uav_cpu_ms_per_decision": (round(1000.0 * self.cpu.get("uav", 0.0) / world["observations_answered"], 3)
+                                        if world.get("observations_answered") else None),
             "distinct_uav_pids": len({u["pid"] for u in world["uavs"] if u["pid"]}),
             "federated": self._fl_results() if self.fl else None,
             "ledger": self._ledger_results() if self.opts.ledger_peers else None,

@@ -51,6 +51,18 @@ def pss_mb(pid: int) -> float | None:
     return None
 
 
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds a live process has used so far (from /proc), None if gone."""
+    import os
+
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def stop_processes(procs: list, timeout: float = 10.0) -> None:
     """SIGTERM ``subprocess.Popen`` children (the first one last: by convention the router
     the others talk through), wait, and SIGKILL what does not exit in time."""

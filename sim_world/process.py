@@ -54,7 +54,12 @@ class Link:
         self.cond = threading.Condition()
         self.pending: dict[int, wire.Action] = {}
         self.answered: set[int] = set()
-        self.t_pub: dict[int, tuple[int, float]] = {}
+        self.t_pub: dict[int, dict[int, float]] = {}
+        """per UAV: tick -> when its observation was published (the last few ticks, so a
+        late action is still measured, not left out of the latency)"""
+        self.measured: dict[int, int] = {}
+        self.late = 0
+        self.published = 0
         self.e2e_ms: list[float] = []
         self.compute_ms: list[float] = []
         self.l1_ms: list[float] = []
@@ -102,9 +107,14 @@ class Link:
             prev = self.pending.get(uav)
             if prev is None or a.tick >= prev.tick:
                 self.pending[uav] = a
-            tick, t_sent = self.t_pub.get(uav, (-1, 0.0))
-            if a.tick == tick and uav not in self.answered:
+            sent = self.t_pub.get(uav, {})
+            t_sent = sent.get(a.tick)
+            if a.tick == max(sent, default=-1):
                 self.answered.add(uav)
+            if t_sent is not None and a.tick > self.measured.get(uav, -1):
+                self.measured[uav] = a.tick
+                if a.tick != max(sent):
+                    self.late += 1  # a newer observation had gone out before this answer came
                 self.e2e_ms.append((now - t_sent) * 1000.0)
                 self.compute_ms.append(a.compute_ms)
                 if a.l1_ms >= 0:
@@ -158,7 +168,11 @@ class Link:
             data = wire.encode(o)
             with self.cond:
                 self.answered.discard(o.uav)
-                self.t_pub[o.uav] = (o.tick, time.monotonic())
+                sent = self.t_pub.setdefault(o.uav, {})
+                sent[o.tick] = time.monotonic()
+                if len(sent) > 64:
+                    del sent[min(sent)]
+                self.published += 1
             self.pubs[o.uav].put(data)
             self.last_obs[o.uav] = data
             self.msgs[o.uav] += 1
@@ -241,27 +255,37 @@ def run_lockstep(link: Link, world: World, stop: threading.Event, keys: Keys, se
     return "stopped"
 
 
+REALTIME_PHASES_PER_STEP = 4
+"""realtime: observation phases per physics step (the loop runs this much faster than
+physics, so a decision period holds substeps * this many phases)"""
+
+
 def run_realtime(link: Link, world: World, stop: threading.Event, keys: Keys, session) -> str:
-    dt = world.dt
+    """Physics on the wall clock; every UAV is observed once per decision period, in its own
+    phase (id mod phases), as unsynchronised onboard clocks would be: no burst of n
+    decisions at one instant. Whatever action arrived by a physics step is applied."""
     sub = world.wp.substeps
+    m = REALTIME_PHASES_PER_STEP
+    phases = sub * m
+    period = world.dt / m
     t0 = time.monotonic()
     last_progress = 0.0
     overruns = 0
+    k = 0
+    reason = None
     while not stop.is_set():
         reason = world.done()
         if reason:
-            link.overruns = overruns
-            return reason
-        # each UAV has its own phase within the decision period (slot = id mod substeps),
-        # as unsynchronised onboard clocks would: no burst of n decisions at one instant
-        link.publish_obs(world.step_count % sub, sub)
-        link.apply_pending()
-        world.transmit()
-        world.physics_step()
-        if world.step_count % sub == 0:
-            world.end_tick()
-        wake = t0 + world.step_count * dt
-        slack = wake - time.monotonic()
+            break
+        link.publish_obs(k % phases, phases)
+        k += 1
+        if k % m == 0:
+            link.apply_pending()
+            world.transmit()
+            world.physics_step()
+            if world.step_count % sub == 0:
+                world.end_tick()
+        slack = t0 + k * period - time.monotonic()
         if slack > 0:
             stop.wait(slack)
         else:
@@ -270,7 +294,7 @@ def run_realtime(link: Link, world: World, stop: threading.Event, keys: Keys, se
             last_progress = time.monotonic()
             _progress(link, keys, session, world)
     link.overruns = overruns
-    return "stopped"
+    return reason or "stopped"
 
 
 def main(cfg: WorldConfig) -> int:
@@ -339,8 +363,14 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
                                "total": link.malformed + int(sum(link.agent_malformed.values()))},
         "missed_deadlines": getattr(link, "missed_deadlines", 0),
         "observations_resent": link.resent,
+        "observations_published": link.published,
+        "observations_answered": len(link.e2e_ms),
+        "late_actions": link.late,
+        "late_actions_basis": "answers that reached the world after the UAV's next observation had been published "
+                              "(realtime: a missed decision period); they are in end_to_end",
         "world_tick_phases_ms": {k: percentiles(v) for k, v in link.phase_ms.items()},
         "realtime_overruns": getattr(link, "overruns", 0),
+        "realtime_overruns_basis": f"world loop iterations ({REALTIME_PHASES_PER_STEP} per physics step) that started late",
     })
     uavs = world.uav_results()
     for u in uavs:
