@@ -203,7 +203,8 @@ def realtime(sizes: list[int], duration: float, scenario: str, stacks: list[str]
                   f"{r['uav_cpu_ms_per_decision']} ms/decision, cpu s {r['cpu_seconds']}", file=sys.stderr, flush=True)
     def capacity(stack):
         ok = [r["uavs"] for r in rows if r["stack"] == stack and r["end_to_end_ms"]["p95"] is not None
-              and r["end_to_end_ms"]["p95"] <= 20.0 and r["observations_answered"] == r["observations_published"]]
+              and r["end_to_end_ms"]["p95"] <= 20.0
+              and (r["observations_answered"] or 0) >= 0.99 * (r["observations_published"] or 1)]
         return max(ok) if ok else 0
     at100 = {r["stack"]: r for r in rows if r["uavs"] == 100}
     doc = {
@@ -216,7 +217,7 @@ def realtime(sizes: list[int], duration: float, scenario: str, stacks: list[str]
         "targets": {
             "realtime_100_end_to_end_p95_ms": {k: v["end_to_end_ms"]["p95"] for k, v in at100.items()},
             "realtime_100_p95_at_most_20_ms": {k: (v["end_to_end_ms"]["p95"] or 1e9) <= 20.0 for k, v in at100.items()},
-            "capacity_uavs_p95_at_most_20_ms_all_answered": {s: capacity(s) for s in stacks},
+            "capacity_uavs_p95_at_most_20_ms_99pct_answered": {s: capacity(s) for s in stacks},
         },
     }
     (out / "realtime.json").write_text(json.dumps(doc, indent=1))

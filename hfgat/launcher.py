@@ -554,7 +554,7 @@ class Launcher:
             "avoidance": self.opts.avoid,
             "stack": self.opts.stack if self.opts.avoid else "goal-seeking",
             "privacy_epsilon_per_m": self.opts.privacy_epsilon or None,
-            **{k: v for k, v in world.items() if k != "uavs"},
+            **{k: v for k, v in world.items() if k not in ("uavs", "world_cpu_s")},
             "launcher_wall_s": round(wall, 2),
             "process_deaths": self.deaths,
             "memory": {"uav_pss_mb": {"mean": round(float(pss.mean()), 2) if pss.size else None,
@@ -562,7 +562,7 @@ class Launcher:
                        "uav_pss_total_mb": round(float(pss.sum()), 1),
                        "other_pss_mb": {k: round(v, 1) for k, v in self.other_pss.items()},
                        "total_pss_mb": round(float(pss.sum()) + sum(self.other_pss.values()), 1)},
-            "cpu_seconds": {**self.cpu, "basis": "user + system CPU of each role's processes from the start "
+            "cpu_seconds": {**self.cpu, "world": world.get("world_cpu_s"), "basis": "user + system CPU of each role's processes from the start "
                                                  "message to the end of the mission (this machine: "
                                                  f"{os.cpu_count()} CPUs)"},
             "uav_cpu_ms_per_decision": (round(1000.0 * self.cpu.get("uav", 0.0) / world["observations_answered"], 3)

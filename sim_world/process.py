@@ -321,13 +321,14 @@ def main(cfg: WorldConfig) -> int:
             for uav in range(world.n):
                 if uav not in link.start.uavs:
                     world.kill(uav)
-            wall0 = time.monotonic()
+            wall0, cpu0 = time.monotonic(), time.process_time()
             runner = run_lockstep if cfg.clock == "lockstep" else run_realtime
             reason = runner(link, world, stop, keys, session)
             wall = time.monotonic() - wall0
             _progress(link, keys, session, world)
             path = out / "world_results.json"
             res = collect(link, world, cfg, reason, wall)
+            res["world_cpu_s"] = round(time.process_time() - cpu0, 3)
             path.write_text(json.dumps(res, indent=1))
             np.savez_compressed(out / "trajectory.npz", positions=np.asarray(world.trajectory, dtype=np.float64),
                                 goals=world.sc.goals, starts=world.sc.starts, boxes=world.sc.boxes,

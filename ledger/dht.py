@@ -1,0 +1,320 @@
+"""A Kademlia DHT node over the network (Zenoh queries), our own.
+
+Every node answers RPCs on ``hfgat/<run>/dht/<node id hex>`` (a Zenoh queryable); a
+caller sends one query per RPC with its own timeout in milliseconds, and a node that
+does not answer in time counts as gone for that lookup (and leaves the caller's routing
+table). Queries to the alpha nodes of a lookup round go out together, so a round costs
+one round trip, not alpha of them.
+
+RPCs (msgpack): ``ping``, ``find_node``, ``find_value``, ``store``. A request carries the
+caller's Ed25519 public key and its signature over the request; the node id is
+SHA-256 of that key (``ledger.kademlia.node_id``), so nobody picks where they sit and a
+forged request is dropped (and counted). Values are the signed mutable records of
+``ledger.records`` (BEP 44 style), validated on put (signature, key, sequence number,
+compare-and-swap) and again by the reader on get.
+
+Reads are quorum reads: the ``read_quorum`` closest replicas that hold or should hold the
+key are asked together; the newest valid record wins, and replicas that returned
+nothing or an older one are sent the newest (read-repair). Every node republishes what
+it holds to the current k closest every ``republish_s`` (records survive churn).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import msgpack
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+from .kademlia import ALPHA, K, RoutingTable, node_id
+from .records import Record, RecordError, accept_put, public_bytes, validate_get
+
+REQ_TAG = b"hfgat-dht-rpc/1|"
+
+
+class DHTError(Exception):
+    """A DHT operation that could not be completed (the message says why)."""
+
+
+def id_hex(nid: int) -> str:
+    return f"{nid:064x}"
+
+
+def record_to_wire(r: Record) -> list:
+    return [r.pub, r.salt, r.seq, r.value, r.sig]
+
+
+def record_from_wire(x) -> Record:
+    if not (isinstance(x, list) and len(x) == 5 and isinstance(x[2], int)
+            and all(isinstance(b, bytes) for b in (x[0], x[1], x[3], x[4]))):
+        raise RecordError("a record is [public key, salt, seq, value, signature]")
+    return Record(x[0], x[1], x[2], x[3], x[4])
+
+
+@dataclass(frozen=True)
+class DHTParams:
+    k: int = K
+    """bucket size and replication: a record is stored on the k closest nodes"""
+    alpha: int = ALPHA
+    """parallel queries per lookup round"""
+    rpc_timeout_ms: float = 150.0
+    """how long one RPC may take before its node counts as gone for this operation"""
+    read_quorum: int = 3
+    """replicas asked on a get (the newest valid record among them wins)"""
+    republish_s: float = 60.0
+    """period of re-storing held records to the current k closest"""
+
+
+class DHTNode:
+    """One DHT node on one Zenoh session. Thread-safe; client calls (``put``, ``get``,
+    ``lookup``) block, so call them from a worker thread, never from a Zenoh callback."""
+
+    def __init__(self, session, base: str, key: Ed25519PrivateKey, params: DHTParams = DHTParams()) -> None:
+        self.s, self.base, self.key, self.p = session, base, key, params
+        self.pub = public_bytes(key)
+        self.id = node_id(self.pub)
+        self.table = RoutingTable(self.id, params.k)
+        self.store: dict[bytes, Record] = {}
+        self.lock = threading.Lock()
+        self.stats = {"rpc_in": 0, "rpc_out": 0, "rpc_timeouts": 0, "malformed": 0, "forged": 0,
+                      "puts_rejected": 0, "gets_rejected": 0, "read_repairs": 0, "republished": 0}
+        self.lookup_rounds: list[int] = []
+        self.known: set[int] = set()
+        """every node id ever heard from (sizes the read quorum in a small network)"""
+        self._last_republish = time.monotonic()
+        self.queryable = session.declare_queryable(f"{base}/dht/{id_hex(self.id)}", self._on_query)
+
+    # ------------------------------------------------------------ server side
+    def _on_query(self, query) -> None:
+        try:
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            req = msgpack.unpackb(raw, raw=False)
+            body, pub, sig = req["body"], req["pub"], req["sig"]
+            if not (isinstance(body, bytes) and isinstance(pub, bytes) and isinstance(sig, bytes)):
+                raise ValueError("body, pub and sig must be bytes")
+            try:
+                Ed25519PublicKey.from_public_bytes(pub).verify(sig, REQ_TAG + body)
+            except (InvalidSignature, ValueError):
+                with self.lock:
+                    self.stats["forged"] += 1
+                return
+            msg = msgpack.unpackb(body, raw=False)
+            op = msg["op"]
+        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            with self.lock:
+                self.stats["malformed"] += 1
+            return
+        caller = node_id(pub)
+        with self.lock:
+            self.stats["rpc_in"] += 1
+            self.table.seen(caller, time.monotonic())
+            self.known.add(caller)
+            reply = self._serve(op, msg, caller)
+        query.reply(query.key_expr, msgpack.packb(reply))
+
+    def _serve(self, op: str, msg: dict, caller: int) -> dict:
+        if op == "ping":
+            return {"ok": True}
+        tgt = msg.get("target")
+        if not (isinstance(tgt, bytes) and len(tgt) == 32):
+            return {"ok": False, "error": "target must be 32 bytes"}
+        t = int.from_bytes(tgt, "big")
+        nodes = [n.to_bytes(32, "big") for n in self.table.closest(t, self.p.k) if n != caller]
+        if op == "find_node":
+            return {"ok": True, "nodes": nodes}
+        if op == "find_value":
+            rec = self.store.get(tgt)
+            return {"ok": True, "nodes": nodes, "record": record_to_wire(rec) if rec else None}
+        if op == "store":
+            try:
+                new = record_from_wire(msg.get("record"))
+                cas = msg.get("cas")
+                old = self.store.get(tgt)
+                if old is not None and old == new:
+                    return {"ok": True}  # a replica refresh of what is already here
+                self.store[tgt] = accept_put(old, new, tgt, cas if isinstance(cas, int) else None)
+                return {"ok": True}
+            except RecordError as exc:
+                self.stats["puts_rejected"] += 1
+                return {"ok": False, "error": str(exc)}
+        return {"ok": False, "error": f"unknown op {op!r} (ping, find_node, find_value, store)"}
+
+    # ------------------------------------------------------------ client side
+    def _request(self, msg: dict) -> bytes:
+        body = msgpack.packb(msg)
+        return msgpack.packb({"body": body, "pub": self.pub, "sig": self.key.sign(REQ_TAG + body)})
+
+    def rpc_many(self, nodes: list[int], msg: dict) -> dict[int, dict | None]:
+        """Send one RPC to each node at once; {node: reply or None (no answer in time)}."""
+        payload = self._request(msg)
+        timeout = self.p.rpc_timeout_ms / 1000.0
+        pending = []
+        for n in nodes:
+            pending.append((n, self.s.get(f"{self.base}/dht/{id_hex(n)}", payload=payload, timeout=timeout)))
+        out: dict[int, dict | None] = {}
+        for n, handler in pending:
+            rep = None
+            for r in handler:
+                try:
+                    if r.ok is not None:
+                        got = msgpack.unpackb(r.ok.payload.to_bytes(), raw=False)
+                        if isinstance(got, dict):
+                            rep = got
+                except (ValueError, TypeError, msgpack.UnpackException):
+                    pass
+            out[n] = rep
+        with self.lock:
+            self.stats["rpc_out"] += len(nodes)
+            for n, rep in out.items():
+                if rep is None:
+                    self.stats["rpc_timeouts"] += 1
+                    self.table.remove(n)
+                else:
+                    self.table.seen(n, time.monotonic())
+                    self.known.add(n)
+        return out
+
+    def bootstrap(self, known: list[int]) -> int:
+        """Join: ping the known nodes, then look up our own id (fills the buckets)."""
+        alive = [n for n, r in self.rpc_many([n for n in known if n != self.id], {"op": "ping"}).items() if r]
+        if alive:
+            self.lookup(self.id)
+        return len(alive)
+
+    def lookup(self, target: int, want_value: bytes | None = None) -> tuple[list[int], dict[int, Record]]:
+        """Iterative lookup with alpha parallel queries per round: the k closest live nodes
+        to ``target`` and, for find_value, the valid records met on the way."""
+        with self.lock:
+            shortlist = {n: False for n in self.table.closest(target, self.p.k)}
+        dead: set[int] = set()
+        found: dict[int, Record] = {}
+        rounds = 0
+        best_before = None
+        final = False
+        op = {"op": "find_value" if want_value is not None else "find_node", "target": target.to_bytes(32, "big")}
+        while True:
+            live = sorted((n for n in shortlist if n not in dead), key=lambda n: n ^ target)
+            top = live[:self.p.k]
+            cands = [n for n in live if not shortlist[n]]
+            batch = [n for n in cands if n in top] if final else cands[:self.p.alpha]
+            if not batch:
+                break
+            rounds += 1
+            for n in batch:
+                shortlist[n] = True
+            for n, rep in self.rpc_many(batch, op).items():
+                if rep is None or not rep.get("ok"):
+                    dead.add(n)
+                    continue
+                for b in rep.get("nodes", ()):
+                    if isinstance(b, bytes) and len(b) == 32:
+                        m = int.from_bytes(b, "big")
+                        if m != self.id and m not in shortlist:
+                            shortlist[m] = False
+                if want_value is not None and rep.get("record") is not None:
+                    try:
+                        found[n] = validate_get(record_from_wire(rep["record"]), want_value)
+                    except RecordError:
+                        with self.lock:
+                            self.stats["gets_rejected"] += 1
+            live = sorted((n for n in shortlist if n not in dead), key=lambda n: n ^ target)
+            best = live[0] if live else None
+            if best_before is not None and best is not None and (best ^ target) >= (best_before ^ target):
+                final = True
+            best_before = best
+        with self.lock:
+            self.lookup_rounds.append(rounds)
+        result = sorted((n for n, q in shortlist.items() if q and n not in dead), key=lambda n: n ^ target)
+        return result[:self.p.k], found
+
+    def replicas(self, t: int, closest: list[int]) -> tuple[bool, list[int]]:
+        """Of the k closest to ``t`` (this node included): is this node one, and the others."""
+        ranked = sorted(set(closest) | {self.id}, key=lambda n: n ^ t)[:self.p.k]
+        return self.id in ranked, [n for n in ranked if n != self.id]
+
+    def put(self, rec: Record, cas: int | None = None) -> int:
+        """Store a signed record on the k closest nodes (this one too, if it is among
+        them); the number of nodes that accepted it. RecordError if it is invalid."""
+        rec.verify()
+        key = rec.key
+        t = int.from_bytes(key, "big")
+        closest, _ = self.lookup(t)
+        here, others = self.replicas(t, closest)
+        ok = 0
+        if here:
+            with self.lock:
+                try:
+                    old = self.store.get(key)
+                    if old != rec:
+                        self.store[key] = accept_put(old, rec, key, cas)
+                    ok += 1
+                except RecordError:
+                    self.stats["puts_rejected"] += 1
+        msg = {"op": "store", "target": key, "record": record_to_wire(rec), "cas": cas}
+        replies = self.rpc_many(others, msg)
+        ok += sum(1 for r in replies.values() if r and r.get("ok"))
+        return ok
+
+    def get(self, key: bytes) -> Record | None:
+        """Quorum read: the newest valid record among the ``read_quorum`` closest replicas
+        (this node's own copy counts if it is one); replicas that answered with nothing,
+        an older or an invalid record are sent the newest (read-repair). None if the
+        quorum answered and nobody has it; DHTError if the quorum did not answer."""
+        t = int.from_bytes(key, "big")
+        closest, found = self.lookup(t, key)
+        here, others = self.replicas(t, closest)
+        quorum = others[:self.p.read_quorum - (1 if here else 0)]
+        answered = {n for n in quorum if n in found}
+        ask = [n for n in quorum if n not in found]
+        for n, rep in self.rpc_many(ask, {"op": "find_value", "target": key}).items():
+            if rep and rep.get("ok"):
+                answered.add(n)
+                if rep.get("record") is not None:
+                    try:
+                        found[n] = validate_get(record_from_wire(rep["record"]), key)
+                    except RecordError:
+                        with self.lock:
+                            self.stats["gets_rejected"] += 1
+        with self.lock:
+            need = min(self.p.read_quorum, len(self.known) + 1)
+        if len(answered) + (1 if here else 0) < need:
+            raise DHTError(f"quorum not reached for {key.hex()[:16]}: {len(answered) + (1 if here else 0)} of "
+                           f"{need} replicas answered within {self.p.rpc_timeout_ms:.0f} ms")
+        with self.lock:
+            mine = self.store.get(key)
+        cands = list(found.values()) + ([mine] if mine else [])
+        if not cands:
+            return None
+        newest = max(cands, key=lambda r: r.seq)
+        stale = [n for n in quorum if found.get(n) is None or found[n].seq < newest.seq]
+        if stale:
+            self.rpc_many(stale, {"op": "store", "target": key, "record": record_to_wire(newest), "cas": None})
+            with self.lock:
+                self.stats["read_repairs"] += len(stale)
+        if here and (mine is None or mine.seq < newest.seq):
+            with self.lock:
+                self.store[key] = newest
+        return newest
+
+    def republish(self, force: bool = False) -> int:
+        """Re-store every held record on its current k closest (due every republish_s)."""
+        if not force and time.monotonic() - self._last_republish < self.p.republish_s:
+            return 0
+        self._last_republish = time.monotonic()
+        with self.lock:
+            held = list(self.store.items())
+        n = 0
+        for key, rec in held:
+            t = int.from_bytes(key, "big")
+            closest, _ = self.lookup(t)
+            self.rpc_many(self.replicas(t, closest)[1], {"op": "store", "target": key, "record": record_to_wire(rec), "cas": None})
+            n += 1
+        with self.lock:
+            self.stats["republished"] += n
+        return n
+
+    def close(self) -> None:
+        self.queryable.undeclare()

@@ -1,0 +1,168 @@
+"""The Kademlia DHT over the network: nodes on their own Zenoh sessions through a real
+router process, RPCs as Zenoh queries with millisecond timeouts."""
+
+import dataclasses
+import hashlib
+import math
+import subprocess
+import sys
+
+import msgpack
+import pytest
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+from conftest import ROOT
+from ledger.dht import DHTError, DHTNode, DHTParams, id_hex
+from ledger.records import sign
+
+N = 14
+PARAMS = DHTParams(k=5, alpha=3, rpc_timeout_ms=300, read_quorum=3)
+
+
+def _key(i: int) -> Ed25519PrivateKey:
+    return Ed25519PrivateKey.from_private_bytes(hashlib.sha256(b"dht-test-node-%d" % i).digest())
+
+
+@pytest.fixture(scope="module")
+def router():
+    from hfgat.zconf import free_port, tcp_endpoint, wait_port
+
+    port = free_port()
+    ep = tcp_endpoint("127.0.0.1", port)
+    p = subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", "dhttest"], cwd=ROOT,
+                         start_new_session=True)
+    try:
+        wait_port("127.0.0.1", port, 20)
+        yield ep
+    finally:
+        p.terminate()
+        p.wait(10)
+
+
+@pytest.fixture
+def swarm(router):
+    import zenoh
+
+    from hfgat.zconf import client_config
+
+    sessions = [zenoh.open(client_config([router])) for _ in range(N)]
+    nodes = [DHTNode(s, "hfgat/dhttest", _key(i), PARAMS) for i, s in enumerate(sessions)]
+    for nd in nodes[1:]:
+        assert nd.bootstrap([nodes[0].id]) == 1
+    try:
+        yield nodes
+    finally:
+        for nd in nodes:
+            try:
+                nd.close()
+            except Exception:
+                pass
+        for s in sessions:
+            s.close()
+
+
+def _holders(nodes, key):
+    return [nd for nd in nodes if key in nd.store]
+
+
+def test_put_then_get_from_every_node_in_few_rounds(swarm):
+    rec = sign(Ed25519PrivateKey.generate(), b"proof bytes", 1, b"event-1")
+    assert swarm[3].put(rec) == PARAMS.k
+    assert len(_holders(swarm, rec.key)) == PARAMS.k
+    for nd in swarm:
+        nd.lookup_rounds.clear()
+        assert nd.get(rec.key) == rec
+        assert max(nd.lookup_rounds) <= math.ceil(math.log2(N))
+
+
+def test_lookup_finds_the_true_k_closest(swarm):
+    ids = [nd.id for nd in swarm]
+    for seed in range(5):
+        target = int.from_bytes(hashlib.sha256(b"target %d" % seed).digest(), "big")
+        start = swarm[seed]
+        got, _ = start.lookup(target)
+        truth = sorted((i for i in ids if i != start.id), key=lambda i: i ^ target)[:PARAMS.k]
+        assert got == truth
+
+
+def test_bad_signature_stale_seq_and_failed_cas_are_rejected_on_put(swarm):
+    owner = Ed25519PrivateKey.generate()
+    rec = sign(owner, b"v1", 5, b"k")
+    assert swarm[1].put(rec) == PARAMS.k
+    forged = dataclasses.replace(rec, value=b"v2", seq=6)  # the old signature does not cover it
+    with pytest.raises(Exception, match="bad signature"):
+        swarm[2].put(forged)
+    # a valid record with a stale sequence number is refused by every replica
+    before = sum(nd.stats["puts_rejected"] for nd in swarm)
+    assert swarm[2].put(sign(owner, b"older", 4, b"k")) == 0
+    assert sum(nd.stats["puts_rejected"] for nd in swarm) - before == PARAMS.k
+    # compare-and-swap names the sequence number it replaces
+    assert swarm[2].put(sign(owner, b"v3", 7, b"k"), cas=3) == 0
+    assert swarm[2].put(sign(owner, b"v3", 7, b"k"), cas=5) == PARAMS.k
+    assert swarm[9].get(rec.key).value == b"v3"
+
+
+def test_a_forged_value_is_rejected_on_get_and_the_stale_replica_repaired(swarm):
+    rec = sign(Ed25519PrivateKey.generate(), b"true value", 1, b"x")
+    swarm[0].put(rec)
+    holders = _holders(swarm, rec.key)
+    liar, lagging = holders[0], holders[1]
+    liar.store[rec.key] = dataclasses.replace(rec, value=b"forged value")   # a node that lies
+    del lagging.store[rec.key]                                              # a replica that lost it
+    reader = next(nd for nd in swarm if nd not in holders)
+    got = reader.get(rec.key)
+    assert got == rec
+    assert reader.stats["gets_rejected"] >= 1
+    assert reader.stats["read_repairs"] >= 1
+    assert lagging.store.get(rec.key) == rec
+
+
+def test_a_silent_node_times_out_and_the_read_still_succeeds(swarm):
+    rec = sign(Ed25519PrivateKey.generate(), b"v", 1, b"t")
+    swarm[0].put(rec)
+    holders = _holders(swarm, rec.key)
+    gone = holders[0]
+    gone.close()   # stops answering: its RPCs time out
+    reader = next(nd for nd in swarm if nd not in holders)
+    assert reader.get(rec.key) == rec
+    assert reader.stats["rpc_timeouts"] >= 1
+    assert gone.id not in reader.table.closest(gone.id, 50)
+
+
+def test_quorum_not_reached_is_an_error(swarm):
+    rec = sign(Ed25519PrivateKey.generate(), b"v", 1, b"q")
+    swarm[0].put(rec)
+    reader = swarm[-1]
+    for nd in swarm:
+        if nd is not reader:
+            nd.close()
+    with pytest.raises(DHTError, match="quorum not reached|no node"):
+        reader.get(rec.key)
+
+
+def test_republish_restores_the_replicas(swarm):
+    rec = sign(Ed25519PrivateKey.generate(), b"v", 1, b"r")
+    swarm[4].put(rec)
+    holders = _holders(swarm, rec.key)
+    keep = holders[0]
+    for nd in holders[1:]:
+        del nd.store[rec.key]
+    assert keep.republish(force=True) == 1
+    assert len(_holders(swarm, rec.key)) == PARAMS.k
+
+
+def test_forged_and_malformed_requests_are_dropped_and_counted(swarm, router):
+    import zenoh
+
+    from hfgat.zconf import client_config
+
+    target = swarm[2]
+    body = msgpack.packb({"op": "ping"})
+    other = Ed25519PrivateKey.generate()
+    bad_sig = msgpack.packb({"body": body, "pub": swarm[5].pub, "sig": other.sign(b"hfgat-dht-rpc/1|" + body)})
+    with zenoh.open(client_config([router])) as s:
+        for payload in (bad_sig, b"\xc1 not msgpack", msgpack.packb({"body": 3})):
+            assert list(s.get(f"hfgat/dhttest/dht/{id_hex(target.id)}", payload=payload, timeout=0.3)) == []
+    assert target.stats["forged"] == 1
+    assert target.stats["malformed"] == 2
+    assert target.rpc_many([swarm[7].id], {"op": "ping"})[swarm[7].id] == {"ok": True}
