@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import queue
 import sys
 import time
@@ -70,6 +71,16 @@ class AgentConfig:
     """UAVs in this UAV's region"""
     idle_timeout_s: float = 900.0
     """exit if no observation arrives for this long after the first"""
+    ledger_peers: int = 0
+    """ledger peers of the run (0: none): critical events go to peer uav mod this"""
+    altitude_cap_m: float = 400.0
+    """geofence ceiling proven at critical events"""
+    geofence_margin_m: float = 20.0
+    """closer than this to the ceiling is a critical event"""
+    speed_limit_m_s: float = 15.0
+    """speed limit proven at critical events"""
+    critical_min_interval_s: float = 2.0
+    """at most one critical-event proof per this many seconds"""
 
 
 class Agent:
@@ -91,6 +102,9 @@ class Agent:
                 model, _ = HFGATModel.load(cfg.checkpoint or DEFAULT_CHECKPOINT)
             self.policy = HierarchicalPolicy(model, cfg.n_uavs, cfg.controller, self.boxes,
                                              dense_all=cfg.stack == "monolithic")
+        self.critical: tuple[str, float, float, float] | None = None
+        """the critical event of the last decision, to prove after the action is sent"""
+        self._last_critical = -math.inf
         self.region = cfg.uav // cfg.region_size
         self.coordinators = (self.region * cfg.region_size,)
         self.fed = None
@@ -144,6 +158,13 @@ class Agent:
                                      None if cp.planar else float(goal[2]))
             else:
                 vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, cp, self.cfg.avoid)
+        self.critical = None
+        if self.cfg.ledger_peers and obs.t - self._last_critical >= self.cfg.critical_min_interval_s:
+            kind = "reflexive" if reflexive else (
+                "geofence" if pos[2] > self.cfg.altitude_cap_m - self.cfg.geofence_margin_m else "")
+            if kind:
+                self._last_critical = obs.t
+                self.critical = (kind, obs.t, float(pos[2]), float(np.linalg.norm(vel)))
         eps = self.cfg.privacy_epsilon or None
         shown = privatize(pos, self.rng, eps, cp.planar)
         if self.cfg.attack == "false-position":
@@ -173,6 +194,9 @@ def main(cfg: AgentConfig) -> int:
 
     keys = Keys(cfg.run)
     agent = Agent(cfg)
+    from .compliance import NonCompliant, critical_event, uav_key
+
+    ukey = uav_key(cfg.seed, cfg.uav)
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(client_config(list(cfg.connect))) as session:
         sub = session.declare_subscriber(keys.obs(cfg.uav), lambda s: inbox.put(s.payload.to_bytes()))
@@ -232,6 +256,15 @@ def main(cfg: AgentConfig) -> int:
                     continue
                 last_tick, last_action = obs.tick, wire.encode(agent.decide(obs))
                 pub.put(last_action)
+                if agent.critical is not None:
+                    kind, t, alt, speed = agent.critical
+                    try:
+                        sub_msg = critical_event(ukey, cfg.uav, t, kind, alt, speed, cfg.altitude_cap_m,
+                                                 cfg.speed_limit_m_s)
+                        session.put(keys.ledger_store(cfg.uav % cfg.ledger_peers), sub_msg,
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
+                    except NonCompliant as exc:
+                        print(f"uav {cfg.uav}: no compliance proof at t={t:.1f}: {exc}", file=sys.stderr)
                 if grad_pub is not None:
                     upd = agent.fed.maybe_update(obs.t)
                     if upd is not None:

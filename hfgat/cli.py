@@ -64,8 +64,15 @@ def build_parser() -> argparse.ArgumentParser:
     au = sub.add_parser("audit", help="audit records of critical events")
     aus = au.add_subparsers(dest="audit", required=True, parser_class=_Parser)
     av_ = aus.add_parser("verify", help="check a record offline: signature, proof, inclusion, co-signed tree head")
-    av_.add_argument("record", help="an audit record (JSON)")
-    av_.add_argument("--peers", required=True, help="JSON list of the ledger peers' public keys (hex)")
+    av_.add_argument("record", nargs="?", help="an audit record (JSON file)")
+    av_.add_argument("--key", help="instead of a file: the record's DHT key or hash(proof), hex (a unique prefix "
+                                   "of at least 8 digits), looked up in --run")
+    av_.add_argument("--run", help="a run directory (hfgat run --out) holding ledger/audit and ledger/peers.json")
+    av_.add_argument("--peers", help="JSON list of the ledger peers' public keys (hex); default: the run's "
+                                     "ledger/peers.json")
+    al_ = aus.add_parser("list", help="list a run's audit records (and verify each)")
+    al_.add_argument("run", help="a run directory (hfgat run --out)")
+    al_.add_argument("--peers", help="JSON list of the ledger peers' public keys (hex); default: the run's")
     b = sub.add_parser("bench", help="benchmarks that write JSON (and PNG) results")
     bs = b.add_subparsers(dest="bench", required=True, parser_class=_Parser)
     sc = bs.add_parser("scale", help="10..500 UAV processes in lockstep")
@@ -154,23 +161,77 @@ def _cmd_ledger_peer(a) -> int:
     return peer_main(cfg)
 
 
-def _cmd_audit(a) -> int:
+def _audit_peers(a, near):
     import json
+    from pathlib import Path
+
+    cands = [Path(a.peers)] if a.peers else []
+    if not a.peers:
+        if getattr(a, "run", None):
+            cands.append(Path(a.run) / "ledger" / "peers.json")
+        if near is not None:
+            cands.append(near.resolve().parent.parent / "peers.json")
+    for c in cands:
+        if c.is_file():
+            try:
+                return [bytes.fromhex(k) for k in json.loads(c.read_text())]
+            except (OSError, ValueError, TypeError) as exc:
+                raise ConfigError(f"audit: {c} is not a JSON list of hex public keys ({exc})") from None
+    raise ConfigError("audit: no peer keys: give --peers FILE or --run DIR (with ledger/peers.json)")
+
+
+def _audit_records(run: str) -> list:
+    from pathlib import Path
+
+    d = Path(run) / "ledger" / "audit"
+    if not d.is_dir():
+        raise ConfigError(f"audit: {d} does not exist (a run with --ledger-peers writes it)")
+    return sorted(d.glob("*.json"))
+
+
+def _cmd_audit(a) -> int:
     from pathlib import Path
 
     from ledger.audit import AuditRecord, verify
 
-    try:
-        rec = AuditRecord.from_json(Path(a.record).read_text())
-        keys = [bytes.fromhex(k) for k in json.loads(Path(a.peers).read_text())]
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"audit verify: {exc}") from None
+    def load(path: Path) -> AuditRecord:
+        try:
+            return AuditRecord.from_json(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"audit: {path}: {exc}") from None
+
+    if a.audit == "list":
+        files = _audit_records(a.run)
+        keys = _audit_peers(a, None)
+        bad = 0
+        print(f"{len(files)} audit record(s) in {Path(a.run) / 'ledger' / 'audit'}")
+        for f in files:
+            rec = load(f)
+            problems = verify(rec, keys)
+            bad += bool(problems)
+            print(f"{f.stem[:16]}  uav {rec.uav:4d}  {rec.event:34s} leaf {rec.leaf_index:4d}/{rec.tree_size:<4d} "
+                  f"co-signed {len(rec.cosignatures)}/{len(keys)}  {'REJECTED: ' + '; '.join(problems) if problems else 'OK'}")
+        return 1 if bad else 0
+    if bool(a.record) == bool(a.key):
+        raise ConfigError("audit verify: give a RECORD file or --key K (with --run DIR), not both")
+    if a.key:
+        k = a.key.lower()
+        if len(k) < 8 or any(ch not in "0123456789abcdef" for ch in k) or not a.run:
+            raise ConfigError("audit verify --key: expected at least 8 hex digits, and --run DIR")
+        hits = [f for f in _audit_records(a.run) if f.stem.startswith(k) or load(f).key.hex().startswith(k)]
+        if len(hits) != 1:
+            raise ConfigError(f"audit verify --key {a.key}: {len(hits)} records match (expected exactly 1)")
+        path = hits[0]
+    else:
+        path = Path(a.record)
+    rec = load(path)
+    keys = _audit_peers(a, path)
     problems = verify(rec, keys)
     if problems:
-        print(f"REJECTED {a.record}: " + "; ".join(problems))
+        print(f"REJECTED {path}: " + "; ".join(problems))
         return 1
-    print(f"OK {a.record}: UAV {rec.uav}, event {rec.event!r}, leaf {rec.leaf_index} of {rec.tree_size}, "
-          f"key {rec.key.hex()[:16]}..., co-signed by {len(rec.cosignatures)} of {len(keys)} peers")
+    print(f"OK {path}: UAV {rec.uav}, event {rec.event!r}, leaf {rec.leaf_index} of {rec.tree_size}, "
+          f"hash(proof) {rec.key.hex()[:16]}..., co-signed by {len(rec.cosignatures)} of {len(keys)} peers")
     return 0
 
 
@@ -225,6 +286,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except RunError as exc:
         print(f"hfgat: run failed: {exc}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:
+        # the reader (e.g. `| head`) went away: stop quietly, as other CLI tools do
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
 
 

@@ -83,6 +83,26 @@ class Keys:
     def threat(self, region: int) -> str:
         return f"{self.base}/fl/{int(region)}/threat"
 
+    def ledger_submit(self, peer: int) -> str:
+        """a critical decision (transaction) submitted through one ledger peer"""
+        return f"{self.base}/ledger/submit/{peer}"
+
+    def ledger_ordered(self, peer: int | str) -> str:
+        """the transactions in consensus order, as one peer publishes them"""
+        return f"{self.base}/ledger/ordered/{peer}"
+
+    def ledger_store(self, peer: int) -> str:
+        """a UAV's signed critical-event proof, for one peer to log and store"""
+        return f"{self.base}/ledger/store/{peer}"
+
+    def ledger_sync(self, peer: int) -> str:
+        return f"{self.base}/ledger/sync/{peer}"
+
+    @property
+    def ledger_sth(self) -> str:
+        """signed tree heads of the audit log, each peer's signature"""
+        return f"{self.base}/ledger/sth"
+
     def alive(self, role: str, ident: int | str) -> str:
         if role not in ROLES:
             raise ValueError(f"role must be one of {ROLES} (got {role!r})")

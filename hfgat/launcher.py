@@ -67,6 +67,10 @@ class RunOptions:
     """ledger peer processes (0: none; else 4-10)"""
 
 
+SPEED_LIMIT_FACTOR = 1.25
+"""the speed limit UAVs prove at critical events, times the airframe's speed cap"""
+
+
 @dataclass
 class Child:
     role: str
@@ -309,7 +313,13 @@ class Launcher:
         return tokens
 
     def _start_ledger_peers(self, endpoints: list[str]) -> set[tuple[str, str]]:
+        from ledger.peer import peer_key
+        from ledger.records import public_bytes
+
         tokens = set()
+        (self.out / "ledger").mkdir(parents=True, exist_ok=True)
+        pubs = [public_bytes(peer_key(self.spec.seed, i)).hex() for i in range(self.opts.ledger_peers)]
+        (self.out / "ledger" / "peers.json").write_text(json.dumps(pubs))
         for i in range(self.opts.ledger_peers):
             path = self.out / f"ledger{i}.json"
             path.write_text(json.dumps({"run": self.run_id, "connect": endpoints[:1], "index": i,
@@ -326,12 +336,32 @@ class Launcher:
         peers = [json.loads(f.read_text()) for f in files]
         orders = [p["order"] for p in peers]
         k = min(len(o) for o in orders)
+        audit = [p.get("audit", {}) for p in peers]
+        dht = [p.get("dht", {}) for p in peers]
+
+        def total(rows, key):
+            return sum(int(r.get(key, 0)) for r in rows)
+
         return {"peers": len(peers), "events": [p["events"] for p in peers],
                 "ordered_events": [p["ordered_events"] for p in peers],
                 "ordered_decisions": [p["ordered_transactions"] for p in peers],
+                "ordered_by_kind": peers[0].get("ordered_by_kind", {}),
                 "orders_agree": all(o[:k] == orders[0][:k] for o in orders),
                 "consensus_latency_ms": percentiles([x for p in peers for x in p["consensus_latency_ms"]]),
-                "not_yet": "proof storage in the DHT and the audit log are not wired into runs"}
+                "critical_events": {
+                    "proofs_received": total(audit, "proofs_received"),
+                    "proofs_rejected": total(audit, "proofs_rejected"),
+                    "logged": [a.get("logged", 0) for a in audit],
+                    "cosigned_tree_size": [a.get("cosigned_tree_size", 0) for a in audit],
+                    "cosigners": [a.get("cosigners", 0) for a in audit],
+                    "audit_records_stored": total(audit, "audit_records_stored"),
+                    "audit_store_failed": total(audit, "audit_store_failed"),
+                    "mean_replicas": _rate(total(audit, "audit_store_replicas"), total(audit, "audit_records_stored")),
+                    "audit_records_dir": str(self.out / "ledger" / "audit"),
+                },
+                "dht": {"records_held": [d.get("records_held", 0) for d in dht],
+                        "rpc_timeouts": total(dht, "rpc_timeouts"), "read_repairs": total(dht, "read_repairs"),
+                        "forged": total(dht, "forged"), "malformed": total(dht, "malformed")}}
 
     def _terminate_all(self) -> None:
         """SIGTERM everything (UAVs first, routers last), then SIGKILL what is left."""
@@ -390,6 +420,9 @@ class Launcher:
             out["regions"].append({"region": r, "led_by": lead["server"], "model_version": lead["version"],
                                    "f": lead["f"], "quorum": lead["quorum"], "per_uav": per_uav,
                                    "threat": lead["threat"], "models": lead["models"],
+                                   "quarantine_proposed": lead.get("quarantine_proposed", []),
+                                   "quarantine_effective": sorted({u for s in servers
+                                                                   for u in s.get("quarantine_effective", [])}),
                                    "servers": [{"server": s["server"], "published": s["published"],
                                                 "leader_since_s": s["leader_since_s"]} for s in servers]})
         out["detection"] = {"byzantine_rejection_rate": _rate(tot["byz_rej"], tot["byz_all"]),
@@ -463,7 +496,10 @@ class Launcher:
                                   opts.stack, n, rs, opts.privacy_epsilon, opts.checkpoint,
                                   1.0 / spec.world.decision_hz, self.fl, opts.dp, opts.privacy_budget,
                                   opts.attack if i in self.byzantine else "",
-                                  sum(1 for u in members if u in self.byzantine), len(members))
+                                  sum(1 for u in members if u in self.byzantine), len(members),
+                                  ledger_peers=opts.ledger_peers, altitude_cap_m=spec.world.altitude_cap_m,
+                                  geofence_margin_m=spec.world.geofence_margin_m,
+                                  speed_limit_m_s=SPEED_LIMIT_FACTOR * spec.dynamics.v_max)
                 c = Child("uav", i, server.spawn(ctx, cfg, log_path))
                 self.children.append(c)
                 self.uav_children[i] = c

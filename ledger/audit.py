@@ -20,7 +20,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey,
 
 from . import merkle
 from .records import public_bytes
-from .zk import ComplianceProof, verify_at_most
+from .zk import verify_bundle
 
 
 def _b64(b: bytes) -> str:
@@ -33,6 +33,17 @@ def _unb64(s: str) -> bytes:
 
 def sth_message(size: int, root: bytes) -> bytes:
     return b"hfgat-sth/1|" + size.to_bytes(8, "big") + root
+
+
+def entry_signed_part(uav: int, event: str, proof: bytes) -> bytes:
+    """What a UAV signs for one critical event."""
+    return b"hfgat-audit/1|" + uav.to_bytes(4, "big") + event.encode() + b"|" + proof
+
+
+def audit_salt(proof: bytes) -> bytes:
+    """The DHT salt of an event's audit record: the record lives under
+    H(peer key || "audit|" H(proof)), i.e. it is found from hash(proof) (Algorithm 2)."""
+    return b"audit|" + hashlib.sha256(proof).digest()
 
 
 @dataclass(frozen=True)
@@ -51,7 +62,7 @@ class AuditRecord:
     """(peer index, Ed25519 signature of the tree head)"""
 
     def signed_part(self) -> bytes:
-        return b"hfgat-audit/1|" + self.uav.to_bytes(4, "big") + self.event.encode() + b"|" + self.proof
+        return entry_signed_part(self.uav, self.event, self.proof)
 
     @property
     def leaf(self) -> bytes:
@@ -89,10 +100,10 @@ def verify(rec: AuditRecord, peer_keys: list[bytes]) -> list[str]:
     except (InvalidSignature, ValueError):
         problems.append("the UAV's signature does not verify")
     try:
-        proof = ComplianceProof.from_bytes(rec.proof)
-        if not verify_at_most(proof, rec.event.encode()):
-            problems.append("the compliance proof does not verify")
-    except (ValueError, IndexError, UnicodeDecodeError):
+        verify_bundle(rec.proof, rec.event.encode())
+    except ValueError as exc:
+        problems.append(f"the compliance proof does not verify ({exc})")
+    except (IndexError, UnicodeDecodeError):
         problems.append("the compliance proof does not parse")
     if not merkle.verify_inclusion(merkle.leaf_hash(rec.leaf), rec.leaf_index, rec.tree_size, list(rec.path), rec.root):
         problems.append("the record is not included in the tree head")
@@ -117,9 +128,8 @@ def build_log(entries: list[tuple[int, Ed25519PrivateKey, str, bytes]], peer_key
     ledger peers do together; used by tests and demos.)"""
     parts = []
     for uav, key, event, proof in entries:
-        signed = b"hfgat-audit/1|" + uav.to_bytes(4, "big") + event.encode() + b"|" + proof
-        parts.append((uav, key, event, proof, key.sign(signed)))
-    leaves = [b"hfgat-audit/1|" + u.to_bytes(4, "big") + e.encode() + b"|" + p + s for u, _, e, p, s in parts]
+        parts.append((uav, key, event, proof, key.sign(entry_signed_part(uav, event, proof))))
+    leaves = [entry_signed_part(u, e, p) + s for u, _, e, p, s in parts]
     hashes = [merkle.leaf_hash(x) for x in leaves]
     root = merkle.root_from_hashes(hashes)
     msg = sth_message(len(leaves), root)

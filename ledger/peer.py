@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import queue
 import random
 import sys
 import threading
@@ -26,16 +27,24 @@ from pathlib import Path
 
 import msgpack
 import zenoh
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from hfgat.config import config_file_cli
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
+from . import merkle
+from .audit import AuditRecord, audit_salt, entry_signed_part, sth_message
+from .dht import DHTNode, DHTParams
 from .hashgraph import Event, Hashgraph, HashgraphError, make_event
-from .records import public_bytes
+from .kademlia import node_id
+from .records import public_bytes, sign
+from .zk import verify_bundle
 
 MAX_BATCH = 300
+MAX_JOBS = 2000
+LOG_TX = b"log "
 
 
 def peer_key(run_seed: int, index: int) -> Ed25519PrivateKey:
@@ -73,6 +82,10 @@ class PeerConfig:
     """gossip period, ms"""
     out: str = ""
     """directory for this peer's results ("" : none)"""
+    rpc_timeout_ms: float = 150.0
+    """DHT: per-RPC timeout"""
+    republish_s: float = 30.0
+    """DHT: period of re-storing the records this peer holds"""
 
 
 class LedgerPeer:
@@ -98,6 +111,27 @@ class LedgerPeer:
         self.subs = [session.declare_subscriber(f"{keys.base}/ledger/sync/{cfg.index}", self._on_sync),
                      session.declare_subscriber(f"{keys.base}/ledger/submit/{cfg.index}", self._on_submit)]
         self.seen_tx: set[bytes] = set()
+        # layer 3 audit: the log (leaf hashes in consensus order, the same at every peer),
+        # signed tree heads, and the entries this peer took in from UAVs
+        self.peer_pubs = pubs
+        self.log: list[bytes] = []
+        self.roots: dict[int, bytes] = {}
+        self.cosigs: dict[tuple[int, bytes], dict[int, bytes]] = {}
+        self.cosigned: tuple[int, bytes, dict[int, bytes]] | None = None
+        self.entries: dict[bytes, dict] = {}
+        self.audited: set[bytes] = set()
+        self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
+                       "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
+                       "sth_signed": 0, "sth_received": 0, "sth_rejected": 0}
+        self.reject_reasons: dict[str, int] = {}
+        self.kinds: dict[str, int] = {}
+        self.jobs: queue.Queue = queue.Queue(MAX_JOBS)
+        self.dht = DHTNode(session, keys.base, self.key, DHTParams(rpc_timeout_ms=cfg.rpc_timeout_ms,
+                                                                  republish_s=cfg.republish_s))
+        self.dht_peers = [node_id(p) for i, p in enumerate(pubs) if i != cfg.index]
+        self.pub_sth = session.declare_publisher(keys.ledger_sth, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.subs += [session.declare_subscriber(keys.ledger_store(cfg.index), self._on_store),
+                      session.declare_subscriber(keys.ledger_sth, self._on_sth)]
         with self.lock:
             self._create(None)
 
@@ -172,6 +206,161 @@ class LedgerPeer:
                     self.latency_ms.append((now - t0) * 1000.0)
                 self.pub_order.put(msgpack.packb({"peer": self.cfg.index, "index": self.published, "tx": tx}))
                 self.published += 1
+                kind = tx.split(b" ", 1)[0].decode(errors="replace")[:24]
+                self.kinds[kind] = self.kinds.get(kind, 0) + 1
+                if tx.startswith(LOG_TX):
+                    try:
+                        lh = bytes.fromhex(tx[len(LOG_TX):len(LOG_TX) + 64].decode())
+                    except (ValueError, UnicodeDecodeError):
+                        continue
+                    self.log.append(lh)
+                    self.counts["logged"] += 1
+        if self.log and len(self.log) not in self.roots:
+            self._cosign(len(self.log))
+            # tree heads other peers signed for sizes this peer has only reached now
+            for size, root in [k for k in self.cosigs if k[0] <= len(self.log)]:
+                if self.cfg.index not in self.cosigs.get((size, root), {}) and self._root(size) == root:
+                    self._cosign(size)
+
+    # ------------------------------------------------------------ audit log
+    def _root(self, size: int) -> bytes | None:
+        if size not in self.roots and 0 < size <= len(self.log):
+            self.roots[size] = merkle.root_from_hashes(self.log[:size])
+        return self.roots.get(size)
+
+    def _cosign(self, size: int) -> None:
+        """Sign the tree head of the log's first ``size`` entries (every peer has the same
+        log: it follows the consensus order), and publish the signature. A peer signs
+        its own sizes and every size another peer signed whose root it can reproduce."""
+        root = self._root(size)
+        sig = self.key.sign(sth_message(size, root))
+        self.counts["sth_signed"] += 1
+        self.pub_sth.put(msgpack.packb({"peer": self.cfg.index, "size": size, "root": root, "sig": sig}))
+        self._add_cosig(self.cfg.index, size, root, sig)
+
+    def _add_cosig(self, peer: int, size: int, root: bytes, sig: bytes) -> None:
+        sigs = self.cosigs.setdefault((size, root), {})
+        sigs[peer] = sig
+        if peer != self.cfg.index and self.cfg.index not in sigs and self._root(size) == root:
+            self._cosign(size)
+            return
+        if self._root(size) == root and 3 * len(sigs) >= 2 * self.cfg.peers:
+            if self.cosigned is None or size > self.cosigned[0] or len(sigs) > len(self.cosigned[2]):
+                self.cosigned = (size, root, dict(sigs))
+                self._job(("audit", size))
+        if self.cosigned is not None:
+            for key in [k for k in self.cosigs if k[0] < self.cosigned[0]]:
+                del self.cosigs[key]
+
+    def _on_sth(self, sample) -> None:
+        try:
+            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+            peer, size, root, sig = int(m["peer"]), int(m["size"]), m["root"], m["sig"]
+            if not (0 <= peer < self.cfg.peers and isinstance(root, bytes) and isinstance(sig, bytes)):
+                raise ValueError("bad tree head")
+            if peer == self.cfg.index:
+                return
+            Ed25519PublicKey.from_public_bytes(self.peer_pubs[peer]).verify(sig, sth_message(size, root))
+        except (ValueError, KeyError, TypeError, msgpack.UnpackException, InvalidSignature):
+            with self.lock:
+                self.counts["sth_rejected"] += 1
+            return
+        with self.lock:
+            self.counts["sth_received"] += 1
+            if self.cosigned is None or size >= self.cosigned[0]:
+                self._add_cosig(peer, size, root, sig)
+
+    def _on_store(self, sample) -> None:
+        self._job(("store", sample.payload.to_bytes()))
+
+    def _job(self, job) -> None:
+        try:
+            self.jobs.put_nowait(job)
+        except queue.Full:
+            self.counts["jobs_dropped"] += 1
+
+    def _reject(self, why: str) -> None:
+        with self.lock:
+            self.counts["proofs_rejected"] += 1
+            self.reject_reasons[why] = self.reject_reasons.get(why, 0) + 1
+
+    def take_proof(self, raw: bytes) -> None:
+        """A UAV's critical event: check its signature and proofs, then submit its leaf
+        hash for ordering (the log entry takes its place when consensus orders it)."""
+        with self.lock:
+            self.counts["proofs_received"] += 1
+        try:
+            m = msgpack.unpackb(raw, raw=False)
+            uav, pub, event, proof, sig = int(m["uav"]), m["pub"], str(m["event"]), m["proof"], m["sig"]
+            if not all(isinstance(b, bytes) for b in (pub, proof, sig)):
+                raise TypeError("pub, proof and sig must be bytes")
+        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            return self._reject("malformed")
+        try:
+            Ed25519PublicKey.from_public_bytes(pub).verify(sig, entry_signed_part(uav, event, proof))
+        except (InvalidSignature, ValueError):
+            return self._reject("bad signature")
+        try:
+            verify_bundle(proof, event.encode())
+        except (ValueError, IndexError, UnicodeDecodeError):
+            return self._reject("proof does not verify")
+        lh = merkle.leaf_hash(entry_signed_part(uav, event, proof) + sig)
+        with self.lock:
+            if lh in self.entries:
+                return
+            self.entries[lh] = {"uav": uav, "pub": pub, "event": event, "proof": proof, "sig": sig}
+            tx = LOG_TX + lh.hex().encode() + f" uav={uav} {event.split('|')[0]}".encode()
+            self.pending_tx.append(tx)
+            self.submitted.setdefault(tx, time.monotonic())
+
+    def write_audit(self) -> None:
+        """Audit records of this peer's entries now under a co-signed tree head: each
+        with its inclusion proof and the tree head, signed by this peer and stored in the
+        DHT under H(peer key || "audit|" H(proof))."""
+        with self.lock:
+            if self.cosigned is None:
+                return
+            size, root, sigs = self.cosigned
+            hashes = self.log[:size]
+            index = {h: i for i, h in enumerate(hashes)}
+            todo = [(lh, e, index[lh]) for lh, e in self.entries.items() if lh in index and lh not in self.audited]
+        for lh, e, i in todo:
+            rec = AuditRecord(e["uav"], e["pub"], e["event"], e["proof"], e["sig"], i, size,
+                              tuple(merkle.inclusion_path(i, hashes)), root, tuple(sorted(sigs.items())))
+            text = rec.to_json()
+            dht_rec = sign(self.key, text.encode(), size, audit_salt(e["proof"]))
+            try:
+                replicas = self.dht.put(dht_rec)
+            except Exception as exc:  # a DHT failure must not stop the peer; it is counted
+                print(f"ledger {self.cfg.index}: audit store failed: {exc}", file=sys.stderr)
+                replicas = 0
+            with self.lock:
+                self.audited.add(lh)
+                if replicas:
+                    self.counts["audit_records_stored"] += 1
+                    self.counts["audit_store_replicas"] += replicas
+                else:
+                    self.counts["audit_store_failed"] += 1
+            if self.cfg.out:
+                d = Path(self.cfg.out) / "audit"
+                d.mkdir(parents=True, exist_ok=True)
+                (d / f"{dht_rec.key.hex()}.json").write_text(text)
+
+    def work(self, stop: threading.Event) -> None:
+        """The worker thread: DHT bootstrap, proofs, audit records, republishing (all the
+        blocking network calls, kept off Zenoh's callback threads)."""
+        while not stop.is_set() and not self.dht.bootstrap(self.dht_peers):
+            stop.wait(0.2)
+        while not stop.is_set():
+            try:
+                kind, arg = self.jobs.get(timeout=0.5)
+            except queue.Empty:
+                kind = None
+            if kind == "store":
+                self.take_proof(arg)
+            elif kind == "audit":
+                self.write_audit()
+            self.dht.republish()
 
     def gossip_once(self) -> None:
         j = self.rng.choice([p for p in range(self.cfg.peers) if p != self.cfg.index])
@@ -198,8 +387,14 @@ class LedgerPeer:
         with self.lock:
             return {"peer": self.cfg.index, "events": len(self.hg.nodes), "rounds": self.hg.max_round,
                     "ordered_events": len(self.hg.order), "ordered_transactions": self.published,
+                    "ordered_by_kind": dict(self.kinds),
                     "order": [h.hex() for h in self.hg.order], "consensus_latency_ms": self.latency_ms,
-                    "forkers": sorted(self.hg.forkers), "malformed": self.malformed}
+                    "forkers": sorted(self.hg.forkers), "malformed": self.malformed,
+                    "audit": {**self.counts, "reject_reasons": dict(self.reject_reasons), "log_size": len(self.log),
+                              "cosigned_tree_size": self.cosigned[0] if self.cosigned else 0,
+                              "cosigners": len(self.cosigned[2]) if self.cosigned else 0},
+                    "dht": {**self.dht.stats, "records_held": len(self.dht.store), "routing_table": len(self.dht.table),
+                            "public_key": self.peer_pubs[self.cfg.index].hex()}}
 
     def close(self) -> None:
         for s in self.subs:
@@ -207,6 +402,8 @@ class LedgerPeer:
         for p in self.pubs.values():
             p.undeclare()
         self.pub_order.undeclare()
+        self.pub_sth.undeclare()
+        self.dht.close()
 
 
 def main(cfg: PeerConfig) -> int:
@@ -217,11 +414,17 @@ def main(cfg: PeerConfig) -> int:
     keys = Keys(cfg.run)
     with zenoh.open(client_config(list(cfg.connect))) as session:
         peer = LedgerPeer(cfg, session, keys)
+        worker = threading.Thread(target=peer.work, args=(stop,), name="ledger-worker", daemon=True)
+        worker.start()
         token = session.liveliness().declare_token(keys.alive("ledger", cfg.index))
         try:
             while not stop.wait(cfg.gossip_ms / 1000.0):
                 peer.gossip_once()
         finally:
+            stop.set()
+            worker.join(5.0)
+            if peer.jobs.qsize():
+                peer.counts["jobs_dropped"] += peer.jobs.qsize()
             if cfg.out:
                 Path(cfg.out).mkdir(parents=True, exist_ok=True)
                 (Path(cfg.out) / f"ledger-{cfg.index}.json").write_text(json.dumps(peer.results()))

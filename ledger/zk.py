@@ -203,3 +203,39 @@ def verify_at_most(p: ComplianceProof, ctx: bytes) -> bool:
         return False
     derived = sub(base(p.cap), p.commitment)
     return verify_range(derived, p.range_proof, ctx + p.rule.encode())
+
+
+def bundle(proofs: list[ComplianceProof]) -> bytes:
+    """Several rules' proofs of one event as one byte string (count, then each
+    length-prefixed)."""
+    if not 1 <= len(proofs) <= 255:
+        raise ValueError("a bundle holds 1 to 255 proofs")
+    out = bytearray([len(proofs)])
+    for p in proofs:
+        b = p.to_bytes()
+        out += len(b).to_bytes(2, "big") + b
+    return bytes(out)
+
+
+def unbundle(b: bytes) -> list[ComplianceProof]:
+    """The proofs of a bundle; a single proof's bytes (no count) are read as one."""
+    try:
+        n, pos, out = b[0], 1, []
+        for _ in range(n):
+            size = int.from_bytes(b[pos:pos + 2], "big")
+            out.append(ComplianceProof.from_bytes(b[pos + 2:pos + 2 + size]))
+            pos += 2 + size
+        if pos == len(b) and out:
+            return out
+    except (ValueError, IndexError, UnicodeDecodeError):
+        pass
+    return [ComplianceProof.from_bytes(b)]
+
+
+def verify_bundle(b: bytes, ctx: bytes) -> list[str]:
+    """The rules proven (every proof verifies), or ValueError naming the failing rule."""
+    proofs = unbundle(b)
+    for p in proofs:
+        if not verify_at_most(p, ctx):
+            raise ValueError(f"the {p.rule} proof does not verify")
+    return [p.rule for p in proofs]

@@ -52,6 +52,8 @@ class RegionalAggregator:
     accepted: dict = field(default_factory=dict)
     rejected: dict = field(default_factory=dict)
     history: list = field(default_factory=list)
+    quarantined: set = field(default_factory=set)
+    """UAVs the ledger's consensus order quarantined: their updates are refused"""
 
     @property
     def f(self) -> int:
@@ -70,6 +72,8 @@ class RegionalAggregator:
         return Verdict(False, reason, score)
 
     def submit(self, uav: int, base_version: int, delta: np.ndarray) -> Verdict:
+        if uav in self.quarantined:
+            return self._reject(uav, "quarantined by the ledger")
         delta = np.asarray(delta, dtype=np.float64)
         if delta.shape != self.theta.shape or not np.isfinite(delta).all():
             return self._reject(uav, f"expected {self.theta.shape[0]} finite values")

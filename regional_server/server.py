@@ -22,6 +22,7 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import zenoh
 
@@ -101,6 +102,12 @@ class RegionalServer:
             session.liveliness().declare_subscriber(keys.alive("region", "*"), self._on_alive, history=True),
             session.declare_subscriber(keys.model(GLOBAL_REGION), self._on_global),
         ]
+        if cfg.ledger_peers:
+            # a critical decision takes effect when the ledger orders it (every peer
+            # publishes the same order; the first copy of each transaction counts)
+            self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), self._on_ordered))
+        self.ordered_seen: set[bytes] = set()
+        self.quarantine_effective: list[int] = []
         if cfg.region == 0 and cfg.regions > 1:
             self.subs.append(session.declare_subscriber(f"{keys.base}/fl/*/model", self._on_regional_model))
 
@@ -132,9 +139,36 @@ class RegionalServer:
             # a critical decision for layer 3: it takes effect once the ledger orders it
             tx = f"quarantine uav={uav} region={self.cfg.region} by={self.name}".encode()
             peer = uav % self.cfg.ledger_peers
-            self.s.put(f"{self.k.base}/ledger/submit/{peer}", tx)
+            self.s.put(self.k.ledger_submit(peer), tx)
             with self.lock:
                 self.proposed.append(uav)
+
+    def _on_ordered(self, sample) -> None:
+        try:
+            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+            tx = m["tx"]
+            if not isinstance(tx, bytes):
+                raise TypeError("tx must be bytes")
+        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            with self.lock:
+                self.malformed += 1
+            return
+        if not tx.startswith(b"quarantine "):
+            return
+        fields = dict(kv.split("=", 1) for kv in tx.decode(errors="replace").split()[1:] if "=" in kv)
+        try:
+            uav, region = int(fields["uav"]), int(fields["region"])
+        except (KeyError, ValueError):
+            with self.lock:
+                self.malformed += 1
+            return
+        with self.lock:
+            if tx in self.ordered_seen or region != self.cfg.region:
+                return
+            self.ordered_seen.add(tx)
+            if uav not in self.agg.quarantined:
+                self.agg.quarantined.add(uav)
+                self.quarantine_effective.append(uav)
 
     def _on_alive(self, sample) -> None:
         try:
@@ -239,6 +273,7 @@ class RegionalServer:
                     "threat": self.threat_log, "models": self.model_log, "published": self.published,
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
                     "quarantine_proposed": self.proposed,
+                    "quarantine_effective": self.quarantine_effective,
                     "theta": self.agg.theta.round(6).tolist()}
 
     def close(self) -> None:

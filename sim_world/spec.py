@@ -41,6 +41,10 @@ class WorldParams:
     """end the mission early once every UAV has reached its goal, collided or died"""
     region_size: int = 30
     """UAVs per region (20-50 in the paper); a region's coordinator is its first id"""
+    altitude_cap_m: float = 400.0
+    """geofence ceiling; at a critical event a UAV proves (in zero knowledge) it is under it"""
+    geofence_margin_m: float = 20.0
+    """a UAV closer than this to the ceiling has a critical event (geofence approach)"""
 
     def __post_init__(self) -> None:
         require(self.decision_hz > 0 and self.physics_hz >= self.decision_hz, "world",
@@ -51,6 +55,8 @@ class WorldParams:
                 "need uav_radius > 0 and 0 <= collision_tolerance < 2 * uav_radius")
         require(self.goal_radius > 0 and self.lockstep_deadline_s > 0, "world", "goal_radius and lockstep_deadline_s must be > 0")
         require(self.region_size >= 1, "world.region_size", f"expected >= 1 (got {self.region_size})")
+        require(self.altitude_cap_m > 0 and self.geofence_margin_m >= 0, "world",
+                "need altitude_cap_m > 0 and geofence_margin_m >= 0")
 
     @property
     def substeps(self) -> int:

@@ -106,7 +106,8 @@ def test_a_forged_value_is_rejected_on_get_and_the_stale_replica_repaired(swarm)
     rec = sign(Ed25519PrivateKey.generate(), b"true value", 1, b"x")
     swarm[0].put(rec)
     holders = _holders(swarm, rec.key)
-    liar, lagging = holders[0], holders[1]
+    t = int.from_bytes(rec.key, "big")
+    liar, lagging = sorted(holders, key=lambda nd: nd.id ^ t)[:2]   # both among the read quorum
     liar.store[rec.key] = dataclasses.replace(rec, value=b"forged value")   # a node that lies
     del lagging.store[rec.key]                                              # a replica that lost it
     reader = next(nd for nd in swarm if nd not in holders)

@@ -18,22 +18,11 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path):
 
     from hfgat.keys import Keys
     from hfgat.proc import stop_processes
-    from hfgat.zconf import client_config, free_port, tcp_endpoint, wait_port
+    from hfgat.zconf import client_config
 
-    port = free_port()
-    ep = tcp_endpoint("127.0.0.1", port)
-    procs = []
+    n = 4
+    ep, procs = _start_peers(tmp_path, "ledgertest", n)
     try:
-        procs.append(subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", "ledgertest"],
-                                      cwd=ROOT, start_new_session=True))
-        wait_port("127.0.0.1", port, 20)
-        n = 4
-        for i in range(n):
-            cfg = tmp_path / f"peer{i}.json"
-            cfg.write_text(json.dumps({"run": "ledgertest", "connect": [ep], "index": i, "peers": n, "seed": 7,
-                                       "out": str(tmp_path)}))
-            procs.append(subprocess.Popen([sys.executable, "-m", "ledger", "--config", str(cfg)], cwd=ROOT,
-                                          start_new_session=True, stderr=open(tmp_path / f"peer{i}.log", "w")))
         keys = Keys("ledgertest")
         got = {i: [] for i in range(n)}
 
@@ -72,3 +61,80 @@ def test_ledger_peer_command_line_errors_exit_2():
     r = run_hfgat("ledger-peer", "--run", "bad/run", "--connect", "tcp/127.0.0.1:1", "--index", "0", "--peers", "4",
                   timeout=60)
     assert r.returncode == 2 and "run id" in r.stderr
+
+
+def _start_peers(tmp_path, run, n):
+    from hfgat.zconf import free_port, tcp_endpoint, wait_port
+
+    port = free_port()
+    ep = tcp_endpoint("127.0.0.1", port)
+    from hfgat.proc import stop_processes
+
+    procs = [subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", run], cwd=ROOT,
+                              start_new_session=True)]
+    try:
+        wait_port("127.0.0.1", port, 20)
+        for i in range(n):
+            cfg = tmp_path / f"peer{i}.json"
+            cfg.write_text(json.dumps({"run": run, "connect": [ep], "index": i, "peers": n, "seed": 7,
+                                       "out": str(tmp_path)}))
+            procs.append(subprocess.Popen([sys.executable, "-m", "ledger", "--config", str(cfg)], cwd=ROOT,
+                                          start_new_session=True, stderr=open(tmp_path / f"peer{i}.log", "w")))
+    except BaseException:
+        stop_processes(procs)
+        raise
+    return ep, procs
+
+
+def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht(tmp_path):
+    import zenoh
+
+    from agents.compliance import critical_event, uav_key
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+    from ledger.audit import AuditRecord, verify
+    from ledger.peer import peer_key
+    from ledger.records import public_bytes
+
+    n, run = 4, "prooftest"
+    ep, procs = _start_peers(tmp_path, run, n)
+    keys = Keys(run)
+    try:
+        with zenoh.open(client_config([ep])) as s:
+            alive = set()
+            ls = s.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
+                                                   history=True)
+            wait_for(lambda: len(alive) == n, 60, "4 ledger peers")
+            good = [critical_event(uav_key(7, u), u, 1.0 + u, "reflexive", 50.0 + u, 8.0, 400.0, 15.0) for u in range(3)]
+            forged = msgpack.unpackb(critical_event(uav_key(7, 5), 5, 2.0, "reflexive", 60.0, 8.0, 400.0, 15.0), raw=False)
+            forged["event"] = "reflexive|uav=5|t=9.00"           # the signature no longer covers it
+            other = msgpack.unpackb(critical_event(uav_key(7, 6), 6, 2.0, "geofence", 60.0, 8.0, 400.0, 15.0), raw=False)
+            bad_proof = dict(other)
+            bad_proof["proof"] = other["proof"][:-40] + bytes(40)
+            from ledger.audit import entry_signed_part
+            bad_proof["sig"] = uav_key(7, 6).sign(entry_signed_part(6, other["event"], bad_proof["proof"]))
+            for k, m in enumerate(good + [msgpack.packb(forged), msgpack.packb(bad_proof), b"\x93junk"]):
+                s.put(keys.ledger_store(k % n), m)
+            wait_for(lambda: len(list((tmp_path / "audit").glob("*.json"))) >= 3 if (tmp_path / "audit").is_dir()
+                     else False, 60, "three audit records")
+            time.sleep(0.5)
+            ls.undeclare()
+    finally:
+        stop_processes(procs)
+    res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(n)]
+    assert all(r["audit"]["logged"] == 3 for r in res)
+    assert sum(r["audit"]["proofs_rejected"] for r in res) == 3
+    reasons = {}
+    for r in res:
+        for k, v in r["audit"]["reject_reasons"].items():
+            reasons[k] = reasons.get(k, 0) + v
+    assert reasons == {"bad signature": 1, "proof does not verify": 1, "malformed": 1}
+    assert sum(r["audit"]["audit_records_stored"] for r in res) == 3
+    pubs = [public_bytes(peer_key(7, i)) for i in range(n)]
+    for f in (tmp_path / "audit").glob("*.json"):
+        rec = AuditRecord.from_json(f.read_text())
+        assert verify(rec, pubs) == []
+        assert 3 * len(rec.cosignatures) >= 2 * n
+    # every peer holds the stored records (k = 20 > n: every node is among the k closest)
+    assert all(r["dht"]["records_held"] == 3 for r in res)

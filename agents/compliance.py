@@ -1,0 +1,47 @@
+"""Layer 3 on the UAV (Algorithm 2): a critical event (a reflexive manoeuvre, a geofence
+approach) yields zero-knowledge compliance proofs (altitude under the ceiling, speed
+under the limit) on Pedersen commitments, signed with the UAV's Ed25519 key and handed
+to a ledger peer, which logs it through consensus and stores the audit record in the
+DHT under hash(proof)."""
+
+from __future__ import annotations
+
+import hashlib
+
+import msgpack
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+from ledger.audit import entry_signed_part
+from ledger.records import public_bytes
+from ledger.zk import bundle, prove_at_most
+
+ALT_SCALE = 10     # altitude committed in decimetres
+SPEED_SCALE = 100  # speed committed in cm/s
+BITS = 16          # cap - value < 2^16 units (6.5 km, 655 m/s)
+
+
+def uav_key(run_seed: int, uav: int) -> Ed25519PrivateKey:
+    """A UAV's identity for the run, derived from the run seed (reproducible runs)."""
+    return Ed25519PrivateKey.from_private_bytes(hashlib.sha256(f"hfgat-uav|{run_seed}|{uav}".encode()).digest())
+
+
+class NonCompliant(Exception):
+    """The UAV cannot prove the rule: it is breaking it (no proof exists)."""
+
+
+def critical_event(key: Ed25519PrivateKey, uav: int, t: float, kind: str, altitude: float, speed: float,
+                   altitude_cap: float, speed_cap: float) -> bytes:
+    """The signed submission of one critical event (msgpack), ready for a ledger peer."""
+    event = f"{kind}|uav={uav}|t={t:.2f}"
+    alt, alt_cap = max(0, round(altitude * ALT_SCALE)), round(altitude_cap * ALT_SCALE)
+    spd, spd_cap = round(speed * SPEED_SCALE), round(speed_cap * SPEED_SCALE)
+    if alt > alt_cap:
+        raise NonCompliant(f"altitude {altitude:.1f} m above the cap {altitude_cap:.0f} m")
+    if spd > spd_cap:
+        raise NonCompliant(f"speed {speed:.1f} m/s above the limit {speed_cap:.1f} m/s")
+    ctx = event.encode()
+    p_alt, _ = prove_at_most("altitude_dm", alt, alt_cap, BITS, ctx)
+    p_spd, _ = prove_at_most("speed_cm_s", spd, spd_cap, BITS, ctx)
+    proof = bundle([p_alt, p_spd])
+    sig = key.sign(entry_signed_part(uav, event, proof))
+    return msgpack.packb({"uav": uav, "pub": public_bytes(key), "event": event, "proof": proof, "sig": sig})

@@ -1,0 +1,45 @@
+"""Done-when of layer 3: a swarm run with ledger peers orders critical decisions, stores
+proofs of critical events (DHT + audit log), and its records verify offline."""
+
+import json
+import shutil
+
+import pytest
+
+from conftest import run_hfgat
+
+pytestmark = pytest.mark.slow
+
+
+def test_run_with_ledger_peers_logs_and_stores_verifiable_proofs(tmp_path):
+    out = tmp_path / "run"
+    r = run_hfgat("run", "--uavs", "20", "--ledger-peers", "5", "--clock", "lockstep", "--duration", "14",
+                  "--seed", "3", "--quiet", "--no-figures", "--out", str(out), timeout=400)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "results.json").read_text())
+    led = res["ledger"]
+    ce = led["critical_events"]
+    assert led["orders_agree"]
+    assert ce["proofs_received"] >= 1 and ce["proofs_rejected"] == 0
+    assert len(set(ce["logged"])) == 1 and ce["logged"][0] == ce["proofs_received"]
+    assert led["ordered_by_kind"].get("log") == ce["proofs_received"]
+    assert ce["audit_records_stored"] == ce["proofs_received"]
+    assert all(3 * c >= 2 * 5 for c in ce["cosigners"])
+    files = sorted((out / "ledger" / "audit").glob("*.json"))
+    assert len(files) == ce["audit_records_stored"]
+
+    lst = run_hfgat("audit", "list", str(out), timeout=60)
+    assert lst.returncode == 0 and lst.stdout.count(" OK") == len(files)
+    ok = run_hfgat("audit", "verify", "--key", files[0].stem[:12], "--run", str(out), timeout=60)
+    assert ok.returncode == 0 and ok.stdout.startswith("OK"), ok.stdout + ok.stderr
+
+    tampered = tmp_path / "tampered.json"
+    d = json.loads(files[0].read_text())
+    d["leaf_index"] = (d["leaf_index"] + 1) % max(d["tree_size"], 2)
+    tampered.write_text(json.dumps(d))
+    shutil.copy(out / "ledger" / "peers.json", tmp_path / "peers.json")
+    bad = run_hfgat("audit", "verify", str(tampered), "--peers", str(tmp_path / "peers.json"), timeout=60)
+    assert bad.returncode == 1 and "REJECTED" in bad.stdout and "not included" in bad.stdout
+
+    err = run_hfgat("audit", "verify", "--key", "zz", "--run", str(out), timeout=60)
+    assert err.returncode == 2 and len(err.stderr.strip().splitlines()) == 1
