@@ -16,12 +16,14 @@ def byzantine_bound(n: int) -> int:
     return max(0, (n - 1) // 3)
 
 
-def trimmed_mean(grads: np.ndarray, f: int, chunk: int = 4096) -> np.ndarray:
+def trimmed_mean(grads: np.ndarray, f: int, chunk: int = 2048) -> np.ndarray:
     """Eq. 6: per coordinate, drop the f smallest and f largest values and average the
     rest. grads (n, d) -> (d,). Needs n > 2f.
 
     Sorted in column blocks transposed to contiguous rows (cache-friendly; about 6x faster
-    than np.partition along axis 0 for 50 x 100 000 float32 here)."""
+    than np.partition along axis 0 for 50 x 100 000 float32 here); the middle of each
+    sorted row is averaged by one matrix-vector product (a strided slice sum costs twice
+    as much)."""
     g = np.asarray(grads)
     if g.dtype not in (np.float32, np.float64):
         g = g.astype(np.float64)
@@ -31,10 +33,12 @@ def trimmed_mean(grads: np.ndarray, f: int, chunk: int = 4096) -> np.ndarray:
     if f == 0:
         return g.mean(axis=0)
     out = np.empty(d, dtype=g.dtype)
+    w = np.zeros(n, dtype=g.dtype)
+    w[f:n - f] = 1.0 / (n - 2 * f)
     for s in range(0, d, chunk):
         blk = np.ascontiguousarray(g[:, s:s + chunk].T)
         blk.sort(axis=1)
-        out[s:s + chunk] = blk[:, f:n - f].sum(axis=1) / (n - 2 * f)
+        np.matmul(blk, w, out=out[s:s + chunk])
     return out
 
 
