@@ -493,7 +493,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
             for k in range(transactions):
                 tx = f"adopt-model {k}".encode()
                 sent[tx] = _time.monotonic()
-                s.put(f"{keys.base}/ledger/submit/{rng.randrange(peers)}", tx)
+                s.put(keys.ledger_submit(rng.randrange(peers)), tx, congestion_control=zenoh.CongestionControl.BLOCK)
                 _time.sleep(interval_ms / 1000.0)
             t_end = _time.monotonic() + 30
             while _time.monotonic() < t_end:

@@ -59,7 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--index", type=int, required=True, help="this peer's index in the membership")
     lp.add_argument("--peers", type=int, required=True, help="number of members (4-10)")
     lp.add_argument("--seed", type=int, default=0, help="run seed (the members' identities)")
-    lp.add_argument("--gossip-ms", type=float, default=20.0)
+    lp.add_argument("--gossip-ms", type=float, default=20.0, help="gossip period while idle")
+    lp.add_argument("--busy-gossip-ms", type=float, default=2.0, help="gossip period while a decision waits for its order")
     lp.add_argument("--out", default="", help="directory for the peer's results at exit")
     au = sub.add_parser("audit", help="audit records of critical events")
     aus = au.add_subparsers(dest="audit", required=True, parser_class=_Parser)
@@ -154,9 +155,9 @@ def _cmd_ledger_peer(a) -> int:
     from .keys import Keys
 
     Keys(a.run)
-    if a.gossip_ms <= 0:
-        raise ConfigError(f"--gossip-ms: expected > 0 (got {a.gossip_ms})")
-    cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.out)
+    if a.gossip_ms <= 0 or a.busy_gossip_ms <= 0:
+        raise ConfigError(f"--gossip-ms and --busy-gossip-ms: expected > 0 (got {a.gossip_ms}, {a.busy_gossip_ms})")
+    cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out)
     _validate(cfg)
     return peer_main(cfg)
 

@@ -81,6 +81,9 @@ class Hashgraph:
         self.witnesses: dict[int, list[bytes]] = {}
         self.order: list[bytes] = []
         self._ordered: set[bytes] = set()
+        self._unordered: dict[bytes, None] = {}
+        """events not yet given a round received (insertion order), so ordering a round
+        looks at those, not at the whole history"""
         self.max_round = 0
         self._decided_upto = -1
         self._fame_floor = 0
@@ -121,6 +124,7 @@ class Hashgraph:
         self.nodes[ev.hash] = node
         self.by_creator[ev.creator][ev.seq] = ev.hash
         self.heads[ev.creator] = ev.hash
+        self._unordered[ev.hash] = None
         self._divide_round(node)
         self._decide_fame()
         self._find_order()
@@ -216,9 +220,8 @@ class Hashgraph:
             famous = [w for w in self.witnesses[r] if self.nodes[w].famous]
             # unique famous witnesses (at most one per creator; forkers are excluded)
             fresh = []
-            for h, node in self.nodes.items():
-                if h in self._ordered or node.round_received is not None:
-                    continue
+            for h in list(self._unordered):
+                node = self.nodes[h]
                 if famous and all(self.is_ancestor(h, w) for w in famous):
                     times = []
                     for w in famous:
@@ -243,6 +246,8 @@ class Hashgraph:
                                       bytes(a ^ b for a, b in zip(self.nodes[h].ev.signature[:32], whiten)), h))
             self.order.extend(fresh)
             self._ordered.update(fresh)
+            for h in fresh:
+                del self._unordered[h]
             self._decided_upto = r
             r += 1
 

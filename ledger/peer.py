@@ -1,7 +1,8 @@
 """A ledger peer process: hashgraph consensus over real network gossip (Zenoh).
 
 Gossip is push-sync with random peer choice, as in Baird's protocol: every
-``gossip_ms`` a peer picks a random other member j and sends it the events j lacks
+``gossip_ms`` (``busy_gossip_ms`` while a decision waits for its order) a peer picks a
+random other member j and sends it the events j lacks
 (judged from the ancestry vector j sent last); j inserts them, then creates a new event
 whose other-parent is the sender's latest event, carrying the transactions submitted to
 j since (on ``ledger/submit/<j>``: a client submits through any one peer). Each peer
@@ -45,6 +46,7 @@ from .zk import verify_bundle
 MAX_BATCH = 300
 MAX_JOBS = 2000
 LOG_TX = b"log "
+IN_FLIGHT_S = 5.0
 
 
 def peer_key(run_seed: int, index: int) -> Ed25519PrivateKey:
@@ -79,7 +81,10 @@ class PeerConfig:
     seed: int = 0
     """run seed (identities)"""
     gossip_ms: float = 20.0
-    """gossip period, ms"""
+    """gossip period while idle (no decision waiting for its order), ms"""
+    busy_gossip_ms: float = 2.0
+    """gossip period while a decision waits for its order (and at once on a submission):
+    consensus needs a few rounds of gossip, so this sets the latency; idle peers stay cheap"""
     out: str = ""
     """directory for this peer's results ("" : none)"""
     rpc_timeout_ms: float = 150.0
@@ -111,6 +116,10 @@ class LedgerPeer:
         self.subs = [session.declare_subscriber(f"{keys.base}/ledger/sync/{cfg.index}", self._on_sync),
                      session.declare_subscriber(f"{keys.base}/ledger/submit/{cfg.index}", self._on_submit)]
         self.seen_tx: set[bytes] = set()
+        self.kick = threading.Event()
+        self.in_flight: dict[bytes, float] = {}
+        """events carrying transactions not yet ordered, and when they came (while any
+        younger than IN_FLIGHT_S, gossip is fast)"""
         # layer 3 audit: the log (leaf hashes in consensus order, the same at every peer),
         # signed tree heads, and the entries this peer took in from UAVs
         self.peer_pubs = pubs
@@ -145,6 +154,8 @@ class LedgerPeer:
         self.pending_tx = self.pending_tx[50:]
         e = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now(), txs)
         self.hg.insert(e)
+        if txs:
+            self.in_flight[e.hash] = time.monotonic()
 
     def _insert_all(self, events: list[Event]) -> None:
         queue = self.waiting + events
@@ -159,6 +170,8 @@ class LedgerPeer:
                 try:
                     self.hg.insert(e)
                     progress = True
+                    if e.transactions:
+                        self.in_flight[e.hash] = time.monotonic()
                 except HashgraphError as exc:
                     if "unknown parent" in str(exc):
                         rest.append(e)
@@ -191,10 +204,31 @@ class LedgerPeer:
         with self.lock:
             self.pending_tx.append(tx)
             self.submitted.setdefault(tx, time.monotonic())
+        self.kick.set()
+
+    def busy(self) -> bool:
+        with self.lock:
+            if self.pending_tx:
+                return True
+            old = time.monotonic() - IN_FLIGHT_S
+            for h in [h for h, t in self.in_flight.items() if t < old]:
+                del self.in_flight[h]   # never ordered (a forker's event): stop hurrying for it
+            return bool(self.in_flight)
+
+    def run(self, stop: threading.Event) -> None:
+        """Gossip until stopped: every ``gossip_ms`` when idle, every ``busy_gossip_ms``
+        while a decision waits for its order, and at once when one is submitted."""
+        while not stop.is_set():
+            period = self.cfg.busy_gossip_ms if self.busy() else self.cfg.gossip_ms
+            self.kick.wait(period / 1000.0)
+            self.kick.clear()
+            if not stop.is_set():
+                self.gossip_once()
 
     def _publish_order(self, before: int) -> None:
         now = time.monotonic()
         for pos in range(before, len(self.hg.order)):
+            self.in_flight.pop(self.hg.order[pos], None)
             ev = self.hg.nodes[self.hg.order[pos]].ev
             for tx in ev.transactions:
                 digest = hashlib.sha256(tx).digest()
@@ -312,6 +346,7 @@ class LedgerPeer:
             tx = LOG_TX + lh.hex().encode() + f" uav={uav} {event.split('|')[0]}".encode()
             self.pending_tx.append(tx)
             self.submitted.setdefault(tx, time.monotonic())
+        self.kick.set()
 
     def write_audit(self) -> None:
         """Audit records of this peer's entries now under a co-signed tree head: each
@@ -417,9 +452,10 @@ def main(cfg: PeerConfig) -> int:
         worker = threading.Thread(target=peer.work, args=(stop,), name="ledger-worker", daemon=True)
         worker.start()
         token = session.liveliness().declare_token(keys.alive("ledger", cfg.index))
+        stopper = threading.Thread(target=lambda: (stop.wait(), peer.kick.set()), daemon=True)
+        stopper.start()
         try:
-            while not stop.wait(cfg.gossip_ms / 1000.0):
-                peer.gossip_once()
+            peer.run(stop)
         finally:
             stop.set()
             worker.join(5.0)

@@ -139,7 +139,8 @@ class RegionalServer:
             # a critical decision for layer 3: it takes effect once the ledger orders it
             tx = f"quarantine uav={uav} region={self.cfg.region} by={self.name}".encode()
             peer = uav % self.cfg.ledger_peers
-            self.s.put(self.k.ledger_submit(peer), tx)
+            # BLOCK: a decision must not be dropped by a congested queue (DROP is Zenoh's default)
+            self.s.put(self.k.ledger_submit(peer), tx, congestion_control=zenoh.CongestionControl.BLOCK)
             with self.lock:
                 self.proposed.append(uav)
 

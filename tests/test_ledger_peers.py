@@ -38,7 +38,7 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path):
             wait_for(lambda: len(alive) == n, 60, "4 ledger peers")
             txs = [f"quarantine uav {k}".encode() for k in range(20)]
             for k, tx in enumerate(txs):
-                s.put(f"{keys.base}/ledger/submit/{k % n}", tx)   # through any one peer
+                s.put(keys.ledger_submit(k % n), tx, congestion_control=zenoh.CongestionControl.BLOCK)  # through any one peer
                 time.sleep(0.02)
             wait_for(lambda: all(len(got[i]) >= len(txs) for i in range(n)), 60, "every peer to order every transaction")
             sub.undeclare()
@@ -115,7 +115,7 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
             from ledger.audit import entry_signed_part
             bad_proof["sig"] = uav_key(7, 6).sign(entry_signed_part(6, other["event"], bad_proof["proof"]))
             for k, m in enumerate(good + [msgpack.packb(forged), msgpack.packb(bad_proof), b"\x93junk"]):
-                s.put(keys.ledger_store(k % n), m)
+                s.put(keys.ledger_store(k % n), m, congestion_control=zenoh.CongestionControl.BLOCK)
             wait_for(lambda: len(list((tmp_path / "audit").glob("*.json"))) >= 3 if (tmp_path / "audit").is_dir()
                      else False, 60, "three audit records")
             time.sleep(0.5)
