@@ -5,9 +5,15 @@ received, median consensus timestamp and a total order.
 
 Ancestry is incremental: every event carries, per member, the highest sequence number of
 that member's events among its ancestors (``last``), so "x is a descendant of y" is one
-comparison. Forks (a member signing two events with the same self-parent) are detected
-on insertion; the forking member is excluded from then on (its later events are refused)
-and an event never "sees" an event whose creator is known to fork.
+comparison for a member whose events form one chain.
+
+Forks (a member signing two events with the same self-parent) follow Baird's
+definitions, which depend only on an event's ancestry, never on what a peer happens to
+know, so every peer decides alike: both twins are kept in the graph (honest events may
+build on either); x *sees* y iff y is an ancestor of x and x's ancestry holds no fork by
+y's creator; only unique famous witnesses take part in ordering. For a member known to
+fork, every event records the head of that member's chain in its ancestry, or FORK when
+its ancestry holds both branches.
 
 Members are 0..n-1 with Ed25519 keys fixed per run.
 """
@@ -21,6 +27,8 @@ from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 COIN_PERIOD = 10
+FORK = b"fork"
+"""marks an ancestry that holds a fork by a member"""
 
 
 @dataclass(frozen=True)
@@ -67,6 +75,9 @@ class _Node:
     votes: dict = field(default_factory=dict)
     round_received: int | None = None
     consensus_ts: int | None = None
+    fheads: dict = field(default_factory=dict)
+    """for members known to fork when this event arrived: their chain head in its
+    ancestry (a hash), FORK, or None (none of their events)"""
 
 
 class Hashgraph:
@@ -78,6 +89,8 @@ class Hashgraph:
         self.by_creator: list[dict[int, bytes]] = [dict() for _ in range(self.n)]
         self.heads: list[bytes | None] = [None] * self.n
         self.forkers: set[int] = set()
+        self.twins: dict[tuple[int, int], list[bytes]] = {}
+        """(member, seq) -> every event a forking member signed at that position"""
         self.witnesses: dict[int, list[bytes]] = {}
         self.order: list[bytes] = []
         self._ordered: set[bytes] = set()
@@ -97,8 +110,6 @@ class Hashgraph:
             return
         if not 0 <= ev.creator < self.n:
             raise HashgraphError(f"creator must be in [0, {self.n}) (got {ev.creator})")
-        if ev.creator in self.forkers:
-            raise HashgraphError(f"member {ev.creator} forked: its events are excluded")
         try:
             self.keys[ev.creator].verify(ev.signature, ev.content())
         except InvalidSignature:
@@ -112,46 +123,113 @@ class Hashgraph:
         expect = sp.ev.seq + 1 if sp else 0
         if ev.seq != expect:
             raise HashgraphError(f"sequence number {ev.seq}, expected {expect}")
-        if ev.seq in self.by_creator[ev.creator]:
-            self.forkers.add(ev.creator)  # two events with one self-parent: a fork
-            raise HashgraphError(f"fork by member {ev.creator} detected")
+        c = ev.creator
+        twin = self.by_creator[c].get(ev.seq)
+        if twin is not None:
+            # two events with one position in one member's chain: a fork (kept, see above)
+            self.forkers.add(c)
+            self.twins.setdefault((c, ev.seq), [twin]).append(ev.hash)
         last = list(sp.last) if sp else [-1] * self.n
         op = self.nodes.get(ev.other_parent) if ev.other_parent else None
         if op is not None:
             last = [max(a, b) for a, b in zip(last, op.last)]
-        last[ev.creator] = ev.seq
+        last[c] = max(last[c], ev.seq)
         node = _Node(ev, last)
+        for f in self.forkers:
+            h = self._combine(self._head_of(sp, f), self._head_of(op, f))
+            node.fheads[f] = ev.hash if f == c and h is not FORK else h
         self.nodes[ev.hash] = node
-        self.by_creator[ev.creator][ev.seq] = ev.hash
-        self.heads[ev.creator] = ev.hash
+        if twin is None:
+            self.by_creator[c][ev.seq] = ev.hash
+            if sp is None or self.heads[c] == ev.self_parent or self.heads[c] is None:
+                self.heads[c] = ev.hash
         self._unordered[ev.hash] = None
         self._divide_round(node)
         self._decide_fame()
         self._find_order()
 
     # ------------------------------------------------------------ relations
+    def _head_of(self, node: _Node | None, c: int):
+        """The head of member c's chain in node's ancestry (a hash, FORK, or None)."""
+        if node is None:
+            return None
+        if c in node.fheads:
+            return node.fheads[c]
+        s = node.last[c]
+        # c was not known to fork when node arrived: its c-ancestors are one chain, the
+        # one by_creator holds (a later twin cannot be an ancestor of an earlier event)
+        return self.by_creator[c].get(s) if s >= 0 else None
+
+    def _back(self, h: bytes, seq: int) -> bytes | None:
+        """h's self-ancestor at position seq (walking its own chain)."""
+        node = self.nodes[h]
+        while node.ev.seq > seq:
+            node = self.nodes[node.ev.self_parent]
+        return node.ev.hash if node.ev.seq == seq else None
+
+    def _combine(self, a, b):
+        if a is FORK or b is FORK:
+            return FORK
+        if a is None or b is None:
+            return a if b is None else b
+        if self.nodes[a].ev.seq < self.nodes[b].ev.seq:
+            a, b = b, a
+        return a if self._back(a, self.nodes[b].ev.seq) == b else FORK
+
     def is_ancestor(self, y: bytes, x: bytes) -> bool:
         """y is x or an ancestor of x."""
         ny, nx = self.nodes[y], self.nodes[x]
-        return nx.last[ny.ev.creator] >= ny.ev.seq
+        c = ny.ev.creator
+        if nx.last[c] < ny.ev.seq:
+            return False
+        if c not in self.forkers:
+            return True
+        h = self._head_of(nx, c)
+        if h is None:
+            return False
+        if h is not FORK:
+            return self._back(h, ny.ev.seq) == y
+        # both branches below x: search x's ancestry (pruned where c's chain cannot reach y)
+        stack, seen = [x], set()
+        while stack:
+            h = stack.pop()
+            if h == y:
+                return True
+            if h in seen:
+                continue
+            seen.add(h)
+            e = self.nodes[h]
+            if e.last[c] < ny.ev.seq:
+                continue
+            stack.extend(p for p in (e.ev.self_parent, e.ev.other_parent) if p)
+        return False
+
+    def forked_below(self, x: bytes, c: int) -> bool:
+        """x's ancestry holds a fork by member c."""
+        return c in self.forkers and self._head_of(self.nodes[x], c) is FORK
 
     def sees(self, x: bytes, y: bytes) -> bool:
-        return self.nodes[y].ev.creator not in self.forkers and self.is_ancestor(y, x)
+        return not self.forked_below(x, self.nodes[y].ev.creator) and self.is_ancestor(y, x)
 
     def strongly_sees(self, x: bytes, y: bytes) -> bool:
         """x sees events by more than 2n/3 members that each see y: for each member c, the
-        latest event of c that x has as ancestor is a descendant of y iff some event of c
-        between y and x is (ancestry is monotone along c's chain)."""
+        latest event of c that x sees is a descendant of y iff some event of c between y
+        and x is (ancestry is monotone along c's chain)."""
         ny, nx = self.nodes[y], self.nodes[x]
-        if ny.ev.creator in self.forkers:
+        if self.forked_below(x, ny.ev.creator):
             return False
         count = 0
         for c in range(self.n):
-            s = nx.last[c]
-            if s < 0 or c in self.forkers:
-                continue
-            z = self.nodes[self.by_creator[c][s]]
-            if z.last[ny.ev.creator] >= ny.ev.seq:
+            if c in self.forkers:
+                h = self._head_of(nx, c)
+                if h is None or h is FORK:
+                    continue
+            else:
+                s = nx.last[c]
+                if s < 0:
+                    continue
+                h = self.by_creator[c][s]
+            if self.sees(h, y):
                 count += 1
         return count >= self.supermajority
 
@@ -217,8 +295,13 @@ class Hashgraph:
     def _find_order(self) -> None:
         r = self._decided_upto + 1
         while self._round_decided(r):
-            famous = [w for w in self.witnesses[r] if self.nodes[w].famous]
-            # unique famous witnesses (at most one per creator; forkers are excluded)
+            famous_all = [w for w in self.witnesses[r] if self.nodes[w].famous]
+            # the unique famous witnesses: a creator with two famous witnesses (a fork)
+            # contributes none
+            per = {}
+            for w in famous_all:
+                per.setdefault(self.nodes[w].ev.creator, []).append(w)
+            famous = [ws[0] for ws in per.values() if len(ws) == 1]
             fresh = []
             for h in list(self._unordered):
                 node = self.nodes[h]
@@ -227,14 +310,21 @@ class Hashgraph:
                     for w in famous:
                         # the earliest self-ancestor of w that has h as ancestor
                         c = self.nodes[w].ev.creator
+                        if c in self.forkers:
+                            chain = [w]
+                            while self.nodes[chain[-1]].ev.self_parent:
+                                chain.append(self.nodes[chain[-1]].ev.self_parent)
+                            chain.reverse()
+                        else:
+                            chain = None
                         lo, hi = 0, self.nodes[w].ev.seq
                         while lo < hi:
                             mid = (lo + hi) // 2
-                            if self.is_ancestor(h, self.by_creator[c][mid]):
+                            if self.is_ancestor(h, chain[mid] if chain else self.by_creator[c][mid]):
                                 hi = mid
                             else:
                                 lo = mid + 1
-                        times.append(self.nodes[self.by_creator[c][lo]].ev.timestamp)
+                        times.append(self.nodes[chain[lo] if chain else self.by_creator[c][lo]].ev.timestamp)
                     times.sort()
                     node.round_received = r
                     node.consensus_ts = times[len(times) // 2] if len(times) % 2 else times[len(times) // 2 - 1]

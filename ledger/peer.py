@@ -44,6 +44,7 @@ from .records import public_bytes, sign
 from .zk import verify_bundle
 
 MAX_BATCH = 300
+MAX_WANT = 64
 MAX_JOBS = 2000
 LOG_TX = b"log "
 IN_FLIGHT_S = 5.0
@@ -91,6 +92,9 @@ class PeerConfig:
     """DHT: per-RPC timeout"""
     republish_s: float = 30.0
     """DHT: period of re-storing the records this peer holds"""
+    behaviour: str = "honest"
+    """honest, or fork (Byzantine, for tests and benchmarks: every 5th event it signs a
+    second one on the same self-parent and gives it to one peer)"""
 
 
 class LedgerPeer:
@@ -117,6 +121,7 @@ class LedgerPeer:
                      session.declare_subscriber(f"{keys.base}/ledger/submit/{cfg.index}", self._on_submit)]
         self.seen_tx: set[bytes] = set()
         self.kick = threading.Event()
+        self.fork_twin: Event | None = None
         self.in_flight: dict[bytes, float] = {}
         """events carrying transactions not yet ordered, and when they came (while any
         younger than IN_FLIGHT_S, gossip is fast)"""
@@ -154,6 +159,10 @@ class LedgerPeer:
         self.pending_tx = self.pending_tx[50:]
         e = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now(), txs)
         self.hg.insert(e)
+        if self.cfg.behaviour == "fork" and seq % 5 == 4 and self.fork_twin is None:
+            # Byzantine: sign a second event on the same self-parent, for one other peer
+            self.fork_twin = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now() + 1,
+                                        (b"twin",))
         if txs:
             self.in_flight[e.hash] = time.monotonic()
 
@@ -191,6 +200,7 @@ class LedgerPeer:
             with self.lock:
                 self.malformed += 1
             return
+        want = msg.get("want") if isinstance(msg.get("want"), list) else []
         with self.lock:
             before = len(self.hg.order)
             self._insert_all(events)
@@ -198,6 +208,39 @@ class LedgerPeer:
             if isinstance(head, bytes) and self.hg.has(head):
                 self._create(head)
             self._publish_order(before)
+            fill = self._fill(want[:MAX_WANT])
+        if fill:
+            self.pubs[sender].put(self._sync_payload(fill))
+
+    def _missing(self) -> list[bytes]:
+        """Parents of buffered events that this peer does not have (asked for in syncs:
+        a fork's second branch is not in the senders' chains, so vectors cannot find it)."""
+        out = []
+        for e in self.waiting:
+            for p in (e.self_parent, e.other_parent):
+                if p and not self.hg.has(p) and p not in out:
+                    out.append(p)
+        return out[:MAX_WANT]
+
+    def _fill(self, want: list) -> list[Event]:
+        """Events a peer asked for, each with up to 32 of its self-ancestors, parents first."""
+        got: dict[bytes, Event] = {}
+        for h in want:
+            if not isinstance(h, bytes):
+                continue
+            for _ in range(32):
+                node = self.hg.nodes.get(h)
+                if node is None or h in got:
+                    break
+                got[h] = node.ev
+                h = node.ev.self_parent
+        return sorted(got.values(), key=lambda e: sum(self.hg.nodes[e.hash].last))
+
+    def _sync_payload(self, events: list[Event]) -> bytes:
+        head = self.hg.heads[self.cfg.index]
+        last = self.hg.nodes[head].last if head else [-1] * self.cfg.peers
+        return msgpack.packb({"from": self.cfg.index, "last": list(last), "head": head,
+                              "events": [encode_event(e) for e in events], "want": self._missing()})
 
     def _on_submit(self, sample) -> None:
         tx = sample.payload.to_bytes()
@@ -408,14 +451,15 @@ class LedgerPeer:
                     h = chain.get(s)
                     if h is not None:
                         out.append(self.hg.nodes[h].ev)
-            out.sort(key=lambda e: sum(self.hg.nodes[e.hash].last))  # parents before children
+            if self.fork_twin is not None:
+                out.append(self.fork_twin)   # Byzantine: the other twin, to this peer only
+                self.fork_twin = None
+            out.sort(key=lambda e: sum(self.hg.nodes[e.hash].last) if e.hash in self.hg.nodes
+                     else sum(self.hg.nodes[e.self_parent].last) + 1)  # parents before children
             out = out[:MAX_BATCH]
             for e in out:
                 have[e.creator] = max(have[e.creator], e.seq)
-            head = self.hg.heads[self.cfg.index]
-            last = self.hg.nodes[head].last if head else [-1] * self.cfg.peers
-            payload = msgpack.packb({"from": self.cfg.index, "last": list(last), "head": head,
-                                     "events": [encode_event(e) for e in out]})
+            payload = self._sync_payload(out)
         self.pubs[j].put(payload)
 
     def results(self) -> dict:
@@ -474,6 +518,8 @@ def _validate(cfg: PeerConfig) -> None:
 
     if not 0 <= cfg.index < cfg.peers or cfg.peers < 4:
         raise ConfigError(f"need 4 or more peers and 0 <= index < peers (got index {cfg.index} of {cfg.peers})")
+    if cfg.behaviour not in ("honest", "fork"):
+        raise ConfigError(f"behaviour: expected honest or fork (got {cfg.behaviour!r})")
 
 
 def cli(argv: list[str] | None = None) -> int:

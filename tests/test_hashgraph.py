@@ -54,7 +54,7 @@ def test_random_gossip_with_loss_gives_every_peer_the_same_order(seed):
             assert a[:k] == b[:k]
 
 
-def test_a_fork_is_detected_and_the_forker_excluded():
+def test_a_fork_is_detected_and_seen_by_ancestry_alone():
     keys, pubs = members(4)
     g = Hashgraph(pubs)
     roots = [make_event(keys[i], i, 0, b"", b"", 0) for i in range(4)]
@@ -63,14 +63,80 @@ def test_a_fork_is_detected_and_the_forker_excluded():
     a = make_event(keys[3], 3, 1, roots[3].hash, roots[0].hash, 1, (b"pay alice",))
     b = make_event(keys[3], 3, 1, roots[3].hash, roots[1].hash, 1, (b"pay bob",))
     g.insert(a)
-    with pytest.raises(HashgraphError, match="fork"):
-        g.insert(b)
-    assert 3 in g.forkers
-    with pytest.raises(HashgraphError, match="excluded"):
-        g.insert(make_event(keys[3], 3, 2, a.hash, roots[2].hash, 2))
-    assert g.is_ancestor(roots[3].hash, a.hash)
-    assert not g.sees(a.hash, roots[3].hash)                  # nothing of a forker is seen any more
-    assert g.sees(a.hash, roots[0].hash)
+    g.insert(b)                                            # kept: honest events may build on it
+    assert g.forkers == {3} and g.twins[(3, 1)] == [a.hash, b.hash]
+    x = make_event(keys[0], 0, 1, roots[0].hash, a.hash, 2)  # holds one twin
+    y = make_event(keys[1], 1, 1, roots[1].hash, b.hash, 2)  # holds the other
+    g.insert(x)
+    g.insert(y)
+    z = make_event(keys[0], 0, 2, x.hash, y.hash, 3)          # holds both: a fork below it
+    g.insert(z)
+    assert g.sees(x.hash, a.hash) and g.sees(x.hash, roots[3].hash) and not g.is_ancestor(b.hash, x.hash)
+    assert g.is_ancestor(a.hash, z.hash) and g.is_ancestor(b.hash, z.hash)
+    assert not g.sees(z.hash, a.hash) and not g.sees(z.hash, roots[3].hash)   # nothing of the forker
+    assert g.sees(z.hash, roots[1].hash) and g.sees(z.hash, y.hash)
+
+
+def _fork_simulation(n, steps, seed, loss=0.2):
+    """Random gossip in which member n-1 forks: at every 5th event it signs two events
+    on one self-parent and hands each to different peers."""
+    rng = random.Random(seed)
+    keys, pubs = members(n)
+    peers = [Hashgraph(pubs) for _ in range(n)]
+    known = [[] for _ in range(n)]
+    bad = n - 1
+    for i in range(n):
+        e = make_event(keys[i], i, 0, b"", b"", 0, (f"tx {i}.0".encode(),))
+        peers[i].insert(e)
+        known[i].append(e)
+    seqs = [0] * n
+    branch = [peers[bad].heads[bad], peers[bad].heads[bad]]
+
+    def give(i, events):
+        for e in events:
+            if not peers[i].has(e.hash):
+                try:
+                    peers[i].insert(e)
+                except HashgraphError:
+                    continue
+                known[i].append(e)
+
+    for step in range(1, steps):
+        i, j = rng.sample(range(n), 2)
+        if rng.random() < loss:
+            continue
+        give(i, known[j])
+        if i == bad:
+            seqs[i] += 1
+            if seqs[i] % 5 == 0:
+                twins = [make_event(keys[i], i, seqs[i], branch[k], peers[i].heads[j], step, (f"twin {k}".encode(),))
+                         for k in (0, 1)]
+                give(i, twins[:1])
+                give(j, known[i] + twins[1:])   # the victim gets the other twin (with its history)
+                branch = [twins[0].hash, twins[0].hash]
+                continue
+            e = make_event(keys[i], i, seqs[i], branch[0], peers[i].heads[j], step)
+            give(i, [e])
+            branch = [e.hash, e.hash]
+            continue
+        seqs[i] += 1
+        e = make_event(keys[i], i, seqs[i], peers[i].heads[i], peers[j].heads[j], step, (f"tx {i}.{seqs[i]}".encode(),))
+        give(i, [e])
+    return peers
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_a_forking_member_is_detected_and_cannot_split_the_honest_order(seed):
+    n = 4 + seed % 4
+    peers = _fork_simulation(n, 45 * n, seed)
+    honest = peers[:-1]
+    assert all(n - 1 in p.forkers for p in honest), "every honest peer saw the fork"
+    orders = [p.order for p in honest]
+    assert max(len(o) for o in orders) > n, "consensus made progress despite the forker"
+    for a in orders:
+        for b in orders:
+            k = min(len(a), len(b))
+            assert a[:k] == b[:k]
 
 
 def test_bad_signature_and_unknown_parent_are_refused():

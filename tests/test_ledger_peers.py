@@ -63,7 +63,7 @@ def test_ledger_peer_command_line_errors_exit_2():
     assert r.returncode == 2 and "run id" in r.stderr
 
 
-def _start_peers(tmp_path, run, n):
+def _start_peers(tmp_path, run, n, extra=None):
     from hfgat.zconf import free_port, tcp_endpoint, wait_port
 
     port = free_port()
@@ -77,7 +77,7 @@ def _start_peers(tmp_path, run, n):
         for i in range(n):
             cfg = tmp_path / f"peer{i}.json"
             cfg.write_text(json.dumps({"run": run, "connect": [ep], "index": i, "peers": n, "seed": 7,
-                                       "out": str(tmp_path)}))
+                                       "out": str(tmp_path), **((extra or {}).get(i, {}))}))
             procs.append(subprocess.Popen([sys.executable, "-m", "ledger", "--config", str(cfg)], cwd=ROOT,
                                           start_new_session=True, stderr=open(tmp_path / f"peer{i}.log", "w")))
     except BaseException:
@@ -138,3 +138,44 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
         assert 3 * len(rec.cosignatures) >= 2 * n
     # every peer holds the stored records (k = 20 > n: every node is among the k closest)
     assert all(r["dht"]["records_held"] == 3 for r in res)
+
+
+def test_a_forking_peer_process_is_detected_and_the_honest_peers_still_agree(tmp_path):
+    import zenoh
+
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+
+    n, run, bad = 5, "forktest", 4
+    ep, procs = _start_peers(tmp_path, run, n, {bad: {"behaviour": "fork"}})
+    keys = Keys(run)
+    got = {i: [] for i in range(n)}
+
+    def on_order(sample):
+        m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        got[m["peer"]].append((m["index"], m["tx"]))
+
+    try:
+        with zenoh.open(client_config([ep])) as s:
+            alive = set()
+            ls = s.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
+                                                   history=True)
+            sub = s.declare_subscriber(keys.ledger_ordered("*"), on_order)
+            wait_for(lambda: len(alive) == n, 60, "5 ledger peers")
+            txs = [f"adopt model region=0 version={k}".encode() for k in range(15)]
+            for k, tx in enumerate(txs):
+                s.put(keys.ledger_submit(k % (n - 1)), tx, congestion_control=zenoh.CongestionControl.BLOCK)
+                time.sleep(0.05)
+            wait_for(lambda: all(len([t for _, t in got[i] if t in txs]) >= len(txs) for i in range(n - 1)), 90,
+                     "every honest peer to order every decision")
+            sub.undeclare()
+            ls.undeclare()
+    finally:
+        stop_processes(procs)
+    res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(n - 1)]
+    assert all(r["forkers"] == [bad] for r in res), [r["forkers"] for r in res]
+    orders = [[t for _, t in sorted(got[i])] for i in range(n - 1)]
+    k = min(len(o) for o in orders)
+    assert all(o[:k] == orders[0][:k] for o in orders)
+    assert set(txs) <= set(orders[0])
