@@ -434,81 +434,294 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
     return doc
 
 
-def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: float = 20.0) -> dict:
-    """Consensus latency of the ledger peers on loopback: from submitting a transaction
-    (through a random peer) to its final order at every peer; plus ZK range-proof timing.
-    (Crashed/forking peers, packet loss, the DHT and the audit-overhead comparison are not
-    measured yet.)"""
+class _PeerNet:
+    """A router and ledger peer processes on loopback for the ledger benchmarks."""
+
+    def __init__(self, n: int, run: str, tmp: Path, udp: bool = False, extra: dict | None = None) -> None:
+        import subprocess
+
+        from .zconf import free_port, tcp_endpoint, wait_port
+
+        self.n, self.run, self.tmp = n, run, tmp
+        self.port = free_port()
+        tcp = tcp_endpoint("127.0.0.1", self.port)
+        self.client_ep = tcp
+        peer_ep = f"udp/127.0.0.1:{self.port}" if udp else tcp
+        listen = ["--listen", tcp] + (["--listen", peer_ep] if udp else [])
+        self.procs = [subprocess.Popen([sys.executable, "-m", "hfgat.router", *listen, "--run", run],
+                                       start_new_session=True)]
+        self.peer_procs = {}
+        try:
+            wait_port("127.0.0.1", self.port, 20)
+            for i in range(n):
+                cfg = tmp / f"{run}-peer{i}.json"
+                cfg.write_text(json.dumps({"run": run, "connect": [peer_ep], "index": i, "peers": n, "seed": 1,
+                                           "out": str(tmp / run), **((extra or {}).get(i, {}))}))
+                p = subprocess.Popen([sys.executable, "-m", "ledger", "--config", str(cfg)], start_new_session=True,
+                                     stderr=open(tmp / f"{run}-peer{i}.log", "w"))
+                self.procs.append(p)
+                self.peer_procs[i] = p
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        from .proc import stop_processes
+
+        stop_processes(self.procs)
+
+    def results(self) -> list[dict]:
+        return [json.loads(f.read_text()) for f in sorted((self.tmp / self.run).glob("ledger-*.json"))]
+
+
+def _wait_alive(session, keys, want: int, timeout: float = 60.0) -> None:
+    import time as _time
+
+    alive = set()
+    ls = session.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
+                                                 history=True)
+    end = _time.monotonic() + timeout
+    while len(alive) < want and _time.monotonic() < end:
+        _time.sleep(0.05)
+    ls.undeclare()
+    if len(alive) < want:
+        raise RuntimeError(f"only {len(alive)} of {want} ledger peers came up")
+
+
+def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag: str, crash: int | None = None,
+               fork: int | None = None, loss_percent: float = 0.0) -> dict:
+    """Submission (through a random honest live peer) to final order at every honest live
+    peer, for one network condition."""
     import random
-    import subprocess
-    import tempfile
     import threading
     import time as _time
+    from contextlib import nullcontext
 
     import msgpack
     import zenoh
 
-    from ledger.zk import prove_at_most, verify_at_most
+    from . import netfault
+    from .keys import Keys
+    from .stats import percentiles
+    from .zconf import client_config
+
+    if loss_percent and netfault.available():
+        return {"condition": tag, "skipped": netfault.available()}
+    run = f"bl{tag.replace('_', '')[:10]}"
+    net = _PeerNet(peers, run, tmp, udp=bool(loss_percent), extra={fork: {"behaviour": "fork"}} if fork is not None else None)
+    honest = [i for i in range(peers) if i not in (crash, fork)]
+    lock = threading.Lock()
+    seen: dict[bytes, dict[int, float]] = {}
+    orders: dict[int, list] = {i: [] for i in range(peers)}
+    sent: dict[bytes, float] = {}
+    try:
+        keys = Keys(run)
+        with zenoh.open(client_config([net.client_ep])) as s:
+            def on_order(sample):
+                m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+                with lock:
+                    seen.setdefault(m["tx"], {})[m["peer"]] = _time.monotonic()
+                    orders[m["peer"]].append((m["index"], m["tx"]))
+
+            sub = s.declare_subscriber(keys.ledger_ordered("*"), on_order)
+            _wait_alive(s, keys, peers)
+            _time.sleep(1.0)
+            if crash is not None:
+                net.peer_procs[crash].kill()   # crashed: gone without a word
+                _time.sleep(0.5)
+            rng = random.Random(0)
+            lossy = netfault.ingress_loss(loss_percent, proto="udp", port=net.port) if loss_percent else nullcontext()
+            print(f"bench ledger: consensus, {tag}: {peers} peers, {transactions} decisions ...", file=sys.stderr,
+                  flush=True)
+            with lossy:
+                for k in range(transactions):
+                    tx = f"adopt model region=0 version={k} sha256={k:064x}".encode()
+                    with lock:
+                        sent[tx] = _time.monotonic()
+                    s.put(keys.ledger_submit(rng.choice(honest)), tx, congestion_control=zenoh.CongestionControl.BLOCK)
+                    _time.sleep(interval_ms / 1000.0)
+                end = _time.monotonic() + 60
+                while _time.monotonic() < end:
+                    with lock:
+                        if all(all(p in seen.get(tx, {}) for p in honest) for tx in sent):
+                            break
+                    _time.sleep(0.05)
+            sub.undeclare()
+    finally:
+        net.close()
+    res = {r["peer"]: r for r in net.results()}
+    lat = [(max(seen[tx][p] for p in honest) - t0) * 1000.0 for tx, t0 in sent.items()
+           if all(p in seen.get(tx, {}) for p in honest)]
+    seqs = [[tx for _, tx in sorted(orders[i])] for i in honest]
+    k = min(len(x) for x in seqs)
+    return {"condition": tag, "peers": peers, "honest_live": len(honest), "crashed": crash, "forking": fork,
+            "loss_percent": loss_percent, "transport": "udp" if loss_percent else "tcp",
+            "decisions": transactions, "ordered_at_every_honest_peer": len(lat),
+            "orders_agree": all(x[:k] == seqs[0][:k] for x in seqs),
+            "forker_detected_by": [p for p in honest if fork is not None and fork in res.get(p, {}).get("forkers", [])],
+            "consensus_latency_ms": percentiles(lat)}
+
+
+def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
+    """Bytes sent and CPU per logged critical event: HF-GAT (the record to one peer, its
+    leaf hash through consensus, co-signed tree heads, the audit record in the DHT) and
+    blockchain logging (the whole record through consensus, checked and chained by every
+    peer), on fresh 7-peer networks, minus what an idle network of the same size spends
+    in the same time."""
+    import random
+    import time as _time
+
+    import zenoh
+
+    from agents.compliance import critical_event, uav_key
 
     from .keys import Keys
+    from .zconf import client_config
+
+    subs = [critical_event(uav_key(1, u), u, 1.0 + u, "reflexive", 40.0 + u % 50, 7.5, 400.0, 15.0)
+            for u in range(events)]
+
+    def one(mode: str) -> dict:
+        run = f"ba{mode}"
+        net = _PeerNet(peers, run, tmp)
+        t0 = None
+        try:
+            keys = Keys(run)
+            with zenoh.open(client_config([net.client_ep])) as s:
+                _wait_alive(s, keys, peers)
+                _time.sleep(2.0)
+                rng = random.Random(1)
+                print(f"bench ledger: audit overhead, {mode}: {events} critical events ...", file=sys.stderr, flush=True)
+                t0 = _time.monotonic()
+                client_bytes = 0
+                if mode != "idle":
+                    for raw in subs:
+                        key = keys.ledger_store(rng.randrange(peers)) if mode == "hfgat" else keys.ledger_submit(rng.randrange(peers))
+                        payload = raw if mode == "hfgat" else b"chain " + raw
+                        client_bytes += len(payload)
+                        s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+                        _time.sleep(0.05)
+                # let it finish: what the pipeline needs to log everything (bounded)
+                _time.sleep(12.0)
+                wall = _time.monotonic() - t0
+        finally:
+            net.close()
+        res = net.results()
+        sent = sum(sum(r["bytes_sent"].values()) + r["dht"]["bytes_out"] for r in res) + client_bytes
+        return {"mode": mode, "wall_s": round(wall, 2), "bytes": sent, "cpu_s": round(sum(r["cpu_s"] for r in res), 3),
+                "logged": [r["audit"]["logged"] for r in res], "audit_records_stored": sum(r["audit"]["audit_records_stored"] for r in res),
+                "chain_blocks": [r["chain"]["blocks"] for r in res],
+                "bytes_by_kind": {k: sum(r["bytes_sent"].get(k, 0) for r in res) for k in ("gossip", "ordered", "sth")}
+                | {"dht": sum(r["dht"]["bytes_out"] for r in res), "client": client_bytes}}
+
+    idle, hf, bc = one("idle"), one("hfgat"), one("blockchain")
+
+    def per_event(row):
+        scale = row["wall_s"] / idle["wall_s"]
+        return {"bytes": round((row["bytes"] - idle["bytes"] * scale) / events, 1),
+                "cpu_ms": round((row["cpu_s"] - idle["cpu_s"] * scale) * 1000.0 / events, 3)}
+
+    a, b = per_event(hf), per_event(bc)
+    return {"peers": peers, "events": events, "idle": idle, "hfgat": hf, "blockchain": bc,
+            "per_event": {"hfgat": a, "blockchain": b},
+            "reduction": {"bytes": round(1 - a["bytes"] / b["bytes"], 4) if b["bytes"] > 0 else None,
+                          "cpu": round(1 - a["cpu_ms"] / b["cpu_ms"], 4) if b["cpu_ms"] > 0 else None},
+            "complete": {"hfgat": all(x == events for x in hf["logged"]) and hf["audit_records_stored"] == events,
+                         "blockchain": all(x == events for x in bc["chain_blocks"])}}
+
+
+def _dht(tmp: Path, nodes: int, gets: int, per_host: int = 16) -> dict:
+    """Get latency and lookup rounds in a DHT of ``nodes`` nodes hosted by several
+    processes (each node its own Zenoh session), read from a client node."""
+    import math
+    import subprocess
+    import time as _time
+
+    import zenoh
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    from ledger.dht import DHTNode
+    from ledger.dht_host import node_ids
+    from ledger.records import sign
+
     from .proc import stop_processes
     from .stats import percentiles
     from .zconf import client_config, free_port, tcp_endpoint, wait_port
 
     port = free_port()
     ep = tcp_endpoint("127.0.0.1", port)
-    run = "benchledger"
-    tmp = Path(tempfile.mkdtemp(prefix="hfgat-ledger-"))
-    procs = [subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", run],
+    base = "hfgat/benchdht"
+    procs = [subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", "benchdht"],
                               start_new_session=True)]
-    lock = threading.Lock()
-    seen: dict[bytes, dict[int, float]] = {}
-    orders: dict[int, list] = {i: [] for i in range(peers)}
     try:
         wait_port("127.0.0.1", port, 20)
-        for i in range(peers):
-            cfg = tmp / f"peer{i}.json"
-            cfg.write_text(json.dumps({"run": run, "connect": [ep], "index": i, "peers": peers, "seed": 1}))
-            procs.append(subprocess.Popen([sys.executable, "-m", "ledger", "--config", str(cfg)], start_new_session=True))
-        keys = Keys(run)
-
-        def on_order(sample):
-            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-            with lock:
-                seen.setdefault(m["tx"], {})[m["peer"]] = _time.monotonic()
-                orders[m["peer"]].append((m["index"], m["tx"]))
-
-        sent: dict[bytes, float] = {}
+        for first in range(0, nodes, per_host):
+            procs.append(subprocess.Popen([sys.executable, "-m", "ledger.dht_host", "--connect", ep, "--base", base,
+                                           "--first", str(first), "--count", str(min(per_host, nodes - first)),
+                                           "--seed", "3"], start_new_session=True))
         with zenoh.open(client_config([ep])) as s:
-            alive = set()
-            ls = s.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
-                                                   history=True)
-            sub = s.declare_subscriber(f"{keys.base}/ledger/ordered/*", on_order)
-            t_end = _time.monotonic() + 60
-            while len(alive) < peers and _time.monotonic() < t_end:
-                _time.sleep(0.05)
-            _time.sleep(1.0)
-            rng = random.Random(0)
-            print(f"bench ledger: {peers} peers, {transactions} transactions ...", file=sys.stderr, flush=True)
-            for k in range(transactions):
-                tx = f"adopt-model {k}".encode()
-                sent[tx] = _time.monotonic()
-                s.put(keys.ledger_submit(rng.randrange(peers)), tx, congestion_control=zenoh.CongestionControl.BLOCK)
-                _time.sleep(interval_ms / 1000.0)
-            t_end = _time.monotonic() + 30
-            while _time.monotonic() < t_end:
-                with lock:
-                    if all(len(seen.get(tx, {})) == peers for tx in sent):
-                        break
-                _time.sleep(0.05)
-            sub.undeclare()
+            up = set()
+            ls = s.liveliness().declare_subscriber(f"{base}/alive/dht/*", lambda x: up.add(str(x.key_expr)), history=True)
+            end = _time.monotonic() + 120
+            while len(up) < nodes and _time.monotonic() < end:
+                _time.sleep(0.1)
             ls.undeclare()
+            print(f"bench ledger: DHT of {len(up)} nodes, {gets} gets ...", file=sys.stderr, flush=True)
+            writer = DHTNode(s, base, Ed25519PrivateKey.generate())
+            reader_s = zenoh.open(client_config([ep]))
+            reader = DHTNode(reader_s, base, Ed25519PrivateKey.generate())
+            ids = node_ids(3, nodes)
+            writer.bootstrap([ids[0]])
+            reader.bootstrap([ids[1]])
+            owner = Ed25519PrivateKey.generate()
+            recs = [sign(owner, f"audit record {k}".encode() * 20, 1, f"event-{k}".encode()) for k in range(gets)]
+            replicas = [writer.put(r) for r in recs]
+            times, rounds, found = [], [], 0
+            for r in recs:
+                reader.lookup_rounds.clear()
+                t = _time.perf_counter()
+                got = reader.get(r.key)
+                times.append((_time.perf_counter() - t) * 1000.0)
+                rounds.append(max(reader.lookup_rounds))
+                found += got == r
+            stats = dict(reader.stats)
+            writer.close()
+            reader.close()
+            reader_s.close()
     finally:
         stop_processes(procs)
-    lat = [(max(seen[tx].values()) - t0) * 1000.0 for tx, t0 in sent.items() if len(seen.get(tx, {})) == peers]
-    seqs = [[tx for _, tx in sorted(orders[i])] for i in range(peers)]
-    k = min(len(x) for x in seqs)
-    agree = all(x[:k] == seqs[0][:k] for x in seqs)
+    bound = math.ceil(math.log2(nodes))
+    return {"nodes": nodes, "hosts": math.ceil(nodes / per_host), "gets": gets, "found": found,
+            "replicas_per_put": percentiles(replicas), "get_ms": percentiles(times), "lookup_rounds": percentiles(rounds),
+            "max_rounds": max(rounds), "rounds_bound_ceil_log2_n": bound, "reader_stats": stats}
+
+
+def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: float = 20.0,
+           dht_nodes: int = 64, audit_events: int = 40) -> dict:
+    """Layer 3 on loopback: consensus latency (submission to final order at every honest
+    peer) clean, with one crashed peer, with one forking peer and with 10 % packet loss;
+    DHT get latency and lookup rounds with 64 nodes; audit overhead per logged event
+    against the blockchain-logging baseline; ZK range-proof timing."""
+    import shutil
+    import tempfile
+    import time as _time
+
+    from ledger.zk import prove_at_most, verify_at_most
+
+    from .stats import percentiles
+
+    tmp = Path(tempfile.mkdtemp(prefix="hfgat-ledger-"))
+    try:
+        conditions = [_consensus(tmp, peers, transactions, interval_ms, "clean"),
+                      _consensus(tmp, peers, transactions, interval_ms, "crashed_1", crash=peers - 2),
+                      _consensus(tmp, peers, transactions, interval_ms, "forking_1", fork=peers - 1),
+                      _consensus(tmp, peers, transactions, interval_ms, "crashed_1_forking_1", crash=peers - 2,
+                                 fork=peers - 1),
+                      _consensus(tmp, peers, transactions, interval_ms, "loss_10_percent", loss_percent=10.0)]
+        dht = _dht(tmp, dht_nodes, 100)
+        audit = _audit_overhead(tmp, peers, audit_events)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     prove, verify = [], []
     for v in range(20):
         t0 = _time.perf_counter()
@@ -517,15 +730,51 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
         verify_at_most(p, b"bench")
         verify.append((_time.perf_counter() - t1) * 1e3)
         prove.append((t1 - t0) * 1e3)
-    doc = {"benchmark": "ledger", "peers": peers, "transactions": transactions, "interval_ms": interval_ms,
-           "ordered_at_every_peer": len(lat), "orders_agree": agree,
-           "consensus_latency_ms": percentiles(lat),
+    clean = conditions[0]["consensus_latency_ms"]
+    doc = {"benchmark": "ledger", "peers": peers, "decisions": transactions, "interval_ms": interval_ms,
+           "consensus": conditions, "dht": dht, "audit_overhead": audit,
            "range_proof_16_bit_ms": {"prove": percentiles(prove), "verify": percentiles(verify),
                                      "bytes": len(p.to_bytes())},
-           "not_measured": ["1 crashed and 1 forking peer", "10 % packet loss", "DHT get latency",
-                            "audit overhead vs blockchain logging"]}
+           "targets": {
+               "consensus_clean_p50_at_most_30_ms": (clean["p50"] or 1e9) <= 30.0,
+               "consensus_clean_p95_at_most_50_ms": (clean["p95"] or 1e9) <= 50.0,
+               "dht_get_p95_at_most_20_ms": (dht["get_ms"]["p95"] or 1e9) <= 20.0,
+               "dht_lookups_within_ceil_log2_n_rounds": dht["max_rounds"] <= dht["rounds_bound_ceil_log2_n"],
+               "audit_bytes_at_least_85_percent_below_blockchain": (audit["reduction"]["bytes"] or 0) >= 0.85,
+               "audit_cpu_at_least_85_percent_below_blockchain": (audit["reduction"]["cpu"] or 0) >= 0.85,
+               "range_proof_prove_and_verify_at_most_15_ms": max(percentiles(prove)["p95"], percentiles(verify)["p95"]) <= 15.0,
+           }}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "ledger.json").write_text(json.dumps(doc, indent=1))
-    print(json.dumps(doc, indent=1))
+    _ledger_figure(doc, out / "ledger.png")
+    print(json.dumps(doc["targets"], indent=1))
+    print(f"wrote {out / 'ledger.json'} and {out / 'ledger.png'}")
     return doc
+
+
+def _ledger_figure(doc: dict, path: Path) -> None:
+    from .figures import _plt
+
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
+    rows = [c for c in doc["consensus"] if "consensus_latency_ms" in c]
+    names = [c["condition"].replace("_", " ") for c in rows]
+    x = range(len(rows))
+    ax[0].bar([i - 0.2 for i in x], [c["consensus_latency_ms"]["p50"] or 0 for c in rows], 0.4, label="p50")
+    ax[0].bar([i + 0.2 for i in x], [c["consensus_latency_ms"]["p95"] or 0 for c in rows], 0.4, label="p95")
+    ax[0].axhline(30, color="r", lw=0.8, ls="--", label="targets 30 / 50 ms")
+    ax[0].axhline(50, color="r", lw=0.8)
+    ax[0].set_xticks(list(x), names, rotation=20, fontsize=8)
+    ax[0].set(ylabel="ms", title=f"consensus latency, {doc['peers']} peers")
+    ax[0].legend(fontsize=8)
+    pe = doc["audit_overhead"]["per_event"]
+    ax[1].bar([0, 1], [pe["hfgat"]["bytes"] / 1000, pe["blockchain"]["bytes"] / 1000], color=["tab:blue", "tab:gray"])
+    ax2 = ax[1].twinx()
+    ax2.bar([3, 4], [pe["hfgat"]["cpu_ms"], pe["blockchain"]["cpu_ms"]], color=["tab:blue", "tab:gray"])
+    ax[1].set_xticks([0, 1, 3, 4], ["HF-GAT\nkB", "blockchain\nkB", "HF-GAT\nCPU ms", "blockchain\nCPU ms"], fontsize=8)
+    ax[1].set(ylabel="kB sent per logged event", title="audit overhead per logged event")
+    ax2.set_ylabel("CPU ms per logged event")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -100,9 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     av.add_argument("--seeds", default="1,2")
     av.add_argument("--urban-duration", type=float, default=120.0)
     av.add_argument("--out", default="bench/results")
-    lg = bs.add_parser("ledger", help="consensus latency of ledger peer processes; ZK proof timing")
+    lg = bs.add_parser("ledger", help="consensus latency (clean, crashed, forking, 10 %% loss), DHT of 64 nodes, "
+                                      "audit overhead vs blockchain logging, ZK proof timing")
     lg.add_argument("--peers", type=int, default=7)
-    lg.add_argument("--transactions", type=int, default=200)
+    lg.add_argument("--transactions", type=int, default=200, help="decisions per consensus condition")
+    lg.add_argument("--dht-nodes", type=int, default=64)
+    lg.add_argument("--audit-events", type=int, default=40)
     lg.add_argument("--out", default="bench/results")
     fe = bs.add_parser("federated", help="attacks x aggregation, static vs adaptive DP, trimmed-mean speed")
     fe.add_argument("--uavs", type=int, default=50)
@@ -243,7 +246,10 @@ def _cmd_bench(a) -> int:
         bench.layers(a.out, a.uavs, a.ticks, a.checkpoint)
         return 0
     if a.bench == "ledger":
-        bench.ledger(a.out, a.peers, a.transactions)
+        if not 4 <= a.peers <= 10 or a.transactions < 1 or a.dht_nodes < 4 or a.audit_events < 1:
+            raise ConfigError("bench ledger: expected 4 <= --peers <= 10, --transactions >= 1, --dht-nodes >= 4, "
+                              "--audit-events >= 1")
+        bench.ledger(a.out, a.peers, a.transactions, dht_nodes=a.dht_nodes, audit_events=a.audit_events)
         return 0
     if a.bench == "federated":
         from agents.attacks import GRADIENT_ATTACKS

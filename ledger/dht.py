@@ -80,7 +80,8 @@ class DHTNode:
         self.store: dict[bytes, Record] = {}
         self.lock = threading.Lock()
         self.stats = {"rpc_in": 0, "rpc_out": 0, "rpc_timeouts": 0, "malformed": 0, "forged": 0,
-                      "puts_rejected": 0, "gets_rejected": 0, "read_repairs": 0, "republished": 0}
+                      "puts_rejected": 0, "gets_rejected": 0, "read_repairs": 0, "republished": 0,
+                      "bytes_out": 0}
         self.lookup_rounds: list[int] = []
         self.known: set[int] = set()
         """every node id ever heard from (sizes the read quorum in a small network)"""
@@ -113,7 +114,10 @@ class DHTNode:
             self.table.seen(caller, time.monotonic())
             self.known.add(caller)
             reply = self._serve(op, msg, caller)
-        query.reply(query.key_expr, msgpack.packb(reply))
+        data = msgpack.packb(reply)
+        query.reply(query.key_expr, data)
+        with self.lock:
+            self.stats["bytes_out"] += len(data)
 
     def _serve(self, op: str, msg: dict, caller: int) -> dict:
         if op == "ping":
@@ -168,6 +172,7 @@ class DHTNode:
             out[n] = rep
         with self.lock:
             self.stats["rpc_out"] += len(nodes)
+            self.stats["bytes_out"] += len(payload) * len(nodes)
             for n, rep in out.items():
                 if rep is None:
                     self.stats["rpc_timeouts"] += 1
@@ -220,6 +225,8 @@ class DHTNode:
                     except RecordError:
                         with self.lock:
                             self.stats["gets_rejected"] += 1
+            if want_value is not None and len(found) >= self.p.read_quorum:
+                break   # FIND_VALUE ends once enough replicas have answered with the value
             live = sorted((n for n in shortlist if n not in dead), key=lambda n: n ^ target)
             best = live[0] if live else None
             if best_before is not None and best is not None and (best ^ target) >= (best_before ^ target):

@@ -47,6 +47,9 @@ MAX_BATCH = 300
 MAX_WANT = 64
 MAX_JOBS = 2000
 LOG_TX = b"log "
+CHAIN_TX = b"chain "
+"""the blockchain-logging baseline: the whole critical-event record goes through
+consensus, and every peer checks it and appends it to its hash chain"""
 IN_FLIGHT_S = 5.0
 
 
@@ -136,7 +139,11 @@ class LedgerPeer:
         self.audited: set[bytes] = set()
         self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
                        "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
-                       "sth_signed": 0, "sth_received": 0, "sth_rejected": 0}
+                       "sth_signed": 0, "sth_received": 0, "sth_rejected": 0, "chain_invalid": 0}
+        self.bytes_sent: dict[str, int] = {}
+        self.chain_head = b"\x00" * 32
+        self.chain_blocks = 0
+        self.chain_bytes = 0
         self.reject_reasons: dict[str, int] = {}
         self.kinds: dict[str, int] = {}
         self.jobs: queue.Queue = queue.Queue(MAX_JOBS)
@@ -210,7 +217,12 @@ class LedgerPeer:
             self._publish_order(before)
             fill = self._fill(want[:MAX_WANT])
         if fill:
-            self.pubs[sender].put(self._sync_payload(fill))
+            self._send(self.pubs[sender], self._sync_payload(fill), "gossip")
+
+    def _send(self, pub, payload: bytes, kind: str) -> None:
+        """Publish, counting the bytes per kind (the audit-overhead benchmark reads them)."""
+        pub.put(payload)
+        self.bytes_sent[kind] = self.bytes_sent.get(kind, 0) + len(payload)
 
     def _missing(self) -> list[bytes]:
         """Parents of buffered events that this peer does not have (asked for in syncs:
@@ -281,10 +293,13 @@ class LedgerPeer:
                 t0 = self.submitted.pop(tx, None)
                 if t0 is not None:
                     self.latency_ms.append((now - t0) * 1000.0)
-                self.pub_order.put(msgpack.packb({"peer": self.cfg.index, "index": self.published, "tx": tx}))
+                self._send(self.pub_order, msgpack.packb({"peer": self.cfg.index, "index": self.published, "tx": tx}),
+                           "ordered")
                 self.published += 1
                 kind = tx.split(b" ", 1)[0].decode(errors="replace")[:24]
                 self.kinds[kind] = self.kinds.get(kind, 0) + 1
+                if tx.startswith(CHAIN_TX):
+                    self._chain_append(tx[len(CHAIN_TX):])
                 if tx.startswith(LOG_TX):
                     try:
                         lh = bytes.fromhex(tx[len(LOG_TX):len(LOG_TX) + 64].decode())
@@ -299,6 +314,16 @@ class LedgerPeer:
                 if self.cfg.index not in self.cosigs.get((size, root), {}) and self._root(size) == root:
                     self._cosign(size)
 
+    # ------------------------------------------------------------ baseline
+    def _chain_append(self, raw: bytes) -> None:
+        """Blockchain logging (the paper's comparison): every peer verifies the ordered
+        record (signature and proofs) and appends a block H(prev || H(record)) holding it."""
+        ok = self._check_submission(raw) is not None
+        self.chain_head = hashlib.sha256(self.chain_head + hashlib.sha256(raw).digest()).digest()
+        self.chain_blocks += 1
+        self.chain_bytes += len(raw) + 64
+        self.counts["chain_invalid"] += 0 if ok else 1
+
     # ------------------------------------------------------------ audit log
     def _root(self, size: int) -> bytes | None:
         if size not in self.roots and 0 < size <= len(self.log):
@@ -312,7 +337,7 @@ class LedgerPeer:
         root = self._root(size)
         sig = self.key.sign(sth_message(size, root))
         self.counts["sth_signed"] += 1
-        self.pub_sth.put(msgpack.packb({"peer": self.cfg.index, "size": size, "root": root, "sig": sig}))
+        self._send(self.pub_sth, msgpack.packb({"peer": self.cfg.index, "size": size, "root": root, "sig": sig}), "sth")
         self._add_cosig(self.cfg.index, size, root, sig)
 
     def _add_cosig(self, peer: int, size: int, root: bytes, sig: bytes) -> None:
@@ -361,26 +386,41 @@ class LedgerPeer:
             self.counts["proofs_rejected"] += 1
             self.reject_reasons[why] = self.reject_reasons.get(why, 0) + 1
 
-    def take_proof(self, raw: bytes) -> None:
-        """A UAV's critical event: check its signature and proofs, then submit its leaf
-        hash for ordering (the log entry takes its place when consensus orders it)."""
-        with self.lock:
-            self.counts["proofs_received"] += 1
+    @staticmethod
+    def _check_submission(raw: bytes, why: list | None = None):
+        """(uav, pub, event, proof, sig) of a valid critical-event submission, else None
+        (and the reason appended to ``why``)."""
+        why = [] if why is None else why
         try:
             m = msgpack.unpackb(raw, raw=False)
             uav, pub, event, proof, sig = int(m["uav"]), m["pub"], str(m["event"]), m["proof"], m["sig"]
             if not all(isinstance(b, bytes) for b in (pub, proof, sig)):
                 raise TypeError("pub, proof and sig must be bytes")
         except (ValueError, KeyError, TypeError, msgpack.UnpackException):
-            return self._reject("malformed")
+            why.append("malformed")
+            return None
         try:
             Ed25519PublicKey.from_public_bytes(pub).verify(sig, entry_signed_part(uav, event, proof))
         except (InvalidSignature, ValueError):
-            return self._reject("bad signature")
+            why.append("bad signature")
+            return None
         try:
             verify_bundle(proof, event.encode())
         except (ValueError, IndexError, UnicodeDecodeError):
-            return self._reject("proof does not verify")
+            why.append("proof does not verify")
+            return None
+        return uav, pub, event, proof, sig
+
+    def take_proof(self, raw: bytes) -> None:
+        """A UAV's critical event: check its signature and proofs, then submit its leaf
+        hash for ordering (the log entry takes its place when consensus orders it)."""
+        with self.lock:
+            self.counts["proofs_received"] += 1
+        why: list[str] = []
+        got = self._check_submission(raw, why)
+        if got is None:
+            return self._reject(why[0])
+        uav, pub, event, proof, sig = got
         lh = merkle.leaf_hash(entry_signed_part(uav, event, proof) + sig)
         with self.lock:
             if lh in self.entries:
@@ -460,7 +500,7 @@ class LedgerPeer:
             for e in out:
                 have[e.creator] = max(have[e.creator], e.seq)
             payload = self._sync_payload(out)
-        self.pubs[j].put(payload)
+        self._send(self.pubs[j], payload, "gossip")
 
     def results(self) -> dict:
         with self.lock:
@@ -472,6 +512,9 @@ class LedgerPeer:
                     "audit": {**self.counts, "reject_reasons": dict(self.reject_reasons), "log_size": len(self.log),
                               "cosigned_tree_size": self.cosigned[0] if self.cosigned else 0,
                               "cosigners": len(self.cosigned[2]) if self.cosigned else 0},
+                    "chain": {"blocks": self.chain_blocks, "stored_bytes": self.chain_bytes,
+                              "head": self.chain_head.hex()},
+                    "bytes_sent": dict(self.bytes_sent), "cpu_s": round(time.process_time(), 3),
                     "dht": {**self.dht.stats, "records_held": len(self.dht.store), "routing_table": len(self.dht.table),
                             "public_key": self.peer_pubs[self.cfg.index].hex()}}
 
