@@ -149,3 +149,57 @@ def test_bad_signature_and_unknown_parent_are_refused():
     g.insert(e)
     with pytest.raises(HashgraphError, match="unknown parent"):
         g.insert(make_event(keys[0], 0, 1, e.hash, b"\x01" * 32, 1))
+
+
+def test_four_members_in_a_gossip_ring_match_the_hand_computed_consensus():
+    """A hand-worked 4-member example (A, B, C, D; supermajority 3). After the initial
+    events a0..d0 (timestamps 1..4), B syncs from A, C from B, D from C, A from D, and
+    so on (timestamps 5, 6, 7, ...). Worked by hand from Baird's definitions:
+
+    - b1, c1, d1 strongly see fewer than 3 round-0 witnesses (c1 only a0; d1 a0 and b0),
+      a1 strongly sees a0, b0, c0 (d0 is seen by D and A only): a1 is the first round-1
+      witness; b2, c2, d2 are round-1 witnesses; a_k starts round k.
+    - every round-1 witness sees every round-0 witness (YES votes); a2 strongly sees
+      a1, b2, c2: 3 YES, so every round-0 witness is famous, decided at a2.
+    - round received 1 for a0..d0, b1, c1, d1, a1 (the ancestors of all of a1, b2, c2, d2);
+      consensus timestamps (lower median of the first self-ancestors of a1, b2, c2, d2
+      that reach the event): a0 5; b0, b1 6; c0, c1 7; d0, d1 8; a1 9.
+    """
+    keys = [Ed25519PrivateKey.from_private_bytes(bytes([i + 1]) * 32) for i in range(4)]
+    pubs = [k.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw) for k in keys]
+    g = Hashgraph(pubs)
+    name = {}
+    head = [None] * 4
+    seq = [0] * 4
+    for i in range(4):
+        e = make_event(keys[i], i, 0, b"", b"", i + 1)
+        g.insert(e)
+        head[i] = e.hash
+        name[e.hash] = "abcd"[i] + "0"
+    t = 5
+    for cycle in range(1, 6):
+        for i in (1, 2, 3, 0):                    # B from A, C from B, D from C, A from D
+            src = (i - 1) % 4
+            seq[i] += 1
+            e = make_event(keys[i], i, seq[i], head[i], head[src], t)
+            t += 1
+            g.insert(e)
+            head[i] = e.hash
+            name[e.hash] = "abcd"[i] + str(seq[i])
+    by = {v: k for k, v in name.items()}
+    rnd = {v: g.nodes[k].round for k, v in name.items()}
+    assert [rnd["a%d" % k] for k in range(5)] == [0, 1, 2, 3, 4]
+    assert [rnd[x] for x in ("b1", "c1", "d1")] == [0, 0, 0]
+    assert [rnd[x] for x in ("b2", "c2", "d2", "b3")] == [1, 1, 1, 2]
+    assert sorted(name[w] for w in g.witnesses[0]) == ["a0", "b0", "c0", "d0"]
+    assert sorted(name[w] for w in g.witnesses[1]) == ["a1", "b2", "c2", "d2"]
+    assert all(g.nodes[by[x]].famous for x in ("a0", "b0", "c0", "d0", "a1", "b2", "c2", "d2"))
+    assert not g.strongly_sees(by["d1"], by["c0"]) and g.strongly_sees(by["a1"], by["c0"])
+    assert not g.strongly_sees(by["a1"], by["d0"])
+    first = [name[h] for h in g.order[:8]]
+    assert sorted(first) == sorted(["a0", "b0", "c0", "d0", "b1", "c1", "d1", "a1"])
+    assert all(g.nodes[by[x]].round_received == 1 for x in first)
+    ts = {x: g.nodes[by[x]].consensus_ts for x in first}
+    assert ts == {"a0": 5, "b0": 6, "b1": 6, "c0": 7, "c1": 7, "d0": 8, "d1": 8, "a1": 9}
+    assert first[0] == "a0" and first[-1] == "a1"
+    assert [ts[x] for x in first] == sorted(ts.values())
