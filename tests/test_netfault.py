@@ -81,3 +81,21 @@ def test_a_peer_behind_10_percent_ingress_loss_still_orders_with_the_rest(tmp_pa
                for w in [line.split("packets")[1].split()[0]]]
     assert packets and packets[0] > 0, f"no packet was dropped:\n{drops}"
     assert _ours() == before   # namespace and rules gone
+
+
+def test_cleanup_removes_what_a_killed_run_left_behind():
+    subprocess.run(["ip", "netns", "add", f"{netfault.PREFIX}-stale1"], check=True)
+    subprocess.run(["nft", "add", "table", "inet", f"{netfault.PREFIX}_stale1"], check=True)
+    try:
+        gone = netfault.cleanup_stale()
+        assert f"{netfault.PREFIX}-stale1" in gone and f"{netfault.PREFIX}_stale1" in gone
+        assert not [x for x in _ours() if "stale1" in x]
+    finally:
+        subprocess.run(["ip", "netns", "del", f"{netfault.PREFIX}-stale1"], capture_output=True)
+        subprocess.run(["nft", "delete", "table", "inet", f"{netfault.PREFIX}_stale1"], capture_output=True)
+
+
+def test_ingress_loss_rejects_a_bad_share():
+    with pytest.raises(ValueError, match="percent"):
+        with netfault.ingress_loss(120.0):
+            pass
