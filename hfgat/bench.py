@@ -427,11 +427,46 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
            "static_dp": static, "trimmed_mean_50x100k_ms": {"median": round(float(np.median(times)), 3),
                                                           "max": round(float(np.max(times)), 3)}}
     (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
+    _federated_figure(doc, out / f"{name}.png")
     print(json.dumps({k: v for k, v in doc.items() if k != "attacks"}, indent=1))
     for r in rows:
         print(r["attack"], r["aggregation"], r["collision_rate"], r["balanced_accuracy"], r["byzantine_rejection_rate"],
               r["honest_rejection_rate"])
     return doc
+
+
+def _federated_figure(doc: dict, path: Path) -> None:
+    """Balanced accuracy and Byzantine / honest rejection per attack, trimmed mean beside
+    FedAvg, with the clean run as a line."""
+    from .figures import _plt
+
+    plt = _plt()
+    rows = doc["attacks"]
+    attacks = sorted({r["attack"] for r in rows}, key=[r["attack"] for r in rows].index)
+    fig, ax = plt.subplots(1, 2, figsize=(12, 3.8))
+    for k, agg in enumerate(("trimmed-mean", "fedavg")):
+        xs = [i + 0.4 * k - 0.2 for i in range(len(attacks))]
+
+        def col(key):
+            return [next((r[key] or 0 for r in rows if r["attack"] == a and r["aggregation"] == agg), 0)
+                    for a in attacks]
+
+        ax[0].bar(xs, col("balanced_accuracy"), 0.4, label=agg)
+        ax[1].bar(xs, col("byzantine_rejection_rate"), 0.4, label=f"{agg}: Byzantine rejected")
+        ax[1].plot(xs, col("honest_rejection_rate"), "k_", ms=14, label="honest rejected" if k == 0 else None)
+    clean = doc["clean_adaptive"]["balanced_accuracy"]
+    if clean is not None:
+        ax[0].axhline(clean, color="k", lw=0.8, ls="--", label="clean run")
+    for a in ax:
+        a.set_xticks(range(len(attacks)), attacks, fontsize=8)
+    ax[0].set(ylabel="balanced accuracy at 0.8", ylim=(0, 1),
+              title=f"{doc['uavs']} UAVs, {doc['byzantine']} Byzantine ({doc['scenario']})")
+    ax[1].set(ylabel="share of updates rejected", ylim=(0, 1.05), title="detection")
+    ax[0].legend(fontsize=7)
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 class _PeerNet:
