@@ -375,7 +375,7 @@ def _avoid_figure(doc: dict, path: Path) -> None:
 
 def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, seed: int = 1,
               attacks_: tuple[str, ...] = ("signflip", "scale", "gaussian", "labelflip", "alie", "ipm"),
-              scenario: str = "swap", name: str = "federated") -> dict:
+              scenario: str = "swap", name: str = "federated", server_lr: float = 0.02, extras: bool = True) -> dict:
     """Layer-2 learning under attack: for each gradient attack with f of n UAVs Byzantine,
     trimmed mean (the paper) and FedAvg side by side; the clean run; the false-position
     attack; static epsilon 0.1 and 1.0 beside adaptive in the clean run; and the trimmed
@@ -393,7 +393,7 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
     def one(tag, **kw):
         print(f"bench federated: {tag} ...", file=sys.stderr, flush=True)
         res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True, str(runs_dir / tag), quiet=True,
-                                  figures=False, **kw)).run()
+                                  figures=False, server_lr=server_lr, **kw)).run()
         ra = res.get("risk_accuracy") or {}
         fl = res.get("federated") or {}
         det = fl.get("detection", {})
@@ -413,8 +413,8 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
     for a in attacks_:
         for agg in ("trimmed-mean", "fedavg"):
             rows.append({"attack": a, "aggregation": agg, **one(f"{a}-{agg}", byzantine=f, attack=a, aggregation=agg)})
-    fp = one("false-position", byzantine=f, attack="false-position")
-    static = {eps: one(f"static-{eps}", dp=f"static:{eps}") for eps in ("0.1", "1.0")}
+    fp = one("false-position", byzantine=f, attack="false-position") if extras else None
+    static = {eps: one(f"static-{eps}", dp=f"static:{eps}") for eps in ("0.1", "1.0")} if extras else None
     g = np.random.default_rng(0).normal(size=(50, 100_000)).astype(np.float32)
     trimmed_mean(g, 16)
     times = []
@@ -423,6 +423,7 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
         trimmed_mean(g, 16)
         times.append((_time.perf_counter() - t0) * 1e3)
     doc = {"benchmark": "federated", "uavs": n, "byzantine": f, "duration_s": duration, "seed": seed,
+           "server_lr": server_lr,
            "scenario": scenario, "clean_adaptive": clean, "attacks": rows, "false_position": fp,
            "static_dp": static, "trimmed_mean_50x100k_ms": {"median": round(float(np.median(times)), 3),
                                                           "max": round(float(np.max(times)), 3)}}

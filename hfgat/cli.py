@@ -38,6 +38,7 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--byzantine", type=int, default=0, help="number of Byzantine UAVs")
     p.add_argument("--attack", default="", help="signflip, scale, gaussian, labelflip, alie, ipm, false-position")
     p.add_argument("--aggregation", default="trimmed-mean", choices=["trimmed-mean", "fedavg"])
+    p.add_argument("--server-lr", type=float, default=0.02, help="eta of Algorithm 1 (default 0.02)")
     p.add_argument("--dp", default="adaptive", help="adaptive (eq. 5), static:<epsilon> or off")
     p.add_argument("--privacy-budget", type=float, default=0.0, help="total epsilon per UAV (0: no limit)")
     p.add_argument("--ledger-peers", type=int, default=0, help="ledger peer processes (4-10; 0: none)")
@@ -114,6 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--scenario", default="swap")
     fe.add_argument("--attacks", default="signflip,scale,gaussian,labelflip,alie,ipm")
     fe.add_argument("--name", default="federated", help="results file name (NAME.json)")
+    fe.add_argument("--server-lr", type=float, default=0.02, help="eta of Algorithm 1")
+    fe.add_argument("--skip-extras", action="store_true", help="attacks only: no false-position or static-DP runs")
     fe.add_argument("--out", default="bench/results")
     return ap
 
@@ -124,7 +127,7 @@ def _cmd_run(a) -> int:
     opts = RunOptions(a.scenario, a.uavs, a.duration, a.seed, a.clock, not a.no_avoid, a.out, a.routers, a.quiet,
                       not a.no_figures, stack=a.stack, privacy_epsilon=a.privacy_epsilon, checkpoint=a.checkpoint,
                       fl=not a.no_fl, byzantine=a.byzantine, attack=a.attack, aggregation=a.aggregation, dp=a.dp,
-                      privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers)
+                      privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers, server_lr=a.server_lr)
     launcher = Launcher(opts)
     res = launcher.run()
     if res.get("end_reason") == "interrupted":
@@ -258,7 +261,10 @@ def _cmd_bench(a) -> int:
         bad = [x for x in chosen if x not in GRADIENT_ATTACKS]
         if bad:
             raise ConfigError(f"--attacks: unknown {bad[0]!r}; accepted: {', '.join(GRADIENT_ATTACKS)}")
-        bench.federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name)
+        if not 0 < a.server_lr <= 10:
+            raise ConfigError(f"--server-lr: expected in (0, 10] (got {a.server_lr})")
+        bench.federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name,
+                        server_lr=a.server_lr, extras=not a.skip_extras)
         return 0
     if a.bench == "avoidance":
         seeds = tuple(int(s) for s in a.seeds.split(",") if s.strip().isdigit())

@@ -59,6 +59,8 @@ class RunOptions:
     """their attack (agents.attacks.ATTACKS)"""
     aggregation: str = "trimmed-mean"
     """trimmed-mean (the paper) or fedavg (baseline)"""
+    server_lr: float = 0.02
+    """eta of Algorithm 1 (theta <- theta - eta * aggregate)"""
     dp: str = "adaptive"
     """adaptive, static:<eps> or off"""
     privacy_budget: float = 0.0
@@ -127,6 +129,8 @@ class Launcher:
         if opts.aggregation not in ("trimmed-mean", "fedavg"):
             raise ConfigError(f"--aggregation: expected trimmed-mean or fedavg (got {opts.aggregation!r})")
         parse_dp(opts.dp)
+        if not 0 < opts.server_lr <= 10:
+            raise ConfigError(f"--server-lr: expected in (0, 10] (got {opts.server_lr})")
         if opts.ledger_peers and not 4 <= opts.ledger_peers <= 10:
             raise ConfigError(f"--ledger-peers: expected 0 or 4 to 10 (got {opts.ledger_peers})")
         if opts.privacy_budget < 0:
@@ -304,7 +308,7 @@ class Launcher:
             for k in range(2):
                 cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k, "members": members,
                        "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
-                       "regions": regions, "ledger_peers": self.opts.ledger_peers}
+                       "eta": self.opts.server_lr, "regions": regions, "ledger_peers": self.opts.ledger_peers}
                 path = self.out / f"region{r}.{k}.json"
                 path.write_text(json.dumps(cfg))
                 c = self._popen("region", r * 10 + k, ["-m", "regional_server", "--config", str(path)])
@@ -403,7 +407,7 @@ class Launcher:
         for f in sorted((self.out / "regions").glob("region*.json")):
             d = json.loads(f.read_text())
             regions.setdefault(d["region"], []).append(d)
-        out = {"aggregation": self.opts.aggregation, "dp": self.opts.dp, "byzantine_uavs": self.byzantine,
+        out = {"aggregation": self.opts.aggregation, "server_lr": self.opts.server_lr, "dp": self.opts.dp, "byzantine_uavs": self.byzantine,
                "attack": self.opts.attack or None, "server_deaths": self.server_deaths, "regions": []}
         for r, servers in sorted(regions.items()):
             lead = max(servers, key=lambda d: (d["published"], -d["index"]))
