@@ -525,7 +525,7 @@ def _wait_alive(session, keys, want: int, timeout: float = 60.0) -> None:
 
 
 def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag: str, crash: int | None = None,
-               fork: int | None = None, loss_percent: float = 0.0) -> dict:
+               fork: int | None = None, loss_percent: float = 0.0, peer_cfg: dict | None = None) -> dict:
     """Submission (through a random honest live peer) to final order at every honest live
     peer, for one network condition."""
     import random
@@ -544,7 +544,10 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
     if loss_percent and netfault.available():
         return {"condition": tag, "skipped": netfault.available()}
     run = f"bl{tag.replace('_', '')[:10]}"
-    net = _PeerNet(peers, run, tmp, udp=bool(loss_percent), extra={fork: {"behaviour": "fork"}} if fork is not None else None)
+    extra = {i: dict(peer_cfg or {}) for i in range(peers)}
+    if fork is not None:
+        extra[fork]["behaviour"] = "fork"
+    net = _PeerNet(peers, run, tmp, udp=bool(loss_percent), extra=extra)
     honest = [i for i in range(peers) if i not in (crash, fork)]
     lock = threading.Lock()
     seen: dict[bytes, dict[int, float]] = {}
@@ -566,6 +569,7 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
                 net.peer_procs[crash].kill()   # crashed: gone without a word
                 _time.sleep(0.5)
             rng = random.Random(0)
+            resent = 0
             lossy = netfault.ingress_loss(loss_percent, proto="udp", port=net.port) if loss_percent else nullcontext()
             print(f"bench ledger: consensus, {tag}: {peers} peers, {transactions} decisions ...", file=sys.stderr,
                   flush=True)
@@ -577,23 +581,49 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
                     s.put(keys.ledger_submit(rng.choice(honest)), tx, congestion_control=zenoh.CongestionControl.BLOCK)
                     _time.sleep(interval_ms / 1000.0)
                 end = _time.monotonic() + 60
+                retry_at = _time.monotonic() + 1.0
                 while _time.monotonic() < end:
+                    if _time.monotonic() > retry_at:
+                        # a submission lost on the way is sent again (the ledger orders a
+                        # decision once however often it comes); latency counts from the first
+                        with lock:
+                            lost = [tx for tx in sent if not seen.get(tx)]
+                        for tx in lost:
+                            s.put(keys.ledger_submit(rng.choice(honest)), tx,
+                                  congestion_control=zenoh.CongestionControl.BLOCK)
+                        resent += len(lost)
+                        retry_at = _time.monotonic() + 1.0
                     with lock:
                         if all(all(p in seen.get(tx, {}) for p in honest) for tx in sent):
+                            break
+                        # over a lossy link some copies of the ordered stream are lost: once
+                        # every decision was seen ordered somewhere, give the rest a moment
+                        if loss_percent and all(seen.get(tx) for tx in sent):
+                            _time.sleep(3.0)
                             break
                     _time.sleep(0.05)
             sub.undeclare()
     finally:
         net.close()
+    import hashlib
+
     res = {r["peer"]: r for r in net.results()}
-    lat = [(max(seen[tx][p] for p in honest) - t0) * 1000.0 for tx, t0 in sent.items()
-           if all(p in seen.get(tx, {}) for p in honest)]
-    seqs = [[tx for _, tx in sorted(orders[i])] for i in honest]
+    # when each honest peer ordered each decision, from the peers' own records (the ordered
+    # stream itself crosses the lossy link in the loss condition); CLOCK_MONOTONIC is
+    # shared by the processes of this host
+    lat = []
+    for tx, t0 in sent.items():
+        d = hashlib.sha256(tx).hexdigest()[:24]
+        at = [res.get(p, {}).get("ordered_at", {}).get(d) for p in honest]
+        if all(a is not None for a in at):
+            lat.append((max(at) - t0) * 1000.0)
+    seqs = [res[p]["order"] for p in honest if p in res]
     k = min(len(x) for x in seqs)
     return {"condition": tag, "peers": peers, "honest_live": len(honest), "crashed": crash, "forking": fork,
             "loss_percent": loss_percent, "transport": "udp" if loss_percent else "tcp",
-            "decisions": transactions, "ordered_at_every_honest_peer": len(lat),
-            "orders_agree": all(x[:k] == seqs[0][:k] for x in seqs),
+            "decisions": transactions, "resubmitted": resent, "ordered_at_every_honest_peer": len(lat),
+            "orders_agree": len(seqs) == len(honest) and all(x[:k] == seqs[0][:k] for x in seqs),
+            "common_prefix_events": k,
             "forker_detected_by": [p for p in honest if fork is not None and fork in res.get(p, {}).get("forkers", [])],
             "consensus_latency_ms": percentiles(lat)}
 

@@ -170,8 +170,10 @@ class Hashgraph:
     def _combine(self, a, b):
         if a is FORK or b is FORK:
             return FORK
-        if a is None or b is None:
+        if a is None or b is None or a == b:
             return a if b is None else b
+        if self.nodes[a].ev.seq == self.nodes[b].ev.seq:
+            return FORK
         if self.nodes[a].ev.seq < self.nodes[b].ev.seq:
             a, b = b, a
         return a if self._back(a, self.nodes[b].ev.seq) == b else FORK

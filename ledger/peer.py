@@ -45,6 +45,7 @@ from .zk import verify_bundle
 
 MAX_BATCH = 300
 MAX_WANT = 64
+MAX_ORDERED_AT = 100_000
 MAX_JOBS = 2000
 LOG_TX = b"log "
 CHAIN_TX = b"chain "
@@ -86,7 +87,7 @@ class PeerConfig:
     """run seed (identities)"""
     gossip_ms: float = 20.0
     """gossip period while idle (no decision waiting for its order), ms"""
-    busy_gossip_ms: float = 2.0
+    busy_gossip_ms: float = 10.0
     """gossip period while a decision waits for its order (and at once on a submission):
     consensus needs a few rounds of gossip, so this sets the latency; idle peers stay cheap"""
     out: str = ""
@@ -95,6 +96,8 @@ class PeerConfig:
     """DHT: per-RPC timeout"""
     republish_s: float = 30.0
     """DHT: period of re-storing the records this peer holds"""
+    fanout: int = 1
+    """peers each gossip tick syncs to (random, distinct)"""
     behaviour: str = "honest"
     """honest, or fork (Byzantine, for tests and benchmarks: every 5th event it signs a
     second one on the same self-parent and gives it to one peer)"""
@@ -124,6 +127,9 @@ class LedgerPeer:
                      session.declare_subscriber(f"{keys.base}/ledger/submit/{cfg.index}", self._on_submit)]
         self.seen_tx: set[bytes] = set()
         self.kick = threading.Event()
+        self.ordered_at: dict[str, float] = {}
+        """transaction digest -> when this peer ordered it (CLOCK_MONOTONIC, shared by the
+        processes of one host: benchmarks compare it across peers)"""
         self.fork_twin: Event | None = None
         self.in_flight: dict[bytes, float] = {}
         """events carrying transactions not yet ordered, and when they came (while any
@@ -290,6 +296,8 @@ class LedgerPeer:
                 if digest in self.seen_tx:
                     continue  # the same decision submitted twice takes effect once
                 self.seen_tx.add(digest)
+                if len(self.ordered_at) < MAX_ORDERED_AT:
+                    self.ordered_at[digest.hex()[:24]] = round(now, 6)
                 t0 = self.submitted.pop(tx, None)
                 if t0 is not None:
                     self.latency_ms.append((now - t0) * 1000.0)
@@ -481,7 +489,11 @@ class LedgerPeer:
             self.dht.republish()
 
     def gossip_once(self) -> None:
-        j = self.rng.choice([p for p in range(self.cfg.peers) if p != self.cfg.index])
+        others = [p for p in range(self.cfg.peers) if p != self.cfg.index]
+        for j in self.rng.sample(others, min(self.cfg.fanout, len(others))):
+            self._gossip_to(j)
+
+    def _gossip_to(self, j: int) -> None:
         with self.lock:
             have = self.sent[j]
             out = []
@@ -506,7 +518,7 @@ class LedgerPeer:
         with self.lock:
             return {"peer": self.cfg.index, "events": len(self.hg.nodes), "rounds": self.hg.max_round,
                     "ordered_events": len(self.hg.order), "ordered_transactions": self.published,
-                    "ordered_by_kind": dict(self.kinds),
+                    "ordered_by_kind": dict(self.kinds), "ordered_at": dict(self.ordered_at),
                     "order": [h.hex() for h in self.hg.order], "consensus_latency_ms": self.latency_ms,
                     "forkers": sorted(self.hg.forkers), "malformed": self.malformed,
                     "audit": {**self.counts, "reject_reasons": dict(self.reject_reasons), "log_size": len(self.log),
@@ -561,6 +573,8 @@ def _validate(cfg: PeerConfig) -> None:
 
     if not 0 <= cfg.index < cfg.peers or cfg.peers < 4:
         raise ConfigError(f"need 4 or more peers and 0 <= index < peers (got index {cfg.index} of {cfg.peers})")
+    if not 1 <= cfg.fanout < cfg.peers:
+        raise ConfigError(f"fanout: expected 1 to peers - 1 (got {cfg.fanout})")
     if cfg.behaviour not in ("honest", "fork"):
         raise ConfigError(f"behaviour: expected honest or fork (got {cfg.behaviour!r})")
 

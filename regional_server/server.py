@@ -38,6 +38,9 @@ from .algorithm1 import RegionalAggregator
 GLOBAL_REGION = -1
 
 
+RESUBMIT_S = 2.0
+
+
 @dataclass(frozen=True)
 class ServerConfig:
     run: str
@@ -107,6 +110,10 @@ class RegionalServer:
             # publishes the same order; the first copy of each transaction counts)
             self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), self._on_ordered))
         self.ordered_seen: set[bytes] = set()
+        self.unordered: dict[bytes, float] = {}
+        """decisions submitted and not yet seen ordered: submitted again every 2 s (the
+        ledger orders a decision once however often it comes)"""
+        self.resubmitted = 0
         self.quarantine_effective: list[int] = []
         if cfg.region == 0 and cfg.regions > 1:
             self.subs.append(session.declare_subscriber(f"{keys.base}/fl/*/model", self._on_regional_model))
@@ -143,6 +150,7 @@ class RegionalServer:
             self.s.put(self.k.ledger_submit(peer), tx, congestion_control=zenoh.CongestionControl.BLOCK)
             with self.lock:
                 self.proposed.append(uav)
+                self.unordered[tx] = time.monotonic()
 
     def _on_ordered(self, sample) -> None:
         try:
@@ -164,6 +172,7 @@ class RegionalServer:
                 self.malformed += 1
             return
         with self.lock:
+            self.unordered.pop(tx, None)
             if tx in self.ordered_seen or region != self.cfg.region:
                 return
             self.ordered_seen.add(tx)
@@ -243,6 +252,14 @@ class RegionalServer:
 
     def tick(self, last: dict) -> None:
         now = time.monotonic()
+        with self.lock:
+            due = [tx for tx, t in self.unordered.items() if now - t > RESUBMIT_S]
+            for tx in due:
+                self.unordered[tx] = now
+        for tx in due:
+            self.resubmitted += 1
+            self.s.put(self.k.ledger_submit(hash(tx) % self.cfg.ledger_peers), tx,
+                       congestion_control=zenoh.CongestionControl.BLOCK)
         if now - last["threat"] >= self.cfg.threat_period_s:
             last["threat"] = now
             th = self.threat()
@@ -274,7 +291,7 @@ class RegionalServer:
                     "threat": self.threat_log, "models": self.model_log, "published": self.published,
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
                     "quarantine_proposed": self.proposed,
-                    "quarantine_effective": self.quarantine_effective,
+                    "quarantine_effective": self.quarantine_effective, "decisions_resubmitted": self.resubmitted,
                     "theta": self.agg.theta.round(6).tolist()}
 
     def close(self) -> None:
