@@ -80,12 +80,7 @@ def scale(sizes: list[int], duration: float, scenario: str, out_dir: str, stack:
             "messages_within_20_percent": spread <= 0.2,
         },
     }
-    name = "scale" if stack == "hfgat" else f"scale-{stack}"
-    (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
-    _figure(doc, out / f"{name}.png")
-    print(json.dumps(doc["targets"], indent=1))
-    print(f"wrote {out / (name + '.json')} and {out / (name + '.png')}")
-    return doc
+    return _write_results(doc, out, "scale" if stack == "hfgat" else f"scale-{stack}", _figure)
 
 
 def _figure(doc: dict, path: Path) -> None:
@@ -220,10 +215,16 @@ def realtime(sizes: list[int], duration: float, scenario: str, stacks: list[str]
             "capacity_uavs_p95_at_most_20_ms_99pct_answered": {s: capacity(s) for s in stacks},
         },
     }
-    (out / "realtime.json").write_text(json.dumps(doc, indent=1))
-    _realtime_figure(doc, out / "realtime.png")
+    return _write_results(doc, out, "realtime", _realtime_figure)
+
+
+def _write_results(doc: dict, out: Path, name: str, figure) -> dict:
+    """NAME.json and NAME.png under ``out``; the targets on the terminal."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
+    figure(doc, out / f"{name}.png")
     print(json.dumps(doc["targets"], indent=1))
-    print(f"wrote {out / 'realtime.json'} and {out / 'realtime.png'}")
+    print(f"wrote {out / (name + '.json')} and {out / (name + '.png')}")
     return doc
 
 
@@ -810,13 +811,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
                "audit_cpu_at_least_85_percent_below_blockchain": (audit["reduction"]["cpu"] or 0) >= 0.85,
                "range_proof_prove_and_verify_at_most_15_ms": max(percentiles(prove)["p95"], percentiles(verify)["p95"]) <= 15.0,
            }}
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "ledger.json").write_text(json.dumps(doc, indent=1))
-    _ledger_figure(doc, out / "ledger.png")
-    print(json.dumps(doc["targets"], indent=1))
-    print(f"wrote {out / 'ledger.json'} and {out / 'ledger.png'}")
-    return doc
+    return _write_results(doc, Path(out_dir), "ledger", _ledger_figure)
 
 
 def _ledger_figure(doc: dict, path: Path) -> None:

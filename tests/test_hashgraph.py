@@ -42,16 +42,20 @@ def simulate(n, steps, seed, loss=0.2):
     return peers
 
 
-@pytest.mark.parametrize("seed", range(50))
-def test_random_gossip_with_loss_gives_every_peer_the_same_order(seed):
-    n = 4 + seed % 4
-    peers = simulate(n, 40 * n, seed)
-    orders = [p.order for p in peers]
+def assert_one_order(orders, n):
+    """Consensus made progress, and every peer's order is a prefix of every other's."""
     assert max(len(o) for o in orders) > n, "consensus made progress"
     for a in orders:
         for b in orders:
             k = min(len(a), len(b))
             assert a[:k] == b[:k]
+
+
+@pytest.mark.parametrize("seed", range(50))
+def test_random_gossip_with_loss_gives_every_peer_the_same_order(seed):
+    n = 4 + seed % 4
+    peers = simulate(n, 40 * n, seed)
+    assert_one_order([p.order for p in peers], n)
 
 
 def test_a_fork_is_detected_and_seen_by_ancestry_alone():
@@ -131,12 +135,7 @@ def test_a_forking_member_is_detected_and_cannot_split_the_honest_order(seed):
     peers = _fork_simulation(n, 45 * n, seed)
     honest = peers[:-1]
     assert all(n - 1 in p.forkers for p in honest), "every honest peer saw the fork"
-    orders = [p.order for p in honest]
-    assert max(len(o) for o in orders) > n, "consensus made progress despite the forker"
-    for a in orders:
-        for b in orders:
-            k = min(len(a), len(b))
-            assert a[:k] == b[:k]
+    assert_one_order([p.order for p in honest], n)
 
 
 def test_bad_signature_and_unknown_parent_are_refused():
