@@ -48,7 +48,10 @@ class RegionalAggregator:
     buffer: dict = field(default_factory=dict)
     latest: dict = field(default_factory=dict)
     pending: list = field(default_factory=list)
-    min_reference: int = 3
+    min_reference: int | None = None
+    """latest updates of other UAVs an update is scored against before it is judged
+    (default 2f: with f Byzantine among them the honest ones are the majority, so the
+    robust reference is honest)"""
     accepted: dict = field(default_factory=dict)
     rejected: dict = field(default_factory=dict)
     history: list = field(default_factory=list)
@@ -90,7 +93,8 @@ class RegionalAggregator:
         ready, self.pending = self.pending, []
         for u, d, s in ready:
             others = [v for k, v in self.latest.items() if k != u]
-            if len(others) < self.min_reference:
+            need = max(3, 2 * self.f) if self.min_reference is None else self.min_reference
+            if len(others) < need:
                 self.pending.append((u, d, s))
                 continue
             score = anomaly_score(d, np.stack(others)) if others else 0.0

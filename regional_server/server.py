@@ -15,6 +15,7 @@ adopts a new global model as its next version.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import threading
 import time
@@ -114,6 +115,9 @@ class RegionalServer:
         """decisions submitted and not yet seen ordered: submitted again every 2 s (the
         ledger orders a decision once however often it comes)"""
         self.resubmitted = 0
+        self.checkpoints: dict[int, str] = {}
+        self.adopted: list[str] = []
+        """model checkpoints (by hash) the ledger ordered"""
         self.quarantine_effective: list[int] = []
         if cfg.region == 0 and cfg.regions > 1:
             self.subs.append(session.declare_subscriber(f"{keys.base}/fl/*/model", self._on_regional_model))
@@ -144,13 +148,17 @@ class RegionalServer:
             self._publish_model()
         if propose and self.leader:
             # a critical decision for layer 3: it takes effect once the ledger orders it
-            tx = f"quarantine uav={uav} region={self.cfg.region} by={self.name}".encode()
-            peer = uav % self.cfg.ledger_peers
-            # BLOCK: a decision must not be dropped by a congested queue (DROP is Zenoh's default)
-            self.s.put(self.k.ledger_submit(peer), tx, congestion_control=zenoh.CongestionControl.BLOCK)
             with self.lock:
                 self.proposed.append(uav)
-                self.unordered[tx] = time.monotonic()
+            self._submit(f"quarantine uav={uav} region={self.cfg.region} by={self.name}".encode(), uav)
+
+    def _submit(self, tx: bytes, peer: int = 0) -> None:
+        """A critical decision to the ledger (through one peer); it takes effect when
+        ordered, and is submitted again until it is seen ordered."""
+        # BLOCK: a decision must not be dropped by a congested queue (DROP is Zenoh's default)
+        self.s.put(self.k.ledger_submit(peer % self.cfg.ledger_peers), tx, congestion_control=zenoh.CongestionControl.BLOCK)
+        with self.lock:
+            self.unordered[tx] = time.monotonic()
 
     def _on_ordered(self, sample) -> None:
         try:
@@ -161,6 +169,13 @@ class RegionalServer:
         except (ValueError, KeyError, TypeError, msgpack.UnpackException):
             with self.lock:
                 self.malformed += 1
+            return
+        if tx.startswith(b"adopt model "):
+            with self.lock:
+                self.unordered.pop(tx, None)
+                if tx not in self.ordered_seen:
+                    self.ordered_seen.add(tx)
+                    self.adopted.append(tx.decode(errors="replace"))
             return
         if not tx.startswith(b"quarantine "):
             return
@@ -270,6 +285,16 @@ class RegionalServer:
                 if self.leader_since is None:
                     self.leader_since = now - self.t0
                 self.pub_threat.put(wire.encode(th))
+        if (self.cfg.regions == 1 and self.cfg.ledger_peers and self.leader
+                and now - last["global"] >= self.cfg.global_period_s):
+            # one region: its model is the swarm's; adopting a checkpoint is still a decision
+            last["global"] = now
+            with self.lock:
+                version, theta = self.agg.version, self.agg.theta.astype(np.float32)
+            if version > 0 and version not in self.checkpoints:
+                digest = hashlib.sha256(theta.tobytes()).hexdigest()
+                self.checkpoints[version] = digest
+                self._submit(f"adopt model region=0 version={version} sha256={digest} by={self.name}".encode(), version)
         if self.cfg.region == 0 and self.cfg.regions > 1 and now - last["global"] >= self.cfg.global_period_s:
             last["global"] = now
             with self.lock:
@@ -280,6 +305,11 @@ class RegionalServer:
                 version = self.global_version + 1
                 self.s.put(self.k.model(GLOBAL_REGION), wire.encode(
                     wire.ModelUpdate(self.name, GLOBAL_REGION, version, merged.astype(np.float32), self.name)))
+                if self.cfg.ledger_peers:
+                    digest = hashlib.sha256(merged.astype(np.float32).tobytes()).hexdigest()
+                    with self.lock:
+                        self.checkpoints[version] = digest
+                    self._submit(f"adopt model version={version} sha256={digest} by={self.name}".encode(), version)
 
     def results(self) -> dict:
         with self.lock:
@@ -292,6 +322,7 @@ class RegionalServer:
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
                     "quarantine_proposed": self.proposed,
                     "quarantine_effective": self.quarantine_effective, "decisions_resubmitted": self.resubmitted,
+                    "models_adopted": list(self.adopted),
                     "theta": self.agg.theta.round(6).tolist()}
 
     def close(self) -> None:

@@ -122,12 +122,15 @@ def test_a_silent_node_times_out_and_the_read_still_succeeds(swarm):
     rec = sign(Ed25519PrivateKey.generate(), b"v", 1, b"t")
     swarm[0].put(rec)
     holders = _holders(swarm, rec.key)
-    gone = holders[0]
-    gone.close()   # stops answering: its RPCs time out
+    t = int.from_bytes(rec.key, "big")
+    gone = sorted(holders, key=lambda nd: nd.id ^ t)[:2]   # the closest replicas: asked first
+    for nd in gone:
+        nd.close()   # stop answering: their RPCs time out
     reader = next(nd for nd in swarm if nd not in holders)
     assert reader.get(rec.key) == rec
     assert reader.stats["rpc_timeouts"] >= 1
-    assert gone.id not in reader.table.closest(gone.id, 50)
+    known = reader.table.closest(t, 50)
+    assert not [nd for nd in gone if nd.id in known]
 
 
 def test_quorum_not_reached_is_an_error(swarm):
