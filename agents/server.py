@@ -12,7 +12,7 @@ import sys
 from .agent import AgentConfig
 
 PRELOAD = ["numpy", "scipy.spatial", "scipy.stats", "msgpack", "zenoh", "torch", "agents.agent", "agents.federated",
-           "agents.warm"]
+           "agents.compliance", "agents.warm"]
 
 
 def context() -> mp.context.BaseContext:

@@ -427,6 +427,7 @@ class Launcher:
                                    "quarantine_proposed": lead.get("quarantine_proposed", []),
                                    "quarantine_effective": sorted({u for s in servers
                                                                    for u in s.get("quarantine_effective", [])}),
+                                   "models_adopted": sorted({m for s in servers for m in s.get("models_adopted", [])}),
                                    "servers": [{"server": s["server"], "published": s["published"],
                                                 "leader_since_s": s["leader_since_s"]} for s in servers]})
         out["detection"] = {"byzantine_rejection_rate": _rate(tot["byz_rej"], tot["byz_all"]),
