@@ -9,11 +9,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgpack
 import numpy as np
 
 from hfgat import wire
 from hfgat.errors import WireError
-from hfgat.keys import Keys
+from hfgat.keys import Keys, parse_decision
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
 from .attacks import false_position
@@ -115,6 +116,27 @@ class Agent:
                                        np.random.default_rng(derive_seed(cfg.seed, "uav-fl", cfg.uav)), cfg.dp,
                                        cfg.privacy_budget or None, cfg.attack or None, cfg.byzantine_in_region)
 
+    def on_ordered(self, raw: bytes) -> None:
+        """An ordered ledger decision; a new coordinator of this UAV's region takes effect
+        (it becomes one of the sparse layer's neighbours)."""
+        try:
+            tx = msgpack.unpackb(raw, raw=False)["tx"]
+            if not isinstance(tx, bytes):
+                raise TypeError("tx must be bytes")
+        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            self.malformed += 1
+            return
+        if not tx.startswith(b"coordinator "):
+            return
+        _, f = parse_decision(tx)
+        try:
+            region, uav = int(f["region"]), int(f["uav"])
+        except (KeyError, ValueError):
+            self.malformed += 1
+            return
+        if region == self.region:
+            self.coordinators = (uav,)
+
     def perceive(self, obs: wire.Observation) -> None:
         sensed = np.asarray(obs.sensed).reshape(-1, wire.SENSED_WIDTH)
         det = {int(r[0]): Sample(obs.t, r[1:4], r[4:7], 0) for r in sensed if int(r[0]) != self.cfg.uav}
@@ -213,6 +235,11 @@ def main(cfg: AgentConfig) -> int:
                        session.declare_subscriber(keys.threat(agent.region), lambda s: _on_fl(s, wire.Threat))]
             grad_pub = session.declare_publisher(keys.grad(agent.region, cfg.uav),
                                                  congestion_control=zenoh.CongestionControl.BLOCK)
+        ledger_inbox: queue.SimpleQueue = queue.SimpleQueue()
+        if cfg.ledger_peers:
+            # ordered decisions that concern this UAV: its region's coordinator
+            fl_subs.append(session.declare_subscriber(keys.ledger_ordered("*"),
+                                                      lambda s: ledger_inbox.put(s.payload.to_bytes())))
         last = None
         last_tick, last_action = -1, None
         try:
@@ -233,6 +260,8 @@ def main(cfg: AgentConfig) -> int:
                         data = inbox.get_nowait()
                     except queue.Empty:
                         break
+                while not ledger_inbox.empty():
+                    agent.on_ordered(ledger_inbox.get())
                 while not fl_inbox.empty():
                     kind, raw = fl_inbox.get()
                     try:

@@ -30,7 +30,7 @@ import zenoh
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.keys import Keys
+from hfgat.keys import Keys, parse_decision
 from hfgat.proc import die_with_parent, install_stop_handlers
 
 from .aggregate import threat_score
@@ -106,10 +106,19 @@ class RegionalServer:
             session.liveliness().declare_subscriber(keys.alive("region", "*"), self._on_alive, history=True),
             session.declare_subscriber(keys.model(GLOBAL_REGION), self._on_global),
         ]
+        self.coordinator = min(self.members) if self.members else 0
+        self.live_uavs: set[int] = set()
+        self.coordinator_changes: list[int] = []
         if cfg.ledger_peers:
             # a critical decision takes effect when the ledger orders it (every peer
             # publishes the same order; the first copy of each transaction counts)
             self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), self._on_ordered))
+            # the region's coordinator: when its process goes, propose the next live member
+            self.subs.append(session.liveliness().declare_subscriber(keys.alive("uav", "*"), self._on_uav_alive,
+                                                                     history=True))
+            # once the mission is over the UAV processes are stopped: that is no failure
+            self.subs.append(session.declare_subscriber(keys.ctl_done, lambda _s: self.mission_over.set()))
+        self.mission_over = threading.Event()
         self.ordered_seen: set[bytes] = set()
         self.unordered: dict[bytes, float] = {}
         """decisions submitted and not yet seen ordered: submitted again every 2 s (the
@@ -170,6 +179,15 @@ class RegionalServer:
             with self.lock:
                 self.malformed += 1
             return
+        if tx.startswith(b"coordinator "):
+            _, f = parse_decision(tx)
+            with self.lock:
+                self.unordered.pop(tx, None)
+                if tx not in self.ordered_seen and f.get("region") == str(self.cfg.region) and f.get("uav", "").isdigit():
+                    self.ordered_seen.add(tx)
+                    self.coordinator = int(f["uav"])
+                    self.coordinator_changes.append(self.coordinator)
+            return
         if tx.startswith(b"adopt model "):
             with self.lock:
                 self.unordered.pop(tx, None)
@@ -179,7 +197,7 @@ class RegionalServer:
             return
         if not tx.startswith(b"quarantine "):
             return
-        fields = dict(kv.split("=", 1) for kv in tx.decode(errors="replace").split()[1:] if "=" in kv)
+        _, fields = parse_decision(tx)
         try:
             uav, region = int(fields["uav"]), int(fields["region"])
         except (KeyError, ValueError):
@@ -208,6 +226,28 @@ class RegionalServer:
                 self.live_servers.discard(idx)
             else:
                 self.live_servers.add(idx)
+
+    def _on_uav_alive(self, sample) -> None:
+        try:
+            _, ident = self.k.parse_alive(str(sample.key_expr))
+            uav = int(ident)
+        except (WireError, ValueError):
+            return
+        if uav not in self.members:
+            return
+        propose = None
+        leader = self.leader   # (takes the lock itself)
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.live_uavs.discard(uav)
+                if uav == self.coordinator and leader and self.live_uavs and not self.mission_over.is_set():
+                    propose = min(self.live_uavs)
+            else:
+                self.live_uavs.add(uav)
+        if propose is not None:
+            # no proposer in it: the same decision from the standby is the same transaction,
+            # which the ledger orders once
+            self._submit(f"coordinator region={self.cfg.region} uav={propose} was={uav}".encode(), propose)
 
     def _on_global(self, sample) -> None:
         try:
@@ -322,7 +362,8 @@ class RegionalServer:
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
                     "quarantine_proposed": self.proposed,
                     "quarantine_effective": self.quarantine_effective, "decisions_resubmitted": self.resubmitted,
-                    "models_adopted": list(self.adopted),
+                    "models_adopted": list(self.adopted), "coordinator": self.coordinator,
+                    "coordinator_changes": list(self.coordinator_changes),
                     "theta": self.agg.theta.round(6).tolist()}
 
     def close(self) -> None:

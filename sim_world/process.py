@@ -14,13 +14,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import zenoh
 
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.keys import Keys
+from hfgat.keys import Keys, parse_decision
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall,
                            truth_labels)
 from hfgat.proc import die_with_parent, install_stop_handlers
@@ -81,10 +82,15 @@ class Link:
         self.pubs = {i: session.declare_publisher(keys.obs(i), congestion_control=zenoh.CongestionControl.BLOCK)
                      for i in range(world.n)}
         self.last_obs: dict[int, bytes] = {}
+        self.pending_coord: list[tuple[int, int]] = []
+        self.coord_seen: set[bytes] = set()
+        self.coordinator_changes: list[dict] = []
         self.resent = 0
         self.subs = [
             session.declare_subscriber(keys.act_all, self._on_act),
             session.declare_subscriber(keys.ctl_start, self._on_start),
+            # ordered ledger decisions that change the radio: a region's new coordinator
+            session.declare_subscriber(keys.ledger_ordered("*"), self._on_ordered),
             session.liveliness().declare_subscriber(keys.alive("uav", "*"), self._on_alive, history=True),
         ]
 
@@ -131,6 +137,29 @@ class Link:
                     r = np.asarray(a.regional_risks).reshape(-1, 2)
                     self.rpred.append(np.column_stack([np.full(len(r), a.tick), np.full(len(r), uav), r]))
                 self.cond.notify_all()
+
+    def _on_ordered(self, sample) -> None:
+        try:
+            tx = msgpack.unpackb(sample.payload.to_bytes(), raw=False)["tx"]
+            if not isinstance(tx, bytes):
+                raise TypeError("tx must be bytes")
+        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            with self.cond:
+                self.malformed += 1
+            return
+        if not tx.startswith(b"coordinator "):
+            return
+        _, f = parse_decision(tx)
+        try:
+            region, uav = int(f["region"]), int(f["uav"])
+        except (KeyError, ValueError):
+            with self.cond:
+                self.malformed += 1
+            return
+        with self.cond:
+            if tx not in self.coord_seen:
+                self.coord_seen.add(tx)
+                self.pending_coord.append((region, uav))
 
     def _on_start(self, sample) -> None:
         try:
@@ -190,6 +219,10 @@ class Link:
         with self.cond:
             pending, self.pending = self.pending, {}
             dead = set(self.dead)
+            coord, self.pending_coord = self.pending_coord, []
+        for region, uav in coord:
+            if self.world.set_coordinator(region, uav):
+                self.coordinator_changes.append({"t": round(self.world.t, 3), "region": region, "uav": uav})
         for uav in dead:
             if self.world.alive[uav]:
                 self.world.kill(uav)
@@ -364,6 +397,7 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
                                "total": link.malformed + int(sum(link.agent_malformed.values()))},
         "missed_deadlines": getattr(link, "missed_deadlines", 0),
         "observations_resent": link.resent,
+        "coordinator_changes": link.coordinator_changes,
         "observations_published": link.published,
         "observations_answered": len(link.e2e_ms),
         "late_actions": link.late,

@@ -41,6 +41,7 @@ class World:
         self.channel = Channel(spec.radio, spec.faults, radio_rng)
         self._outbox: dict[int, RadioReport] = {}
         self._inbox: dict[int, list[RadioReport]] = {}
+        self.coordinators: dict[int, int] = {}
         self._coord_links = self.coordinator_links()
         self.step_count = 0
         self.tick = 0
@@ -87,10 +88,21 @@ class World:
 
     # ------------------------------------------------------------ time
     def coordinator_links(self) -> np.ndarray:
-        """[receiver, coordinator] for every UAV: a region's coordinator is its first id."""
+        """[receiver, coordinator] for every UAV: a region's coordinator is its first id
+        until the ledger orders another (``set_coordinator``)."""
         rs = self.wp.region_size
         rec = np.arange(self.n)
-        return np.column_stack([rec, (rec // rs) * rs])
+        coord = np.array([self.coordinators.get(int(r) // rs, (int(r) // rs) * rs) for r in rec], dtype=int)
+        return np.column_stack([rec, coord])
+
+    def set_coordinator(self, region: int, uav: int) -> bool:
+        """An ordered decision: ``uav`` now coordinates ``region`` (its long-range link)."""
+        rs = self.wp.region_size
+        if not (0 <= uav < self.n and uav // rs == region):
+            return False
+        self.coordinators[region] = uav
+        self._coord_links = self.coordinator_links()
+        return True
 
     def transmit(self) -> None:
         if self._outbox:
