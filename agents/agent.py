@@ -9,12 +9,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import msgpack
 import numpy as np
 
 from hfgat import wire
 from hfgat.errors import WireError
-from hfgat.keys import Keys, parse_decision
+from hfgat.decisions import ordered_tx, region_uav
+from hfgat.keys import Keys
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
 from .attacks import false_position
@@ -120,22 +120,12 @@ class Agent:
         """An ordered ledger decision; a new coordinator of this UAV's region takes effect
         (it becomes one of the sparse layer's neighbours)."""
         try:
-            tx = msgpack.unpackb(raw, raw=False)["tx"]
-            if not isinstance(tx, bytes):
-                raise TypeError("tx must be bytes")
-        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            got = region_uav(ordered_tx(raw), "coordinator")
+        except WireError:
             self.malformed += 1
             return
-        if not tx.startswith(b"coordinator "):
-            return
-        _, f = parse_decision(tx)
-        try:
-            region, uav = int(f["region"]), int(f["uav"])
-        except (KeyError, ValueError):
-            self.malformed += 1
-            return
-        if region == self.region:
-            self.coordinators = (uav,)
+        if got is not None and got[0] == self.region:
+            self.coordinators = (got[1],)
 
     def perceive(self, obs: wire.Observation) -> None:
         sensed = np.asarray(obs.sensed).reshape(-1, wire.SENSED_WIDTH)

@@ -139,10 +139,3 @@ class Keys:
             raise WireError(f"expected a non-negative integer UAV id (got {tail!r})")
         return int(tail)
 
-
-def parse_decision(tx: bytes) -> tuple[str, dict[str, str]]:
-    """A ledger decision ``b"<kind words> key=value ..."`` -> (kind, fields); the kind is
-    the words before the first key=value ("quarantine", "adopt model", "coordinator")."""
-    words = tx.decode(errors="replace").split()
-    kind = " ".join(w for w in words if "=" not in w)
-    return kind, dict(w.split("=", 1) for w in words if "=" in w)

@@ -23,14 +23,14 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import zenoh
 
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.keys import Keys, parse_decision
+from hfgat.decisions import ordered_tx, region_uav
+from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
 from .aggregate import threat_score
@@ -170,48 +170,28 @@ class RegionalServer:
             self.unordered[tx] = time.monotonic()
 
     def _on_ordered(self, sample) -> None:
+        """A decision ordered by the ledger takes effect here (the first copy counts)."""
         try:
-            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-            tx = m["tx"]
-            if not isinstance(tx, bytes):
-                raise TypeError("tx must be bytes")
-        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
-            with self.lock:
-                self.malformed += 1
-            return
-        if tx.startswith(b"coordinator "):
-            _, f = parse_decision(tx)
-            with self.lock:
-                self.unordered.pop(tx, None)
-                if tx not in self.ordered_seen and f.get("region") == str(self.cfg.region) and f.get("uav", "").isdigit():
-                    self.ordered_seen.add(tx)
-                    self.coordinator = int(f["uav"])
-                    self.coordinator_changes.append(self.coordinator)
-            return
-        if tx.startswith(b"adopt model "):
-            with self.lock:
-                self.unordered.pop(tx, None)
-                if tx not in self.ordered_seen:
-                    self.ordered_seen.add(tx)
-                    self.adopted.append(tx.decode(errors="replace"))
-            return
-        if not tx.startswith(b"quarantine "):
-            return
-        _, fields = parse_decision(tx)
-        try:
-            uav, region = int(fields["uav"]), int(fields["region"])
-        except (KeyError, ValueError):
+            tx = ordered_tx(sample.payload.to_bytes())
+            coord = region_uav(tx, "coordinator")
+            quarantine = region_uav(tx, "quarantine")
+        except WireError:
             with self.lock:
                 self.malformed += 1
             return
         with self.lock:
             self.unordered.pop(tx, None)
-            if tx in self.ordered_seen or region != self.cfg.region:
+            if tx in self.ordered_seen:
                 return
             self.ordered_seen.add(tx)
-            if uav not in self.agg.quarantined:
-                self.agg.quarantined.add(uav)
-                self.quarantine_effective.append(uav)
+            if coord is not None and coord[0] == self.cfg.region:
+                self.coordinator = coord[1]
+                self.coordinator_changes.append(coord[1])
+            elif tx.startswith(b"adopt model "):
+                self.adopted.append(tx.decode(errors="replace"))
+            elif quarantine is not None and quarantine[0] == self.cfg.region and quarantine[1] not in self.agg.quarantined:
+                self.agg.quarantined.add(quarantine[1])
+                self.quarantine_effective.append(quarantine[1])
 
     def _on_alive(self, sample) -> None:
         try:

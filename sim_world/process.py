@@ -14,14 +14,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import zenoh
 
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.keys import Keys, parse_decision
+from hfgat.decisions import ordered_tx, region_uav
+from hfgat.keys import Keys
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall,
                            truth_labels)
 from hfgat.proc import die_with_parent, install_stop_handlers
@@ -140,26 +140,18 @@ class Link:
 
     def _on_ordered(self, sample) -> None:
         try:
-            tx = msgpack.unpackb(sample.payload.to_bytes(), raw=False)["tx"]
-            if not isinstance(tx, bytes):
-                raise TypeError("tx must be bytes")
-        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            tx = ordered_tx(sample.payload.to_bytes())
+            got = region_uav(tx, "coordinator")
+        except WireError:
             with self.cond:
                 self.malformed += 1
             return
-        if not tx.startswith(b"coordinator "):
-            return
-        _, f = parse_decision(tx)
-        try:
-            region, uav = int(f["region"]), int(f["uav"])
-        except (KeyError, ValueError):
-            with self.cond:
-                self.malformed += 1
+        if got is None:
             return
         with self.cond:
             if tx not in self.coord_seen:
                 self.coord_seen.add(tx)
-                self.pending_coord.append((region, uav))
+                self.pending_coord.append(got)
 
     def _on_start(self, sample) -> None:
         try:
