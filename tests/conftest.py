@@ -72,6 +72,22 @@ def wait_started(p, out, timeout=90):
     assert p.poll() is None, p.communicate()
 
 
+def run_killing_uav(out, uav: int, after_s: float, *extra, timeout: float = 120.0):
+    """`hfgat run` in the background; SIGKILL UAV ``uav``'s process ``after_s`` seconds
+    into the mission; wait for the run to end. (process, its pid, stdout, stderr)."""
+    p = start_background(out, *extra)
+    try:
+        wait_started(p, out)
+        victim = json.loads((out / "pids.json").read_text())["uavs"][str(uav)]
+        time.sleep(after_s)
+        os.kill(victim, signal.SIGKILL)
+        stdout, stderr = p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    return p, victim, stdout, stderr
+
+
 @pytest.fixture
 def shm_before():
     return set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()

@@ -46,24 +46,12 @@ def test_run_with_ledger_peers_logs_and_stores_verifiable_proofs(tmp_path):
 
 
 def test_when_the_coordinator_dies_the_ordered_decision_moves_the_role(tmp_path):
-    import os
-    import signal
-    import time
-
-    from conftest import start_background, wait_started
+    from conftest import run_killing_uav
 
     out = tmp_path / "coord"
-    p = start_background(out, "--scenario", "swap", "--uavs", "12", "--duration", "14", "--clock", "realtime",
-                         "--ledger-peers", "4", "--quiet")
-    try:
-        wait_started(p, out)
-        victim = json.loads((out / "pids.json").read_text())["uavs"]["0"]   # region 0's coordinator
-        time.sleep(3.0)
-        os.kill(victim, signal.SIGKILL)
-        _, stderr = p.communicate(timeout=120)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+    # UAV 0 is region 0's coordinator
+    p, _, _, stderr = run_killing_uav(out, 0, 3.0, "--scenario", "swap", "--uavs", "12", "--duration", "14",
+                                      "--clock", "realtime", "--ledger-peers", "4", "--quiet")
     assert p.returncode == 0, stderr
     res = json.loads((out / "results.json").read_text())
     assert res["ledger"]["ordered_by_kind"].get("coordinator") == 1

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import alive, run_hfgat, start_background, wait_for, wait_started
+from conftest import alive, run_hfgat, run_killing_uav, start_background, wait_for, wait_started
 
 pytestmark = pytest.mark.slow
 
@@ -66,17 +66,8 @@ def test_two_lockstep_runs_with_one_seed_have_identical_trajectories(tmp_path):
 
 def test_a_killed_uav_is_reported_and_the_run_completes(tmp_path):
     out = tmp_path / "kill"
-    p = start_background(out, "--scenario", "swap", "--uavs", "8", "--duration", "8", "--clock", "realtime")
-    try:
-        wait_started(p, out)
-        pids = json.loads((out / "pids.json").read_text())
-        victim = pids["uavs"]["3"]
-        time.sleep(2.0)
-        os.kill(victim, signal.SIGKILL)
-        stdout, stderr = p.communicate(timeout=90)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+    p, victim, _, stderr = run_killing_uav(out, 3, 2.0, "--scenario", "swap", "--uavs", "8", "--duration", "8",
+                                           "--clock", "realtime", timeout=90)
     assert p.returncode == 0, stderr
     assert "UAV 3" in stderr and "died" in stderr
     res = results(out)
