@@ -18,7 +18,7 @@ import torch
 from hfgat import wire
 from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M
 from regional_server.aggregate import byzantine_bound, epsilon_adaptive
-from regional_server.privacy import Accountant, clip as clip_norm, privatize_update
+from regional_server.privacy import Accountant, clip as clip_norm, gaussian_sigma, privatize_update
 
 from . import attacks
 from .features import SelfLabeler
@@ -147,9 +147,11 @@ class FederatedClient:
             return None
         self.last_send = t
         g = self._gradient(flip=self.attack == "labelflip")
-        honest = g.copy()
-        self.history.append(honest)
         eps = self.epsilon_now()
+        # what this UAV would send if it were honest: the colluding attacks estimate the
+        # honest updates' statistics from these, noise included (the attackers know the
+        # protocol and its public noise scale)
+        self.history.append(self._as_sent(g, eps))
         if self.attack in (None, "labelflip", "false-position"):
             if eps is None:
                 out = clip_norm(g, self.clip)
@@ -159,25 +161,36 @@ class FederatedClient:
                     self.refused += 1
                     return None
         else:
-            out = self._attack(g)
+            out = self._attack(g, eps)
         self.sent += 1
         disc = tuple(sorted(self.suspects))
         self.suspects.clear()
         return wire.GradUpdate(f"uav/{self.uav}", self.uav, self.region, self.version, out.astype(np.float32),
                                len(self.data), round(self.acct.epsilon, 6), disc)
 
-    def _attack(self, g: np.ndarray) -> np.ndarray:
+    def _as_sent(self, g: np.ndarray, eps: float | None) -> np.ndarray:
+        """Clipped and noised as an honest release at ``eps`` would be (not accounted:
+        an attacker does not care for its own privacy)."""
+        out = clip_norm(g, self.clip)
+        if eps is not None:
+            out = out + self.rng.normal(0.0, gaussian_sigma(eps, self.delta, 2.0 * self.clip), size=g.shape)
+        return out
+
+    def _attack(self, g: np.ndarray, eps: float | None) -> np.ndarray:
+        """The Byzantine update. The stealthy attacks are noise-matched: they look like an
+        honest release (clipped, with the same Gaussian noise) in norm, so a filter cannot
+        spot them by the missing noise; scale and gaussian are the blunt ones."""
         a = self.attack
         if a == "signflip":
-            return attacks.signflip(g) * 5.0
+            return self._as_sent(-g, eps)
         if a == "scale":
-            return attacks.scale(g, 50.0)
+            return 50.0 * self._as_sent(g, eps)
         if a == "gaussian":
-            return attacks.gaussian(g, self.rng, 10.0 * max(float(np.abs(g).mean()), 1e-3) + 1.0)
+            return attacks.gaussian(g, self.rng, 10.0 * max(float(np.abs(self._as_sent(g, eps)).mean()), 1e-3) + 1.0)
         hist = np.stack(self.history) if len(self.history) >= 2 else np.stack([g, g * 1.01])
         if a == "alie":
             f = max(self.n_byz, 1)
             return attacks.alie(hist, max(self.region_size, 2 * f + 1), min(f, byzantine_bound(self.region_size) or 1))
         if a == "ipm":
-            return attacks.ipm(hist, 0.5)
+            return self._as_sent(attacks.ipm(hist, 0.5), eps)
         raise ValueError(f"unknown gradient attack {a!r}")
