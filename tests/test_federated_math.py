@@ -117,3 +117,29 @@ def test_attacks_produce_their_defining_statistics():
     assert np.linalg.norm(attacks.false_position(p, 0, rng, "offset") - p) > 10
     ghost = attacks.false_position(p, 0, rng, "ghost", target=np.array([100.0, 0, 50]))
     assert np.linalg.norm(ghost - [100, 0, 50]) < np.linalg.norm(p - [100, 0, 50])
+
+
+def test_stealthy_attacks_are_noise_matched_and_blunt_ones_are_not():
+    """A Byzantine update must not be spotted by its missing DP noise: signflip, ALIE and
+    IPM have the norm of an honest release at the same epsilon; scale does not."""
+    from agents.federated import FederatedClient
+    from agents.tgat import HFGATModel
+    from agents.agent import DEFAULT_CHECKPOINT
+
+    model, _ = HFGATModel.load(DEFAULT_CHECKPOINT)
+
+    def client(attack):
+        return FederatedClient(model, 1, 0, 30, np.random.default_rng(3), "static:1.0", attack=attack,
+                               n_byzantine_region=9)
+
+    g = np.random.default_rng(0).normal(0.0, 0.05, size=client(None).params().size)
+    honest = client(None)
+    norms = [np.linalg.norm(honest._as_sent(g, 1.0)) for _ in range(20)]
+    for attack in ("signflip", "alie", "ipm"):
+        c = client(attack)
+        for _ in range(5):
+            c.history.append(c._as_sent(g, 1.0))
+        out = c._attack(g, 1.0)
+        assert 0.4 * min(norms) < np.linalg.norm(out) < 2.5 * max(norms), attack
+        assert not np.allclose(out, -g)
+    assert np.linalg.norm(client("scale")._attack(g, 1.0)) > 10 * max(norms)
