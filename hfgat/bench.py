@@ -244,7 +244,7 @@ def _realtime_figure(doc: dict, path: Path) -> None:
     ax[0].legend(fontsize=8)
     cpus = doc["machine"]["cpus"] or 1
     ax[1].axhline(cpus, color="r", lw=0.8, label=f"{cpus} CPUs")
-    ax[1].set(xlabel="UAV processes (realtime)", ylabel="cores busy (all processes)", title="CPU demand")
+    ax[1].set(xlabel="UAV processes (realtime)", ylabel="cores busy (all processes)", title="CPU used (at the line: saturated)")
     ax[1].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
