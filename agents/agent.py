@@ -214,21 +214,21 @@ def main(cfg: AgentConfig) -> int:
         sub = session.declare_subscriber(keys.obs(cfg.uav), lambda s: inbox.put(s.payload.to_bytes()))
         pub = session.declare_publisher(keys.act(cfg.uav), congestion_control=zenoh.CongestionControl.BLOCK)
         token = session.liveliness().declare_token(keys.alive("uav", cfg.uav))
-        fl_subs, grad_pub = [], None
+        subs, grad_pub = [], None
         fl_inbox: queue.SimpleQueue = queue.SimpleQueue()
         if agent.fed is not None:
             def _on_fl(sample, kind):
                 # applied by the main loop between decisions (the model is not thread-safe)
                 fl_inbox.put((kind, sample.payload.to_bytes()))
 
-            fl_subs = [session.declare_subscriber(keys.model(agent.region), lambda s: _on_fl(s, wire.ModelUpdate)),
+            subs = [session.declare_subscriber(keys.model(agent.region), lambda s: _on_fl(s, wire.ModelUpdate)),
                        session.declare_subscriber(keys.threat(agent.region), lambda s: _on_fl(s, wire.Threat))]
             grad_pub = session.declare_publisher(keys.grad(agent.region, cfg.uav),
                                                  congestion_control=zenoh.CongestionControl.BLOCK)
         ledger_inbox: queue.SimpleQueue = queue.SimpleQueue()
         if cfg.ledger_peers:
             # ordered decisions that concern this UAV: its region's coordinator
-            fl_subs.append(session.declare_subscriber(keys.ledger_ordered("*"),
+            subs.append(session.declare_subscriber(keys.ledger_ordered("*"),
                                                       lambda s: ledger_inbox.put(s.payload.to_bytes())))
         last = None
         last_tick, last_action = -1, None
@@ -289,7 +289,7 @@ def main(cfg: AgentConfig) -> int:
                     if upd is not None:
                         grad_pub.put(wire.encode(upd))
         finally:
-            for s in fl_subs:
+            for s in subs:
                 s.undeclare()
             if grad_pub is not None:
                 grad_pub.undeclare()

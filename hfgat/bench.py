@@ -552,7 +552,6 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
     honest = [i for i in range(peers) if i not in (crash, fork)]
     lock = threading.Lock()
     seen: dict[bytes, dict[int, float]] = {}
-    orders: dict[int, list] = {i: [] for i in range(peers)}
     sent: dict[bytes, float] = {}
     try:
         keys = Keys(run)
@@ -561,7 +560,6 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
                 m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
                 with lock:
                     seen.setdefault(m["tx"], {})[m["peer"]] = _time.monotonic()
-                    orders[m["peer"]].append((m["index"], m["tx"]))
 
             sub = s.declare_subscriber(keys.ledger_ordered("*"), on_order)
             _wait_alive(s, keys, peers)

@@ -93,7 +93,6 @@ class Hashgraph:
         """(member, seq) -> every event a forking member signed at that position"""
         self.witnesses: dict[int, list[bytes]] = {}
         self.order: list[bytes] = []
-        self._ordered: set[bytes] = set()
         self._unordered: dict[bytes, None] = {}
         """events not yet given a round received (insertion order), so ordering a round
         looks at those, not at the whole history"""
@@ -337,7 +336,6 @@ class Hashgraph:
             fresh.sort(key=lambda h: (self.nodes[h].consensus_ts,
                                       bytes(a ^ b for a, b in zip(self.nodes[h].ev.signature[:32], whiten)), h))
             self.order.extend(fresh)
-            self._ordered.update(fresh)
             for h in fresh:
                 del self._unordered[h]
             self._decided_upto = r

@@ -326,11 +326,13 @@ class LedgerPeer:
     def _chain_append(self, raw: bytes) -> None:
         """Blockchain logging (the paper's comparison): every peer verifies the ordered
         record (signature and proofs) and appends a block H(prev || H(record)) holding it."""
-        ok = self._check_submission(raw) is not None
+        try:
+            self._check_submission(raw)
+        except ValueError:
+            self.counts["chain_invalid"] += 1
         self.chain_head = hashlib.sha256(self.chain_head + hashlib.sha256(raw).digest()).digest()
         self.chain_blocks += 1
         self.chain_bytes += len(raw) + 64
-        self.counts["chain_invalid"] += 0 if ok else 1
 
     # ------------------------------------------------------------ audit log
     def _root(self, size: int) -> bytes | None:
@@ -395,28 +397,24 @@ class LedgerPeer:
             self.reject_reasons[why] = self.reject_reasons.get(why, 0) + 1
 
     @staticmethod
-    def _check_submission(raw: bytes, why: list | None = None):
-        """(uav, pub, event, proof, sig) of a valid critical-event submission, else None
-        (and the reason appended to ``why``)."""
-        why = [] if why is None else why
+    def _check_submission(raw: bytes) -> tuple[int, bytes, str, bytes, bytes]:
+        """(uav, pub, event, proof, sig) of a valid critical-event submission; ValueError
+        naming what is wrong otherwise."""
         try:
             m = msgpack.unpackb(raw, raw=False)
             uav, pub, event, proof, sig = int(m["uav"]), m["pub"], str(m["event"]), m["proof"], m["sig"]
             if not all(isinstance(b, bytes) for b in (pub, proof, sig)):
                 raise TypeError("pub, proof and sig must be bytes")
         except (ValueError, KeyError, TypeError, msgpack.UnpackException):
-            why.append("malformed")
-            return None
+            raise ValueError("malformed") from None
         try:
             Ed25519PublicKey.from_public_bytes(pub).verify(sig, entry_signed_part(uav, event, proof))
         except (InvalidSignature, ValueError):
-            why.append("bad signature")
-            return None
+            raise ValueError("bad signature") from None
         try:
             verify_bundle(proof, event.encode())
         except (ValueError, IndexError, UnicodeDecodeError):
-            why.append("proof does not verify")
-            return None
+            raise ValueError("proof does not verify") from None
         return uav, pub, event, proof, sig
 
     def take_proof(self, raw: bytes) -> None:
@@ -424,11 +422,10 @@ class LedgerPeer:
         hash for ordering (the log entry takes its place when consensus orders it)."""
         with self.lock:
             self.counts["proofs_received"] += 1
-        why: list[str] = []
-        got = self._check_submission(raw, why)
-        if got is None:
-            return self._reject(why[0])
-        uav, pub, event, proof, sig = got
+        try:
+            uav, pub, event, proof, sig = self._check_submission(raw)
+        except ValueError as exc:
+            return self._reject(str(exc))
         lh = merkle.leaf_hash(entry_signed_part(uav, event, proof) + sig)
         with self.lock:
             if lh in self.entries:

@@ -289,12 +289,9 @@ class RegionalServer:
         now = time.monotonic()
         with self.lock:
             due = [tx for tx, t in self.unordered.items() if now - t > RESUBMIT_S]
-            for tx in due:
-                self.unordered[tx] = now
+            self.resubmitted += len(due)
         for tx in due:
-            self.resubmitted += 1
-            self.s.put(self.k.ledger_submit(hash(tx) % self.cfg.ledger_peers), tx,
-                       congestion_control=zenoh.CongestionControl.BLOCK)
+            self._submit(tx, self.resubmitted)   # through another peer this time
         if now - last["threat"] >= self.cfg.threat_period_s:
             last["threat"] = now
             th = self.threat()
