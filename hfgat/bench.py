@@ -715,8 +715,9 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
 
 
 def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
-    """Bytes sent and CPU per logged critical event: HF-GAT (the record to one peer, its
-    leaf hash through consensus, co-signed tree heads, the audit record in the DHT) and
+    """Bytes sent and CPU per logged critical event: HF-GAT (the record to one peer, into
+    that peer's log, tree heads co-signed by the other peers as witnesses, the audit
+    record in the DHT; no consensus) and
     blockchain logging (the whole record through consensus, checked and chained by every
     peer), on fresh 7-peer networks, minus what an idle network of the same size spends
     in the same time."""
@@ -778,7 +779,7 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
             "per_event": {"hfgat": a, "blockchain": b},
             "reduction": {"bytes": round(1 - a["bytes"] / b["bytes"], 4) if b["bytes"] > 0 else None,
                           "cpu": round(1 - a["cpu_ms"] / b["cpu_ms"], 4) if b["cpu_ms"] > 0 else None},
-            "complete": {"hfgat": all(x == events for x in hf["logged"]) and hf["audit_records_stored"] == events,
+            "complete": {"hfgat": sum(hf["logged"]) == events and hf["audit_records_stored"] == events,
                          "blockchain": all(x == events for x in bc["chain_blocks"])}}
 
 

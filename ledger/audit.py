@@ -1,8 +1,9 @@
 """Audit records of critical events and their offline verification.
 
 A record carries the UAV's compliance proof (``ledger.zk``) for one critical event, the
-UAV's Ed25519 signature over it, and its place in the RFC 9162 audit log: leaf index,
-inclusion path, and the signed tree head (root and size) co-signed by ledger peers.
+UAV's Ed25519 signature over it, and its place in an RFC 9162 audit log: which log (each
+ledger peer runs one, of the events it took in), leaf index, inclusion path, and the
+signed tree head (log, size, root) co-signed by ledger peers acting as witnesses.
 ``verify`` checks everything offline given the peers' public keys: the signature, the
 proof, the inclusion of the record's leaf in the tree head, and that at least 2/3 of the
 peers signed that tree head.
@@ -14,6 +15,8 @@ import base64
 import hashlib
 import json
 from dataclasses import dataclass
+
+import msgpack
 
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
@@ -31,8 +34,11 @@ def _unb64(s: str) -> bytes:
     return base64.b64decode(s.encode(), validate=True)
 
 
-def sth_message(size: int, root: bytes) -> bytes:
-    return b"hfgat-sth/1|" + size.to_bytes(8, "big") + root
+def sth_message(log: int, size: int, root: bytes) -> bytes:
+    """What a log's operator and its witnesses sign: the tree head of log ``log`` (the
+    index of the peer that runs it), so that a signature cannot be replayed for another
+    peer's log."""
+    return b"hfgat-sth/2|" + log.to_bytes(2, "big") + size.to_bytes(8, "big") + root
 
 
 def entry_signed_part(uav: int, event: str, proof: bytes) -> bytes:
@@ -54,6 +60,8 @@ class AuditRecord:
     """what happened and when (the proof's context), e.g. 'reflexive|t=12.3'"""
     proof: bytes
     signature: bytes
+    log: int
+    """the ledger peer whose log holds the record"""
     leaf_index: int
     tree_size: int
     path: tuple[bytes, ...]
@@ -76,16 +84,36 @@ class AuditRecord:
     def to_json(self) -> str:
         return json.dumps({"uav": self.uav, "uav_pub": _b64(self.uav_pub), "event": self.event,
                            "proof": _b64(self.proof), "signature": _b64(self.signature),
-                           "leaf_index": self.leaf_index, "tree_size": self.tree_size,
+                           "log": self.log, "leaf_index": self.leaf_index, "tree_size": self.tree_size,
                            "path": [_b64(p) for p in self.path], "root": _b64(self.root),
                            "cosignatures": [[i, _b64(s)] for i, s in self.cosignatures]}, indent=1)
+
+    def to_bytes(self) -> bytes:
+        """The compact form the DHT stores (msgpack: the proof as raw bytes, a third
+        smaller than the JSON's base64; the record is copied to every replica)."""
+        return msgpack.packb([self.uav, self.uav_pub, self.event, self.proof, self.signature, self.log,
+                              self.leaf_index, self.tree_size, list(self.path), self.root,
+                              [list(c) for c in self.cosignatures]])
+
+    @classmethod
+    def from_bytes(cls, raw: bytes) -> "AuditRecord":
+        try:
+            u, pub, ev, proof, sig, log, i, n, path, root, cos = msgpack.unpackb(raw, raw=False)
+            rec = cls(int(u), pub, str(ev), proof, sig, int(log), int(i), int(n), tuple(path), root,
+                      tuple((int(j), c) for j, c in cos))
+            if not all(isinstance(b, bytes) for b in (rec.uav_pub, rec.proof, rec.signature, rec.root, *rec.path,
+                                                       *(c for _, c in rec.cosignatures))):
+                raise TypeError("byte fields must be bytes")
+            return rec
+        except (ValueError, TypeError, msgpack.UnpackException) as exc:
+            raise ValueError(f"not an audit record: {exc}") from None
 
     @classmethod
     def from_json(cls, text: str) -> "AuditRecord":
         try:
             d = json.loads(text)
             return cls(int(d["uav"]), _unb64(d["uav_pub"]), str(d["event"]), _unb64(d["proof"]),
-                       _unb64(d["signature"]), int(d["leaf_index"]), int(d["tree_size"]),
+                       _unb64(d["signature"]), int(d["log"]), int(d["leaf_index"]), int(d["tree_size"]),
                        tuple(_unb64(p) for p in d["path"]), _unb64(d["root"]),
                        tuple((int(i), _unb64(s)) for i, s in d["cosignatures"]))
         except (KeyError, TypeError, ValueError) as exc:
@@ -108,7 +136,7 @@ def verify(rec: AuditRecord, peer_keys: list[bytes]) -> list[str]:
     if not merkle.verify_inclusion(merkle.leaf_hash(rec.leaf), rec.leaf_index, rec.tree_size, list(rec.path), rec.root):
         problems.append("the record is not included in the tree head")
     good = set()
-    msg = sth_message(rec.tree_size, rec.root)
+    msg = sth_message(rec.log, rec.tree_size, rec.root)
     for i, sig in rec.cosignatures:
         if 0 <= i < len(peer_keys):
             try:
@@ -122,18 +150,18 @@ def verify(rec: AuditRecord, peer_keys: list[bytes]) -> list[str]:
 
 
 def build_log(entries: list[tuple[int, Ed25519PrivateKey, str, bytes]], peer_keys: list[Ed25519PrivateKey],
-              signers: int | None = None) -> list[AuditRecord]:
-    """Append (uav, uav key, event, proof bytes) entries to a fresh log, co-sign its head
-    by ``signers`` peers (default all), and return every entry's record. (What the
-    ledger peers do together; used by tests and demos.)"""
+              signers: int | None = None, log: int = 0) -> list[AuditRecord]:
+    """Append (uav, uav key, event, proof bytes) entries to a fresh log run by peer
+    ``log``, co-sign its head by ``signers`` peers (default all), and return every entry's
+    record. (What the ledger peers do together; used by tests and demos.)"""
     parts = []
     for uav, key, event, proof in entries:
         parts.append((uav, key, event, proof, key.sign(entry_signed_part(uav, event, proof))))
     leaves = [entry_signed_part(u, e, p) + s for u, _, e, p, s in parts]
     hashes = [merkle.leaf_hash(x) for x in leaves]
     root = merkle.root_from_hashes(hashes)
-    msg = sth_message(len(leaves), root)
+    msg = sth_message(log, len(leaves), root)
     n = len(peer_keys) if signers is None else signers
     cos = tuple((i, peer_keys[i].sign(msg)) for i in range(n))
-    return [AuditRecord(u, public_bytes(k), e, p, s, i, len(leaves), tuple(merkle.inclusion_path(i, hashes)), root, cos)
+    return [AuditRecord(u, public_bytes(k), e, p, s, log, i, len(leaves), tuple(merkle.inclusion_path(i, hashes)), root, cos)
             for i, (u, k, e, p, s) in enumerate(parts)]

@@ -47,11 +47,14 @@ MAX_BATCH = 300
 MAX_WANT = 64
 MAX_ORDERED_AT = 100_000
 MAX_JOBS = 2000
-LOG_TX = b"log "
 CHAIN_TX = b"chain "
 """the blockchain-logging baseline: the whole critical-event record goes through
 consensus, and every peer checks it and appends it to its hash chain"""
 IN_FLIGHT_S = 5.0
+STH_INTERVAL_S = 0.05
+"""a log asks its witnesses to co-sign its head at most this often (entries batch up)"""
+STH_RETRY_S = 0.5
+"""and asks again after this long while short of 2/3 (a request or answer was lost)"""
 
 
 def peer_key(run_seed: int, index: int) -> Ed25519PrivateKey:
@@ -138,18 +141,25 @@ class LedgerPeer:
         self.in_flight: dict[bytes, float] = {}
         """events carrying transactions not yet ordered, and when they came (while any
         younger than IN_FLIGHT_S, gossip is fast)"""
-        # layer 3 audit: the log (leaf hashes in consensus order, the same at every peer),
-        # signed tree heads, and the entries this peer took in from UAVs
+        # layer 3 audit: this peer's own log (leaf hashes of the entries it took in from
+        # UAVs, in the order it took them), its co-signed tree heads, and as a witness the
+        # last head it co-signed of every other peer's log
         self.peer_pubs = pubs
         self.log: list[bytes] = []
         self.roots: dict[int, bytes] = {}
         self.cosigs: dict[tuple[int, bytes], dict[int, bytes]] = {}
         self.cosigned: tuple[int, bytes, dict[int, bytes]] | None = None
+        self.witness_last: dict[int, int] = {}
+        """per witness, the last size of this log it co-signed (as far as this peer knows)"""
+        self.witnessed: dict[int, tuple[int, bytes]] = {}
+        """per other log, the last (size, root) this peer co-signed"""
+        self.sth_requested = (0, 0.0)
         self.entries: dict[bytes, dict] = {}
         self.audited: set[bytes] = set()
         self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
                        "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
-                       "sth_signed": 0, "sth_received": 0, "sth_rejected": 0, "chain_invalid": 0}
+                       "sth_requests": 0, "sth_signed": 0, "sth_refused": 0, "sth_received": 0, "sth_rejected": 0,
+                       "sth_conflicts": 0, "chain_invalid": 0}
         self.bytes_sent: dict[str, int] = {}
         self.chain_head = b"\x00" * 32
         self.chain_blocks = 0
@@ -312,19 +322,6 @@ class LedgerPeer:
                 self.kinds[kind] = self.kinds.get(kind, 0) + 1
                 if tx.startswith(CHAIN_TX):
                     self._chain_append(tx[len(CHAIN_TX):])
-                if tx.startswith(LOG_TX):
-                    try:
-                        lh = bytes.fromhex(tx[len(LOG_TX):len(LOG_TX) + 64].decode())
-                    except (ValueError, UnicodeDecodeError):
-                        continue
-                    self.log.append(lh)
-                    self.counts["logged"] += 1
-        if self.log and len(self.log) not in self.roots:
-            self._cosign(len(self.log))
-            # tree heads other peers signed for sizes this peer has only reached now
-            for size, root in [k for k in self.cosigs if k[0] <= len(self.log)]:
-                if self.cfg.index not in self.cosigs.get((size, root), {}) and self._root(size) == root:
-                    self._cosign(size)
 
     # ------------------------------------------------------------ baseline
     def _chain_append(self, raw: bytes) -> None:
@@ -339,52 +336,120 @@ class LedgerPeer:
         self.chain_bytes += len(raw) + 64
 
     # ------------------------------------------------------------ audit log
+    # Each peer runs its own RFC 9162 log of the critical events it took in, as a
+    # Certificate Transparency log operator does, and the other peers witness it: a
+    # witness co-signs a tree head only if a consistency proof shows it extends the last
+    # head it co-signed of that log. With fewer than 1/3 of the peers faulty, no log can
+    # get two diverging histories co-signed by 2/3 each (two such quorums share an honest
+    # witness, who signed only one line of history). No entry goes through consensus:
+    # the record travels to one peer, into the DHT, and a tree head's signatures are
+    # shared by every entry under it (bench ledger: audit overhead).
+
     def _root(self, size: int) -> bytes | None:
         if size not in self.roots and 0 < size <= len(self.log):
             self.roots[size] = merkle.root_from_hashes(self.log[:size])
         return self.roots.get(size)
 
-    def _cosign(self, size: int) -> None:
-        """Sign the tree head of the log's first ``size`` entries (every peer has the same
-        log: it follows the consensus order), and publish the signature. A peer signs
-        its own sizes and every size another peer signed whose root it can reproduce."""
-        root = self._root(size)
-        sig = self.key.sign(sth_message(size, root))
-        self.counts["sth_signed"] += 1
-        self._send(self.pub_sth, msgpack.packb({"peer": self.cfg.index, "size": size, "root": root, "sig": sig}), "sth")
-        self._add_cosig(self.cfg.index, size, root, sig)
+    def request_sth(self) -> None:
+        """Ask the witnesses to co-sign this log's current head: at most every
+        STH_INTERVAL_S (entries batch up), again after STH_RETRY_S while fewer than 2/3
+        have. Each witness gets the consistency proof from the last head it co-signed."""
+        with self.lock:
+            size, now = len(self.log), time.monotonic()
+            last, when = self.sth_requested
+            if (not size or (self.cosigned is not None and self.cosigned[0] >= size)
+                    or now - when < (STH_RETRY_S if size == last else STH_INTERVAL_S)):
+                return
+            root, hashes = self._root(size), self.log[:size]
+            proofs = []
+            for w in range(self.cfg.peers):
+                if w != self.cfg.index:
+                    m = self.witness_last.get(w, 0)
+                    proofs.append([w, m, merkle.consistency_proof(m, hashes) if 0 < m < size else []])
+            sig = self.key.sign(sth_message(self.cfg.index, size, root))
+            self.sth_requested = (size, now)
+            self.counts["sth_requests"] += 1
+            self._add_cosig(self.cfg.index, size, root, sig)
+        self._send(self.pub_sth, msgpack.packb({"t": "req", "log": self.cfg.index, "peer": self.cfg.index,
+                                                "size": size, "root": root, "sig": sig, "proofs": proofs}), "sth")
 
     def _add_cosig(self, peer: int, size: int, root: bytes, sig: bytes) -> None:
+        """A signature of this log's head (size, root) (under the lock)."""
+        if self._root(size) != root:
+            self.counts["sth_conflicts"] += 1   # a head this log never had
+            return
+        if peer != self.cfg.index:
+            self.witness_last[peer] = max(self.witness_last.get(peer, 0), size)
         sigs = self.cosigs.setdefault((size, root), {})
         sigs[peer] = sig
-        if peer != self.cfg.index and self.cfg.index not in sigs and self._root(size) == root:
-            self._cosign(size)
-            return
-        if self._root(size) == root and 3 * len(sigs) >= 2 * self.cfg.peers:
-            if self.cosigned is None or size > self.cosigned[0] or len(sigs) > len(self.cosigned[2]):
+        if 3 * len(sigs) >= 2 * self.cfg.peers:
+            grown = self.cosigned is None or size > self.cosigned[0]
+            if grown or (size == self.cosigned[0] and len(sigs) > len(self.cosigned[2])):
                 self.cosigned = (size, root, dict(sigs))
+            if grown:
                 self._job(("audit", size))
         if self.cosigned is not None:
             for key in [k for k in self.cosigs if k[0] < self.cosigned[0]]:
                 del self.cosigs[key]
 
+    def _witness(self, log: int, size: int, root: bytes, proofs: list) -> None:
+        """Another log's request: co-sign its head if it extends the last one this peer
+        co-signed of it; otherwise say which that was (the log sends a proof from it)."""
+        last, last_root = self.witnessed.get(log, (0, b""))
+        mine = next((p for p in proofs if isinstance(p, list) and len(p) == 3 and p[0] == self.cfg.index), None)
+        if mine is None or size < last:
+            ok = False
+        elif size == last:
+            ok = root == last_root
+        elif last == 0:
+            ok = mine[1] == 0
+        else:
+            try:
+                ok = mine[1] == last and merkle.verify_consistency(last, size, last_root, root, list(mine[2]))
+            except (TypeError, ValueError):      # a malformed proof
+                ok = False
+        if ok:
+            self.witnessed[log] = (size, root)
+            self.counts["sth_signed"] += 1
+            msg = {"t": "cos", "log": log, "peer": self.cfg.index, "size": size, "root": root,
+                   "sig": self.key.sign(sth_message(log, size, root))}
+        else:
+            self.counts["sth_refused"] += 1
+            msg = {"t": "nack", "log": log, "peer": self.cfg.index, "size": last, "root": last_root, "sig": b""}
+        self._send(self.pub_sth, msgpack.packb(msg), "sth")
+
     def _on_sth(self, sample) -> None:
+        """Tree-head traffic: a log's request ("req", signed by the log's peer), a
+        witness's co-signature ("cos") or its refusal ("nack": the last head it co-signed,
+        unsigned: a forged one only makes the log send another proof)."""
         try:
             m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-            peer, size, root, sig = int(m["peer"]), int(m["size"]), m["root"], m["sig"]
-            if not (0 <= peer < self.cfg.peers and isinstance(root, bytes) and isinstance(sig, bytes)):
-                raise ValueError("bad tree head")
-            if peer == self.cfg.index:
+            t, log, peer, size, root, sig = m["t"], int(m["log"]), int(m["peer"]), int(m["size"]), m["root"], m["sig"]
+            if not (t in ("req", "cos", "nack") and 0 <= peer < self.cfg.peers and 0 <= log < self.cfg.peers
+                    and size >= 0 and isinstance(root, bytes) and isinstance(sig, bytes)):
+                raise ValueError("bad tree head message")
+            if peer == self.cfg.index or (t == "req" and log == self.cfg.index) or (t != "req" and log != self.cfg.index):
                 return
-            Ed25519PublicKey.from_public_bytes(self.peer_pubs[peer]).verify(sig, sth_message(size, root))
+            if t != "nack":
+                Ed25519PublicKey.from_public_bytes(self.peer_pubs[peer]).verify(sig, sth_message(log, size, root))
+            proofs = m["proofs"] if t == "req" else None
+            if t == "req" and (peer != log or not isinstance(proofs, list)):
+                raise ValueError("bad tree head request")
         except (ValueError, KeyError, TypeError, msgpack.UnpackException, InvalidSignature):
             with self.lock:
                 self.counts["sth_rejected"] += 1
             return
         with self.lock:
             self.counts["sth_received"] += 1
-            if self.cosigned is None or size >= self.cosigned[0]:
+            if t == "req":
+                self._witness(log, size, root, proofs)
+            elif t == "cos":
                 self._add_cosig(peer, size, root, sig)
+            elif size == 0 or self._root(size) == root:
+                self.witness_last[peer] = size          # its last, to prove from
+                self.sth_requested = (-1, 0.0)           # ask again at once
+            else:
+                self.counts["sth_conflicts"] += 1
 
     def _on_store(self, sample) -> None:
         self._job(("store", sample.payload.to_bytes()))
@@ -422,8 +487,8 @@ class LedgerPeer:
         return uav, pub, event, proof, sig
 
     def take_proof(self, raw: bytes) -> None:
-        """A UAV's critical event: check its signature and proofs, then submit its leaf
-        hash for ordering (the log entry takes its place when consensus orders it)."""
+        """A UAV's critical event: check its signature and proofs, then append it to this
+        peer's log (its witnesses co-sign the log's next head, see request_sth)."""
         with self.lock:
             self.counts["proofs_received"] += 1
         try:
@@ -435,10 +500,8 @@ class LedgerPeer:
             if lh in self.entries:
                 return
             self.entries[lh] = {"uav": uav, "pub": pub, "event": event, "proof": proof, "sig": sig}
-            tx = LOG_TX + lh.hex().encode() + f" uav={uav} {event.split('|')[0]}".encode()
-            self.pending_tx.append(tx)
-            self.submitted.setdefault(tx, time.monotonic())
-        self.kick.set()
+            self.log.append(lh)
+            self.counts["logged"] += 1
 
     def write_audit(self) -> None:
         """Audit records of this peer's entries now under a co-signed tree head: each
@@ -452,10 +515,10 @@ class LedgerPeer:
             index = {h: i for i, h in enumerate(hashes)}
             todo = [(lh, e, index[lh]) for lh, e in self.entries.items() if lh in index and lh not in self.audited]
         for lh, e, i in todo:
-            rec = AuditRecord(e["uav"], e["pub"], e["event"], e["proof"], e["sig"], i, size,
+            rec = AuditRecord(e["uav"], e["pub"], e["event"], e["proof"], e["sig"], self.cfg.index, i, size,
                               tuple(merkle.inclusion_path(i, hashes)), root, tuple(sorted(sigs.items())))
             text = rec.to_json()
-            dht_rec = sign(self.key, text.encode(), size, audit_salt(e["proof"]))
+            dht_rec = sign(self.key, rec.to_bytes(), size, audit_salt(e["proof"]))
             try:
                 replicas = self.dht.put(dht_rec)
             except Exception as exc:  # a DHT failure must not stop the peer; it is counted
@@ -480,13 +543,15 @@ class LedgerPeer:
             stop.wait(0.2)
         while not stop.is_set():
             try:
-                kind, arg = self.jobs.get(timeout=0.5)
+                kind, arg = self.jobs.get(timeout=STH_INTERVAL_S)
             except queue.Empty:
                 kind = None
             if kind == "store":
                 self.take_proof(arg)
             elif kind == "audit":
                 self.write_audit()
+            if self.jobs.empty():
+                self.request_sth()
             self.dht.republish()
 
     def gossip_once(self) -> None:

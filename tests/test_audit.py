@@ -27,11 +27,21 @@ def test_a_record_verifies_and_tampered_copies_do_not():
     r = recs[2]
     d = json.loads(r.to_json())
     assert AuditRecord.from_json(r.to_json()) == r
+    assert AuditRecord.from_bytes(r.to_bytes()) == r and len(r.to_bytes()) < 0.8 * len(r.to_json())
+    with pytest.raises(ValueError, match="not an audit record"):
+        AuditRecord.from_bytes(r.to_bytes()[:-5])
     tampered_event = AuditRecord.from_json(json.dumps({**d, "event": "reflexive|uav=3|t=99.0"}))
     assert "signature" in " ".join(verify(tampered_event, keys))
     other = recs[3]
     swapped = AuditRecord.from_json(json.dumps({**d, "path": json.loads(other.to_json())["path"]}))
     assert "not included" in " ".join(verify(swapped, keys))
+
+
+def test_a_tree_head_signed_for_another_log_does_not_verify():
+    recs, keys = make_log()
+    d = json.loads(recs[0].to_json())
+    other_log = AuditRecord.from_json(json.dumps({**d, "log": 1}))     # the signatures name log 0
+    assert "co-signed by 0 of 5" in " ".join(verify(other_log, keys))
 
 
 def test_a_tree_head_without_two_thirds_of_the_peers_is_refused():
@@ -57,3 +67,4 @@ def test_audit_verify_cli_accepts_a_record_and_rejects_a_tampered_copy(tmp_path)
     assert r.returncode == 1 and "not included" in r.stdout
     r = run_hfgat("audit", "verify", str(tmp_path / "nope.json"), "--peers", str(tmp_path / "peers.json"), timeout=60)
     assert r.returncode == 2
+

@@ -123,7 +123,7 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
     finally:
         stop_processes(procs)
     res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(n)]
-    assert all(r["audit"]["logged"] == 3 for r in res)
+    assert sum(r["audit"]["logged"] for r in res) == 3        # each in the log of the peer that took it
     assert sum(r["audit"]["proofs_rejected"] for r in res) == 3
     reasons = {}
     for r in res:
@@ -179,3 +179,49 @@ def test_a_forking_peer_process_is_detected_and_the_honest_peers_still_agree(tmp
     k = min(len(o) for o in orders)
     assert all(o[:k] == orders[0][:k] for o in orders)
     assert set(txs) <= set(orders[0])
+
+
+def test_a_witness_cosigns_only_heads_that_extend_the_last_one_it_cosigned(tmp_path):
+    """A split view: log 1 shows this witness a head, then a head of a different
+    history of the same size and a longer one that does not extend the first. The
+    witness co-signs the first and the honest extension (checked by the RFC 9162
+    consistency proof), and refuses the others, saying which head it last co-signed."""
+    import zenoh
+
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+    from ledger import merkle
+    from ledger.audit import sth_message
+    from ledger.peer import LedgerPeer, PeerConfig
+
+    ep, procs = _start_peers(tmp_path, "w", 0)
+    try:
+        with zenoh.open(client_config([ep])) as s:
+            w = LedgerPeer(PeerConfig("w", (ep,), 0, 4), s, Keys("w"))
+            sent = []
+            w._send = lambda pub, payload, kind: sent.append(msgpack.unpackb(payload, raw=False))
+            honest = [merkle.leaf_hash(b"e%d" % i) for i in range(6)]
+            forged = honest[:2] + [merkle.leaf_hash(b"x")] + honest[3:]
+
+            def ask(hashes, size, from_size):
+                proof = merkle.consistency_proof(from_size, hashes[:size]) if 0 < from_size < size else []
+                w._witness(1, size, merkle.root_from_hashes(hashes[:size]), [[0, from_size, proof]])
+                return sent[-1]
+
+            first = ask(honest, 3, 0)
+            assert first["t"] == "cos" and first["size"] == 3
+            assert w.witnessed[1] == (3, merkle.root_from_hashes(honest[:3]))
+            # the signature names log 1, size 3 and the root
+            from ledger.peer import peer_key
+            peer_key(0, 0).public_key().verify(first["sig"], sth_message(1, 3, first["root"]))
+            other = ask(forged, 3, 0)                       # another history, same size
+            assert other["t"] == "nack" and other["size"] == 3 and other["root"] == first["root"]
+            assert ask(forged, 6, 3)["t"] == "nack"          # does not extend the co-signed head
+            assert ask(honest, 6, 0)["t"] == "nack"          # no proof from the co-signed head
+            ok = ask(honest, 6, 3)
+            assert ok["t"] == "cos" and w.witnessed[1][0] == 6
+            assert w.counts["sth_signed"] == 2 and w.counts["sth_refused"] == 3
+            w.close()
+    finally:
+        stop_processes(procs)

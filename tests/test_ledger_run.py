@@ -21,10 +21,11 @@ def test_run_with_ledger_peers_logs_and_stores_verifiable_proofs(tmp_path):
     ce = led["critical_events"]
     assert led["orders_agree"]
     assert ce["proofs_received"] >= 1 and ce["proofs_rejected"] == 0
-    assert len(set(ce["logged"])) == 1 and ce["logged"][0] == ce["proofs_received"]
-    assert led["ordered_by_kind"].get("log") == ce["proofs_received"]
+    # each peer logs the events it took in; none of them goes through consensus
+    assert sum(ce["logged"]) == ce["proofs_received"]
+    assert "log" not in led["ordered_by_kind"]
     assert ce["audit_records_stored"] == ce["proofs_received"]
-    assert all(3 * c >= 2 * 5 for c in ce["cosigners"])
+    assert all(3 * c >= 2 * 5 for c, n in zip(ce["cosigners"], ce["logged"]) if n)
     files = sorted((out / "ledger" / "audit").glob("*.json"))
     assert len(files) == ce["audit_records_stored"]
 
