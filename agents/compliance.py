@@ -1,8 +1,13 @@
 """Layer 3 on the UAV (Algorithm 2): a critical event (a reflexive manoeuvre, a geofence
 approach) yields zero-knowledge compliance proofs (altitude under the ceiling, speed
 under the limit) on Pedersen commitments, signed with the UAV's Ed25519 key and handed
-to a ledger peer, which logs it through consensus and stores the audit record in the
-DHT under hash(proof)."""
+to a ledger peer, which appends it to its witnessed audit log and stores the audit
+record in the DHT under hash(proof).
+
+Each range proof has as many bits as the cap needs: the proof shows cap - value in
+[0, 2^bits), i.e. value <= cap, and an honest value >= 0 has cap - value <= cap <
+2^bit_length(cap). The size depends on the public cap only (400 m in dm: 12 bits,
+15 m/s in cm/s: 11), not on the value."""
 
 from __future__ import annotations
 
@@ -17,7 +22,11 @@ from ledger.zk import bundle, prove_at_most
 
 ALT_SCALE = 10     # altitude committed in decimetres
 SPEED_SCALE = 100  # speed committed in cm/s
-BITS = 16          # cap - value < 2^16 units (6.5 km, 655 m/s)
+
+
+def cap_bits(cap: int) -> int:
+    """Bits of the range proof for a cap (units): enough for cap - value, value >= 0."""
+    return max(1, int(cap).bit_length())
 
 
 def uav_key(run_seed: int, uav: int) -> Ed25519PrivateKey:
@@ -40,8 +49,9 @@ def critical_event(key: Ed25519PrivateKey, uav: int, t: float, kind: str, altitu
     if spd > spd_cap:
         raise NonCompliant(f"speed {speed:.1f} m/s above the limit {speed_cap:.1f} m/s")
     ctx = event.encode()
-    p_alt, _ = prove_at_most("altitude_dm", alt, alt_cap, BITS, ctx)
-    p_spd, _ = prove_at_most("speed_cm_s", spd, spd_cap, BITS, ctx)
+    spd = max(0, spd)
+    p_alt, _ = prove_at_most("altitude_dm", alt, alt_cap, cap_bits(alt_cap), ctx)
+    p_spd, _ = prove_at_most("speed_cm_s", spd, spd_cap, cap_bits(spd_cap), ctx)
     proof = bundle([p_alt, p_spd])
     sig = key.sign(entry_signed_part(uav, event, proof))
     return msgpack.packb({"uav": uav, "pub": public_bytes(key), "event": event, "proof": proof, "sig": sig})

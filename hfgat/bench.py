@@ -714,13 +714,26 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
             "consensus_latency_ms": percentiles(lat)}
 
 
+def _proc_cpu_s(pids: list[int]) -> float:
+    """User + system CPU seconds of the processes so far (Linux /proc)."""
+    import os
+
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for pid in pids:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        total += int(fields[11]) + int(fields[12])      # utime, stime (fields 14, 15)
+    return total / tick
+
+
 def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
     """Bytes sent and CPU per logged critical event: HF-GAT (the record to one peer, into
     that peer's log, tree heads co-signed by the other peers as witnesses, the audit
     record in the DHT; no consensus) and
     blockchain logging (the whole record through consensus, checked and chained by every
     peer), on fresh 7-peer networks, minus what an idle network of the same size spends
-    in the same time."""
+    in the same time. CPU is counted from the first submission on (start-up excluded)."""
     import random
     import time as _time
 
@@ -745,6 +758,11 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                 _time.sleep(2.0)
                 rng = random.Random(1)
                 print(f"bench ledger: audit overhead, {mode}: {events} critical events ...", file=sys.stderr, flush=True)
+                # CPU from here on, read from the kernel: the peers' start-up (imports,
+                # bytecode compilation) varies by a second between runs, i.e. by more
+                # than the difference being measured
+                pids = [p.pid for p in net.peer_procs.values()]
+                cpu0 = _proc_cpu_s(pids)
                 t0 = _time.monotonic()
                 client_bytes = 0
                 if mode != "idle":
@@ -757,11 +775,13 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                 # let it finish: what the pipeline needs to log everything (bounded)
                 _time.sleep(12.0)
                 wall = _time.monotonic() - t0
+                cpu = _proc_cpu_s(pids) - cpu0
         finally:
             net.close()
         res = net.results()
         sent = sum(sum(r["bytes_sent"].values()) + r["dht"]["bytes_out"] for r in res) + client_bytes
-        return {"mode": mode, "wall_s": round(wall, 2), "bytes": sent, "cpu_s": round(sum(r["cpu_s"] for r in res), 3),
+        return {"mode": mode, "wall_s": round(wall, 2), "bytes": sent, "cpu_s": round(cpu, 3),
+                "cpu_s_with_startup": round(sum(r["cpu_s"] for r in res), 3),
                 "logged": [r["audit"]["logged"] for r in res], "audit_records_stored": sum(r["audit"]["audit_records_stored"] for r in res),
                 "chain_blocks": [r["chain"]["blocks"] for r in res],
                 "bytes_by_kind": {k: sum(r["bytes_sent"].get(k, 0) for r in res) for k in ("gossip", "ordered", "sth")}
@@ -909,7 +929,7 @@ def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> di
 
 
 def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: float = 20.0,
-           dht_nodes: int = 64, audit_events: int = 40, gossip_sweep: bool = False) -> dict:
+           dht_nodes: int = 64, audit_events: int = 100, gossip_sweep: bool = False) -> dict:
     """Layer 3 on loopback: consensus latency (submission to final order at every honest
     peer) clean, with one crashed peer, with one forking peer and with 10 % packet loss;
     DHT get latency and lookup rounds with 64 nodes; audit overhead per logged event

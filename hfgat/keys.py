@@ -100,8 +100,12 @@ class Keys:
 
     @property
     def ledger_sth(self) -> str:
-        """signed tree heads of the audit log, each peer's signature"""
+        """audit logs' requests to their witnesses to co-sign a tree head (every peer listens)"""
         return f"{self.base}/ledger/sth"
+
+    def ledger_sth_reply(self, log: int) -> str:
+        """the witnesses' co-signatures (or refusals) of one peer's log, for that peer"""
+        return f"{self.base}/ledger/sth-reply/{log}"
 
     def alive(self, role: str, ident: int | str) -> str:
         if role not in ROLES:

@@ -66,6 +66,10 @@ class DHTParams:
     """replicas asked on a get (the newest valid record among them wins)"""
     republish_s: float = 60.0
     """period of re-storing held records to the current k closest"""
+    small_network_s: float = 10.0
+    """how long a lookup that found fewer than k live nodes counts: the whole network is
+    then one replica set (every node is among any key's k closest), and a put goes to
+    the live nodes the table holds without a lookup of its own (0: always look up)"""
 
 
 class DHTNode:
@@ -86,6 +90,9 @@ class DHTNode:
         self.known: set[int] = set()
         """every node id ever heard from (sizes the read quorum in a small network)"""
         self._last_republish = time.monotonic()
+        self._small_network: tuple[float, frozenset[int]] | None = None
+        """(when, who) of the last lookup that found fewer than k live nodes"""
+        self.stats["puts_without_lookup"] = 0
         self.queryable = session.declare_queryable(f"{base}/dht/{id_hex(self.id)}", self._on_query)
 
     # ------------------------------------------------------------ server side
@@ -232,10 +239,26 @@ class DHTNode:
             if best_before is not None and best is not None and (best ^ target) >= (best_before ^ target):
                 final = True
             best_before = best
+        result = sorted((n for n, q in shortlist.items() if q and n not in dead), key=lambda n: n ^ target)
         with self.lock:
             self.lookup_rounds.append(rounds)
-        result = sorted((n for n, q in shortlist.items() if q and n not in dead), key=lambda n: n ^ target)
+            if len(result) < self.p.k and all(q for n, q in shortlist.items() if n not in dead):
+                # every live node met was asked, and fewer than k answered: that is all of them
+                self._small_network = (time.monotonic(), frozenset(result))
         return result[:self.p.k], found
+
+    def _closest_for_put(self, t: int) -> list[int]:
+        """The k closest live nodes to ``t``: from the table when a recent lookup found the
+        whole network smaller than k (and the table still holds all of it), else by an
+        iterative lookup."""
+        with self.lock:
+            small = self._small_network
+            if small is not None and time.monotonic() - small[0] < self.p.small_network_s:
+                have = self.table.closest(t, self.p.k)
+                if len(have) < self.p.k and small[1] <= set(have):
+                    self.stats["puts_without_lookup"] += 1
+                    return have
+        return self.lookup(t)[0]
 
     def replicas(self, t: int, closest: list[int]) -> tuple[bool, list[int]]:
         """Of the k closest to ``t`` (this node included): is this node one, and the others."""
@@ -248,8 +271,7 @@ class DHTNode:
         rec.verify()
         key = rec.key
         t = int.from_bytes(key, "big")
-        closest, _ = self.lookup(t)
-        here, others = self.replicas(t, closest)
+        here, others = self.replicas(t, self._closest_for_put(t))
         ok = 0
         if here:
             with self.lock:

@@ -171,8 +171,12 @@ class LedgerPeer:
                                                                   republish_s=cfg.republish_s))
         self.dht_peers = [node_id(p) for i, p in enumerate(pubs) if i != cfg.index]
         self.pub_sth = session.declare_publisher(keys.ledger_sth, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.pub_sth_reply = {j: session.declare_publisher(keys.ledger_sth_reply(j),
+                                                           congestion_control=zenoh.CongestionControl.BLOCK)
+                              for j in range(cfg.peers) if j != cfg.index}
         self.subs += [session.declare_subscriber(keys.ledger_store(cfg.index), self._on_store),
-                      session.declare_subscriber(keys.ledger_sth, self._on_sth)]
+                      session.declare_subscriber(keys.ledger_sth, self._on_sth),
+                      session.declare_subscriber(keys.ledger_sth_reply(cfg.index), self._on_sth)]
         with self.lock:
             self._create(None)
 
@@ -416,7 +420,7 @@ class LedgerPeer:
         else:
             self.counts["sth_refused"] += 1
             msg = {"t": "nack", "log": log, "peer": self.cfg.index, "size": last, "root": last_root, "sig": b""}
-        self._send(self.pub_sth, msgpack.packb(msg), "sth")
+        self._send(self.pub_sth_reply[log], msgpack.packb(msg), "sth")
 
     def _on_sth(self, sample) -> None:
         """Tree-head traffic: a log's request ("req", signed by the log's peer), a
@@ -603,6 +607,8 @@ class LedgerPeer:
             p.undeclare()
         self.pub_order.undeclare()
         self.pub_sth.undeclare()
+        for p in self.pub_sth_reply.values():
+            p.undeclare()
         self.dht.close()
 
 

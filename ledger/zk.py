@@ -4,7 +4,8 @@ decomposition range proof, so a UAV proves "altitude under the cap" or "speed un
 limit" about a committed value without revealing it.
 
     C = v G + r H            H = hash-to-group("HF-GAT/pedersen/H"): nobody knows log_G H
-    v in [0, 2^n)  <=>  C = sum 2^i C_i,  each C_i commits to a bit (OR proof)
+    v in [0, 2^n)  <=>  C = sum 2^i C_i,  each C_i commits to a bit (OR proof);
+                        C_{n-1} is derived from C and the others, not sent
     v <= cap       <=>  cap G - C commits to cap - v in [0, 2^n)  (blinding -r)
 
 The group is libsodium's (through ``rbcl``). Scalars are 32-byte little-endian mod l.
@@ -73,18 +74,22 @@ def _valid_point(p: bytes) -> bool:
 
 @dataclass(frozen=True)
 class BitProof:
-    a0: bytes
-    a1: bytes
+    """A CDS OR proof in challenge form: the challenges and responses of both branches
+    (128 bytes); the verifier recomputes the commitments a0, a1 from them and checks that
+    the challenges add up to the Fiat-Shamir hash (the commitment form, a0 a1 c0 z0 z1,
+    is 160 bytes and costs the same)."""
+
     c0: int
+    c1: int
     z0: int
     z1: int
 
     def to_bytes(self) -> bytes:
-        return self.a0 + self.a1 + _s(self.c0) + _s(self.z0) + _s(self.z1)
+        return _s(self.c0) + _s(self.c1) + _s(self.z0) + _s(self.z1)
 
     @classmethod
     def from_bytes(cls, b: bytes) -> "BitProof":
-        return cls(b[0:32], b[32:64], _i(b[64:96]), _i(b[96:128]), _i(b[128:160]))
+        return cls(*(_i(b[32 * k:32 * (k + 1)]) for k in range(4)))
 
 
 def prove_bit(bit: int, r: int, c: bytes, ctx: bytes) -> BitProof:
@@ -96,28 +101,30 @@ def prove_bit(bit: int, r: int, c: bytes, ctx: bytes) -> BitProof:
     a = [b"", b""]
     a[bit] = mul(k, H)
     a[fake] = sub(mul(z_f, H), mul(c_f, targets[fake]))
-    ch = _challenge(b"bit", ctx, c, a[0], a[1])
-    c_b = (ch - c_f) % L
-    z_b = (k + c_b * r) % L
-    cs = [0, 0]
-    zs = [0, 0]
-    cs[bit], zs[bit] = c_b, z_b
+    ch = _challenge(b"bit/2", ctx, c, a[0], a[1])
+    cs, zs = [0, 0], [0, 0]
+    cs[bit], zs[bit] = (ch - c_f) % L, (k + (ch - c_f) * r) % L
     cs[fake], zs[fake] = c_f, z_f
-    return BitProof(a[0], a[1], cs[0], zs[0], zs[1])
+    return BitProof(cs[0], cs[1], zs[0], zs[1])
 
 
 def verify_bit(c: bytes, p: BitProof, ctx: bytes) -> bool:
-    if not (_valid_point(p.a0) and _valid_point(p.a1)):
-        return False
-    ch = _challenge(b"bit", ctx, c, p.a0, p.a1)
-    c1 = (ch - p.c0) % L
-    ok0 = mul(p.z0, H) == add(p.a0, mul(p.c0, c))
-    ok1 = mul(p.z1, H) == add(p.a1, mul(c1, sub(c, G)))
-    return ok0 and ok1
+    if not all(0 <= x < L for x in (p.c0, p.c1, p.z0, p.z1)):
+        return False        # non-canonical scalars (a malleated proof)
+    a0 = sub(mul(p.z0, H), mul(p.c0, c))
+    a1 = sub(mul(p.z1, H), mul(p.c1, sub(c, G)))
+    return (p.c0 + p.c1) % L == _challenge(b"bit/2", ctx, c, a0, a1)
+
+
+BIT_PROOF = 128
 
 
 @dataclass(frozen=True)
 class RangeProof:
+    """Bit commitments C_0 .. C_{n-2} and n bit proofs; C_{n-1} is not sent, the
+    verifier derives it from C = sum 2^i C_i (the group has prime order, so 2^(n-1) is
+    invertible), which also makes the sum hold by construction."""
+
     bits: int
     commitments: tuple[bytes, ...]
     proofs: tuple[BitProof, ...]
@@ -128,12 +135,21 @@ class RangeProof:
     @classmethod
     def from_bytes(cls, b: bytes) -> "RangeProof":
         n = b[0]
-        if len(b) != 1 + n * (32 + 160):
-            raise ValueError(f"range proof of {n} bits must be {1 + n * 192} bytes (got {len(b)})")
-        cs = tuple(b[1 + 32 * i: 33 + 32 * i] for i in range(n))
-        off = 1 + 32 * n
-        ps = tuple(BitProof.from_bytes(b[off + 160 * i: off + 160 * (i + 1)]) for i in range(n))
+        want = 1 + (n - 1) * POINT + n * BIT_PROOF
+        if not 1 <= n <= 64 or len(b) != want:
+            raise ValueError(f"range proof of {n} bits must be {want} bytes (got {len(b)}; 1 to 64 bits)")
+        cs = tuple(b[1 + POINT * i: 1 + POINT * (i + 1)] for i in range(n - 1))
+        off = 1 + POINT * (n - 1)
+        ps = tuple(BitProof.from_bytes(b[off + BIT_PROOF * i: off + BIT_PROOF * (i + 1)]) for i in range(n))
         return cls(n, cs, ps)
+
+
+def _last_commitment(c: bytes, cs: tuple[bytes, ...], bits: int) -> bytes:
+    """C_{n-1} = (C - sum_{i < n-1} 2^i C_i) / 2^(n-1) (the sum by doubling, Horner)."""
+    acc = IDENTITY
+    for ci in reversed(cs):
+        acc = add(add(acc, acc), ci)
+    return mul(pow(1 << (bits - 1), -1, L), sub(c, acc))
 
 
 def prove_range(v: int, r: int, c: bytes, bits: int, ctx: bytes) -> RangeProof:
@@ -150,18 +166,15 @@ def prove_range(v: int, r: int, c: bytes, bits: int, ctx: bytes) -> RangeProof:
         ci = commit(b, rs[i])
         cs.append(ci)
         ps.append(prove_bit(b, rs[i], ci, ctx + i.to_bytes(2, "big")))
-    return RangeProof(bits, tuple(cs), tuple(ps))
+    return RangeProof(bits, tuple(cs[:-1]), tuple(ps))
 
 
 def verify_range(c: bytes, p: RangeProof, ctx: bytes) -> bool:
-    if not _valid_point(c) or len(p.commitments) != p.bits or len(p.proofs) != p.bits or not 1 <= p.bits <= 64:
+    if (not _valid_point(c) or not 1 <= p.bits <= 64 or len(p.commitments) != p.bits - 1
+            or len(p.proofs) != p.bits or not all(_valid_point(ci) for ci in p.commitments)):
         return False
-    total = IDENTITY
-    for i, ci in enumerate(p.commitments):
-        if not _valid_point(ci) or not verify_bit(ci, p.proofs[i], ctx + i.to_bytes(2, "big")):
-            return False
-        total = add(total, mul(1 << i, ci))
-    return total == c
+    cs = p.commitments + (_last_commitment(c, p.commitments, p.bits),)
+    return all(verify_bit(ci, p.proofs[i], ctx + i.to_bytes(2, "big")) for i, ci in enumerate(cs))
 
 
 # ---------------------------------------------------------------- compliance rules

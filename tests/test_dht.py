@@ -170,3 +170,36 @@ def test_forged_and_malformed_requests_are_dropped_and_counted(swarm, router):
     assert target.stats["forged"] == 1
     assert target.stats["malformed"] == 2
     assert target.rpc_many([swarm[7].id], {"op": "ping"})[swarm[7].id] == {"ok": True}
+
+
+def test_in_a_network_smaller_than_k_a_put_reaches_every_node_without_a_lookup(router):
+    """With 4 nodes and k = 5 every node is among any key's k closest: once a lookup has
+    found the whole network smaller than k, puts go to the table's live nodes directly;
+    with the window set to 0 every put looks up, and both reach the same replicas."""
+    import zenoh
+
+    from hfgat.zconf import client_config
+
+    sessions = [zenoh.open(client_config([router])) for _ in range(4)]
+    try:
+        for window in (10.0, 0.0):
+            params = dataclasses.replace(PARAMS, small_network_s=window)
+            nodes = [DHTNode(s, f"hfgat/dhtsmall{int(window)}", _key(100 + i), params) for i, s in enumerate(sessions)]
+            for nd in nodes[1:]:
+                assert nd.bootstrap([nodes[0].id]) == 1
+            writer = nodes[1]
+            writer.lookup(writer.id)                     # a complete lookup: 3 others, fewer than k
+            before = len(writer.lookup_rounds)
+            for j in range(3):
+                assert writer.put(sign(_key(200 + j), b"v%d" % j, 1)) == 4
+            looked_up = len(writer.lookup_rounds) - before
+            if window:
+                assert writer.stats["puts_without_lookup"] == 3 and looked_up == 0
+            else:
+                assert writer.stats["puts_without_lookup"] == 0 and looked_up == 3
+            assert all(len(nd.store) == 3 for nd in nodes)
+            for nd in nodes:
+                nd.close()
+    finally:
+        for s in sessions:
+            s.close()

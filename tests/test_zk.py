@@ -56,5 +56,37 @@ def test_speed_rule_and_malformed_bytes():
     assert verify_at_most(p, b"e")
     with pytest.raises(ValueError):
         ComplianceProof.from_bytes(p.to_bytes()[:-5])
-    bad = BitProof(b"\x00" * 31 + b"\x01", b"\x00" * 32, 1, 2, 3)
+    bad = BitProof(1, 2, 3, 4)
     assert not verify_bit(commit(0, 1), bad, b"e")
+    r = rand_scalar()
+    good = prove_bit(1, r, commit(1, r), b"e")
+    from ledger.zk import L
+    assert verify_bit(commit(1, r), good, b"e")
+    malleated = BitProof(good.c0 + L, good.c1, good.z0, good.z1)     # the same value mod l
+    assert not verify_bit(commit(1, r), malleated, b"e")
+
+
+def test_range_proof_size_and_a_proof_for_another_commitment():
+    from ledger.zk import RangeProof
+    r = rand_scalar()
+    c = commit(1234, r)
+    p = prove_range(1234, r, c, 16, b"ctx")
+    assert len(p.to_bytes()) == 1 + 15 * 32 + 16 * 128          # the top bit's commitment is derived
+    assert RangeProof.from_bytes(p.to_bytes()) == p
+    assert not verify_range(commit(1234, r + 1), p, b"ctx")       # derives another top commitment
+    with pytest.raises(ValueError, match="must be"):
+        RangeProof.from_bytes(p.to_bytes() + b"\x00")
+
+
+def test_a_critical_event_proves_both_rules_with_as_many_bits_as_the_caps_need():
+    import msgpack
+
+    from agents.compliance import NonCompliant, cap_bits, critical_event, uav_key
+    from ledger.zk import unbundle, verify_bundle
+
+    assert (cap_bits(4000), cap_bits(1500), cap_bits(4096), cap_bits(0)) == (12, 11, 13, 1)
+    m = msgpack.unpackb(critical_event(uav_key(1, 3), 3, 5.0, "reflexive", 399.9, 14.99, 400.0, 15.0), raw=False)
+    assert verify_bundle(m["proof"], m["event"].encode()) == ["altitude_dm", "speed_cm_s"]
+    assert [p.range_proof.bits for p in unbundle(m["proof"])] == [12, 11]
+    with pytest.raises(NonCompliant, match="altitude"):
+        critical_event(uav_key(1, 3), 3, 5.0, "reflexive", 400.2, 10.0, 400.0, 15.0)
