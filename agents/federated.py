@@ -65,6 +65,16 @@ def parse_dp(text: str) -> tuple[str, float | None]:
     return "static", value
 
 
+def head_gradient(z: np.ndarray, logit: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The gradient of the mean BCE w.r.t. the last linear layer (w, b), in closed form,
+    from its inputs z (m, h), its logits (m,) and the labels (m,):
+    d/dw = mean (sigmoid(w z + b) - y) z, d/db = mean (sigmoid(w z + b) - y)."""
+    z = np.asarray(z, dtype=np.float64)
+    logit = np.clip(np.asarray(logit, dtype=np.float64), -60.0, 60.0)     # sigmoid is 0 or 1 there anyway
+    err = 1.0 / (1.0 + np.exp(-logit)) - np.asarray(y, dtype=np.float64)
+    return np.concatenate([(err[:, None] * z).mean(axis=0), [err.mean()]])
+
+
 class FederatedClient:
     def __init__(self, model, uav: int, region: int, region_size: int, rng: np.random.Generator,
                  dp: str = "adaptive", budget: float | None = None, attack: str | None = None,
@@ -128,15 +138,12 @@ class FederatedClient:
             mask[i, :len(f)] = True
             y[i, :len(f)] = attacks.flip_labels(lab) if flip else lab
         own = torch.from_numpy(np.stack([r[1] for r in rows]))
-        # the gradient of the mean BCE w.r.t. the last linear layer, in closed form:
-        # d/dw = mean (sigmoid(w z + b) - y) z, d/db = mean (sigmoid(w z + b) - y); no autograd
-        # (its first use would cost each UAV process ~15 MB more memory)
+        # the gradient in closed form (head_gradient), no autograd: its first use would
+        # cost each UAV process ~15 MB more memory
         with torch.inference_mode():
             z, _, _ = self.model.local.penultimate(torch.from_numpy(feats), own, torch.from_numpy(mask))
             logit = self.head(z).squeeze(-1)
-        z = z.numpy()[mask].astype(np.float64)
-        err = 1.0 / (1.0 + np.exp(-logit.numpy()[mask].astype(np.float64))) - y[mask]
-        grad = np.concatenate([(err[:, None] * z).mean(axis=0), [err.mean()]])
+        grad = head_gradient(z.numpy()[mask], logit.numpy()[mask], y[mask])
         _trim_heap()
         return grad
 

@@ -114,6 +114,13 @@ def build_parser() -> argparse.ArgumentParser:
     ag = bs.add_parser("aggregate", help="trimmed mean of 50 x 100 000: compiled kernel vs numpy sort")
     ag.add_argument("--reps", type=int, default=50)
     ag.add_argument("--out", default="bench/results")
+    pv = bs.add_parser("privacy", help="privacy-utility study: learning under DP over many seeds (in process, "
+                                       "real Algorithm 1 and DP release, held-out world labels)")
+    pv.add_argument("--seeds", type=int, default=8)
+    pv.add_argument("--etas", default="0.02,0.2", help="server learning rates (eta of Algorithm 1)")
+    pv.add_argument("--releases", type=int, default=20, help="updates each UAV releases (a 40 s mission at 2 s)")
+    pv.add_argument("--name", default="privacy", help="results file name (NAME.json, NAME.png)")
+    pv.add_argument("--out", default="bench/results")
     fe = bs.add_parser("federated", help="attacks x aggregation, static vs adaptive DP, trimmed-mean speed")
     fe.add_argument("--uavs", type=int, default=50)
     fe.add_argument("--byzantine", type=int, default=15)
@@ -267,6 +274,19 @@ def _cmd_bench(a) -> int:
         if a.reps < 1:
             raise ConfigError(f"bench aggregate: expected --reps >= 1 (got {a.reps})")
         bench.aggregation_speed(reps=a.reps, out_dir=a.out)
+        return 0
+    if a.bench == "privacy":
+        from .bench_privacy import privacy
+
+        try:
+            etas = tuple(float(x) for x in a.etas.split(",") if x.strip())
+        except ValueError:
+            etas = ()
+        if not etas or not all(0 < e <= 10 for e in etas):
+            raise ConfigError(f"--etas: expected comma-separated learning rates in (0, 10] (got {a.etas!r})")
+        if a.seeds < 1 or a.releases < 1:
+            raise ConfigError(f"bench privacy: expected --seeds >= 1 and --releases >= 1 (got {a.seeds}, {a.releases})")
+        privacy(a.out, a.seeds, etas, releases=a.releases, name=a.name)
         return 0
     if a.bench == "federated":
         from agents.attacks import GRADIENT_ATTACKS
