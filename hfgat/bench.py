@@ -378,30 +378,40 @@ def _avoid_figure(doc: dict, path: Path) -> None:
 
 def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, seed: int = 1,
               attacks_: tuple[str, ...] = ("signflip", "scale", "gaussian", "labelflip", "alie", "ipm"),
-              scenario: str = "crossing", name: str = "federated-crossing", server_lr: float = 0.02, extras: bool = True,
-              summarize_only: bool = False) -> dict:
+              scenario: str = "crossing", name: str = "federated-crossing", server_lr: float = 0.2, extras: bool = True,
+              summarize_only: bool = False, privacy_seeds: tuple[int, ...] = (1, 2, 3)) -> dict:
     """Layer-2 learning under attack: for each gradient attack with f of n UAVs Byzantine,
     trimmed mean (the paper) and FedAvg side by side; the clean run; the false-position
-    attack; static epsilon 0.1 and 1.0 beside adaptive in the clean run; and the trimmed
-    mean's speed on 50 updates of 100 000 parameters. Real multi-process runs (lockstep),
-    kept under NAME-runs/; ``summarize_only`` rebuilds NAME.json from them (after a change
-    of the metrics) without running anything."""
+    attack; static epsilon 0.1 and 1.0 beside adaptive over ``privacy_seeds`` missions;
+    and the trimmed mean's speed on 50 updates of 100 000 parameters. Real multi-process
+    runs (lockstep), kept under NAME-runs/; ``summarize_only`` rebuilds NAME.json from
+    them (after a change of the metrics) without running anything.
+
+    Model accuracy is measured twice. Held out (the targets): each region's final model
+    scored on the windows of another mission (seed 90001, flown by the geometric
+    controller, labelled by the world's ground truth), as federated learning is judged on
+    a test set. In run: the risk the UAVs predicted during the run against what then
+    happened; that one is entangled with the closed loop (a model that makes UAVs avoid
+    erases its own positives: a run can end without a near miss and score its negatives
+    only), and is reported beside it."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs_dir = out / f"{name}-runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    held = _held_out_set(runs_dir / "held-out.npz", scenario, n, duration)
 
-    def one(tag, **kw):
+    def one(tag, run_seed=seed, **kw):
         if summarize_only:
             path = runs_dir / tag / "results.json"
             if not path.exists():
                 from .errors import ConfigError
 
                 raise ConfigError(f"bench federated --summarize-only: no {path} (run the benchmark first)")
-            return _federated_row(tag, json.loads(path.read_text()))
+            return _federated_row(tag, json.loads(path.read_text()), held)
         print(f"bench federated: {tag} ...", file=sys.stderr, flush=True)
-        res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True, str(runs_dir / tag), quiet=True,
+        res = Launcher(RunOptions(scenario, n, duration, run_seed, "lockstep", True, str(runs_dir / tag), quiet=True,
                                   figures=False, server_lr=server_lr, **kw)).run()
-        return _federated_row(tag, res)
+        return _federated_row(tag, res, held)
 
     clean = one("clean")
     rows = []
@@ -409,55 +419,118 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
         for agg in ("trimmed-mean", "fedavg"):
             rows.append({"attack": a, "aggregation": agg, **one(f"{a}-{agg}", byzantine=f, attack=a, aggregation=agg)})
     fp = one("false-position", byzantine=f, attack="false-position") if extras else None
-    static = {eps: one(f"static-{eps}", dp=f"static:{eps}") for eps in ("0.1", "1.0")} if extras else None
+    privacy = None
+    if extras:
+        def level(label, dp):
+            runs = []
+            for s in privacy_seeds:
+                if dp is None:
+                    runs.append(clean if s == seed else one(f"clean-s{s}", run_seed=s))
+                else:
+                    runs.append(one(f"static-{dp}" + ("" if s == seed else f"-s{s}"), run_seed=s, dp=f"static:{dp}"))
+            return {"dp": label, "runs": runs, **{f"{k}_mean": _mean_of([r[k] for r in runs]) for k in
+                                                  ("held_out_balanced_accuracy", "balanced_accuracy", "held_out_auc",
+                                                   "epsilon_spent_mean")}}
+
+        privacy = {"seeds": list(privacy_seeds), "adaptive": level("adaptive", None),
+                   "static 0.1": level("static 0.1", "0.1"), "static 1.0": level("static 1.0", "1.0")}
     previous = out / f"{name}.json"
     if summarize_only and previous.exists() and "trimmed_mean_speed" in (old := json.loads(previous.read_text())):
         speed = old["trimmed_mean_speed"]      # as measured when the runs were made
     else:
         speed = aggregation_speed()
-    doc = {"benchmark": "federated", "balanced_accuracy_basis": "layer-1 risk at 0.8 against the world's ground truth; "
-           "the mean of the recalls of the classes present (a run without a near miss: the negatives' recall)", "uavs": n, "byzantine": f, "duration_s": duration, "seed": seed,
-           "server_lr": server_lr,
+    doc = {"benchmark": "federated",
+           "accuracy_basis": {
+               "held_out_balanced_accuracy": "each region's final model on a held-out mission (another seed, geometric "
+                                             "controller, the world's ground truth), risk at 0.8, mean over regions; "
+                                             "the targets",
+               "balanced_accuracy": "in run: the layer-1 risk the UAVs predicted against what then happened, at 0.8 "
+                                    "(a run without a near miss: the negatives' recall); closed-loop, beside it"},
+           "held_out_windows": int(len(held["y"])), "held_out_positives": int(held["y"].sum()),
+           "uavs": n, "byzantine": f, "duration_s": duration, "seed": seed, "server_lr": server_lr,
            "scenario": scenario, "clean_adaptive": clean, "attacks": rows, "false_position": fp,
-           "static_dp": static, "trimmed_mean_50x100k_ms": speed["trimmed_mean_ms"]["compiled"],
-           "trimmed_mean_speed": speed}
-    doc["targets"] = _federated_targets(doc)
+           "privacy": privacy,
+           "static_dp": {k: privacy[f"static {k}"]["runs"][privacy_seeds.index(seed)] for k in ("0.1", "1.0")}
+           if privacy and seed in privacy_seeds else None,
+           "trimmed_mean_50x100k_ms": speed["trimmed_mean_ms"]["compiled"], "trimmed_mean_speed": speed}
+    doc["targets"] = _federated_targets(doc, "held_out_balanced_accuracy")
+    doc["targets_in_run"] = _federated_targets(doc, "balanced_accuracy")
     (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
     _federated_figure(doc, out / f"{name}.png")
-    print(json.dumps({k: v for k, v in doc.items() if k != "attacks"}, indent=1))
+    print(json.dumps({k: v for k, v in doc.items() if k not in ("attacks", "privacy")}, indent=1))
     for r in rows:
-        print(r["attack"], r["aggregation"], r["collision_rate"], r["balanced_accuracy"], r["byzantine_rejection_rate"],
-              r["honest_rejection_rate"])
+        print(r["attack"], r["aggregation"], "held-out BA", r["held_out_balanced_accuracy"], "in-run BA",
+              r["balanced_accuracy"], "collisions", r["collision_rate"], "rejected byz/honest",
+              r["byzantine_rejection_rate"], r["honest_rejection_rate"])
+    if privacy:
+        for k in ("adaptive", "static 1.0", "static 0.1"):
+            p = privacy[k]
+            print(k, "held-out BA", p["held_out_balanced_accuracy_mean"], "in-run BA", p["balanced_accuracy_mean"],
+                  "epsilon spent", p["epsilon_spent_mean_mean"])
     return doc
 
 
-def _federated_targets(doc: dict) -> dict:
-    """The issue's targets, each True/False (None where a run is missing). "Within k
-    points" is read as "at most k points worse": an attacked run that scores better than
-    the clean one has not been harmed (the spread between runs is a few points)."""
-    clean = doc["clean_adaptive"]["balanced_accuracy"]
+def _mean_of(values) -> float | None:
+    v = [x for x in values if x is not None]
+    return round(float(np.mean(v)), 4) if v else None
+
+
+def _held_out_set(path: Path, scenario: str, n: int, duration: float, seed: int = 90_001) -> dict:
+    """The held-out windows of bench federated: the shipped model's penultimate features
+    of every layer-1 window of one mission and the world's labels (cached in ``path``,
+    keyed by the checkpoint's hash)."""
+    import hashlib
+
+    from agents.agent import DEFAULT_CHECKPOINT
+    from agents.tgat import HFGATModel
+
+    from .bench_privacy import _features
+
+    digest = hashlib.sha256(Path(DEFAULT_CHECKPOINT).read_bytes()).hexdigest()
+    key = f"{digest}|{scenario}|{n}|{duration}|{seed}"
+    if path.exists():
+        d = np.load(path)
+        if str(d["key"]) == key:
+            return {"z": d["z"].astype(np.float64), "y": d["y"].astype(np.float64), "uav": d["uav"]}
+    print(f"bench federated: held-out set ({scenario}, {n} UAVs, {duration:.0f} s, seed {seed}) ...", file=sys.stderr,
+          flush=True)
+    model, _ = HFGATModel.load(DEFAULT_CHECKPOINT)
+    d = _features(scenario, n, duration, seed, model)
+    np.savez_compressed(path, z=d["z"].astype(np.float32), y=d["y"].astype(np.uint8), uav=d["uav"].astype(np.int32),
+                        key=np.array(key))
+    return d
+
+
+def _federated_targets(doc: dict, basis: str) -> dict:
+    """The issue's targets on one accuracy basis, each True/False (None where a run is
+    missing). "Within k points" is read as "at most k points worse": an attacked run
+    that scores better than the clean one has not been harmed. The privacy targets
+    compare the means over the privacy seeds."""
+    clean = doc["clean_adaptive"][basis]
 
     def close(row, points):
-        b = row["balanced_accuracy"]
+        b = row[basis]
         return None if b is None or clean is None else bool(b >= clean - points / 100.0)
 
     out = {f"{r['attack']}_trimmed_mean_at_most_5_points_below_clean_and_collisions_at_most_2_percent":
            bool(close(r, 5) and r["collision_rate"] <= 0.02)
            for r in doc["attacks"] if r["aggregation"] == "trimmed-mean"}
-    fp, st = doc.get("false_position"), doc.get("static_dp") or {}
+    fp, pv = doc.get("false_position"), doc.get("privacy")
     out["false_position_honest_collisions_at_most_2_percent"] = None if fp is None else fp["honest_collision_rate"] <= 0.02
-    if "1.0" in st and "0.1" in st and clean is not None:
-        b10 = st["1.0"]["balanced_accuracy"]
-        out["adaptive_at_most_2_points_below_static_1.0"] = None if b10 is None else bool(clean >= b10 - 0.02)
-        b01 = st["0.1"]["balanced_accuracy"]
-        out["adaptive_at_least_12_points_above_static_0.1"] = None if b01 is None else bool(clean - b01 >= 0.12)
+    if pv:
+        ad, s10, s01 = (pv[k][f"{basis}_mean"] for k in ("adaptive", "static 1.0", "static 0.1"))
+        ok = None not in (ad, s10, s01)
+        out["adaptive_at_most_2_points_below_static_1.0"] = bool(ad >= s10 - 0.02) if ok else None
+        out["adaptive_at_least_12_points_above_static_0.1"] = bool(ad - s01 >= 0.12) if ok else None
     out["trimmed_mean_50x100k_at_most_5_ms"] = doc["trimmed_mean_50x100k_ms"]["median"] <= 5.0
     return out
 
 
-def _federated_row(tag: str, res: dict) -> dict:
-    """One run of bench federated: safety, accuracy of the layer-1 risk (recomputed from the
-    run's confusion counts, so a summary follows the current metric), detection, privacy."""
+def _federated_row(tag: str, res: dict, held: dict | None = None) -> dict:
+    """One run of bench federated: safety, accuracy of the layer-1 risk (held out: the
+    regions' final models on ``held``; in run: recomputed from the run's confusion
+    counts, so a summary follows the current metric), detection, privacy."""
+    from .bench_privacy import score
     from .metrics import balanced_accuracy
 
     ra = res.get("risk_accuracy") or {}
@@ -466,14 +539,21 @@ def _federated_row(tag: str, res: dict) -> dict:
     honest = [u for u in res["uavs"] if u["id"] not in set(fl.get("byzantine_uavs", []))]
     counts = [ra.get(k, 0) for k in ("tp", "fp", "fn", "tn")]
     tp, fp, fn, tn = counts
-    return {"run": tag, "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],
+    thetas = [np.asarray(r["theta"], dtype=np.float64) for r in fl.get("regions", []) if r.get("theta")]
+    scores = [score(t, held) for t in thetas] if held is not None and thetas else []
+    return {"run": tag, "seed": res.get("seed"), "collision_rate": res["collision_rate"],
+            "success_rate": res["success_rate"],
             "honest_collision_rate": round(sum(u["collided"] for u in honest) / max(len(honest), 1), 4),
+            "held_out_balanced_accuracy": _mean_of([x["balanced_accuracy"] for x in scores]),
+            "held_out_auc": _mean_of([x["auc"] for x in scores]),
             "balanced_accuracy": balanced_accuracy(*counts), "auc": ra.get("auc"),
             "near_misses": tp + fn, "false_positive_rate": round(fp / (fp + tn), 4) if fp + tn else None,
             "reflexive_share": res.get("reflexive_share"),
             "byzantine_rejection_rate": det.get("byzantine_rejection_rate"),
             "honest_rejection_rate": det.get("honest_rejection_rate"),
             "byzantine_rejected_persistent": det.get("byz_rej_persistent"),
+            "byzantine_rejected_repeat": det.get("byz_rej_repeat"),
+            "honest_rejected_repeat": det.get("hon_rej_repeat"),
             "epsilon_spent_mean": (fl.get("epsilon_spent") or {}).get("mean"),
             "epsilon_spent_max": (fl.get("epsilon_spent") or {}).get("max"),
             "model_versions": [r["model_version"] for r in fl.get("regions", [])],
@@ -525,14 +605,15 @@ def aggregation_speed(n: int = 50, d: int = 100_000, reps: int = 50, out_dir: st
 
 
 def _federated_figure(doc: dict, path: Path) -> None:
-    """Balanced accuracy and Byzantine / honest rejection per attack, trimmed mean beside
-    FedAvg, with the clean run as a line."""
+    """Held-out balanced accuracy and Byzantine / honest rejection per attack, trimmed
+    mean beside FedAvg, with the clean run as a line; adaptive against static epsilon
+    over the privacy seeds."""
     from .figures import _plt
 
     plt = _plt()
     rows = doc["attacks"]
     attacks = sorted({r["attack"] for r in rows}, key=[r["attack"] for r in rows].index)
-    fig, ax = plt.subplots(1, 2, figsize=(12, 3.8))
+    fig, ax = plt.subplots(1, 3, figsize=(15, 3.8), gridspec_kw={"width_ratios": [3, 3, 1.6]})
     for k, agg in enumerate(("trimmed-mean", "fedavg")):
         xs = [i + 0.4 * k - 0.2 for i in range(len(attacks))]
 
@@ -540,19 +621,29 @@ def _federated_figure(doc: dict, path: Path) -> None:
             return [next((r[key] or 0 for r in rows if r["attack"] == a and r["aggregation"] == agg), 0)
                     for a in attacks]
 
-        ax[0].bar(xs, col("balanced_accuracy"), 0.4, label=agg)
+        ax[0].bar(xs, col("held_out_balanced_accuracy"), 0.4, label=agg)
+        ax[0].plot(xs, col("balanced_accuracy"), "kx", ms=5, label="in run" if k == 0 else None)
         ax[1].bar(xs, col("byzantine_rejection_rate"), 0.4, label=f"{agg}: Byzantine rejected")
         ax[1].plot(xs, col("honest_rejection_rate"), "k_", ms=14, label="honest rejected" if k == 0 else None)
-    clean = doc["clean_adaptive"]["balanced_accuracy"]
+    clean = doc["clean_adaptive"]["held_out_balanced_accuracy"]
     if clean is not None:
         ax[0].axhline(clean, color="k", lw=0.8, ls="--", label="clean run")
-    for a in ax:
+    for a in ax[:2]:
         a.set_xticks(range(len(attacks)), attacks, fontsize=8)
-    ax[0].set(ylabel="balanced accuracy at 0.8", ylim=(0, 1),
-              title=f"{doc['uavs']} UAVs, {doc['byzantine']} Byzantine ({doc['scenario']})")
+    ax[0].set(ylabel="held-out balanced accuracy at 0.8", ylim=(0, 1),
+              title=f"{doc['uavs']} UAVs, {doc['byzantine']} Byzantine ({doc['scenario']}, eta {doc['server_lr']})")
     ax[1].set(ylabel="share of updates rejected", ylim=(0, 1.05), title="detection")
-    ax[0].legend(fontsize=7)
-    ax[1].legend(fontsize=7)
+    pv = doc.get("privacy")
+    if pv:
+        levels = ("adaptive", "static 1.0", "static 0.1")
+        for i, k in enumerate(levels):
+            vals = [r["held_out_balanced_accuracy"] for r in pv[k]["runs"] if r["held_out_balanced_accuracy"] is not None]
+            ax[2].bar(i, pv[k]["held_out_balanced_accuracy_mean"] or 0, 0.6, color="tab:blue" if i == 0 else "tab:gray")
+            ax[2].plot([i] * len(vals), vals, "ko", ms=3)
+        ax[2].set_xticks(range(len(levels)), levels, fontsize=8)
+        ax[2].set(ylim=(0, 1), title=f"no attack, seeds {', '.join(map(str, pv['seeds']))}")
+    for a in ax[:2]:
+        a.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -38,7 +38,7 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--byzantine", type=int, default=0, help="number of Byzantine UAVs")
     p.add_argument("--attack", default="", help="signflip, scale, gaussian, labelflip, alie, ipm, false-position")
     p.add_argument("--aggregation", default="trimmed-mean", choices=["trimmed-mean", "fedavg"])
-    p.add_argument("--server-lr", type=float, default=0.02, help="eta of Algorithm 1 (default 0.02)")
+    p.add_argument("--server-lr", type=float, default=0.2, help="eta of Algorithm 1 (default 0.2)")
     p.add_argument("--dp", default="adaptive", help="adaptive (eq. 5), static:<epsilon> or off")
     p.add_argument("--privacy-budget", type=float, default=0.0, help="total epsilon per UAV (0: no limit)")
     p.add_argument("--ledger-peers", type=int, default=0, help="ledger peer processes (4-10; 0: none)")
@@ -128,7 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--scenario", default="crossing", help="default: crossing (flows that last the mission)")
     fe.add_argument("--attacks", default="signflip,scale,gaussian,labelflip,alie,ipm")
     fe.add_argument("--name", default="federated-crossing", help="results file name (NAME.json)")
-    fe.add_argument("--server-lr", type=float, default=0.02, help="eta of Algorithm 1")
+    fe.add_argument("--server-lr", type=float, default=0.2, help="eta of Algorithm 1")
+    fe.add_argument("--privacy-seeds", default="1,2,3", help="missions of adaptive vs static epsilon")
     fe.add_argument("--skip-extras", action="store_true", help="attacks only: no false-position or static-DP runs")
     fe.add_argument("--summarize-only", action="store_true",
                     help="rebuild NAME.json from the runs under NAME-runs/ without running (after a metric change)")
@@ -297,8 +298,12 @@ def _cmd_bench(a) -> int:
             raise ConfigError(f"--attacks: unknown {bad[0]!r}; accepted: {', '.join(GRADIENT_ATTACKS)}")
         if not 0 < a.server_lr <= 10:
             raise ConfigError(f"--server-lr: expected in (0, 10] (got {a.server_lr})")
+        pseeds = tuple(int(x) for x in a.privacy_seeds.split(",") if x.strip().isdigit())
+        if not pseeds or len(pseeds) != len([x for x in a.privacy_seeds.split(",") if x.strip()]):
+            raise ConfigError(f"--privacy-seeds: expected comma-separated non-negative integers (got {a.privacy_seeds!r})")
         bench.federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name,
-                        server_lr=a.server_lr, extras=not a.skip_extras, summarize_only=a.summarize_only)
+                        server_lr=a.server_lr, extras=not a.skip_extras, summarize_only=a.summarize_only,
+                        privacy_seeds=pseeds)
         return 0
     if a.bench == "avoidance":
         seeds = tuple(int(s) for s in a.seeds.split(",") if s.strip().isdigit())

@@ -59,8 +59,9 @@ class RunOptions:
     """their attack (agents.attacks.ATTACKS)"""
     aggregation: str = "trimmed-mean"
     """trimmed-mean (the paper) or fedavg (baseline)"""
-    server_lr: float = 0.02
-    """eta of Algorithm 1 (theta <- theta - eta * aggregate)"""
+    server_lr: float = 0.2
+    """eta of Algorithm 1 (theta <- theta - eta * aggregate); 0.2: at 0.02 neither learning
+    nor the DP noise moves the federated head within a mission (hfgat bench privacy)"""
     dp: str = "adaptive"
     """adaptive, static:<eps> or off"""
     privacy_budget: float = 0.0
@@ -402,7 +403,8 @@ class Launcher:
         Byzantine versus honest updates, threat over time, epsilon spent per UAV."""
         regions = {}
         byz = set(self.byzantine)
-        tot = {"byz_rej": 0, "byz_all": 0, "hon_rej": 0, "hon_all": 0, "byz_rej_persistent": 0, "hon_rej_persistent": 0}
+        tot = {"byz_rej": 0, "byz_all": 0, "hon_rej": 0, "hon_all": 0, "byz_rej_persistent": 0, "hon_rej_persistent": 0,
+               "byz_rej_repeat": 0, "hon_rej_repeat": 0}
         eps: dict[str, float] = {}
         for f in sorted((self.out / "regions").glob("region*.json")):
             d = json.loads(f.read_text())
@@ -414,19 +416,21 @@ class Launcher:
             acc = {int(k): v for k, v in lead["accepted"].items()}
             rej = {int(k): v for k, v in lead["rejected"].items()}
             pers = {int(k): v for k, v in lead.get("rejected_persistent", {}).items()}
+            reps = {int(k): v for k, v in lead.get("rejected_repeat", {}).items()}
             per_uav = []
             for u in lead["members"]:
-                a, j, jp = acc.get(u, 0), rej.get(u, 0), pers.get(u, 0)
+                a, j, jp, jr = acc.get(u, 0), rej.get(u, 0), pers.get(u, 0), reps.get(u, 0)
                 kind = "byz" if u in byz else "hon"
                 tot[f"{kind}_rej"] += j
                 tot[f"{kind}_all"] += a + j
                 tot[f"{kind}_rej_persistent"] += jp
+                tot[f"{kind}_rej_repeat"] += jr
                 per_uav.append({"uav": u, "byzantine": u in byz, "accepted": a, "rejected": j,
-                                "rejected_persistent_bias": jp})
+                                "rejected_persistent_bias": jp, "rejected_repeat": jr})
             eps.update(lead["epsilon_spent"])
             out["regions"].append({"region": r, "led_by": lead["server"], "model_version": lead["version"],
                                    "f": lead["f"], "quorum": lead["quorum"], "per_uav": per_uav,
-                                   "threat": lead["threat"], "models": lead["models"],
+                                   "threat": lead["threat"], "models": lead["models"], "theta": lead.get("theta"),
                                    "quarantine_proposed": lead.get("quarantine_proposed", []),
                                    "quarantine_effective": sorted({u for s in servers
                                                                    for u in s.get("quarantine_effective", [])}),

@@ -117,6 +117,62 @@ def window_statistic(window) -> float:
     return math.log(float(np.linalg.norm(w.sum(axis=0))) / math.sqrt(len(w)) + 1e-12)
 
 
+def excess_score(stat: float, reference_stats, mad_floor: float, z_scale: float = 3.5,
+                 scale: float | None = None) -> float:
+    """One UAV's statistic against the other UAVs': a one-sided robust z (only "more than
+    the others" counts) about their median, mapped to [0, 1] as anomaly_score; 0 with
+    fewer than 3 others. The z's scale is the others' MAD (at least ``mad_floor``), or a
+    known ``scale`` (colluders among the others widen their MAD, not a known scale)."""
+    ref = np.asarray(reference_stats, dtype=np.float64)
+    if len(ref) < 3:
+        return 0.0
+    s = scale if scale is not None else max(_mad(ref), mad_floor)
+    return _to_score(max(0.0, stat - float(np.median(ref))) / s, z_scale)
+
+
+def _cos(a: np.ndarray, b: np.ndarray) -> float:
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    return float(a @ b / (na * nb)) if na > 0 and nb > 0 else 0.0
+
+
+def repeat_statistic(previous: np.ndarray, current: np.ndarray) -> float:
+    """The cosine between a UAV's previous and current update: the repeat test's
+    statistic."""
+    return _cos(np.asarray(previous, dtype=np.float64), np.asarray(current, dtype=np.float64))
+
+
+def repeat_score(stat: float, reference_stats, d: int, z_scale: float = 3.5) -> float:
+    """The repeat test: repeat_statistic against the other UAVs' (excess_score, scale
+    1/sqrt(d): the spread of the cosine of two independent noise vectors in d dimensions).
+    Under local DP every honest release carries fresh Gaussian noise, so two consecutive
+    releases of an honest UAV are nearly orthogonal (cosine about N(0, 1/d) when the noise
+    dominates, as it does at epsilon <= 1). An update that repeats the previous one is
+    not a fresh release: a replay, or ALIE, whose mu - z sigma of a sliding history moves
+    by one sample a round (cosine near 0.9). Relative to the other UAVs, so that without
+    DP noise, where honest updates are alike too, nothing stands out (their cosines sit
+    near 1, so none can exceed the median by 3.5 / sqrt(d))."""
+    return excess_score(stat, reference_stats, 0.0, z_scale, scale=1.0 / math.sqrt(max(d, 1)))
+
+
+def similarity_statistic(update: np.ndarray, others) -> float:
+    """The largest cosine of an update with the latest updates of the other UAVs: the
+    similarity test's statistic."""
+    g = np.asarray(update, dtype=np.float64)
+    return max((_cos(g, np.asarray(o, dtype=np.float64)) for o in others), default=0.0)
+
+
+def similarity_score(stat: float, reference_stats, d: int, m: int, z_scale: float = 3.5) -> float:
+    """The similarity test: similarity_statistic against the other UAVs' (excess_score,
+    scale 1.28 / sqrt(2 ln m d): the Gumbel spread of the largest of m cosines of
+    independent noise vectors, slightly wide of the true one, so conservative).
+    The same reasoning across UAVs (FoolsGold's, Fung et al. 2020): fresh noise makes two
+    honest releases nearly orthogonal (in 33 dimensions the largest of 24 cosines is about
+    0.35), while colluders pursuing one goal send alike updates; ALIE's share the
+    direction -z sigma (cosines above 0.6 from their third update on)."""
+    scale = 1.28 / math.sqrt(2.0 * math.log(max(m, 2)) * max(d, 1))
+    return excess_score(stat, reference_stats, 0.0, z_scale, scale=scale)
+
+
 def drift_score(stat: float, reference_stats, z_scale: float = 3.5) -> float:
     """The persistence test: an anomaly score in [0, 1] of one UAV's window_statistic
     against the other UAVs' (robust z, one-sided).
@@ -129,10 +185,7 @@ def drift_score(stat: float, reference_stats, z_scale: float = 3.5) -> float:
     a bias b per update adds m b to the sum and its statistic grows like sqrt(m) |b|,
     until it stands out. What passes is a persistent bias within the honest spread, which
     shrinks like 1 / sqrt(m). Same mapping to [0, 1] as anomaly_score."""
-    ref = np.asarray(reference_stats, dtype=np.float64)
-    if len(ref) < 3:
-        return 0.0
-    return _to_score(max(0.0, stat - float(np.median(ref))) / max(_mad(ref), 0.15), z_scale)
+    return excess_score(stat, reference_stats, 0.15, z_scale)
 
 
 def threat_score(r_reject: float, d_anomaly: float, c_comm: float,

@@ -14,6 +14,12 @@ buffer of one regional server.
   other UAVs' (normalised by sqrt(m)).
   Under local DP a stealthy attack (ALIE) hides each update in the honest noise, but
   its bias repeats every round and does not average away like the noise does.
+- The fresh-noise tests: the cosine of a UAV's update with its previous one
+  (aggregate.repeat_score), and its largest cosine with the other UAVs' latest updates
+  (aggregate.similarity_score), each against the other UAVs' values. An honest release
+  carries fresh DP noise, so two of them, the same UAV's or two UAVs', are nearly
+  orthogonal; a replay, ALIE (a statistic of a sliding history, shared in direction by
+  the colluders) or any colluders pursuing one goal are not.
 - At most one update per UAV per buffer, so that f < n/3 holds inside each buffer even
   if a Byzantine sender floods.
 - When the buffer holds at least 2f + 1 updates (f = the Byzantine bound of the region),
@@ -28,8 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .aggregate import (anomaly_score, byzantine_bound, drift_score, fedavg, staleness_weight, trimmed_mean,
-                        window_statistic)
+from .aggregate import (anomaly_score, byzantine_bound, drift_score, fedavg, repeat_score, repeat_statistic,
+                        similarity_score, similarity_statistic, staleness_weight, trimmed_mean, window_statistic)
 
 
 @dataclass
@@ -68,8 +74,17 @@ class RegionalAggregator:
     drift_stats: dict = field(default_factory=dict)
     """per UAV with at least drift_min of them, window_statistic of those updates
     (computed once per update, not once per judge)"""
+    repeat_test: bool = True
+    """the fresh-noise tests: judge each update's cosine with the sender's previous one
+    (repeat) and with the other UAVs' latest (similarity)"""
+    repeat_stats: dict = field(default_factory=dict)
+    """per UAV, repeat_statistic of its last two updates"""
+    similarity_stats: dict = field(default_factory=dict)
+    """per UAV, similarity_statistic of its latest update (when it arrived)"""
     accepted: dict = field(default_factory=dict)
     rejected: dict = field(default_factory=dict)
+    rejected_repeat: dict = field(default_factory=dict)
+    """of the rejections, those by the fresh-noise tests (repeat or similarity)"""
     rejected_persistent: dict = field(default_factory=dict)
     """of the rejections, those by the persistence test"""
     suspicious: dict = field(default_factory=dict)
@@ -109,6 +124,12 @@ class RegionalAggregator:
             return self._reject(uav, f"unknown model version {base_version} (current {self.version})", evidence=False)
         if uav in self.buffer or any(p[0] == uav for p in self.pending):
             return Verdict(False, "one update per UAV per aggregation", 0.0)
+        if self.repeat_test:
+            if uav in self.latest:
+                self.repeat_stats[uav] = repeat_statistic(self.latest[uav], delta)
+            others = [v for k, v in self.latest.items() if k != uav]
+            if others:
+                self.similarity_stats[uav] = similarity_statistic(delta, others)
         self.latest[uav] = delta
         if self.drift_window:
             window = self.sent.setdefault(uav, deque(maxlen=self.drift_window))
@@ -128,8 +149,12 @@ class RegionalAggregator:
                 continue
             score = anomaly_score(d, np.stack(others)) if others else 0.0
             persistent = self._drift(u)
+            repeated = self._repeat(u)
             if score >= self.tau_anomaly:
                 v = self._reject(u, "anomalous", score)
+            elif repeated >= self.tau_anomaly:
+                self.rejected_repeat[u] = self.rejected_repeat.get(u, 0) + 1
+                v = self._reject(u, "no fresh noise (repeats an update)", repeated)
             elif persistent >= self.tau_anomaly:
                 self.rejected_persistent[u] = self.rejected_persistent.get(u, 0) + 1
                 v = self._reject(u, "persistent bias", persistent)
@@ -140,6 +165,20 @@ class RegionalAggregator:
             elif v.aggregated:
                 verdict.aggregated = True
         return verdict
+
+    def _repeat(self, uav: int) -> float:
+        """The fresh-noise score of ``uav``'s latest update: the larger of the repeat and
+        similarity scores (each 0 until enough other UAVs have their statistic)."""
+        need = max(3, 2 * self.f)
+        d = self.theta.shape[0]
+        score = 0.0
+        mine, others = self.repeat_stats.get(uav), [v for k, v in self.repeat_stats.items() if k != uav]
+        if mine is not None and len(others) >= need:
+            score = repeat_score(mine, others, d)
+        mine, others = self.similarity_stats.get(uav), [v for k, v in self.similarity_stats.items() if k != uav]
+        if mine is not None and len(others) >= need:
+            score = max(score, similarity_score(mine, others, d, max(len(self.latest) - 1, 2)))
+        return score
 
     def _drift(self, uav: int) -> float:
         """The persistence score of ``uav`` (0 until it and enough others have full windows)."""

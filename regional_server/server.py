@@ -60,8 +60,9 @@ class ServerConfig:
     """directory for this server's results"""
     aggregation: str = "trimmed-mean"
     """trimmed-mean or fedavg"""
-    eta: float = 0.02
-    """server learning rate"""
+    eta: float = 0.2
+    """server learning rate (hfgat bench privacy: at 0.02 neither learning nor DP noise
+    moves the head within a mission)"""
     send_period_s: float = 2.0
     """how often each UAV sends an update (for the communication anomaly)"""
     threat_period_s: float = 1.0
@@ -348,6 +349,7 @@ class RegionalServer:
                     "accepted": {str(k): v for k, v in self.agg.accepted.items()},
                     "rejected": {str(k): v for k, v in self.agg.rejected.items()},
                     "rejected_persistent": {str(k): v for k, v in self.agg.rejected_persistent.items()},
+                    "rejected_repeat": {str(k): v for k, v in self.agg.rejected_repeat.items()},
                     "epsilon_spent": {str(k): round(v, 4) for k, v in self.epsilon.items()},
                     "threat": self.threat_log, "models": self.model_log, "published": self.published,
                     "leader_since_s": self.leader_since, "malformed": self.malformed,

@@ -75,16 +75,16 @@ def test_malformed_updates_are_rejected():
     assert not agg.submit(0, 0, np.array([1.0, np.nan, 0])).accepted
 
 
-def _alie_region(drift_window: int, rounds: int, seed: int):
+def _alie_region(drift_window: int, rounds: int, seed: int, repeat_test: bool = False, sigma: float = 1.0):
     """10 UAVs under local-DP-sized noise (sigma 1 per coordinate, signal 0.1); UAVs 0-2
     run ALIE on their own noisy history: mu - z sigma per coordinate, one update at a
     time inside the honest spread."""
     from agents.attacks import alie
 
     rng = np.random.default_rng(seed)
-    d, sigma = 33, 1.0
+    d = 33
     truth = rng.normal(0, 0.1 / np.sqrt(d), d)
-    agg = RegionalAggregator(np.zeros(d), region_size=10, eta=1.0, drift_window=drift_window)
+    agg = RegionalAggregator(np.zeros(d), region_size=10, eta=1.0, drift_window=drift_window, repeat_test=repeat_test)
     hist = {u: [] for u in range(3)}
     for _ in range(rounds):
         for u in range(10):
@@ -111,3 +111,71 @@ def test_the_persistence_test_rejects_alie_that_single_update_scores_let_through
     # 4 seeds x 3 attackers x 16 updates after the first 4: 192 judged by persistence
     assert byz >= 48 and byz > byz_plain, (byz, byz_plain)
     assert honest_persistent <= 2
+
+
+def test_the_repeat_test_rejects_alie_and_replays_not_fresh_honest_releases():
+    """Each honest release carries fresh noise; ALIE's mu - z sigma of a sliding history
+    barely changes from one round to the next, and is caught from its second update on
+    (the quarantine then follows after a handful)."""
+    byz = byz_any = byz_plain = honest = 0
+    for seed in range(4):
+        agg = _alie_region(drift_window=0, rounds=20, seed=seed, repeat_test=True)
+        plain = _alie_region(drift_window=0, rounds=20, seed=seed, repeat_test=False)
+        byz += sum(agg.rejected_repeat.get(u, 0) for u in range(3))
+        byz_any += sum(agg.rejected.get(u, 0) for u in range(3))
+        byz_plain += sum(plain.rejected.get(u, 0) for u in range(3))
+        honest += sum(agg.rejected_repeat.get(u, 0) for u in range(3, 10))
+        assert agg.theta.mean() < 0.6 * plain.theta.mean()      # less of ALIE's push got through
+    # 4 seeds x 3 attackers x 20 updates (ALIE from the 2nd; its history settles in a few)
+    assert byz >= 100 and byz_any >= 3 * byz_plain, (byz, byz_any, byz_plain)
+    assert honest <= 0.02 * 4 * 7 * 20, honest
+    # a replay: UAV 0 sends the same noised update every round
+    rng = np.random.default_rng(5)
+    agg = RegionalAggregator(np.zeros(33), region_size=10, eta=1.0, drift_window=0)
+    replay = rng.normal(0, 1.0, 33)
+    for _ in range(10):
+        for u in range(10):
+            agg.submit(u, agg.version, replay if u == 0 else rng.normal(0, 1.0, 33))
+    # judged from its 3rd update on (the others need two each first): every one refused,
+    # most by the repeat test (the anomaly score sees a fixed vector now and then)
+    assert agg.rejected.get(0, 0) == 8 and agg.rejected_repeat.get(0, 0) >= 5
+    assert sum(agg.rejected_repeat.get(u, 0) for u in range(1, 10)) <= 1
+
+
+def test_without_dp_noise_alike_honest_updates_are_not_taken_for_repeats():
+    """Without noise every honest update points the same way (cosine near 1 for all):
+    relative to the others, nobody stands out."""
+    rng = np.random.default_rng(0)
+    truth = rng.normal(0, 1.0, 33)
+    agg = RegionalAggregator(np.zeros(33), region_size=10, eta=0.1, drift_window=0)
+    for _ in range(15):
+        for u in range(10):
+            agg.submit(u, agg.version, truth + rng.normal(0, 0.05, 33))
+    assert sum(agg.rejected_repeat.values()) <= 3
+
+
+def test_the_similarity_test_catches_colluders_from_their_third_update():
+    """A region of 25 with 8 colluding ALIE senders (the mission benchmark's share): their
+    updates share ALIE's direction, honest noised releases are nearly orthogonal."""
+    from agents.attacks import alie
+
+    rng = np.random.default_rng(3)
+    d = 33
+    truth = rng.normal(0, 0.1 / np.sqrt(d), d)
+    agg = RegionalAggregator(np.zeros(d), region_size=25, eta=1.0, drift_window=0)
+    hist = {u: [] for u in range(8)}
+    late = []
+    for r in range(12):
+        for u in range(25):
+            honest = truth + rng.normal(0, 1.0, d)
+            if u < 8:
+                hist[u].append(honest)
+                g = alie(np.stack(hist[u][-10:]), 25, 8) if len(hist[u]) >= 2 else honest
+            else:
+                g = honest
+            v = agg.submit(u, agg.version, g)
+            if u < 8 and r >= 3:
+                late.append(v.accepted)
+    assert sum(late) <= 0.1 * len(late), sum(late)          # from the 4th round on, at most 10 % get in
+    honest_flagged = sum(agg.rejected_repeat.get(u, 0) for u in range(8, 25))
+    assert honest_flagged <= 0.01 * 17 * 12, honest_flagged
