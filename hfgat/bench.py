@@ -379,13 +379,17 @@ def _avoid_figure(doc: dict, path: Path) -> None:
 def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, seed: int = 1,
               attacks_: tuple[str, ...] = ("signflip", "scale", "gaussian", "labelflip", "alie", "ipm"),
               scenario: str = "crossing", name: str = "federated-crossing", server_lr: float = 0.2, extras: bool = True,
-              summarize_only: bool = False, privacy_seeds: tuple[int, ...] = (1, 2, 3)) -> dict:
+              summarize_only: bool = False, privacy_seeds: tuple[int, ...] = (1, 2, 3),
+              attack_seeds: tuple[int, ...] = (1,), resume: bool = False) -> dict:
     """Layer-2 learning under attack: for each gradient attack with f of n UAVs Byzantine,
     trimmed mean (the paper) and FedAvg side by side; the clean run; the false-position
     attack; static epsilon 0.1 and 1.0 beside adaptive over ``privacy_seeds`` missions;
     and the trimmed mean's speed on 50 updates of 100 000 parameters. Real multi-process
     runs (lockstep), kept under NAME-runs/; ``summarize_only`` rebuilds NAME.json from
-    them (after a change of the metrics) without running anything.
+    them (after a change of the metrics) without running anything, ``resume`` runs only
+    the missions that have no results there yet. With several ``attack_seeds`` the
+    trimmed-mean run of each attack is repeated (FedAvg stays at the first seed) and the
+    attack targets compare its mean with the mean of the clean runs of those seeds.
 
     Model accuracy is measured twice. Held out (the targets): each region's final model
     scored on the windows of another mission (seed 90001, flown by the geometric
@@ -401,8 +405,10 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
     held = _held_out_set(runs_dir / "held-out.npz", scenario, n, duration)
 
     def one(tag, run_seed=seed, **kw):
+        path = runs_dir / tag / "results.json"
+        if resume and path.exists():
+            return _federated_row(tag, json.loads(path.read_text()), held)
         if summarize_only:
-            path = runs_dir / tag / "results.json"
             if not path.exists():
                 from .errors import ConfigError
 
@@ -413,11 +419,27 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
                                   figures=False, server_lr=server_lr, **kw)).run()
         return _federated_row(tag, res, held)
 
+    def tagged(base, s):
+        return base if s == seed else f"{base}-s{s}"
+
     clean = one("clean")
+    cleans = {s: clean if s == seed else one(tagged("clean", s), run_seed=s) for s in attack_seeds}
     rows = []
     for a in attacks_:
         for agg in ("trimmed-mean", "fedavg"):
-            rows.append({"attack": a, "aggregation": agg, **one(f"{a}-{agg}", byzantine=f, attack=a, aggregation=agg)})
+            base = one(f"{a}-{agg}", byzantine=f, attack=a, aggregation=agg)
+            row = {"attack": a, "aggregation": agg, **base}
+            if agg == "trimmed-mean" and len(attack_seeds) > 1:
+                runs = [base if s == seed else one(tagged(f"{a}-{agg}", s), run_seed=s, byzantine=f, attack=a,
+                                                    aggregation=agg) for s in attack_seeds]
+                row["seeds"] = {"seeds": list(attack_seeds), "runs": runs,
+                                **{f"{k}_mean": _mean_of([r[k] for r in runs])
+                                   for k in ("held_out_balanced_accuracy", "balanced_accuracy", "held_out_auc")},
+                                "collision_rate_max": max(r["collision_rate"] for r in runs),
+                                "clean_held_out_balanced_accuracy_mean":
+                                    _mean_of([cleans[s]["held_out_balanced_accuracy"] for s in attack_seeds]),
+                                "clean_balanced_accuracy_mean": _mean_of([cleans[s]["balanced_accuracy"] for s in attack_seeds])}
+            rows.append(row)
     fp = one("false-position", byzantine=f, attack="false-position") if extras else None
     privacy = None
     if extras:
@@ -425,7 +447,7 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
             runs = []
             for s in privacy_seeds:
                 if dp is None:
-                    runs.append(clean if s == seed else one(f"clean-s{s}", run_seed=s))
+                    runs.append(cleans[s] if s in cleans else one(tagged("clean", s), run_seed=s))
                 else:
                     runs.append(one(f"static-{dp}" + ("" if s == seed else f"-s{s}"), run_seed=s, dp=f"static:{dp}"))
             return {"dp": label, "runs": runs, **{f"{k}_mean": _mean_of([r[k] for r in runs]) for k in
@@ -447,7 +469,8 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
                "balanced_accuracy": "in run: the layer-1 risk the UAVs predicted against what then happened, at 0.8 "
                                     "(a run without a near miss: the negatives' recall); closed-loop, beside it"},
            "held_out_windows": int(len(held["y"])), "held_out_positives": int(held["y"].sum()),
-           "uavs": n, "byzantine": f, "duration_s": duration, "seed": seed, "server_lr": server_lr,
+           "uavs": n, "byzantine": f, "duration_s": duration, "seed": seed, "attack_seeds": list(attack_seeds),
+           "server_lr": server_lr,
            "scenario": scenario, "clean_adaptive": clean, "attacks": rows, "false_position": fp,
            "privacy": privacy,
            "static_dp": {k: privacy[f"static {k}"]["runs"][privacy_seeds.index(seed)] for k in ("0.1", "1.0")}
@@ -506,15 +529,16 @@ def _federated_targets(doc: dict, basis: str) -> dict:
     missing). "Within k points" is read as "at most k points worse": an attacked run
     that scores better than the clean one has not been harmed. The privacy targets
     compare the means over the privacy seeds."""
-    clean = doc["clean_adaptive"][basis]
-
     def close(row, points):
-        b = row[basis]
-        return None if b is None or clean is None else bool(b >= clean - points / 100.0)
+        if "seeds" in row:     # the means over the attack seeds, against the clean runs' mean
+            b, clean = row["seeds"][f"{basis}_mean"], row["seeds"][f"clean_{basis}_mean"]
+            coll = row["seeds"]["collision_rate_max"]
+        else:
+            b, clean, coll = row[basis], doc["clean_adaptive"][basis], row["collision_rate"]
+        return None if b is None or clean is None else bool(b >= clean - points / 100.0 and coll <= 0.02)
 
     out = {f"{r['attack']}_trimmed_mean_at_most_5_points_below_clean_and_collisions_at_most_2_percent":
-           bool(close(r, 5) and r["collision_rate"] <= 0.02)
-           for r in doc["attacks"] if r["aggregation"] == "trimmed-mean"}
+           close(r, 5) for r in doc["attacks"] if r["aggregation"] == "trimmed-mean"}
     fp, pv = doc.get("false_position"), doc.get("privacy")
     out["false_position_honest_collisions_at_most_2_percent"] = None if fp is None else fp["honest_collision_rate"] <= 0.02
     if pv:

@@ -130,6 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--name", default="federated-crossing", help="results file name (NAME.json)")
     fe.add_argument("--server-lr", type=float, default=0.2, help="eta of Algorithm 1")
     fe.add_argument("--privacy-seeds", default="1,2,3", help="missions of adaptive vs static epsilon")
+    fe.add_argument("--attack-seeds", default="1,2,3", help="missions of each attack with the trimmed mean")
+    fe.add_argument("--resume", action="store_true", help="run only the missions without results under NAME-runs/")
     fe.add_argument("--skip-extras", action="store_true", help="attacks only: no false-position or static-DP runs")
     fe.add_argument("--summarize-only", action="store_true",
                     help="rebuild NAME.json from the runs under NAME-runs/ without running (after a metric change)")
@@ -298,12 +300,16 @@ def _cmd_bench(a) -> int:
             raise ConfigError(f"--attacks: unknown {bad[0]!r}; accepted: {', '.join(GRADIENT_ATTACKS)}")
         if not 0 < a.server_lr <= 10:
             raise ConfigError(f"--server-lr: expected in (0, 10] (got {a.server_lr})")
-        pseeds = tuple(int(x) for x in a.privacy_seeds.split(",") if x.strip().isdigit())
-        if not pseeds or len(pseeds) != len([x for x in a.privacy_seeds.split(",") if x.strip()]):
-            raise ConfigError(f"--privacy-seeds: expected comma-separated non-negative integers (got {a.privacy_seeds!r})")
+        seeds = {}
+        for opt in ("privacy_seeds", "attack_seeds"):
+            text = getattr(a, opt)
+            vals = tuple(int(x) for x in text.split(",") if x.strip().isdigit())
+            if not vals or len(vals) != len([x for x in text.split(",") if x.strip()]):
+                raise ConfigError(f"--{opt.replace('_', '-')}: expected comma-separated non-negative integers (got {text!r})")
+            seeds[opt] = vals
         bench.federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name,
                         server_lr=a.server_lr, extras=not a.skip_extras, summarize_only=a.summarize_only,
-                        privacy_seeds=pseeds)
+                        privacy_seeds=seeds["privacy_seeds"], attack_seeds=seeds["attack_seeds"], resume=a.resume)
         return 0
     if a.bench == "avoidance":
         seeds = tuple(int(s) for s in a.seeds.split(",") if s.strip().isdigit())
