@@ -432,13 +432,9 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
             if agg == "trimmed-mean" and len(attack_seeds) > 1:
                 runs = [base if s == seed else one(tagged(f"{a}-{agg}", s), run_seed=s, byzantine=f, attack=a,
                                                     aggregation=agg) for s in attack_seeds]
-                row["seeds"] = {"seeds": list(attack_seeds), "runs": runs,
-                                **{f"{k}_mean": _mean_of([r[k] for r in runs])
-                                   for k in ("held_out_balanced_accuracy", "balanced_accuracy", "held_out_auc")},
-                                "collision_rate_max": max(r["collision_rate"] for r in runs),
-                                "clean_held_out_balanced_accuracy_mean":
-                                    _mean_of([cleans[s]["held_out_balanced_accuracy"] for s in attack_seeds]),
-                                "clean_balanced_accuracy_mean": _mean_of([cleans[s]["balanced_accuracy"] for s in attack_seeds])}
+                row["seeds"] = {"seeds": list(attack_seeds), "runs": runs, "means": _means(runs),
+                                "clean_means": _means([cleans[s] for s in attack_seeds]),
+                                "collision_rate_max": max(r["collision_rate"] for r in runs)}
             rows.append(row)
     fp = one("false-position", byzantine=f, attack="false-position") if extras else None
     privacy = None
@@ -450,9 +446,7 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
                     runs.append(cleans[s] if s in cleans else one(tagged("clean", s), run_seed=s))
                 else:
                     runs.append(one(f"static-{dp}" + ("" if s == seed else f"-s{s}"), run_seed=s, dp=f"static:{dp}"))
-            return {"dp": label, "runs": runs, **{f"{k}_mean": _mean_of([r[k] for r in runs]) for k in
-                                                  ("held_out_balanced_accuracy", "balanced_accuracy", "held_out_auc",
-                                                   "epsilon_spent_mean")}}
+            return {"dp": label, "runs": runs, "means": _means(runs)}
 
         privacy = {"seeds": list(privacy_seeds), "adaptive": level("adaptive", None),
                    "static 0.1": level("static 0.1", "0.1"), "static 1.0": level("static 1.0", "1.0")}
@@ -488,9 +482,15 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
     if privacy:
         for k in ("adaptive", "static 1.0", "static 0.1"):
             p = privacy[k]
-            print(k, "held-out BA", p["held_out_balanced_accuracy_mean"], "in-run BA", p["balanced_accuracy_mean"],
-                  "epsilon spent", p["epsilon_spent_mean_mean"])
+            print(k, "held-out BA", p["means"]["held_out_balanced_accuracy"], "in-run BA",
+                  p["means"]["balanced_accuracy"], "epsilon spent", p["means"]["epsilon_spent_mean"])
     return doc
+
+
+def _means(rows: list[dict]) -> dict:
+    """Means over runs (of several seeds) of the accuracy and privacy figures."""
+    return {k: _mean_of([r[k] for r in rows]) for k in
+            ("held_out_balanced_accuracy", "balanced_accuracy", "held_out_auc", "epsilon_spent_mean")}
 
 
 def _mean_of(values) -> float | None:
@@ -531,7 +531,7 @@ def _federated_targets(doc: dict, basis: str) -> dict:
     compare the means over the privacy seeds."""
     def close(row, points):
         if "seeds" in row:     # the means over the attack seeds, against the clean runs' mean
-            b, clean = row["seeds"][f"{basis}_mean"], row["seeds"][f"clean_{basis}_mean"]
+            b, clean = row["seeds"]["means"][basis], row["seeds"]["clean_means"][basis]
             coll = row["seeds"]["collision_rate_max"]
         else:
             b, clean, coll = row[basis], doc["clean_adaptive"][basis], row["collision_rate"]
@@ -542,7 +542,7 @@ def _federated_targets(doc: dict, basis: str) -> dict:
     fp, pv = doc.get("false_position"), doc.get("privacy")
     out["false_position_honest_collisions_at_most_2_percent"] = None if fp is None else fp["honest_collision_rate"] <= 0.02
     if pv:
-        ad, s10, s01 = (pv[k][f"{basis}_mean"] for k in ("adaptive", "static 1.0", "static 0.1"))
+        ad, s10, s01 = (pv[k]["means"][basis] for k in ("adaptive", "static 1.0", "static 0.1"))
         ok = None not in (ad, s10, s01)
         out["adaptive_at_most_2_points_below_static_1.0"] = bool(ad >= s10 - 0.02) if ok else None
         out["adaptive_at_least_12_points_above_static_0.1"] = bool(ad - s01 >= 0.12) if ok else None
@@ -662,7 +662,7 @@ def _federated_figure(doc: dict, path: Path) -> None:
         levels = ("adaptive", "static 1.0", "static 0.1")
         for i, k in enumerate(levels):
             vals = [r["held_out_balanced_accuracy"] for r in pv[k]["runs"] if r["held_out_balanced_accuracy"] is not None]
-            ax[2].bar(i, pv[k]["held_out_balanced_accuracy_mean"] or 0, 0.6, color="tab:blue" if i == 0 else "tab:gray")
+            ax[2].bar(i, pv[k]["means"]["held_out_balanced_accuracy"] or 0, 0.6, color="tab:blue" if i == 0 else "tab:gray")
             ax[2].plot([i] * len(vals), vals, "ko", ms=3)
         ax[2].set_xticks(range(len(levels)), levels, fontsize=8)
         ax[2].set(ylim=(0, 1), title=f"no attack, seeds {', '.join(map(str, pv['seeds']))}")

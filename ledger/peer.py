@@ -155,7 +155,8 @@ class LedgerPeer:
         """per other log, the last (size, root) this peer co-signed"""
         self.sth_requested = (0, 0.0)
         self.entries: dict[bytes, dict] = {}
-        self.audited: set[bytes] = set()
+        self.audited_upto = 0
+        """entries of this log before this index have had their audit record written"""
         self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
                        "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
                        "sth_requests": 0, "sth_signed": 0, "sth_refused": 0, "sth_received": 0, "sth_rejected": 0,
@@ -516,9 +517,9 @@ class LedgerPeer:
                 return
             size, root, sigs = self.cosigned
             hashes = self.log[:size]
-            index = {h: i for i, h in enumerate(hashes)}
-            todo = [(lh, e, index[lh]) for lh, e in self.entries.items() if lh in index and lh not in self.audited]
-        for lh, e, i in todo:
+            todo = [(i, self.entries[hashes[i]]) for i in range(self.audited_upto, size)]
+            self.audited_upto = max(self.audited_upto, size)
+        for i, e in todo:
             rec = AuditRecord(e["uav"], e["pub"], e["event"], e["proof"], e["sig"], self.cfg.index, i, size,
                               tuple(merkle.inclusion_path(i, hashes)), root, tuple(sorted(sigs.items())))
             text = rec.to_json()
@@ -529,7 +530,6 @@ class LedgerPeer:
                 print(f"ledger {self.cfg.index}: audit store failed: {exc}", file=sys.stderr)
                 replicas = 0
             with self.lock:
-                self.audited.add(lh)
                 if replicas:
                     self.counts["audit_records_stored"] += 1
                     self.counts["audit_store_replicas"] += replicas

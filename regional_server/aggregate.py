@@ -117,7 +117,7 @@ def window_statistic(window) -> float:
     return math.log(float(np.linalg.norm(w.sum(axis=0))) / math.sqrt(len(w)) + 1e-12)
 
 
-def excess_score(stat: float, reference_stats, mad_floor: float, z_scale: float = 3.5,
+def excess_score(stat: float, reference_stats, z_scale: float = 3.5, mad_floor: float = 0.0,
                  scale: float | None = None) -> float:
     """One UAV's statistic against the other UAVs': a one-sided robust z (only "more than
     the others" counts) about their median, mapped to [0, 1] as anomaly_score; 0 with
@@ -151,14 +151,18 @@ def repeat_score(stat: float, reference_stats, d: int, z_scale: float = 3.5) -> 
     by one sample a round (cosine near 0.9). Relative to the other UAVs, so that without
     DP noise, where honest updates are alike too, nothing stands out (their cosines sit
     near 1, so none can exceed the median by 3.5 / sqrt(d))."""
-    return excess_score(stat, reference_stats, 0.0, z_scale, scale=1.0 / math.sqrt(max(d, 1)))
+    return excess_score(stat, reference_stats, z_scale, scale=1.0 / math.sqrt(max(d, 1)))
 
 
 def similarity_statistic(update: np.ndarray, others) -> float:
     """The largest cosine of an update with the latest updates of the other UAVs: the
     similarity test's statistic."""
     g = np.asarray(update, dtype=np.float64)
-    return max((_cos(g, np.asarray(o, dtype=np.float64)) for o in others), default=0.0)
+    ref = np.asarray(others, dtype=np.float64).reshape(-1, g.size)
+    norms = np.linalg.norm(ref, axis=1) * np.linalg.norm(g)
+    if not len(ref) or not norms.any():
+        return 0.0
+    return float(np.max(np.where(norms > 0, ref @ g / np.where(norms > 0, norms, 1.0), 0.0)))
 
 
 def similarity_score(stat: float, reference_stats, d: int, m: int, z_scale: float = 3.5) -> float:
@@ -170,7 +174,7 @@ def similarity_score(stat: float, reference_stats, d: int, m: int, z_scale: floa
     0.35), while colluders pursuing one goal send alike updates; ALIE's share the
     direction -z sigma (cosines above 0.6 from their third update on)."""
     scale = 1.28 / math.sqrt(2.0 * math.log(max(m, 2)) * max(d, 1))
-    return excess_score(stat, reference_stats, 0.0, z_scale, scale=scale)
+    return excess_score(stat, reference_stats, z_scale, scale=scale)
 
 
 def drift_score(stat: float, reference_stats, z_scale: float = 3.5) -> float:
@@ -185,7 +189,7 @@ def drift_score(stat: float, reference_stats, z_scale: float = 3.5) -> float:
     a bias b per update adds m b to the sum and its statistic grows like sqrt(m) |b|,
     until it stands out. What passes is a persistent bias within the honest spread, which
     shrinks like 1 / sqrt(m). Same mapping to [0, 1] as anomaly_score."""
-    return excess_score(stat, reference_stats, 0.15, z_scale)
+    return excess_score(stat, reference_stats, z_scale, mad_floor=0.15)
 
 
 def threat_score(r_reject: float, d_anomaly: float, c_comm: float,

@@ -149,7 +149,7 @@ class RegionalAggregator:
                 continue
             score = anomaly_score(d, np.stack(others)) if others else 0.0
             persistent = self._drift(u)
-            repeated = self._repeat(u)
+            repeated = self._fresh_noise(u)
             if score >= self.tau_anomaly:
                 v = self._reject(u, "anomalous", score)
             elif repeated >= self.tau_anomaly:
@@ -166,7 +166,7 @@ class RegionalAggregator:
                 verdict.aggregated = True
         return verdict
 
-    def _repeat(self, uav: int) -> float:
+    def _fresh_noise(self, uav: int) -> float:
         """The fresh-noise score of ``uav``'s latest update: the larger of the repeat and
         similarity scores (each 0 until enough other UAVs have their statistic)."""
         need = max(3, 2 * self.f)
