@@ -24,7 +24,8 @@ import torch
 from hfgat import wire
 from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M
 from regional_server.aggregate import byzantine_bound, epsilon_adaptive
-from regional_server.privacy import Accountant, clip as clip_norm, gaussian_sigma, privatize_update
+from regional_server.privacy import (RELEASE_CLIP, RELEASE_DELTA, Accountant, clip as clip_norm, gaussian_sigma, parse_dp,
+                                     privatize_update)
 
 from . import attacks
 from .features import SelfLabeler
@@ -49,22 +50,6 @@ def _trim_heap() -> None:
         _MALLOC_TRIM(0)
 
 
-def parse_dp(text: str) -> tuple[str, float | None]:
-    """'adaptive' | 'static:<eps>' | 'off' -> (mode, epsilon)."""
-    if text in ("adaptive", "off"):
-        return text, None
-    mode, _, eps = text.partition(":")
-    try:
-        value = float(eps)
-    except ValueError:
-        value = -1.0
-    if mode != "static" or not 0 < value:
-        from hfgat.errors import ConfigError
-
-        raise ConfigError(f"--dp: expected adaptive, off or static:<epsilon > 0> (got {text!r})")
-    return "static", value
-
-
 def head_gradient(z: np.ndarray, logit: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The gradient of the mean BCE w.r.t. the last linear layer (w, b), in closed form,
     from its inputs z (m, h), its logits (m,) and the labels (m,):
@@ -78,7 +63,8 @@ def head_gradient(z: np.ndarray, logit: np.ndarray, y: np.ndarray) -> np.ndarray
 class FederatedClient:
     def __init__(self, model, uav: int, region: int, region_size: int, rng: np.random.Generator,
                  dp: str = "adaptive", budget: float | None = None, attack: str | None = None,
-                 n_byzantine_region: int = 0, clip: float = 0.1, delta: float = 1e-5, period_s: float = 2.0) -> None:
+                 n_byzantine_region: int = 0, clip: float = RELEASE_CLIP, delta: float = RELEASE_DELTA,
+                 period_s: float = 2.0) -> None:
         self.model, self.uav, self.region = model, uav, region
         self.region_size = region_size
         self.rng = rng
@@ -179,7 +165,7 @@ class FederatedClient:
         disc = tuple(sorted(self.suspects))
         self.suspects.clear()
         return wire.GradUpdate(f"uav/{self.uav}", self.uav, self.region, self.version, out.astype(np.float32),
-                               len(self.data), round(self.acct.epsilon, 6), disc)
+                               len(self.data), round(self.acct.epsilon, 6), disc, eps or 0.0)
 
     def _as_sent(self, g: np.ndarray, eps: float | None) -> np.ndarray:
         """Clipped and noised as an honest release at ``eps`` would be (not accounted:

@@ -77,7 +77,7 @@ def simulate(theta0: np.ndarray, train: dict, eps: float | None, eta: float, see
     noised updates to its region's Algorithm 1; the regions' final heads."""
     from agents.federated import head_gradient
     from regional_server.algorithm1 import RegionalAggregator
-    from regional_server.privacy import Accountant, clip as clip_norm, privatize_update
+    from regional_server.privacy import Accountant, clip as clip_norm, privatize_update, release_sigma
 
     rng = np.random.default_rng(seed)
     uavs = np.unique(train["uav"])
@@ -95,7 +95,7 @@ def simulate(theta0: np.ndarray, train: dict, eps: float | None, eta: float, see
             z, y = train["z"][idx], train["y"][idx]
             g = head_gradient(z, z @ agg.theta[:-1] + agg.theta[-1], y)
             out = clip_norm(g, clip) if eps is None else privatize_update(g, clip, eps, delta, rng, accts[u])
-            if not agg.submit(u, agg.version, out).accepted:
+            if not agg.submit(u, agg.version, out, release_sigma(eps, clip, delta) if eps else 0.0).accepted:
                 rejected += 1
     spent = [a.epsilon for a in accts.values()]
     return {"thetas": [a.theta for a in aggs], "versions": [a.version for a in aggs],

@@ -119,7 +119,7 @@ class Launcher:
         if opts.stack in ("hfgat", "monolithic") and opts.avoid and not ck.is_file():
             raise ConfigError(f"--checkpoint: no model checkpoint at {ck} (train one with hfgat train)")
         from agents.attacks import ATTACKS
-        from agents.federated import parse_dp
+        from regional_server.privacy import parse_dp
 
         if opts.byzantine < 0 or (opts.uavs is not None and opts.byzantine >= max(opts.uavs, 1)):
             raise ConfigError(f"--byzantine: expected 0 <= F < the number of UAVs (got {opts.byzantine})")
@@ -309,7 +309,7 @@ class Launcher:
             for k in range(2):
                 cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k, "members": members,
                        "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
-                       "eta": self.opts.server_lr, "regions": regions, "ledger_peers": self.opts.ledger_peers}
+                       "dp": self.opts.dp, "eta": self.opts.server_lr, "regions": regions, "ledger_peers": self.opts.ledger_peers}
                 path = self.out / f"region{r}.{k}.json"
                 path.write_text(json.dumps(cfg))
                 c = self._popen("region", r * 10 + k, ["-m", "regional_server", "--config", str(path)])

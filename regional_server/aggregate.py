@@ -102,13 +102,37 @@ def anomaly_score(grad: np.ndarray, reference: np.ndarray, z_scale: float = 3.5)
     if cn < eps:
         z_dir = 0.0
     else:
-        cos_ref = ref @ center / (np.linalg.norm(ref, axis=1) * cn + eps)
+        # each reference update against the median of the others (leave-one-out), as the
+        # update judged is against the median of a set it is not in: against a median it
+        # is part of, each of a few noise vectors has a cosine of 0.3-0.4 with it (6 of
+        # them in 33 dimensions), and an honest newcomer's ~0 looked anomalous
+        loo = leave_one_out_medians(ref)
+        cos_ref = np.einsum("ij,ij->i", ref, loo) / (np.linalg.norm(ref, axis=1) * np.linalg.norm(loo, axis=1) + eps)
         cos_g = float(g @ center / (np.linalg.norm(g) * cn + eps))
         # the direction test only means something when the reference updates agree (under
         # heavy DP noise honest updates point anywhere; then the norm test carries)
         agree = np.median(cos_ref) >= 0.2
         z_dir = max(0.0, (np.median(cos_ref) - cos_g) / max(_mad(cos_ref), 0.05)) if agree else 0.0
     return _to_score(max(z_norm, z_dir), z_scale)
+
+
+def leave_one_out_medians(x: np.ndarray) -> np.ndarray:
+    """Row i: the coordinate-wise median of the rows of ``x`` (n >= 2) other than i, for
+    all i in one sort (the median of n - 1 of the sorted column is one of its three middle
+    values, or a mean of two of them, by the rank of the row left out)."""
+    x = np.asarray(x, dtype=np.float64)
+    n = len(x)
+    if n < 2:
+        raise ValueError("leave-one-out medians need at least 2 rows")
+    order = np.argsort(x, axis=0, kind="stable")
+    s = np.take_along_axis(x, order, axis=0)
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.broadcast_to(np.arange(n)[:, None], x.shape), axis=0)
+    h = n // 2
+    if n % 2 == 0:          # n - 1 odd: the middle one of the rest
+        return np.where(rank <= h - 1, s[h], s[h - 1])
+    return np.where(rank < h, (s[h] + s[h + 1]) / 2,            # n - 1 even: the mean of the middle two
+                    np.where(rank == h, (s[h - 1] + s[h + 1]) / 2, (s[h - 1] + s[h]) / 2))
 
 
 def window_statistic(window) -> float:

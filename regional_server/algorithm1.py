@@ -20,6 +20,12 @@ buffer of one regional server.
   carries fresh DP noise, so two of them, the same UAV's or two UAVs', are nearly
   orthogonal; a replay, ALIE (a statistic of a sliding history, shared in direction by
   the colluders) or any colluders pursuing one goal are not.
+- Norms are judged in units of each release's noise: an update comes with the noise
+  std of its DP release (from its epsilon, which the server checks against the region's
+  privacy policy), and the norm tests (anomaly and persistence) see delta / sigma. The
+  release epsilon follows the threat score the UAV last heard, so two honest UAVs may
+  release a few seconds apart at epsilons 0.6 apart: raw norms that differ by the noise
+  ratio (1.6x at 1.0 vs 0.6), which the norm test alone took for an attack.
 - At most one update per UAV per buffer, so that f < n/3 holds inside each buffer even
   if a Byzantine sender floods.
 - When the buffer holds at least 2f + 1 updates (f = the Byzantine bound of the region),
@@ -60,6 +66,8 @@ class RegionalAggregator:
     version: int = 0
     buffer: dict = field(default_factory=dict)
     latest: dict = field(default_factory=dict)
+    latest_unit: dict = field(default_factory=dict)
+    """per UAV, its latest update in units of its release's noise std (the norm tests')"""
     pending: list = field(default_factory=list)
     min_reference: int | None = None
     """latest updates of other UAVs an update is scored against before it is judged
@@ -83,6 +91,8 @@ class RegionalAggregator:
     """per UAV, similarity_statistic of its latest update (when it arrived)"""
     accepted: dict = field(default_factory=dict)
     rejected: dict = field(default_factory=dict)
+    rejected_why: dict = field(default_factory=dict)
+    """per UAV, its rejections counted by kind"""
     rejected_repeat: dict = field(default_factory=dict)
     """of the rejections, those by the fresh-noise tests (repeat or similarity)"""
     rejected_persistent: dict = field(default_factory=dict)
@@ -107,21 +117,28 @@ class RegionalAggregator:
         a, r = sum(self.accepted.values()), sum(self.rejected.values())
         return r / (a + r) if a + r else 0.0
 
-    def _reject(self, uav: int, reason: str, score: float = 1.0, evidence: bool = True) -> Verdict:
+    def reject(self, uav: int, reason: str, score: float = 1.0, evidence: bool = True, kind: str | None = None) -> Verdict:
+        """Count a rejection against ``uav`` (``evidence``: one that counts towards
+        quarantine), under ``kind`` (default: the reason) in ``rejected_why``."""
         self.rejected[uav] = self.rejected.get(uav, 0) + 1
+        why = self.rejected_why.setdefault(uav, {})
+        why[kind or reason] = why.get(kind or reason, 0) + 1
         if evidence:
             self.suspicious[uav] = self.suspicious.get(uav, 0) + 1
         return Verdict(False, reason, score)
 
-    def submit(self, uav: int, base_version: int, delta: np.ndarray) -> Verdict:
+    def submit(self, uav: int, base_version: int, delta: np.ndarray, noise_sigma: float = 0.0) -> Verdict:
+        """Judge one update. ``noise_sigma``: the std of the DP noise it was released with
+        (0: none); its norm is judged as |delta| / sigma."""
         if uav in self.quarantined:
-            return self._reject(uav, "quarantined", evidence=False)
+            return self.reject(uav, "quarantined", evidence=False)
         delta = np.asarray(delta, dtype=np.float64)
         if delta.shape != self.theta.shape or not np.isfinite(delta).all():
-            return self._reject(uav, f"expected {self.theta.shape[0]} finite values")
+            return self.reject(uav, f"expected {self.theta.shape[0]} finite values", kind="malformed")
         staleness = self.version - base_version
         if staleness < 0 or staleness > self.max_staleness:
-            return self._reject(uav, f"unknown model version {base_version} (current {self.version})", evidence=False)
+            return self.reject(uav, f"unknown model version {base_version} (current {self.version})", evidence=False,
+                               kind="unknown version")
         if uav in self.buffer or any(p[0] == uav for p in self.pending):
             return Verdict(False, "one update per UAV per aggregation", 0.0)
         if self.repeat_test:
@@ -131,33 +148,35 @@ class RegionalAggregator:
             if others:
                 self.similarity_stats[uav] = similarity_statistic(delta, others)
         self.latest[uav] = delta
+        unit = delta / noise_sigma if noise_sigma > 0 else delta
+        self.latest_unit[uav] = unit
         if self.drift_window:
             window = self.sent.setdefault(uav, deque(maxlen=self.drift_window))
-            window.append(delta)
+            window.append(unit)
             if len(window) >= self.drift_min:
                 self.drift_stats[uav] = window_statistic(window)
         if self.aggregation == "fedavg":
             return self._admit(uav, delta, staleness, 0.0)
-        self.pending.append((uav, delta, staleness))
+        self.pending.append((uav, delta, unit, staleness))
         verdict = Verdict(True, "waiting for reference updates", 0.0)
         ready, self.pending = self.pending, []
-        for u, d, s in ready:
-            others = [v for k, v in self.latest.items() if k != u]
+        for u, d, du, s in ready:
+            others = [v for k, v in self.latest_unit.items() if k != u]
             need = max(3, 2 * self.f) if self.min_reference is None else self.min_reference
             if len(others) < need:
-                self.pending.append((u, d, s))
+                self.pending.append((u, d, du, s))
                 continue
-            score = anomaly_score(d, np.stack(others)) if others else 0.0
+            score = anomaly_score(du, np.stack(others)) if others else 0.0
             persistent = self._drift(u)
             repeated = self._fresh_noise(u)
             if score >= self.tau_anomaly:
-                v = self._reject(u, "anomalous", score)
+                v = self.reject(u, "anomalous", score)
             elif repeated >= self.tau_anomaly:
                 self.rejected_repeat[u] = self.rejected_repeat.get(u, 0) + 1
-                v = self._reject(u, "no fresh noise (repeats an update)", repeated)
+                v = self.reject(u, "no fresh noise (repeats an update)", repeated)
             elif persistent >= self.tau_anomaly:
                 self.rejected_persistent[u] = self.rejected_persistent.get(u, 0) + 1
-                v = self._reject(u, "persistent bias", persistent)
+                v = self.reject(u, "persistent bias", persistent)
             else:
                 v = self._admit(u, d, s, score)
             if u == uav:

@@ -11,9 +11,18 @@ addition, and (eps, delta)-DP follows from eps = min_a RDP(a) + log(1/delta) / (
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .aggregate import epsilon_adaptive
+
+RELEASE_CLIP = 0.1
+"""the clipping norm C of every release (agents.federated says why 0.1): public, part of
+the protocol, so a server knows the noise std of a release from its epsilon"""
+RELEASE_DELTA = 1e-5
+"""the delta of every release and of the accountants"""
 
 ORDERS = tuple([1.25, 1.5, 1.75, 2, 2.5, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 48, 64, 96, 128, 256])
 
@@ -74,3 +83,59 @@ def privatize_update(g: np.ndarray, c: float, epsilon: float, delta: float, rng:
         return None
     acct.spend(sigma, sens)
     return clip(g, c) + rng.normal(0.0, sigma, size=g.shape)
+
+
+def release_sigma(epsilon: float, clip: float = RELEASE_CLIP, delta: float = RELEASE_DELTA) -> float:
+    """The noise std of one release at ``epsilon`` (0: a release without noise)."""
+    return gaussian_sigma(epsilon, delta, 2.0 * clip) if epsilon > 0 else 0.0
+
+
+def parse_dp(text: str) -> tuple[str, float | None]:
+    """'adaptive' | 'static:<eps>' | 'off' -> (mode, epsilon)."""
+    if text in ("adaptive", "off"):
+        return text, None
+    mode, _, eps = text.partition(":")
+    try:
+        value = float(eps)
+    except ValueError:
+        value = -1.0
+    if mode != "static" or not 0 < value < math.inf:
+        from hfgat.errors import ConfigError
+
+        raise ConfigError(f"--dp: expected adaptive, off or static:<epsilon > 0> (got {text!r})")
+    return "static", value
+
+
+@dataclass
+class ReleasePolicy:
+    """The release epsilons a region's privacy mode allows, as its server checks them: 0
+    (no noise) with ``off``, the one epsilon with ``static:<eps>``, and with ``adaptive``
+    eq. 5 of one of the last ``window`` threat scores published to the region (a UAV
+    releases at the one it last heard, which may be a few publications old). A declared
+    epsilon sets the noise std that the norm tests divide by, so it must be one the UAV
+    was told to use: else an attacker could declare a small epsilon to pass off a scaled
+    update as a noisier release."""
+
+    dp: str = "adaptive"
+    window: int = 10
+    heard: deque = field(default_factory=deque)
+
+    def __post_init__(self) -> None:
+        self.mode, self.eps = parse_dp(self.dp)
+        self.heard = deque([0.0], maxlen=self.window)      # the UAVs' threat before the first publication
+
+    def hear(self, theta: float) -> None:
+        self.heard.append(float(theta))
+
+    def check(self, epsilon: float) -> str | None:
+        """None if ``epsilon`` is allowed now, else why not."""
+        if self.mode == "off":
+            return None if epsilon == 0 else f"release epsilon {epsilon:g}: this region releases without noise (0)"
+        if self.mode == "static":
+            return None if math.isclose(epsilon, self.eps, rel_tol=1e-6) else \
+                f"release epsilon {epsilon:g}: this region's is static {self.eps:g}"
+        allowed = [epsilon_adaptive(min(max(t, 0.0), 1.0)) for t in self.heard]
+        lo, hi = min(allowed), max(allowed)
+        if lo * (1 - 1e-6) <= epsilon <= hi * (1 + 1e-6):
+            return None
+        return f"release epsilon {epsilon:g}: the region's threat scores allowed {lo:.4g} to {hi:.4g}"

@@ -35,6 +35,7 @@ from hfgat.proc import die_with_parent, install_stop_handlers
 
 from .aggregate import threat_score
 from .algorithm1 import RegionalAggregator
+from .privacy import ReleasePolicy, parse_dp, release_sigma
 
 GLOBAL_REGION = -1
 
@@ -60,6 +61,9 @@ class ServerConfig:
     """directory for this server's results"""
     aggregation: str = "trimmed-mean"
     """trimmed-mean or fedavg"""
+    dp: str = "adaptive"
+    """the region's privacy mode (adaptive, static:<eps>, off): which release epsilons
+    its UAVs' updates may declare"""
     eta: float = 0.2
     """server learning rate (hfgat bench privacy: at 0.02 neither learning nor DP noise
     moves the head within a mission)"""
@@ -90,11 +94,14 @@ class RegionalServer:
         self.agg = RegionalAggregator(theta, region_size=max(len(cfg.members), 1), eta=cfg.eta,
                                       aggregation=cfg.aggregation)
         self.members = set(cfg.members)
+        self.policy = ReleasePolicy(cfg.dp)
         self.verdicts: deque = deque(maxlen=200)
         self.arrivals: deque = deque(maxlen=2000)
         self.discrepancy_msgs: deque = deque(maxlen=200)
         self.epsilon: dict[int, float] = {}
         self.malformed = 0
+        self.policy_refused = 0
+        """updates refused for a release epsilon the region's privacy mode did not allow"""
         self.live_servers: set[int] = set()
         self.regional_models: dict[int, np.ndarray] = {}
         self.global_version = 0
@@ -110,6 +117,8 @@ class RegionalServer:
             session.declare_subscriber(keys.grad_all(cfg.region), self._on_grad),
             session.liveliness().declare_subscriber(keys.alive("region", "*"), self._on_alive, history=True),
             session.declare_subscriber(keys.model(GLOBAL_REGION), self._on_global),
+            # the threat scores the UAVs hear (whichever server leads): the epsilons they may use
+            session.declare_subscriber(keys.threat(cfg.region), self._on_threat),
         ]
         self.coordinator = min(self.members) if self.members else 0
         self.live_uavs: set[int] = set()
@@ -150,7 +159,12 @@ class RegionalServer:
         with self.lock:
             before = self.agg.version
             suspicious_before = self.agg.suspicious.get(uav, 0)
-            v = self.agg.submit(uav, g.base_version, g.delta)
+            why = self.policy.check(g.release_epsilon)
+            if why is None:
+                v = self.agg.submit(uav, g.base_version, g.delta, release_sigma(g.release_epsilon))
+            else:
+                self.policy_refused += 1
+                v = self.agg.reject(uav, why, kind="release epsilon")
             found = suspicious_before < self.cfg.quarantine_after <= self.agg.suspicious.get(uav, 0)
             propose = bool(self.cfg.ledger_peers) and found
             if found and not self.cfg.ledger_peers:
@@ -169,6 +183,18 @@ class RegionalServer:
             with self.lock:
                 self.proposed.append(uav)
             self._submit(f"quarantine uav={uav} region={self.cfg.region} by={self.name}".encode(), uav)
+
+    def _on_threat(self, sample) -> None:
+        try:
+            th = wire.decode(sample.payload.to_bytes(), wire.Threat)
+            if th.region != self.cfg.region:
+                raise WireError(f"threat of region {th.region} on region {self.cfg.region}'s key")
+        except WireError:
+            with self.lock:
+                self.malformed += 1
+            return
+        with self.lock:
+            self.policy.hear(th.theta)
 
     def _quarantine(self, uav: int) -> None:
         """From now on this server refuses the UAV's updates (call with the lock held)."""
@@ -350,9 +376,11 @@ class RegionalServer:
                     "rejected": {str(k): v for k, v in self.agg.rejected.items()},
                     "rejected_persistent": {str(k): v for k, v in self.agg.rejected_persistent.items()},
                     "rejected_repeat": {str(k): v for k, v in self.agg.rejected_repeat.items()},
+                    "rejected_why": {str(k): v for k, v in self.agg.rejected_why.items()},
                     "epsilon_spent": {str(k): round(v, 4) for k, v in self.epsilon.items()},
                     "threat": self.threat_log, "models": self.model_log, "published": self.published,
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
+                    "policy_refused": self.policy_refused,
                     "quarantine_proposed": self.proposed,
                     "quarantine_effective": self.quarantine_effective, "decisions_resubmitted": self.resubmitted,
                     "models_adopted": list(self.adopted), "coordinator": self.coordinator,
@@ -392,6 +420,7 @@ def main(cfg: ServerConfig) -> int:
 def _validate(cfg: ServerConfig) -> None:
     if cfg.aggregation not in ("trimmed-mean", "fedavg"):
         raise ConfigError(f"aggregation: expected trimmed-mean or fedavg (got {cfg.aggregation!r})")
+    parse_dp(cfg.dp)
 
 
 def cli(argv: list[str] | None = None) -> int:

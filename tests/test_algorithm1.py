@@ -179,3 +179,28 @@ def test_the_similarity_test_catches_colluders_from_their_third_update():
     assert sum(late) <= 0.1 * len(late), sum(late)          # from the 4th round on, at most 10 % get in
     honest_flagged = sum(agg.rejected_repeat.get(u, 0) for u in range(8, 25))
     assert honest_flagged <= 0.01 * 17 * 12, honest_flagged
+
+
+def test_norms_are_judged_in_units_of_each_release_s_noise():
+    """Honest UAVs release at the epsilon of the threat score they last heard: a few at 0.5
+    while the rest are still at 1.0 send twice the noise norm. Given each release's noise
+    std the server sees alike updates; a scaled one declared at the same epsilon is not."""
+    from regional_server.privacy import release_sigma
+
+    def run(give_sigma: bool, scale: float = 1.0):
+        rng = np.random.default_rng(5)
+        agg = RegionalAggregator(np.zeros(33), region_size=10)
+        rejected = 0
+        for rnd in range(4):
+            for u in range(10):
+                eps = 1.0 if u < 6 else 0.5
+                s = release_sigma(eps)
+                g = rng.normal(0.0, s, 33) * (scale if u == 9 else 1.0)
+                v = agg.submit(u, agg.version, g, s if give_sigma else 0.0)
+                rejected += (u >= 6 and not v.accepted)
+        return rejected, agg
+
+    assert run(give_sigma=False)[0] >= 6                      # the noisier releases look anomalous
+    assert run(give_sigma=True)[0] == 0
+    _, agg = run(give_sigma=True, scale=3.0)                 # UAV 9 at 3x its noise: still caught
+    assert agg.rejected_why[9].get("anomalous", 0) >= 3 and 9 not in agg.accepted

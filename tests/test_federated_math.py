@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from agents import attacks
-from regional_server.aggregate import (anomaly_score, byzantine_bound, epsilon_adaptive, fedavg, staleness_weight,
+from regional_server.aggregate import (anomaly_score, leave_one_out_medians, byzantine_bound, epsilon_adaptive, fedavg, staleness_weight,
                                        threat_score, trimmed_mean)
-from regional_server.privacy import Accountant, clip, gaussian_sigma, privatize_update, rdp_to_dp, rdp_gaussian
+from regional_server.privacy import (Accountant, ReleasePolicy, clip, gaussian_sigma, privatize_update, rdp_to_dp,
+                                     rdp_gaussian)
 
 
 def test_trimmed_mean_by_hand():
@@ -143,3 +144,44 @@ def test_stealthy_attacks_are_noise_matched_and_blunt_ones_are_not():
         assert 0.4 * min(norms) < np.linalg.norm(out) < 2.5 * max(norms), attack
         assert not np.allclose(out, -g)
     assert np.linalg.norm(client("scale")._attack(g, 1.0)) > 10 * max(norms)
+
+
+def test_leave_one_out_medians_match_brute_force():
+    rng = np.random.default_rng(3)
+    for n in range(2, 12):
+        x = rng.normal(size=(n, 9))
+        x[1, :3] = x[0, :3]                                   # ties
+        brute = np.stack([np.median(np.delete(x, i, axis=0), axis=0) for i in range(n)])
+        np.testing.assert_allclose(leave_one_out_medians(x), brute)
+    with pytest.raises(ValueError):
+        leave_one_out_medians(np.ones((1, 3)))
+
+
+def test_a_fresh_noise_update_is_not_anomalous_against_a_few_others():
+    """Under local DP an honest update is mostly noise. Against a small reference (6
+    others in 33 dimensions) each reference vector's cosine with a median it is part of is
+    0.3-0.4; the update judged, not part of it, has ~0: judged that way it was rejected
+    about half the time (a region of 10 quarantined honest UAVs)."""
+    rng = np.random.default_rng(4)
+    for n in (4, 6, 9, 20):
+        scores = [anomaly_score(rng.normal(size=33), rng.normal(size=(n, 33))) for _ in range(300)]
+        assert np.mean(np.asarray(scores) >= 0.3) < 0.02, n
+    # agreeing updates still make the direction test: one against them is flagged
+    truth = rng.normal(size=33)
+    ref = truth + 0.3 * rng.normal(size=(6, 33))
+    assert anomaly_score(-truth + 0.3 * rng.normal(size=33), ref) >= 0.3
+    assert anomaly_score(truth + 0.3 * rng.normal(size=33), ref) < 0.3
+
+
+def test_the_release_policy_allows_the_epsilons_the_region_was_told():
+    off, static, adaptive = ReleasePolicy("off"), ReleasePolicy("static:0.1"), ReleasePolicy("adaptive", window=3)
+    assert off.check(0.0) is None and "without noise" in off.check(0.5)
+    assert static.check(0.1) is None and "static 0.1" in static.check(1.0)
+    assert adaptive.check(1.0) is None                       # threat 0 before any publication
+    assert "allowed" in adaptive.check(0.5)
+    for theta in (0.5, 0.6, 0.7):                            # eps 0.55, 0.46, 0.37; threat 0 drops out
+        adaptive.hear(theta)
+    assert adaptive.check(epsilon_adaptive(0.6)) is None and adaptive.check(0.37) is None
+    assert adaptive.check(1.0) is not None and adaptive.check(0.1) is not None
+    with pytest.raises(Exception, match="--dp"):
+        ReleasePolicy("static:-1")

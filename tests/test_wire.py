@@ -34,10 +34,11 @@ def random_messages(seed):
 
 
 def test_federated_messages_round_trip_and_reject_bad_arrays():
-    g = wire.GradUpdate("uav/1", 1, 0, 3, np.arange(5, dtype=np.float32), 10, 0.5, (2, 3))
+    g = wire.GradUpdate("uav/1", 1, 0, 3, np.arange(5, dtype=np.float32), 10, 0.5, (2, 3), 0.64)
     d = wire.decode(wire.encode(g))
     np.testing.assert_array_equal(d.delta, g.delta)
     assert (d.uav, d.region, d.base_version, d.samples, d.discrepancies) == (1, 0, 3, 10, (2, 3))
+    assert (d.epsilon, d.release_epsilon) == (0.5, 0.64)
     m = wire.decode(wire.encode(wire.ModelUpdate("r", -1, 4, np.ones(3, np.float32), "region0.0")))
     assert m.region == -1 and m.version == 4 and m.theta.tolist() == [1.0, 1.0, 1.0]
     t = wire.Threat("r", 0, 0.2, 0.1, 0.3, 0.2)
