@@ -31,6 +31,17 @@ buffer of one regional server.
 - When the buffer holds at least 2f + 1 updates (f = the Byzantine bound of the region),
   theta <- theta - eta * TrimmedMean(buffer, f) (eq. 2 and 6), the version increments
   and the buffer clears; the caller broadcasts the new model.
+- Quarantine (on evidence: a UAV rejected as hostile 5 times) counts against f: a
+  quarantined UAV is taken as one of the f Byzantine ones, so at most f_active = f - q
+  are among the others. Its updates leave the buffer and the reference sets (a scaled
+  update kept as "latest" widened every later norm test), and the quorum becomes
+  max(2 f_active + 1, min(2f + 1, active - f_active)), active = the members not
+  quarantined that sent an update within the last 3n submissions: a buffer the honest
+  active UAVs can fill by themselves, still holding more than twice the Byzantine ones
+  that may be left. The trim is min(f, (m - 1) / 2) of m buffered, at least f_active.
+  Without it a region given more Byzantine UAVs than f (15 of 50 placed at random put 11
+  in one region of 25, f = 8) stalled for good once they were rejected: 14 honest UAVs
+  cannot fill a quorum of 17.
 """
 
 from __future__ import annotations
@@ -103,15 +114,49 @@ class RegionalAggregator:
     history: list = field(default_factory=list)
     quarantined: set = field(default_factory=set)
     """quarantined UAVs (by the ledger's order, or by the server itself in a run without
-    ledger peers): their updates are refused"""
+    ledger peers; add them with quarantine()): their updates are refused"""
+    submissions: int = 0
+    last_sent: dict = field(default_factory=dict)
+    """per UAV, the submission count when it last sent (who is active)"""
 
     @property
     def f(self) -> int:
         return self.f_override if self.f_override is not None else byzantine_bound(self.region_size)
 
     @property
+    def f_active(self) -> int:
+        """The Byzantine bound among the UAVs not quarantined (each quarantined one is
+        taken as one of the f)."""
+        return max(self.f - len(self.quarantined), 0)
+
+    def active(self) -> int:
+        """Members not quarantined that sent an update within the last 3n submissions."""
+        horizon = self.submissions - 3 * max(self.region_size, 1)
+        return sum(1 for u, at in self.last_sent.items() if at > horizon and u not in self.quarantined)
+
+    @property
     def quorum(self) -> int:
-        return 2 * self.f + 1
+        fa = self.f_active
+        if fa == self.f:
+            return 2 * self.f + 1
+        return max(2 * fa + 1, min(2 * self.f + 1, self.active() - fa))
+
+    def _need(self) -> int:
+        """Other UAVs' statistics a judgement waits for: 2 f_active (at least 3), so that
+        the honest ones are not outnumbered in the reference."""
+        return max(3, 2 * self.f_active)
+
+    def quarantine(self, uav: int) -> None:
+        """Refuse ``uav``'s updates from now on, and drop what it sent from the buffer and
+        from the references the others are judged against (the version moves on if the
+        buffer now meets the quorum)."""
+        self.quarantined.add(uav)
+        for d in (self.buffer, self.latest, self.latest_unit, self.sent, self.drift_stats, self.repeat_stats,
+                  self.similarity_stats):
+            d.pop(uav, None)
+        self.pending = [p for p in self.pending if p[0] != uav]
+        if self.buffer and len(self.buffer) >= self.quorum:
+            self._aggregate()      # the smaller quorum may be met already (each honest UAV waits in it)
 
     def rejection_rate(self) -> float:
         a, r = sum(self.accepted.values()), sum(self.rejected.values())
@@ -141,6 +186,8 @@ class RegionalAggregator:
                                kind="unknown version")
         if uav in self.buffer or any(p[0] == uav for p in self.pending):
             return Verdict(False, "one update per UAV per aggregation", 0.0)
+        self.submissions += 1
+        self.last_sent[uav] = self.submissions
         if self.repeat_test:
             if uav in self.latest:
                 self.repeat_stats[uav] = repeat_statistic(self.latest[uav], delta)
@@ -162,7 +209,7 @@ class RegionalAggregator:
         ready, self.pending = self.pending, []
         for u, d, du, s in ready:
             others = [v for k, v in self.latest_unit.items() if k != u]
-            need = max(3, 2 * self.f) if self.min_reference is None else self.min_reference
+            need = self._need() if self.min_reference is None else self.min_reference
             if len(others) < need:
                 self.pending.append((u, d, du, s))
                 continue
@@ -188,7 +235,7 @@ class RegionalAggregator:
     def _fresh_noise(self, uav: int) -> float:
         """The fresh-noise score of ``uav``'s latest update: the larger of the repeat and
         similarity scores (each 0 until enough other UAVs have their statistic)."""
-        need = max(3, 2 * self.f)
+        need = self._need()
         d = self.theta.shape[0]
         score = 0.0
         mine, others = self.repeat_stats.get(uav), [v for k, v in self.repeat_stats.items() if k != uav]
@@ -203,7 +250,7 @@ class RegionalAggregator:
         """The persistence score of ``uav`` (0 until it and enough others have full windows)."""
         mine = self.drift_stats.get(uav)
         others = [v for k, v in self.drift_stats.items() if k != uav]
-        if mine is None or len(others) < max(3, 2 * self.f):
+        if mine is None or len(others) < self._need():
             return 0.0
         return drift_score(mine, others)
 
@@ -220,7 +267,8 @@ class RegionalAggregator:
         if self.aggregation == "fedavg":
             agg = fedavg(deltas)
         else:
-            agg = trimmed_mean(deltas, self.f, finite=True)  # every delta was checked on receipt
+            # f per side, or as many as the buffer allows (at least f_active: see quorum)
+            agg = trimmed_mean(deltas, min(self.f, (len(deltas) - 1) // 2), finite=True)
         self.theta = self.theta - self.eta * agg
         self.version += 1
         self.history.append({"version": self.version, "n": len(self.buffer), "norm": float(np.linalg.norm(agg))})

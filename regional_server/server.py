@@ -199,7 +199,7 @@ class RegionalServer:
     def _quarantine(self, uav: int) -> None:
         """From now on this server refuses the UAV's updates (call with the lock held)."""
         if uav not in self.agg.quarantined:
-            self.agg.quarantined.add(uav)
+            self.agg.quarantine(uav)
             self.quarantine_effective.append(uav)
 
     def _submit(self, tx: bytes, peer: int = 0) -> None:
@@ -225,6 +225,7 @@ class RegionalServer:
             if tx in self.ordered_seen:
                 return
             self.ordered_seen.add(tx)
+            before = self.agg.version
             if coord is not None and coord[0] == self.cfg.region:
                 self.coordinator = coord[1]
                 self.coordinator_changes.append(coord[1])
@@ -232,6 +233,9 @@ class RegionalServer:
                 self.adopted.append(tx.decode(errors="replace"))
             elif quarantine is not None and quarantine[0] == self.cfg.region:
                 self._quarantine(quarantine[1])
+            changed = self.agg.version != before
+        if changed:
+            self._publish_model()    # the quarantine let the buffer aggregate
 
     def _on_alive(self, sample) -> None:
         try:

@@ -204,3 +204,48 @@ def test_norms_are_judged_in_units_of_each_release_s_noise():
     assert run(give_sigma=True)[0] == 0
     _, agg = run(give_sigma=True, scale=3.0)                 # UAV 9 at 3x its noise: still caught
     assert agg.rejected_why[9].get("anomalous", 0) >= 3 and 9 not in agg.accepted
+
+
+def test_a_region_with_more_byzantine_than_f_keeps_learning_once_they_are_quarantined():
+    """11 scaled senders in a region of 25 (f = 8): 14 honest UAVs cannot fill a quorum of
+    17, so before quarantine counted against f the region stopped aggregating for good.
+    Quarantined after 5 rejections each, they leave the references and the bound: the
+    honest ones fill the buffer by themselves, trimmed at least f - q per side."""
+    rng = np.random.default_rng(6)
+    truth = rng.normal(0, 1, 33)
+    agg = RegionalAggregator(np.zeros(33), region_size=25, eta=0.2)
+    byz = set(range(11))
+    for rnd in range(12):
+        for u in map(int, rng.permutation(25)):                    # asynchronous: any order
+            if u in agg.quarantined:
+                continue
+            g = truth + rng.normal(0, 1.0, 33)
+            agg.submit(u, agg.version, 50 * g if u in byz else g)
+            if agg.suspicious.get(u, 0) >= 5:
+                agg.quarantine(u)
+                if agg.quarantined == byz:
+                    at = (agg.version, agg.theta.copy())
+    assert agg.quarantined == byz
+    assert agg.f_active == 0 and agg.quorum == 14
+    assert agg.version >= at[0] + 4, (at[0], agg.version)    # rounds after the quarantine
+    assert all(h["n"] >= 14 for h in agg.history[at[0]:])
+    assert not any(u in agg.latest for u in byz) and not agg.buffer.keys() & byz
+    step = agg.theta - at[1]                                  # learning since (11 > f: before, no bound held)
+    assert step @ -truth / (np.linalg.norm(step) * np.linalg.norm(truth)) > 0.9
+
+
+def test_the_quorum_is_2f_plus_1_without_quarantine_and_never_below_2_f_active_plus_1():
+    agg = RegionalAggregator(np.zeros(3), region_size=25)            # f = 8
+    for u in range(25):
+        agg.last_sent[u] = agg.submissions = u + 1
+    assert agg.quorum == 17
+    agg.quarantine(0)                                               # f_active 7: min(17, 24 - 7)
+    assert agg.f_active == 7 and agg.quorum == 17
+    for u in range(1, 8):
+        agg.quarantine(u)                                           # f_active 0: 17 active
+    assert agg.f_active == 0 and agg.quorum == 17
+    for u in range(8, 12):
+        agg.quarantine(u)
+    assert agg.quorum == 13                                         # the 13 left
+    agg.submissions += 3 * 25                                       # nobody sent for 3n submissions
+    assert agg.active() == 0 and agg.quorum == 1                    # 2 f_active + 1
