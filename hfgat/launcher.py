@@ -417,6 +417,7 @@ class Launcher:
             rej = {int(k): v for k, v in lead["rejected"].items()}
             pers = {int(k): v for k, v in lead.get("rejected_persistent", {}).items()}
             reps = {int(k): v for k, v in lead.get("rejected_repeat", {}).items()}
+            why = {int(k): v for k, v in lead.get("rejected_why", {}).items()}
             per_uav = []
             for u in lead["members"]:
                 a, j, jp, jr = acc.get(u, 0), rej.get(u, 0), pers.get(u, 0), reps.get(u, 0)
@@ -426,10 +427,11 @@ class Launcher:
                 tot[f"{kind}_rej_persistent"] += jp
                 tot[f"{kind}_rej_repeat"] += jr
                 per_uav.append({"uav": u, "byzantine": u in byz, "accepted": a, "rejected": j,
-                                "rejected_persistent_bias": jp, "rejected_repeat": jr})
+                                "rejected_persistent_bias": jp, "rejected_repeat": jr, "rejected_why": why.get(u, {})})
             eps.update(lead["epsilon_spent"])
             out["regions"].append({"region": r, "led_by": lead["server"], "model_version": lead["version"],
                                    "f": lead["f"], "quorum": lead["quorum"], "per_uav": per_uav,
+                                   "policy_refused": lead.get("policy_refused", 0),
                                    "threat": lead["threat"], "models": lead["models"], "theta": lead.get("theta"),
                                    "quarantine_proposed": lead.get("quarantine_proposed", []),
                                    "quarantine_effective": sorted({u for s in servers

@@ -31,6 +31,10 @@ def test_a_region_of_10_with_3_byzantine_rejects_them_far_more_often(tmp_path):
     # no ledger peers: the server quarantines at once, and only UAVs that attacked
     quarantined = set(fl["regions"][0]["quarantine_effective"])
     assert quarantined and quarantined <= set(fl["byzantine_uavs"]), quarantined
+    # the UAVs release at the epsilon of the threat they last heard, which the server allows
+    assert fl["regions"][0]["policy_refused"] == 0
+    why = {p["uav"]: p["rejected_why"] for p in fl["regions"][0]["per_uav"]}
+    assert all(why[u].get("anomalous", 0) >= 5 for u in quarantined), why
 
 
 def test_killing_the_active_regional_server_hands_over_to_the_standby_within_2_s(tmp_path):
