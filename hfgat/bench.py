@@ -642,22 +642,29 @@ def _federated_figure(doc: dict, path: Path) -> None:
         xs = [i + 0.4 * k - 0.2 for i in range(len(attacks))]
 
         def col(key):
-            return [next((r[key] or 0 for r in rows if r["attack"] == a and r["aggregation"] == agg), 0)
-                    for a in attacks]
+            # the mean over the seeds where the attack was repeated (what the targets judge)
+            return [next(((r["seeds"]["means"][key] if key in r.get("seeds", {}).get("means", {}) else r[key]) or 0
+                          for r in rows if r["attack"] == a and r["aggregation"] == agg), 0) for a in attacks]
 
-        ax[0].bar(xs, col("held_out_balanced_accuracy"), 0.4, label=agg)
+        ax[0].bar(xs, col("held_out_balanced_accuracy"), 0.4, label=agg + (" (mean of seeds)" if k == 0 else ""))
+        for x, a in zip(xs, attacks):
+            r = next((r for r in rows if r["attack"] == a and r["aggregation"] == agg and r.get("seeds")), None)
+            if r:
+                vals = [v["held_out_balanced_accuracy"] for v in r["seeds"]["runs"]]
+                ax[0].plot([x] * len(vals), vals, "o", color="0.3", ms=2.5)
         ax[0].plot(xs, col("balanced_accuracy"), "kx", ms=5, label="in run" if k == 0 else None)
         ax[1].bar(xs, col("byzantine_rejection_rate"), 0.4, label=f"{agg}: Byzantine rejected")
         ax[1].plot(xs, col("honest_rejection_rate"), "k_", ms=14, label="honest rejected" if k == 0 else None)
-    clean = doc["clean_adaptive"]["held_out_balanced_accuracy"]
+    pv = doc.get("privacy")
+    clean = (pv["adaptive"]["means"]["held_out_balanced_accuracy"] if pv
+             else doc["clean_adaptive"]["held_out_balanced_accuracy"])
     if clean is not None:
-        ax[0].axhline(clean, color="k", lw=0.8, ls="--", label="clean run")
+        ax[0].axhline(clean, color="k", lw=0.8, ls="--", label="clean runs" if pv else "clean run")
     for a in ax[:2]:
         a.set_xticks(range(len(attacks)), attacks, fontsize=8)
     ax[0].set(ylabel="held-out balanced accuracy at 0.8", ylim=(0, 1),
               title=f"{doc['uavs']} UAVs, {doc['byzantine']} Byzantine ({doc['scenario']}, eta {doc['server_lr']})")
     ax[1].set(ylabel="share of updates rejected", ylim=(0, 1.05), title="detection")
-    pv = doc.get("privacy")
     if pv:
         levels = ("adaptive", "static 1.0", "static 0.1")
         for i, k in enumerate(levels):
