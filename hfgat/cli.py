@@ -129,8 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--attacks", default="signflip,scale,gaussian,labelflip,alie,ipm")
     fe.add_argument("--name", default="federated-crossing", help="results file name (NAME.json)")
     fe.add_argument("--server-lr", type=float, default=0.2, help="eta of Algorithm 1")
-    fe.add_argument("--privacy-seeds", default="1,2,3", help="missions of adaptive vs static epsilon")
-    fe.add_argument("--attack-seeds", default="1,2,3", help="missions of each attack with the trimmed mean")
+    fe.add_argument("--privacy-seeds", default="1,2,3,4,5", help="missions of adaptive vs static epsilon")
+    fe.add_argument("--attack-seeds", default="1,2,3,4,5", help="missions of each attack with the trimmed mean")
     fe.add_argument("--resume", action="store_true", help="run only the missions without results under NAME-runs/")
     fe.add_argument("--skip-extras", action="store_true", help="attacks only: no false-position or static-DP runs")
     fe.add_argument("--summarize-only", action="store_true",
