@@ -95,7 +95,7 @@ def simulate(theta0: np.ndarray, train: dict, eps: float | None, eta: float, see
             z, y = train["z"][idx], train["y"][idx]
             g = head_gradient(z, z @ agg.theta[:-1] + agg.theta[-1], y)
             out = clip_norm(g, clip) if eps is None else privatize_update(g, clip, eps, delta, rng, accts[u])
-            if not agg.submit(u, agg.version, out, release_sigma(eps, clip, delta) if eps else 0.0).accepted:
+            if not agg.submit(u, agg.version, out, release_sigma(eps, clip, delta)).accepted:
                 rejected += 1
     spent = [a.epsilon for a in accts.values()]
     return {"thetas": [a.theta for a in aggs], "versions": [a.version for a in aggs],

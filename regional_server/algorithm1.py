@@ -55,6 +55,12 @@ from .aggregate import (anomaly_score, byzantine_bound, drift_score, fedavg, rep
                         similarity_score, similarity_statistic, staleness_weight, trimmed_mean, window_statistic)
 
 
+NO_FRESH_NOISE = "no fresh noise"
+"""rejected_why kind of the fresh-noise tests' rejections"""
+PERSISTENT_BIAS = "persistent bias"
+"""rejected_why kind of the persistence test's rejections"""
+
+
 @dataclass
 class Verdict:
     accepted: bool
@@ -104,10 +110,6 @@ class RegionalAggregator:
     rejected: dict = field(default_factory=dict)
     rejected_why: dict = field(default_factory=dict)
     """per UAV, its rejections counted by kind"""
-    rejected_repeat: dict = field(default_factory=dict)
-    """of the rejections, those by the fresh-noise tests (repeat or similarity)"""
-    rejected_persistent: dict = field(default_factory=dict)
-    """of the rejections, those by the persistence test"""
     suspicious: dict = field(default_factory=dict)
     """rejections that are evidence against the sender (anomalous, persistent bias,
     malformed), not those a late honest update also gets (an old model version)"""
@@ -157,6 +159,20 @@ class RegionalAggregator:
         self.pending = [p for p in self.pending if p[0] != uav]
         if self.buffer and len(self.buffer) >= self.quorum:
             self._aggregate()      # the smaller quorum may be met already (each honest UAV waits in it)
+
+    def rejected_as(self, kind: str) -> dict:
+        """Per UAV, its rejections of one kind (a key of ``rejected_why``)."""
+        return {u: w[kind] for u, w in self.rejected_why.items() if kind in w}
+
+    @property
+    def rejected_repeat(self) -> dict:
+        """Of the rejections, those by the fresh-noise tests (repeat or similarity)."""
+        return self.rejected_as(NO_FRESH_NOISE)
+
+    @property
+    def rejected_persistent(self) -> dict:
+        """Of the rejections, those by the persistence test."""
+        return self.rejected_as(PERSISTENT_BIAS)
 
     def rejection_rate(self) -> float:
         a, r = sum(self.accepted.values()), sum(self.rejected.values())
@@ -219,11 +235,9 @@ class RegionalAggregator:
             if score >= self.tau_anomaly:
                 v = self.reject(u, "anomalous", score)
             elif repeated >= self.tau_anomaly:
-                self.rejected_repeat[u] = self.rejected_repeat.get(u, 0) + 1
-                v = self.reject(u, "no fresh noise (repeats an update)", repeated)
+                v = self.reject(u, "no fresh noise (repeats an update)", repeated, kind=NO_FRESH_NOISE)
             elif persistent >= self.tau_anomaly:
-                self.rejected_persistent[u] = self.rejected_persistent.get(u, 0) + 1
-                v = self.reject(u, "persistent bias", persistent)
+                v = self.reject(u, PERSISTENT_BIAS, persistent)
             else:
                 v = self._admit(u, d, s, score)
             if u == uav:

@@ -85,9 +85,9 @@ def privatize_update(g: np.ndarray, c: float, epsilon: float, delta: float, rng:
     return clip(g, c) + rng.normal(0.0, sigma, size=g.shape)
 
 
-def release_sigma(epsilon: float, clip: float = RELEASE_CLIP, delta: float = RELEASE_DELTA) -> float:
-    """The noise std of one release at ``epsilon`` (0: a release without noise)."""
-    return gaussian_sigma(epsilon, delta, 2.0 * clip) if epsilon > 0 else 0.0
+def release_sigma(epsilon: float | None, clip: float = RELEASE_CLIP, delta: float = RELEASE_DELTA) -> float:
+    """The noise std of one release at ``epsilon`` (None or 0: a release without noise)."""
+    return gaussian_sigma(epsilon, delta, 2.0 * clip) if epsilon else 0.0
 
 
 def parse_dp(text: str) -> tuple[str, float | None]:
@@ -118,7 +118,9 @@ class ReleasePolicy:
 
     dp: str = "adaptive"
     window: int = 10
-    heard: deque = field(default_factory=deque)
+    mode: str = field(init=False)
+    eps: float | None = field(init=False)
+    heard: deque = field(init=False)
 
     def __post_init__(self) -> None:
         self.mode, self.eps = parse_dp(self.dp)

@@ -38,6 +38,8 @@ from .algorithm1 import RegionalAggregator
 from .privacy import ReleasePolicy, parse_dp, release_sigma
 
 GLOBAL_REGION = -1
+POLICY_REFUSED = "release epsilon"
+"""rejected_why kind of updates whose release epsilon the region's privacy mode did not allow"""
 
 
 RESUBMIT_S = 2.0
@@ -100,8 +102,6 @@ class RegionalServer:
         self.discrepancy_msgs: deque = deque(maxlen=200)
         self.epsilon: dict[int, float] = {}
         self.malformed = 0
-        self.policy_refused = 0
-        """updates refused for a release epsilon the region's privacy mode did not allow"""
         self.live_servers: set[int] = set()
         self.regional_models: dict[int, np.ndarray] = {}
         self.global_version = 0
@@ -163,8 +163,7 @@ class RegionalServer:
             if why is None:
                 v = self.agg.submit(uav, g.base_version, g.delta, release_sigma(g.release_epsilon))
             else:
-                self.policy_refused += 1
-                v = self.agg.reject(uav, why, kind="release epsilon")
+                v = self.agg.reject(uav, why, kind=POLICY_REFUSED)
             found = suspicious_before < self.cfg.quarantine_after <= self.agg.suspicious.get(uav, 0)
             propose = bool(self.cfg.ledger_peers) and found
             if found and not self.cfg.ledger_peers:
@@ -384,7 +383,7 @@ class RegionalServer:
                     "epsilon_spent": {str(k): round(v, 4) for k, v in self.epsilon.items()},
                     "threat": self.threat_log, "models": self.model_log, "published": self.published,
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
-                    "policy_refused": self.policy_refused,
+                    "policy_refused": sum(self.agg.rejected_as(POLICY_REFUSED).values()),
                     "quarantine_proposed": self.proposed,
                     "quarantine_effective": self.quarantine_effective, "decisions_resubmitted": self.resubmitted,
                     "models_adopted": list(self.adopted), "coordinator": self.coordinator,
