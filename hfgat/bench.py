@@ -991,6 +991,27 @@ def _dht(tmp: Path, nodes: int, gets: int, per_host: int = 16) -> dict:
             "max_rounds": max(rounds), "rounds_bound_ceil_log2_n": bound, "reader_stats": stats}
 
 
+def _verify_us(reps: int = 2000) -> dict:
+    """One Ed25519 verification, microseconds: libsodium (what the ledger uses) and OpenSSL
+    through cryptography (what it used before), same key, message and signature."""
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    from ledger.ed25519 import verify
+    from ledger.records import public_bytes
+
+    key = Ed25519PrivateKey.generate()
+    pub, msg = public_bytes(key), bytes(200)
+    sig, openssl = key.sign(msg), key.public_key()
+    t = time.perf_counter()
+    for _ in range(reps):
+        verify(pub, sig, msg)
+    sodium = (time.perf_counter() - t) / reps * 1e6
+    t = time.perf_counter()
+    for _ in range(reps):
+        openssl.verify(sig, msg)
+    return {"libsodium": round(sodium, 1), "openssl": round((time.perf_counter() - t) / reps * 1e6, 1)}
+
+
 def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> dict:
     """What the consensus latency target asks of a machine, measured without transport:
     n members gossip at random in one process (the real Hashgraph, real Ed25519
@@ -1019,7 +1040,7 @@ def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> di
         c0 = time.process_time()
         for i in range(n):
             e = make_event(keys[i], i, 0, b"", b"", 0)
-            peers[i].insert(e)
+            peers[i].insert(e, own=True)
             known[i].append(e)
             created[e.hash] = 0
         for step in range(1, steps):
@@ -1030,7 +1051,7 @@ def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> di
                     known[i].append(e)
                     inserts += 1
             e = make_event(keys[i], i, len(peers[i].by_creator[i]), peers[i].heads[i], peers[j].heads[j], step)
-            peers[i].insert(e)
+            peers[i].insert(e, own=True)
             known[i].append(e)
             inserts += 1
             created[e.hash] = step
@@ -1041,9 +1062,10 @@ def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> di
         lags += [done[h] - created[h] for h in done if created[h] > steps // 5]   # past the warm-up
     syncs = percentiles(lags)
     per_insert_ms = cpu * 1e3 / inserts
+    verify_us = _verify_us()
     need = syncs["p50"] / 0.030 if syncs["p50"] else None
     return {"members": n, "seeds": seeds, "syncs_to_order_at_every_member": syncs,
-            "cpu_ms_per_event_insertion": round(per_insert_ms, 4),
+            "cpu_ms_per_event_insertion": round(per_insert_ms, 4), "ed25519_verify_us": verify_us,
             "for_p50_30_ms": {"syncs_per_s_network": round(need, 0) if need else None,
                               "gossip_period_ms_per_peer": round(n / need * 1e3, 2) if need else None,
                               "event_insertions_per_s": round(need * n, 0) if need else None,
@@ -1076,7 +1098,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
         print("bench ledger: consensus model (in-process gossip) ...", file=sys.stderr, flush=True)
         model = consensus_model(peers)
         sweep = []
-        for idle, busy in ((20, 10), (100, 10), (100, 5), (100, 15)) if gossip_sweep else ():
+        for idle, busy in ((100, 10), (100, 3), (20, 5)) if gossip_sweep else ():
             r = _consensus(tmp, peers, transactions, interval_ms, f"sweep_{idle}_{busy}",
                            peer_cfg={"gossip_ms": idle, "busy_gossip_ms": busy})
             sweep.append({"gossip_ms": idle, "busy_gossip_ms": busy, "consensus_latency_ms": r["consensus_latency_ms"],

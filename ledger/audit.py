@@ -18,10 +18,9 @@ from dataclasses import dataclass
 
 import msgpack
 
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from . import merkle
+from . import ed25519, merkle
 from .records import public_bytes
 from .zk import verify_bundle
 
@@ -123,9 +122,7 @@ class AuditRecord:
 def verify(rec: AuditRecord, peer_keys: list[bytes]) -> list[str]:
     """Problems found (empty: the record verifies)."""
     problems = []
-    try:
-        Ed25519PublicKey.from_public_bytes(rec.uav_pub).verify(rec.signature, rec.signed_part())
-    except (InvalidSignature, ValueError):
+    if not ed25519.verify(rec.uav_pub, rec.signature, rec.signed_part()):
         problems.append("the UAV's signature does not verify")
     try:
         verify_bundle(rec.proof, rec.event.encode())
@@ -138,12 +135,8 @@ def verify(rec: AuditRecord, peer_keys: list[bytes]) -> list[str]:
     good = set()
     msg = sth_message(rec.log, rec.tree_size, rec.root)
     for i, sig in rec.cosignatures:
-        if 0 <= i < len(peer_keys):
-            try:
-                Ed25519PublicKey.from_public_bytes(peer_keys[i]).verify(sig, msg)
-                good.add(i)
-            except (InvalidSignature, ValueError):
-                pass
+        if 0 <= i < len(peer_keys) and ed25519.verify(peer_keys[i], sig, msg):
+            good.add(i)
     if 3 * len(good) < 2 * len(peer_keys):
         problems.append(f"the tree head is co-signed by {len(good)} of {len(peer_keys)} peers (needs 2/3)")
     return problems

@@ -26,9 +26,9 @@ import time
 from dataclasses import dataclass
 
 import msgpack
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
+from . import ed25519
 from .kademlia import ALPHA, K, RoutingTable, node_id
 from .records import Record, RecordError, accept_put, public_bytes, validate_get
 
@@ -103,9 +103,7 @@ class DHTNode:
             body, pub, sig = req["body"], req["pub"], req["sig"]
             if not (isinstance(body, bytes) and isinstance(pub, bytes) and isinstance(sig, bytes)):
                 raise ValueError("body, pub and sig must be bytes")
-            try:
-                Ed25519PublicKey.from_public_bytes(pub).verify(sig, REQ_TAG + body)
-            except (InvalidSignature, ValueError):
+            if not ed25519.verify(pub, sig, REQ_TAG + body):
                 with self.lock:
                     self.stats["forged"] += 1
                 return

@@ -24,8 +24,9 @@ import hashlib
 from dataclasses import dataclass, field
 from functools import cached_property
 
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+from . import ed25519
 
 COIN_PERIOD = 10
 FORK = b"fork"
@@ -90,7 +91,7 @@ class _Node:
 
 class Hashgraph:
     def __init__(self, public_keys: list[bytes]) -> None:
-        self.keys = [Ed25519PublicKey.from_public_bytes(k) for k in public_keys]
+        self.keys = [bytes(k) for k in public_keys]
         self.n = len(public_keys)
         self.supermajority = 2 * self.n // 3 + 1          # more than 2n/3
         self.nodes: dict[bytes, _Node] = {}
@@ -112,15 +113,15 @@ class Hashgraph:
     def has(self, h: bytes) -> bool:
         return h in self.nodes
 
-    def insert(self, ev: Event) -> None:
+    def insert(self, ev: Event, own: bool = False) -> None:
+        """Add an event whose parents are in the graph. ``own``: this peer signed it just
+        now (its signature is not checked again; every other event's is)."""
         if ev.hash in self.nodes:
             return
         if not 0 <= ev.creator < self.n:
             raise HashgraphError(f"creator must be in [0, {self.n}) (got {ev.creator})")
-        try:
-            self.keys[ev.creator].verify(ev.signature, ev.content())
-        except InvalidSignature:
-            raise HashgraphError("bad signature") from None
+        if not own and not ed25519.verify(self.keys[ev.creator], ev.signature, ev.content()):
+            raise HashgraphError("bad signature")
         for p in (ev.self_parent, ev.other_parent):
             if p and p not in self.nodes:
                 raise HashgraphError("unknown parent")
@@ -242,13 +243,29 @@ class Hashgraph:
                 count += 1
         return count >= self.supermajority
 
+    def _strongly_seen(self, x: bytes, ws: list[bytes]) -> list[bytes]:
+        """The events of ``ws`` that x strongly sees. Without forks, "the latest event of
+        member c below x sees y" is one comparison in that event's ancestry vector, so x's
+        n latest ancestors are looked up once for all of ws (this runs for every
+        insertion; strongly_sees per pair cost a third of an insertion's CPU)."""
+        if self.forkers:
+            return [w for w in ws if self.strongly_sees(x, w)]
+        rows = [self.nodes[self.by_creator[c][s]].last for c, s in enumerate(self.nodes[x].last) if s >= 0]
+        out = []
+        for w in ws:
+            ev = self.nodes[w].ev
+            c, s = ev.creator, ev.seq
+            if sum(r[c] >= s for r in rows) >= self.supermajority:
+                out.append(w)
+        return out
+
     # ------------------------------------------------------------ rounds and fame
     def _divide_round(self, node: _Node) -> None:
         ev = node.ev
         parents = [self.nodes[p] for p in (ev.self_parent, ev.other_parent) if p]
         r = max((p.round for p in parents), default=0)
         h = ev.hash
-        strong = [w for w in self.witnesses.get(r, []) if self.strongly_sees(h, w)]
+        strong = self._strongly_seen(h, self.witnesses.get(r, []))
         if parents and len(strong) >= self.supermajority:
             r += 1
             node.strong_prev = strong
@@ -264,7 +281,7 @@ class Hashgraph:
         in the graph: a witness that arrives later is no ancestor of x, so x cannot
         strongly see it."""
         if nx.strong_prev is None:
-            nx.strong_prev = [w for w in self.witnesses.get(nx.round - 1, []) if self.strongly_sees(x, w)]
+            nx.strong_prev = self._strongly_seen(x, self.witnesses.get(nx.round - 1, []))
         return nx.strong_prev
 
     def _vote(self, x: bytes, nx: _Node, y: bytes, ny: _Node) -> None:
@@ -331,41 +348,69 @@ class Hashgraph:
             famous = [ws[0] for ws in per.values() if len(ws) == 1]
             fresh = []
             for h in list(self._unordered):
-                node = self.nodes[h]
-                if famous and all(self.is_ancestor(h, w) for w in famous):
-                    times = []
-                    for w in famous:
-                        # the earliest self-ancestor of w that has h as ancestor
-                        c = self.nodes[w].ev.creator
-                        if c in self.forkers:
-                            chain = [w]
-                            while self.nodes[chain[-1]].ev.self_parent:
-                                chain.append(self.nodes[chain[-1]].ev.self_parent)
-                            chain.reverse()
-                        else:
-                            chain = None
-                        lo, hi = 0, self.nodes[w].ev.seq
-                        while lo < hi:
-                            mid = (lo + hi) // 2
-                            if self.is_ancestor(h, chain[mid] if chain else self.by_creator[c][mid]):
-                                hi = mid
-                            else:
-                                lo = mid + 1
-                        times.append(self.nodes[chain[lo] if chain else self.by_creator[c][lo]].ev.timestamp)
+                times = self._received_times(h, famous) if famous else None
+                if times is not None:
                     times.sort()
+                    node = self.nodes[h]
                     node.round_received = r
                     node.consensus_ts = times[len(times) // 2] if len(times) % 2 else times[len(times) // 2 - 1]
                     fresh.append(h)
-            # whitening: XOR of the famous witnesses' signatures, taken in a peer-independent order
-            whiten = hashlib.sha256(b"".join(self.nodes[w].ev.signature for w in
-                                             sorted(famous, key=lambda w: self.nodes[w].ev.creator))).digest()
+            # whitening: XOR of the famous witnesses' signatures, taken in a peer-independent
+            # order (as integers: the same order as the XORed bytes, big-endian)
+            whiten = int.from_bytes(hashlib.sha256(b"".join(self.nodes[w].ev.signature for w in
+                                    sorted(famous, key=lambda w: self.nodes[w].ev.creator))).digest(), "big")
             fresh.sort(key=lambda h: (self.nodes[h].consensus_ts,
-                                      bytes(a ^ b for a, b in zip(self.nodes[h].ev.signature[:32], whiten)), h))
+                                      int.from_bytes(self.nodes[h].ev.signature[:32], "big") ^ whiten, h))
             self.order.extend(fresh)
             for h in fresh:
                 del self._unordered[h]
             self._decided_upto = r
             r += 1
+
+    def _received_times(self, h: bytes, famous: list[bytes]) -> list[int] | None:
+        """If h is an ancestor of every famous witness: per famous witness w, the
+        timestamp of the earliest self-ancestor of w that has h as ancestor (found by
+        bisection along w's chain: ancestry only grows along it); else None."""
+        nodes, ny = self.nodes, self.nodes[h]
+        hc, hs = ny.ev.creator, ny.ev.seq
+        times = []
+        if not self.forkers:
+            # one comparison per test: "h is below e" is e.last[hc] >= hs
+            for w in famous:
+                if nodes[w].last[hc] < hs:
+                    return None
+            for w in famous:
+                ev = nodes[w].ev
+                chain = self.by_creator[ev.creator]
+                lo, hi = 0, ev.seq
+                while lo < hi:
+                    mid = (lo + hi) // 2
+                    if nodes[chain[mid]].last[hc] >= hs:
+                        hi = mid
+                    else:
+                        lo = mid + 1
+                times.append(nodes[chain[lo]].ev.timestamp)
+            return times
+        if not all(self.is_ancestor(h, w) for w in famous):
+            return None
+        for w in famous:
+            c = nodes[w].ev.creator
+            if c in self.forkers:
+                chain = [w]
+                while nodes[chain[-1]].ev.self_parent:
+                    chain.append(nodes[chain[-1]].ev.self_parent)
+                chain.reverse()
+            else:
+                chain = None
+            lo, hi = 0, nodes[w].ev.seq
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if self.is_ancestor(h, chain[mid] if chain else self.by_creator[c][mid]):
+                    hi = mid
+                else:
+                    lo = mid + 1
+            times.append(nodes[chain[lo] if chain else self.by_creator[c][lo]].ev.timestamp)
+        return times
 
     def ordered_transactions(self) -> list[bytes]:
         return [t for h in self.order for t in self.nodes[h].ev.transactions]

@@ -28,14 +28,13 @@ from pathlib import Path
 
 import msgpack
 import zenoh
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.config import config_file_cli
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
-from . import merkle
+from . import ed25519, merkle
 from .audit import AuditRecord, audit_salt, entry_signed_part, sth_message
 from .dht import DHTNode, DHTParams
 from .hashgraph import Event, Hashgraph, HashgraphError, make_event
@@ -94,9 +93,11 @@ class PeerConfig:
     overhead's idle network); the consensus latency is set by the busy period, and the
     difference between idle 20 and 100 ms is within the run-to-run spread (bench ledger
     --gossip-sweep)"""
-    busy_gossip_ms: float = 10.0
+    busy_gossip_ms: float = 5.0
     """gossip period while a decision waits for its order (and at once on a submission):
-    consensus needs a few rounds of gossip, so this sets the latency; idle peers stay cheap"""
+    consensus needs a few rounds of gossip, so this sets the latency; idle peers stay cheap.
+    5 rather than 10 since insertion got cheaper: 7 peers then use ~1.75 of this 2-core
+    machine, and 3 ms saturates it and is slower (bench ledger --gossip-sweep)"""
     out: str = ""
     """directory for this peer's results ("" : none)"""
     rpc_timeout_ms: float = 150.0
@@ -190,7 +191,7 @@ class LedgerPeer:
         txs = tuple(self.pending_tx[:50])
         self.pending_tx = self.pending_tx[50:]
         e = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now(), txs)
-        self.hg.insert(e)
+        self.hg.insert(e, own=True)
         if self.cfg.behaviour == "fork" and seq % 5 == 4 and self.fork_twin is None:
             # Byzantine: sign a second event on the same self-parent, for one other peer
             self.fork_twin = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now() + 1,
@@ -435,12 +436,12 @@ class LedgerPeer:
                 raise ValueError("bad tree head message")
             if peer == self.cfg.index or (t == "req" and log == self.cfg.index) or (t != "req" and log != self.cfg.index):
                 return
-            if t != "nack":
-                Ed25519PublicKey.from_public_bytes(self.peer_pubs[peer]).verify(sig, sth_message(log, size, root))
+            if t != "nack" and not ed25519.verify(self.peer_pubs[peer], sig, sth_message(log, size, root)):
+                raise ValueError("bad tree head signature")
             proofs = m["proofs"] if t == "req" else None
             if t == "req" and (peer != log or not isinstance(proofs, list)):
                 raise ValueError("bad tree head request")
-        except (ValueError, KeyError, TypeError, msgpack.UnpackException, InvalidSignature):
+        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
             with self.lock:
                 self.counts["sth_rejected"] += 1
             return
@@ -481,10 +482,8 @@ class LedgerPeer:
                 raise TypeError("pub, proof and sig must be bytes")
         except (ValueError, KeyError, TypeError, msgpack.UnpackException):
             raise ValueError("malformed") from None
-        try:
-            Ed25519PublicKey.from_public_bytes(pub).verify(sig, entry_signed_part(uav, event, proof))
-        except (InvalidSignature, ValueError):
-            raise ValueError("bad signature") from None
+        if not ed25519.verify(pub, sig, entry_signed_part(uav, event, proof)):
+            raise ValueError("bad signature")
         try:
             verify_bundle(proof, event.encode())
         except (ValueError, IndexError, UnicodeDecodeError):

@@ -9,9 +9,10 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
+
+from . import ed25519
 
 MAX_VALUE = 64 * 1024
 
@@ -49,10 +50,8 @@ class Record:
             raise RecordError("expected a 32-byte Ed25519 public key and a 64-byte signature")
         if len(self.value) > MAX_VALUE or len(self.salt) > 64 or self.seq < 0:
             raise RecordError(f"value at most {MAX_VALUE} bytes, salt at most 64, seq >= 0")
-        try:
-            Ed25519PublicKey.from_public_bytes(self.pub).verify(self.sig, _signed_part(self.salt, self.seq, self.value))
-        except (InvalidSignature, ValueError):
-            raise RecordError("bad signature") from None
+        if not ed25519.verify(self.pub, self.sig, _signed_part(self.salt, self.seq, self.value)):
+            raise RecordError("bad signature")
 
 
 def sign(key: Ed25519PrivateKey, value: bytes, seq: int, salt: bytes = b"") -> Record:
