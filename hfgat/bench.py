@@ -1073,7 +1073,7 @@ def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> di
 
 
 def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: float = 20.0,
-           dht_nodes: int = 64, audit_events: int = 100, gossip_sweep: bool = False) -> dict:
+           dht_nodes: int = 64, audit_events: int = 200, gossip_sweep: bool = False) -> dict:
     """Layer 3 on loopback: consensus latency (submission to final order at every honest
     peer) clean, with one crashed peer, with one forking peer and with 10 % packet loss;
     DHT get latency and lookup rounds with 64 nodes; audit overhead per logged event

@@ -107,7 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
     lg.add_argument("--peers", type=int, default=7)
     lg.add_argument("--transactions", type=int, default=200, help="decisions per consensus condition")
     lg.add_argument("--dht-nodes", type=int, default=64)
-    lg.add_argument("--audit-events", type=int, default=100)
+    lg.add_argument("--audit-events", type=int, default=200,
+                    help="critical events per audit-overhead run (default 200: the per-event CPU is a "
+                         "difference against an idle network, and more events make it steadier)")
     lg.add_argument("--gossip-sweep", action="store_true",
                     help="also the clean condition at other idle/busy gossip periods")
     lg.add_argument("--out", default="bench/results")

@@ -64,17 +64,23 @@ def cpu_s(pid: int) -> float | None:
 
 
 def stop_processes(procs: list, timeout: float = 10.0) -> None:
-    """SIGTERM ``subprocess.Popen`` children (the first one last: by convention the router
-    the others talk through), wait, and SIGKILL what does not exit in time."""
+    """SIGTERM ``subprocess.Popen`` children, the first one last and only once the others
+    have exited (by convention the router the others talk through: a ledger peer, for
+    one, still co-signs and stores for the others while it stops), and SIGKILL what does
+    not exit in time."""
     import os
     import subprocess
 
-    for p in procs[1:] + procs[:1]:
-        if p.poll() is None:
-            os.kill(p.pid, signal.SIGTERM)
-    for p in procs:
-        try:
-            p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+    for group in (procs[1:], procs[:1]):
+        for p in group:
+            if p.poll() is None:
+                try:
+                    os.kill(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        for p in group:
+            try:
+                p.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()

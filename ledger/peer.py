@@ -50,8 +50,19 @@ CHAIN_TX = b"chain "
 """the blockchain-logging baseline: the whole critical-event record goes through
 consensus, and every peer checks it and appends it to its hash chain"""
 IN_FLIGHT_S = 5.0
-STH_INTERVAL_S = 0.05
-"""a log asks its witnesses to co-sign its head at most this often (entries batch up)"""
+STH_INTERVAL_S = 1.0
+"""a log asks its witnesses to co-sign its head at most this often: entries batch up, and
+a tree head's signatures are shared by every entry under it. 1 s rather than 50 ms: with
+a few critical events per second per peer, 50 ms gave every entry a co-signing round of
+its own (12 messages, 13 signatures checked), a fifth of the audit path's CPU per event
+(bench ledger, audit overhead); an audit record is written at most ~1 s after its event
+(Certificate Transparency allows a log 24 h)"""
+WORK_POLL_S = 0.05
+"""the worker's wake-up period when no job comes"""
+DRAIN_S = 1.0
+"""on stop, how long a peer goes on serving (co-signing, DHT stores) while it asks for a
+last tree head and writes its last audit records: the peers of a run stop together, and
+each needs the others' signatures and replicas for its last entries"""
 STH_RETRY_S = 0.5
 """and asks again after this long while short of 2/3 (a request or answer was lost)"""
 
@@ -356,15 +367,16 @@ class LedgerPeer:
             self.roots[size] = merkle.root_from_hashes(self.log[:size])
         return self.roots.get(size)
 
-    def request_sth(self) -> None:
+    def request_sth(self, now_please: bool = False) -> None:
         """Ask the witnesses to co-sign this log's current head: at most every
-        STH_INTERVAL_S (entries batch up), again after STH_RETRY_S while fewer than 2/3
-        have. Each witness gets the consistency proof from the last head it co-signed."""
+        STH_INTERVAL_S (entries batch up; ``now_please``: at once, when stopping), again
+        after STH_RETRY_S while fewer than 2/3 have. Each witness gets the consistency
+        proof from the last head it co-signed."""
         with self.lock:
             size, now = len(self.log), time.monotonic()
             last, when = self.sth_requested
-            if (not size or (self.cosigned is not None and self.cosigned[0] >= size)
-                    or now - when < (STH_RETRY_S if size == last else STH_INTERVAL_S)):
+            wait = STH_RETRY_S if size == last else (0.0 if now_please else STH_INTERVAL_S)
+            if not size or (self.cosigned is not None and self.cosigned[0] >= size) or now - when < wait:
                 return
             root, hashes = self._root(size), self.log[:size]
             proofs = []
@@ -545,17 +557,25 @@ class LedgerPeer:
         while not stop.is_set() and not self.dht.bootstrap(self.dht_peers):
             stop.wait(0.2)
         while not stop.is_set():
-            try:
-                kind, arg = self.jobs.get(timeout=STH_INTERVAL_S)
-            except queue.Empty:
-                kind = None
-            if kind == "store":
-                self.take_proof(arg)
-            elif kind == "audit":
-                self.write_audit()
-            if self.jobs.empty():
-                self.request_sth()
+            self._work_once()
             self.dht.republish()
+        # stopping: the last entries' tree head and audit records (the process serves its
+        # callbacks meanwhile; see DRAIN_S)
+        end = time.monotonic() + DRAIN_S
+        while time.monotonic() < end:
+            self._work_once(now_please=True)
+
+    def _work_once(self, now_please: bool = False) -> None:
+        try:
+            kind, arg = self.jobs.get(timeout=WORK_POLL_S)
+        except queue.Empty:
+            kind = None
+        if kind == "store":
+            self.take_proof(arg)
+        elif kind == "audit":
+            self.write_audit()
+        if self.jobs.empty():
+            self.request_sth(now_please)
 
     def gossip_once(self) -> None:
         others = [p for p in range(self.cfg.peers) if p != self.cfg.index]
@@ -628,7 +648,7 @@ def main(cfg: PeerConfig) -> int:
             peer.run(stop)
         finally:
             stop.set()
-            worker.join(5.0)
+            worker.join(DRAIN_S + 5.0)
             if peer.jobs.qsize():
                 peer.counts["jobs_dropped"] += peer.jobs.qsize()
             if cfg.out:
