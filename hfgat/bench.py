@@ -925,6 +925,24 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                          "blockchain": all(x == events for x in bc["chain_blocks"])}}
 
 
+def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int) -> dict:
+    """The audit-overhead comparison ``repeats`` times on fresh networks. Each per-event
+    CPU figure is a difference against an idle network measured in its own run, which
+    moves by a few tenths of a core between runs (1-2 ms per event): the targets are
+    judged on the means over the runs, and every run is kept."""
+    runs = [_audit_overhead(tmp, peers, events) for _ in range(repeats)]
+
+    def mean(mode: str, what: str) -> float:
+        return round(sum(r["per_event"][mode][what] for r in runs) / len(runs), 3)
+
+    pe = {m: {"bytes": mean(m, "bytes"), "cpu_ms": mean(m, "cpu_ms")} for m in ("hfgat", "blockchain")}
+    return {"peers": peers, "events": events, "repeats": repeats, "runs": runs, "per_event": pe,
+            "reduction": {name: round(1 - pe["hfgat"][k] / pe["blockchain"][k], 4) if pe["blockchain"][k] > 0 else None
+                          for name, k in (("bytes", "bytes"), ("cpu", "cpu_ms"))},
+            "reduction_per_run": [r["reduction"] for r in runs],
+            "complete": {m: all(r["complete"][m] for r in runs) for m in ("hfgat", "blockchain")}}
+
+
 def _dht(tmp: Path, nodes: int, gets: int, per_host: int = 16) -> dict:
     """Get latency and lookup rounds in a DHT of ``nodes`` nodes hosted by several
     processes (each node its own Zenoh session), read from a client node."""
@@ -1073,7 +1091,7 @@ def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> di
 
 
 def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: float = 20.0,
-           dht_nodes: int = 64, audit_events: int = 200, gossip_sweep: bool = False) -> dict:
+           dht_nodes: int = 64, audit_events: int = 200, gossip_sweep: bool = False, audit_repeats: int = 3) -> dict:
     """Layer 3 on loopback: consensus latency (submission to final order at every honest
     peer) clean, with one crashed peer, with one forking peer and with 10 % packet loss;
     DHT get latency and lookup rounds with 64 nodes; audit overhead per logged event
@@ -1094,7 +1112,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
                                  fork=peers - 1),
                       _consensus(tmp, peers, transactions, interval_ms, "loss_10_percent", loss_percent=10.0)]
         dht = _dht(tmp, dht_nodes, 100)
-        audit = _audit_overhead(tmp, peers, audit_events)
+        audit = _audit_repeated(tmp, peers, audit_events, audit_repeats)
         print("bench ledger: consensus model (in-process gossip) ...", file=sys.stderr, flush=True)
         model = consensus_model(peers)
         sweep = []

@@ -110,6 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     lg.add_argument("--audit-events", type=int, default=200,
                     help="critical events per audit-overhead run (default 200: the per-event CPU is a "
                          "difference against an idle network, and more events make it steadier)")
+    lg.add_argument("--audit-repeats", type=int, default=3,
+                    help="audit-overhead comparisons on fresh networks; targets on their means (default 3)")
     lg.add_argument("--gossip-sweep", action="store_true",
                     help="also the clean condition at other idle/busy gossip periods")
     lg.add_argument("--out", default="bench/results")
@@ -269,11 +271,12 @@ def _cmd_bench(a) -> int:
         bench.layers(a.out, a.uavs, a.ticks, a.checkpoint)
         return 0
     if a.bench == "ledger":
-        if not 4 <= a.peers <= 10 or a.transactions < 1 or a.dht_nodes < 4 or a.audit_events < 1:
+        if (not 4 <= a.peers <= 10 or a.transactions < 1 or a.dht_nodes < 4 or a.audit_events < 1
+                or a.audit_repeats < 1):
             raise ConfigError("bench ledger: expected 4 <= --peers <= 10, --transactions >= 1, --dht-nodes >= 4, "
-                              "--audit-events >= 1")
+                              "--audit-events >= 1, --audit-repeats >= 1")
         bench.ledger(a.out, a.peers, a.transactions, dht_nodes=a.dht_nodes, audit_events=a.audit_events,
-                     gossip_sweep=a.gossip_sweep)
+                     gossip_sweep=a.gossip_sweep, audit_repeats=a.audit_repeats)
         return 0
     if a.bench == "aggregate":
         if a.reps < 1:

@@ -20,7 +20,7 @@ import numpy as np
 from . import wire
 from .errors import ConfigError, RunError, WireError
 from .keys import Keys
-from .proc import cpu_s, pss_mb
+from .proc import cpu_s, pss_mb, send_signal
 from .stats import percentiles
 from .progress import ProgressBar
 
@@ -376,19 +376,13 @@ class Launcher:
         for group in order:
             for c in group:
                 if c.exitcode() is None:
-                    try:
-                        os.kill(c.pid, signal.SIGTERM)
-                    except ProcessLookupError:
-                        pass
+                    send_signal(c.pid, signal.SIGTERM)
             deadline = time.monotonic() + 8.0
             for c in group:
                 while c.exitcode() is None and time.monotonic() < deadline:
                     time.sleep(0.02)
                 if c.exitcode() is None:
-                    try:
-                        os.kill(c.pid, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
+                    send_signal(c.pid, signal.SIGKILL)
             for c in group:
                 if isinstance(c.proc, subprocess.Popen):
                     try:

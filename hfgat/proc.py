@@ -63,21 +63,27 @@ def cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def send_signal(pid: int, sig: int) -> None:
+    """Signal a process; one that has exited meanwhile is not an error."""
+    import os
+
+    try:
+        os.kill(pid, sig)
+    except ProcessLookupError:
+        pass
+
+
 def stop_processes(procs: list, timeout: float = 10.0) -> None:
     """SIGTERM ``subprocess.Popen`` children, the first one last and only once the others
     have exited (by convention the router the others talk through: a ledger peer, for
     one, still co-signs and stores for the others while it stops), and SIGKILL what does
     not exit in time."""
-    import os
     import subprocess
 
     for group in (procs[1:], procs[:1]):
         for p in group:
             if p.poll() is None:
-                try:
-                    os.kill(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
+                send_signal(p.pid, signal.SIGTERM)
         for p in group:
             try:
                 p.wait(timeout=timeout)

@@ -237,7 +237,7 @@ class LedgerPeer:
         try:
             msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
             sender, last, head = int(msg["from"]), list(msg["last"]), msg["head"]
-            events = [decode_event(x) for x in msg["events"]]
+            events = [decode_event(x) for x in msg["events"] if not self._held(x)]
             if not 0 <= sender < self.cfg.peers or len(last) != self.cfg.peers:
                 raise ValueError("bad sender or vector")
         except (ValueError, KeyError, TypeError, msgpack.UnpackException):
@@ -255,6 +255,17 @@ class LedgerPeer:
             fill = self._fill(want[:MAX_WANT])
         if fill:
             self._send(self.pubs[sender], self._sync_payload(fill), "gossip")
+
+    def _held(self, x) -> bool:
+        """A wire event this peer holds already (same creator, position and signature),
+        recognised without decoding and hashing it: push gossip brings most events to a
+        peer 2-3 times (a twin of a fork has another signature, so it is not taken for
+        the event it forks)."""
+        if not (isinstance(x, list) and len(x) == 7 and isinstance(x[0], int) and 0 <= x[0] < self.cfg.peers):
+            return False
+        h = self.hg.by_creator[x[0]].get(x[1]) if isinstance(x[1], int) else None
+        node = self.hg.nodes.get(h) if h is not None else None
+        return node is not None and node.ev.signature == x[6]
 
     def _send(self, pub, payload: bytes, kind: str) -> None:
         """Publish, counting the bytes per kind (the audit-overhead benchmark reads them)."""
