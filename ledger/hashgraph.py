@@ -244,18 +244,28 @@ class Hashgraph:
         return count >= self.supermajority
 
     def _strongly_seen(self, x: bytes, ws: list[bytes]) -> list[bytes]:
-        """The events of ``ws`` that x strongly sees. Without forks, "the latest event of
-        member c below x sees y" is one comparison in that event's ancestry vector, so x's
-        n latest ancestors are looked up once for all of ws (this runs for every
-        insertion; strongly_sees per pair cost a third of an insertion's CPU)."""
-        if self.forkers:
-            return [w for w in ws if self.strongly_sees(x, w)]
-        rows = [self.nodes[self.by_creator[c][s]].last for c, s in enumerate(self.nodes[x].last) if s >= 0]
+        """The events of ``ws`` that x strongly sees. For a member c that has not forked,
+        "the latest event of c below x sees y" is one comparison in that event's ancestry
+        vector (when y's creator has not forked either), so x's latest ancestors are
+        looked up once for all of ws (this runs for every insertion; strongly_sees per
+        pair cost a third of an insertion's CPU); forkers' chains take the general path."""
+        nx = self.nodes[x]
+        rows = [self.nodes[self.by_creator[c][s]].last for c, s in enumerate(nx.last)
+                if s >= 0 and c not in self.forkers]
         out = []
         for w in ws:
             ev = self.nodes[w].ev
-            c, s = ev.creator, ev.seq
-            if sum(r[c] >= s for r in rows) >= self.supermajority:
+            yc, ys = ev.creator, ev.seq
+            if yc in self.forkers:
+                if self.strongly_sees(x, w):
+                    out.append(w)
+                continue
+            count = sum(r[yc] >= ys for r in rows)
+            for f in self.forkers:
+                h = self._head_of(nx, f)
+                if h is not None and h is not FORK and self.sees(h, w):
+                    count += 1
+            if count >= self.supermajority:
                 out.append(w)
         return out
 

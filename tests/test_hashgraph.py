@@ -262,3 +262,46 @@ def test_the_reports_worked_example_rounds_fame_and_first_order_checked_by_hand(
     assert all(g.nodes[by[x]].round_received == 1 for x in received)
     assert g.nodes[by["a"]].consensus_ts == 9 and g.nodes[by["d2"]].consensus_ts == 10
     assert [g.nodes[h].consensus_ts for h in g.order] == sorted(g.nodes[h].consensus_ts for h in g.order)
+
+
+def _by_definition(g, x, ws):
+    return [w for w in ws if g.strongly_sees(x, w)]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_fast_strongly_seeing_matches_the_definition_with_and_without_a_forker(seed):
+    """_strongly_seen (rows of ancestry vectors, general path only for forkers' chains)
+    agrees with strongly_sees pair by pair, for every event against the witnesses of its
+    round and the round before."""
+    n = 4 + seed % 4
+    graphs = [next(p for p in _fork_simulation(n, 30 * n, seed) if p.forkers), simulate(n, 30 * n, seed)[0]]
+    assert graphs[0].forkers and not graphs[1].forkers
+    checked = 0
+    for g in graphs:
+        for x, node in list(g.nodes.items()):
+            for r in (node.round - 1, node.round):
+                ws = g.witnesses.get(r, [])
+                assert g._strongly_seen(x, ws) == _by_definition(g, x, ws)
+                checked += len(ws)
+    assert checked > 100
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_round_received_times_match_a_walk_along_each_famous_witness_chain(seed):
+    n = 4 + seed % 4
+    g = simulate(n, 40 * n, seed)[0]
+    assert not g.forkers and g.order
+    famous = [w for r in range(g._decided_upto + 1) for w in g.witnesses[r] if g.nodes[w].famous]
+    for h in g.order[:60]:
+        got = g._received_times(h, famous)
+        want = []
+        for w in famous:
+            chain = [w]
+            while g.nodes[chain[-1]].ev.self_parent:
+                chain.append(g.nodes[chain[-1]].ev.self_parent)
+            below = [e for e in reversed(chain) if g.is_ancestor(h, e)]
+            want.append(g.nodes[below[0]].ev.timestamp if below else None)
+        if None in want:
+            assert got is None
+        else:
+            assert got == want
