@@ -1116,7 +1116,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
         print("bench ledger: consensus model (in-process gossip) ...", file=sys.stderr, flush=True)
         model = consensus_model(peers)
         sweep = []
-        for idle, busy in ((100, 10), (100, 3), (20, 5)) if gossip_sweep else ():
+        for idle, busy in ((1000, 10), (1000, 3), (100, 5)) if gossip_sweep else ():
             r = _consensus(tmp, peers, transactions, interval_ms, f"sweep_{idle}_{busy}",
                            peer_cfg={"gossip_ms": idle, "busy_gossip_ms": busy})
             sweep.append({"gossip_ms": idle, "busy_gossip_ms": busy, "consensus_latency_ms": r["consensus_latency_ms"],

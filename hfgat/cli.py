@@ -60,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--index", type=int, required=True, help="this peer's index in the membership")
     lp.add_argument("--peers", type=int, required=True, help="number of members (4-10)")
     lp.add_argument("--seed", type=int, default=0, help="run seed (the members' identities)")
-    lp.add_argument("--gossip-ms", type=float, default=100.0, help="gossip period while idle (default 100, as in runs)")
+    lp.add_argument("--gossip-ms", type=float, default=1000.0,
+                    help="gossip period while idle (default 1000, as in runs)")
     lp.add_argument("--busy-gossip-ms", type=float, default=5.0,
                     help="gossip period while a decision waits for its order (default 5, as in runs)")
     lp.add_argument("--out", default="", help="directory for the peer's results at exit")

@@ -98,12 +98,13 @@ class PeerConfig:
     """number of members"""
     seed: int = 0
     """run seed (identities)"""
-    gossip_ms: float = 100.0
-    """gossip period while idle (no decision waiting for its order), ms. 100 rather than
-    20: an idle 7-peer network costs 0.42 cores here instead of 1.4 (bench ledger, audit
-    overhead's idle network); the consensus latency is set by the busy period, and the
-    difference between idle 20 and 100 ms is within the run-to-run spread (bench ledger
-    --gossip-sweep)"""
+    gossip_ms: float = 1000.0
+    """gossip period while idle (no decision waiting for its order), ms. Idle gossip only
+    keeps the graph growing: a submission makes its peer busy at once, and every peer
+    that inserts an event carrying it turns busy too, so the latency is set by the busy
+    period (clean 7-peer p50 134-168 ms at idle 1000 ms against 142-172 ms at 100, three
+    runs each, here). An idle 7-peer network costs 0.05 cores at 1000 ms, 0.18 at 100 ms
+    and 1.4 at 20 ms (bench ledger, audit overhead's idle network)"""
     busy_gossip_ms: float = 5.0
     """gossip period while a decision waits for its order (and at once on a submission):
     consensus needs a few rounds of gossip, so this sets the latency; idle peers stay cheap.
@@ -150,6 +151,12 @@ class LedgerPeer:
         """transaction digest -> when this peer ordered it (CLOCK_MONOTONIC, shared by the
         processes of one host: benchmarks compare it across peers)"""
         self.fork_twin: Event | None = None
+        self.evidence: list[Event] = []
+        """events of a fork that are not in this peer's chain of their creator (the
+        chains only hold the first of two twins): sent once to every other peer, so that
+        every honest peer learns of a fork however the gossip goes"""
+        self.evidence_sent: dict[int, int] = {}
+        """per member, how much of ``evidence`` it has been sent"""
         self.in_flight: dict[bytes, float] = {}
         """events carrying transactions not yet ordered, and when they came (while any
         younger than IN_FLIGHT_S, gossip is fast)"""
@@ -225,6 +232,8 @@ class LedgerPeer:
                     progress = True
                     if e.transactions:
                         self.in_flight[e.hash] = time.monotonic()
+                    if self.hg.by_creator[e.creator].get(e.seq) != e.hash:
+                        self.evidence.append(e)     # the second twin of a fork
                 except HashgraphError as exc:
                     if "unknown parent" in str(exc):
                         rest.append(e)
@@ -609,6 +618,9 @@ class LedgerPeer:
             out.sort(key=lambda e: sum(self.hg.nodes[e.hash].last) if e.hash in self.hg.nodes
                      else sum(self.hg.nodes[e.self_parent].last) + 1)  # parents before children
             out = out[:MAX_BATCH]
+            sent = self.evidence_sent.get(j, 0)             # forks seen, after their parents
+            out += self.evidence[sent:sent + MAX_WANT]
+            self.evidence_sent[j] = min(len(self.evidence), sent + MAX_WANT)
             for e in out:
                 have[e.creator] = max(have[e.creator], e.seq)
             payload = self._sync_payload(out)
