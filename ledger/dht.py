@@ -39,6 +39,10 @@ class DHTError(Exception):
     """A DHT operation that could not be completed (the message says why)."""
 
 
+MAX_STORE_BATCH = 32
+"""records in one store_many RPC"""
+
+
 def id_hex(nid: int) -> str:
     return f"{nid:064x}"
 
@@ -127,6 +131,12 @@ class DHTNode:
     def _serve(self, op: str, msg: dict, caller: int) -> dict:
         if op == "ping":
             return {"ok": True}
+        if op == "store_many":
+            items = msg.get("items")
+            if not (isinstance(items, list) and 1 <= len(items) <= MAX_STORE_BATCH
+                    and all(isinstance(i, list) and len(i) == 3 for i in items)):
+                return {"ok": False, "error": f"items: 1 to {MAX_STORE_BATCH} [target, record, cas] lists"}
+            return {"ok": True, "results": [self._store_one(*i) for i in items]}
         tgt = msg.get("target")
         if not (isinstance(tgt, bytes) and len(tgt) == 32):
             return {"ok": False, "error": "target must be 32 bytes"}
@@ -138,18 +148,23 @@ class DHTNode:
             rec = self.store.get(tgt)
             return {"ok": True, "nodes": nodes, "record": record_to_wire(rec) if rec else None}
         if op == "store":
-            try:
-                new = record_from_wire(msg.get("record"))
-                cas = msg.get("cas")
-                old = self.store.get(tgt)
-                if old is not None and old == new:
-                    return {"ok": True}  # a replica refresh of what is already here
-                self.store[tgt] = accept_put(old, new, tgt, cas if isinstance(cas, int) else None)
-                return {"ok": True}
-            except RecordError as exc:
-                self.stats["puts_rejected"] += 1
-                return {"ok": False, "error": str(exc)}
-        return {"ok": False, "error": f"unknown op {op!r} (ping, find_node, find_value, store)"}
+            return self._store_one(tgt, msg.get("record"), msg.get("cas"))
+        return {"ok": False, "error": f"unknown op {op!r} (ping, find_node, find_value, store, store_many)"}
+
+    def _store_one(self, tgt, wire, cas) -> dict:
+        """A replica's side of one store (under the lock): validated, then kept."""
+        try:
+            if not (isinstance(tgt, bytes) and len(tgt) == 32):
+                raise RecordError("target must be 32 bytes")
+            new = record_from_wire(wire)
+            old = self.store.get(tgt)
+            if old is not None and old == new:
+                return {"ok": True}  # a replica refresh of what is already here
+            self.store[tgt] = accept_put(old, new, tgt, cas if isinstance(cas, int) else None)
+            return {"ok": True}
+        except RecordError as exc:
+            self.stats["puts_rejected"] += 1
+            return {"ok": False, "error": str(exc)}
 
     # ------------------------------------------------------------ client side
     def _request(self, msg: dict) -> bytes:
@@ -270,20 +285,52 @@ class DHTNode:
         key = rec.key
         t = int.from_bytes(key, "big")
         here, others = self.replicas(t, self._closest_for_put(t))
-        ok = 0
-        if here:
-            with self.lock:
-                try:
-                    old = self.store.get(key)
-                    if old != rec:
-                        self.store[key] = accept_put(old, rec, key, cas)
-                    ok += 1
-                except RecordError:
-                    self.stats["puts_rejected"] += 1
+        ok = self._store_here(rec, cas) if here else 0
         msg = {"op": "store", "target": key, "record": record_to_wire(rec), "cas": cas}
         replies = self.rpc_many(others, msg)
         ok += sum(1 for r in replies.values() if r and r.get("ok"))
         return ok
+
+    def _store_here(self, rec: Record, cas: int | None = None) -> int:
+        with self.lock:
+            try:
+                old = self.store.get(rec.key)
+                if old != rec:
+                    self.store[rec.key] = accept_put(old, rec, rec.key, cas)
+                return 1
+            except RecordError:
+                self.stats["puts_rejected"] += 1
+                return 0
+
+    def put_many(self, recs: list[Record]) -> list[int]:
+        """Store several signed records, each on its k closest nodes, with one RPC per
+        node for up to MAX_STORE_BATCH records (nodes that get the same records share one
+        request): a ledger peer writes the audit records of one co-signed tree head
+        together, and here a store's cost is Zenoh's per message, not its bytes. Per
+        record, the number of nodes that accepted it. RecordError if one is invalid
+        (nothing is stored then)."""
+        for r in recs:
+            r.verify()
+        counts = [0] * len(recs)
+        for b0 in range(0, len(recs), MAX_STORE_BATCH):
+            dest: dict[int, list[int]] = {}
+            for i in range(b0, min(b0 + MAX_STORE_BATCH, len(recs))):
+                t = int.from_bytes(recs[i].key, "big")
+                here, others = self.replicas(t, self._closest_for_put(t))
+                counts[i] += self._store_here(recs[i]) if here else 0
+                for n in others:
+                    dest.setdefault(n, []).append(i)
+            groups: dict[tuple[int, ...], list[int]] = {}
+            for n, idx in dest.items():
+                groups.setdefault(tuple(idx), []).append(n)
+            for idx, nodes in groups.items():
+                msg = {"op": "store_many", "items": [[recs[i].key, record_to_wire(recs[i]), None] for i in idx]}
+                for rep in self.rpc_many(nodes, msg).values():
+                    res = rep.get("results") if rep and rep.get("ok") else None
+                    if isinstance(res, list) and len(res) == len(idx):
+                        for i, r in zip(idx, res):
+                            counts[i] += bool(isinstance(r, dict) and r.get("ok"))
+        return counts
 
     def get(self, key: bytes) -> Record | None:
         """Quorum read: the newest valid record among the ``read_quorum`` closest replicas

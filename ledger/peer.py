@@ -319,8 +319,13 @@ class LedgerPeer:
         self.kick.set()
 
     def busy(self) -> bool:
+        """Gossip fast: transactions wait for their order, or a fork's evidence has not yet
+        gone to every other peer."""
         with self.lock:
             if self.pending_tx:
+                return True
+            if self.evidence and any(self.evidence_sent.get(j, 0) < len(self.evidence)
+                                     for j in range(self.cfg.peers) if j != self.cfg.index):
                 return True
             old = time.monotonic() - IN_FLIGHT_S
             for h in [h for h, t in self.in_flight.items() if t < old]:
@@ -550,25 +555,29 @@ class LedgerPeer:
             hashes = self.log[:size]
             todo = [(i, self.entries[hashes[i]]) for i in range(self.audited_upto, size)]
             self.audited_upto = max(self.audited_upto, size)
+        made = []
         for i, e in todo:
             rec = AuditRecord(e["uav"], e["pub"], e["event"], e["proof"], e["sig"], self.cfg.index, i, size,
                               tuple(merkle.inclusion_path(i, hashes)), root, tuple(sorted(sigs.items())))
-            text = rec.to_json()
-            dht_rec = sign(self.key, rec.to_bytes(), size, audit_salt(e["proof"]))
-            try:
-                replicas = self.dht.put(dht_rec)
-            except Exception as exc:  # a DHT failure must not stop the peer; it is counted
-                print(f"ledger {self.cfg.index}: audit store failed: {exc}", file=sys.stderr)
-                replicas = 0
-            with self.lock:
-                if replicas:
+            made.append((rec.to_json(), sign(self.key, rec.to_bytes(), size, audit_salt(e["proof"]))))
+        if not made:
+            return
+        try:
+            replicas = self.dht.put_many([r for _, r in made])    # one RPC per replica for the batch
+        except Exception as exc:  # a DHT failure must not stop the peer; it is counted
+            print(f"ledger {self.cfg.index}: audit store failed: {exc}", file=sys.stderr)
+            replicas = [0] * len(made)
+        with self.lock:
+            for n in replicas:
+                if n:
                     self.counts["audit_records_stored"] += 1
-                    self.counts["audit_store_replicas"] += replicas
+                    self.counts["audit_store_replicas"] += n
                 else:
                     self.counts["audit_store_failed"] += 1
-            if self.cfg.out:
-                d = Path(self.cfg.out) / "audit"
-                d.mkdir(parents=True, exist_ok=True)
+        if self.cfg.out:
+            d = Path(self.cfg.out) / "audit"
+            d.mkdir(parents=True, exist_ok=True)
+            for text, dht_rec in made:
                 (d / f"{dht_rec.key.hex()}.json").write_text(text)
 
     def work(self, stop: threading.Event) -> None:

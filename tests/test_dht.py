@@ -203,3 +203,38 @@ def test_in_a_network_smaller_than_k_a_put_reaches_every_node_without_a_lookup(r
     finally:
         for s in sessions:
             s.close()
+
+
+def test_put_many_stores_each_record_on_its_own_k_closest_with_one_rpc_per_node(swarm):
+    """A batch of records with different keys (so different replica sets among 14 nodes
+    with k = 5): each lands on exactly its k closest, readable from anywhere, and each
+    node gets one request for all the records it keeps; a stale record in a batch is
+    refused on its own while the others are stored."""
+    owner = Ed25519PrivateKey.generate()
+    recs = [sign(owner, b"audit record %d" % i, 1, b"batch-%d" % i) for i in range(9)]
+    writer = swarm[5]
+    calls = []
+    real = writer.rpc_many
+
+    def spy(nodes, msg):
+        calls.append((tuple(nodes), msg["op"]))
+        return real(nodes, msg)
+
+    writer.rpc_many = spy
+    counts = writer.put_many(recs)
+    assert counts == [PARAMS.k] * len(recs)
+    for rec in recs:
+        t = int.from_bytes(rec.key, "big")
+        true_closest = sorted((nd.id for nd in swarm), key=lambda n: n ^ t)[:PARAMS.k]
+        assert sorted(nd.id for nd in _holders(swarm, rec.key)) == sorted(true_closest)
+        assert swarm[11].get(rec.key) == rec
+    stored_at = [n for nodes, op in calls if op == "store_many" for n in nodes]
+    assert not [c for c in calls if c[1] == "store"]
+    holders = {nd.id for rec in recs for nd in _holders(swarm, rec.key)} - {writer.id}
+    assert sorted(stored_at) == sorted(holders)            # one request per node
+    # a stale copy among fresh ones: refused alone
+    newer = [sign(owner, b"audit record %d v2" % i, 2, b"batch-%d" % i) for i in range(3)]
+    assert writer.put_many([newer[0]]) == [PARAMS.k]
+    counts = writer.put_many([recs[0], newer[1], newer[2]])
+    assert counts == [0, PARAMS.k, PARAMS.k]
+    assert swarm[2].get(newer[0].key) == newer[0] and swarm[2].get(newer[1].key) == newer[1]
