@@ -1110,7 +1110,9 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
                       _consensus(tmp, peers, transactions, interval_ms, "forking_1", fork=peers - 1),
                       _consensus(tmp, peers, transactions, interval_ms, "crashed_1_forking_1", crash=peers - 2,
                                  fork=peers - 1),
-                      _consensus(tmp, peers, transactions, interval_ms, "loss_10_percent", loss_percent=10.0)]
+                      _consensus(tmp, peers, transactions, interval_ms, "loss_10_percent", loss_percent=10.0),
+                      # as in a run: a decision now and then into an idle network (3 s apart)
+                      _consensus(tmp, peers, 8, 3000.0, "sporadic")]
         dht = _dht(tmp, dht_nodes, 100)
         audit = _audit_repeated(tmp, peers, audit_events, audit_repeats)
         print("bench ledger: consensus model (in-process gossip) ...", file=sys.stderr, flush=True)

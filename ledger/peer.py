@@ -50,6 +50,10 @@ CHAIN_TX = b"chain "
 """the blockchain-logging baseline: the whole critical-event record goes through
 consensus, and every peer checks it and appends it to its hash chain"""
 IN_FLIGHT_S = 5.0
+LINGER_S = 0.25
+"""a peer goes on gossiping fast this long after its last waiting decision was ordered:
+the others may not have ordered it yet, and they advance only on the events pushed to
+them (idle peers push once a second)"""
 STH_INTERVAL_S = 1.0
 """a log asks its witnesses to co-sign its head at most this often: entries batch up, and
 a tree head's signatures are shared by every entry under it. 1 s rather than 50 ms: with
@@ -147,6 +151,7 @@ class LedgerPeer:
                      session.declare_subscriber(f"{keys.base}/ledger/submit/{cfg.index}", self._on_submit)]
         self.seen_tx: set[bytes] = set()
         self.kick = threading.Event()
+        self.linger_until = 0.0
         self.ordered_at: dict[str, float] = {}
         """transaction digest -> when this peer ordered it (CLOCK_MONOTONIC, shared by the
         processes of one host: benchmarks compare it across peers)"""
@@ -231,9 +236,12 @@ class LedgerPeer:
                     self.hg.insert(e)
                     progress = True
                     if e.transactions:
+                        if not self.in_flight and not self.pending_tx:
+                            self.kick.set()         # busy from now: gossip at once, not after the idle period
                         self.in_flight[e.hash] = time.monotonic()
                     if self.hg.by_creator[e.creator].get(e.seq) != e.hash:
                         self.evidence.append(e)     # the second twin of a fork
+                        self.kick.set()
                 except HashgraphError as exc:
                     if "unknown parent" in str(exc):
                         rest.append(e)
@@ -312,17 +320,24 @@ class LedgerPeer:
                               "events": [encode_event(e) for e in events], "want": self._missing()})
 
     def _on_submit(self, sample) -> None:
+        """A decision to order: into an event of this peer at once (its other-parent the
+        newest event of another member this peer holds), which the fast gossip then
+        carries; waiting for the next sync to arrive would cost up to the others' idle
+        period."""
         tx = sample.payload.to_bytes()
         with self.lock:
             self.pending_tx.append(tx)
             self.submitted.setdefault(tx, time.monotonic())
+            others = [h for j, h in enumerate(self.hg.heads) if j != self.cfg.index and h]
+            if others:
+                self._create(max(others, key=lambda h: (self.hg.nodes[h].ev.timestamp, h)))
         self.kick.set()
 
     def busy(self) -> bool:
         """Gossip fast: transactions wait for their order, or a fork's evidence has not yet
         gone to every other peer."""
         with self.lock:
-            if self.pending_tx:
+            if self.pending_tx or time.monotonic() < self.linger_until:
                 return True
             if self.evidence and any(self.evidence_sent.get(j, 0) < len(self.evidence)
                                      for j in range(self.cfg.peers) if j != self.cfg.index):
@@ -345,7 +360,8 @@ class LedgerPeer:
     def _publish_order(self, before: int) -> None:
         now = time.monotonic()
         for pos in range(before, len(self.hg.order)):
-            self.in_flight.pop(self.hg.order[pos], None)
+            if self.in_flight.pop(self.hg.order[pos], None) is not None:
+                self.linger_until = now + LINGER_S
             ev = self.hg.nodes[self.hg.order[pos]].ev
             for tx in ev.transactions:
                 digest = hashlib.sha256(tx).digest()
