@@ -223,15 +223,17 @@ def test_put_many_stores_each_record_on_its_own_k_closest_with_one_rpc_per_node(
     writer.rpc_many = spy
     counts = writer.put_many(recs)
     assert counts == [PARAMS.k] * len(recs)
-    for rec in recs:
-        t = int.from_bytes(rec.key, "big")
-        true_closest = sorted((nd.id for nd in swarm), key=lambda n: n ^ t)[:PARAMS.k]
-        assert sorted(nd.id for nd in _holders(swarm, rec.key)) == sorted(true_closest)
-        assert swarm[11].get(rec.key) == rec
+    # before any read (a read may leave a copy on a node its lookup met: read-repair)
     stored_at = [n for nodes, op in calls if op == "store_many" for n in nodes]
     assert not [c for c in calls if c[1] == "store"]
     holders = {nd.id for rec in recs for nd in _holders(swarm, rec.key)} - {writer.id}
     assert sorted(stored_at) == sorted(holders)            # one request per node
+    for rec in recs:
+        t = int.from_bytes(rec.key, "big")
+        true_closest = sorted((nd.id for nd in swarm), key=lambda n: n ^ t)[:PARAMS.k]
+        assert sorted(nd.id for nd in _holders(swarm, rec.key)) == sorted(true_closest)
+    for rec in recs:
+        assert swarm[11].get(rec.key) == rec
     # a stale copy among fresh ones: refused alone
     newer = [sign(owner, b"audit record %d v2" % i, 2, b"batch-%d" % i) for i in range(3)]
     assert writer.put_many([newer[0]]) == [PARAMS.k]
