@@ -152,19 +152,22 @@ class DHTNode:
         return {"ok": False, "error": f"unknown op {op!r} (ping, find_node, find_value, store, store_many)"}
 
     def _store_one(self, tgt, wire, cas) -> dict:
-        """A replica's side of one store (under the lock): validated, then kept."""
+        """A replica's side of one store from the wire (under the lock)."""
         try:
             if not (isinstance(tgt, bytes) and len(tgt) == 32):
                 raise RecordError("target must be 32 bytes")
-            new = record_from_wire(wire)
-            old = self.store.get(tgt)
-            if old is not None and old == new:
-                return {"ok": True}  # a replica refresh of what is already here
-            self.store[tgt] = accept_put(old, new, tgt, cas if isinstance(cas, int) else None)
+            self._keep(tgt, record_from_wire(wire), cas if isinstance(cas, int) else None)
             return {"ok": True}
         except RecordError as exc:
             self.stats["puts_rejected"] += 1
             return {"ok": False, "error": str(exc)}
+
+    def _keep(self, tgt: bytes, new: Record, cas: int | None) -> None:
+        """Validate and keep a record (under the lock); RecordError if refused. The same
+        record again is a replica refresh, not a stale put."""
+        old = self.store.get(tgt)
+        if old != new:
+            self.store[tgt] = accept_put(old, new, tgt, cas)
 
     # ------------------------------------------------------------ client side
     def _request(self, msg: dict) -> bytes:
@@ -292,11 +295,10 @@ class DHTNode:
         return ok
 
     def _store_here(self, rec: Record, cas: int | None = None) -> int:
+        """This node's own replica of a put: 1 if kept."""
         with self.lock:
             try:
-                old = self.store.get(rec.key)
-                if old != rec:
-                    self.store[rec.key] = accept_put(old, rec, rec.key, cas)
+                self._keep(rec.key, rec, cas)
                 return 1
             except RecordError:
                 self.stats["puts_rejected"] += 1

@@ -383,43 +383,32 @@ class Hashgraph:
         bisection along w's chain: ancestry only grows along it); else None."""
         nodes, ny = self.nodes, self.nodes[h]
         hc, hs = ny.ev.creator, ny.ev.seq
-        times = []
-        if not self.forkers:
-            # one comparison per test: "h is below e" is e.last[hc] >= hs
-            for w in famous:
-                if nodes[w].last[hc] < hs:
-                    return None
-            for w in famous:
-                ev = nodes[w].ev
-                chain = self.by_creator[ev.creator]
-                lo, hi = 0, ev.seq
-                while lo < hi:
-                    mid = (lo + hi) // 2
-                    if nodes[chain[mid]].last[hc] >= hs:
-                        hi = mid
-                    else:
-                        lo = mid + 1
-                times.append(nodes[chain[lo]].ev.timestamp)
-            return times
-        if not all(self.is_ancestor(h, w) for w in famous):
+        if self.forkers:
+            def below(e: bytes) -> bool:
+                return self.is_ancestor(h, e)
+        else:
+            def below(e: bytes) -> bool:       # without forks, one comparison
+                return nodes[e].last[hc] >= hs
+        if not all(below(w) for w in famous):
             return None
+        times = []
         for w in famous:
-            c = nodes[w].ev.creator
-            if c in self.forkers:
+            ev = nodes[w].ev
+            if ev.creator in self.forkers:     # its own chain below w (by_creator holds one branch)
                 chain = [w]
                 while nodes[chain[-1]].ev.self_parent:
                     chain.append(nodes[chain[-1]].ev.self_parent)
                 chain.reverse()
             else:
-                chain = None
-            lo, hi = 0, nodes[w].ev.seq
+                chain = self.by_creator[ev.creator]   # seq -> hash: indexed like the list
+            lo, hi = 0, ev.seq
             while lo < hi:
                 mid = (lo + hi) // 2
-                if self.is_ancestor(h, chain[mid] if chain else self.by_creator[c][mid]):
+                if below(chain[mid]):
                     hi = mid
                 else:
                     lo = mid + 1
-            times.append(nodes[chain[lo] if chain else self.by_creator[c][lo]].ev.timestamp)
+            times.append(nodes[chain[lo]].ev.timestamp)
         return times
 
     def ordered_transactions(self) -> list[bytes]:
