@@ -833,7 +833,11 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
             "orders_agree": len(seqs) == len(honest) and all(x[:k] == seqs[0][:k] for x in seqs),
             "common_prefix_events": k,
             "forker_detected_by": [p for p in honest if fork is not None and fork in res.get(p, {}).get("forkers", [])],
-            "consensus_latency_ms": percentiles(lat)}
+            "consensus_latency_ms": percentiles(lat),
+            "gossip": sorted({r.get("gossip", "?") for r in res.values()}),
+            "events_per_peer": max((r["events"] for r in res.values()), default=0),
+            "relay_counts": {k: sum(r.get("relay", {}).get(k, 0) for r in res.values())
+                             for k in sorted({k for r in res.values() for k in r.get("relay", {})})}}
 
 
 def _proc_cpu_s(pids: list[int]) -> float:

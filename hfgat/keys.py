@@ -96,7 +96,13 @@ class Keys:
         return f"{self.base}/ledger/store/{peer}"
 
     def ledger_sync(self, peer: int) -> str:
+        """push-sync gossip and repair requests for one peer"""
         return f"{self.base}/ledger/sync/{peer}"
+
+    @property
+    def ledger_events(self) -> str:
+        """relay gossip: each new event, pushed to every peer (every peer listens)"""
+        return f"{self.base}/ledger/events"
 
     @property
     def ledger_sth(self) -> str:

@@ -1,17 +1,40 @@
 """A ledger peer process: hashgraph consensus over real network gossip (Zenoh).
 
-Gossip is push-sync with random peer choice, as in Baird's protocol: every
-``gossip_ms`` (``busy_gossip_ms`` while a decision waits for its order) a peer picks a
-random other member j and sends it the events j lacks
-(judged from the ancestry vector j sent last); j inserts them, then creates a new event
-whose other-parent is the sender's latest event, carrying the transactions submitted to
-j since (on ``ledger/submit/<j>``: a client submits through any one peer). Each peer
-publishes the ordered transactions (each once) on ``ledger/ordered/<i>``, numbered.
+Two gossip modes (``PeerConfig.gossip``); the graph, its rules and the order are the same.
+
+``relay`` (default): every new event is pushed at once to every member (one put on
+``ledger/events``, fanned out by the router), and names one member, chosen at random
+among the half of the others least recently named, to create the next event; that
+member makes it with the named event as its other-parent. While decisions wait for
+their order the network so builds one chain of events hopping across the members, and
+each event strongly sees the round's witnesses after a few hops: 7 members order an
+event ~19 events after it (in-process model; random other-parents as in push-sync need
+~100-126), and every event reaches every member once. A named member that does not
+answer (crashed, or the message was lost) is bridged by a stall timer: any busy peer
+that hears no event for ``relay_stall_ms`` (randomised) makes one and names another,
+and the silent member is passed over for a second. A peer that receives an event whose
+parents it lacks asks the sender for them. Extra chains (two peers bridged one stall)
+die out: a named member whose latest event is younger than the naming one ignores the
+name.
+Idle, a peer sends push-syncs (below) every ``gossip_ms`` as anti-entropy, without
+making events.
+
+``push``: push-sync with random peer choice, as in Baird's protocol: every ``gossip_ms``
+(``busy_gossip_ms`` while a decision waits for its order) a peer picks a random other
+member j and sends it the events j lacks (judged from the ancestry vector j sent
+last); j inserts them, then creates a new event whose other-parent is the sender's
+latest event. Each event reaches a member 2-3 times; kept as the baseline of relay.
+
+In both, a decision is submitted through any one peer (``ledger/submit/<j>``) and goes
+into an event of that peer at once. Each peer publishes the ordered transactions (each
+once) on ``ledger/ordered/<i>``, numbered.
 
 Why Zenoh rather than raw sockets: the swarm's processes already share the routers,
-liveliness tokens give membership health for free, and a peer on another host only
-needs a router endpoint. Lost messages are harmless: the next sync resends what the
-peer still lacks, and an event whose parents have not arrived waits in a buffer.
+liveliness tokens give membership health for free, the router fans a relayed event out
+to every member (the sender puts once), and a peer on another host only needs a router
+endpoint. Lost messages are harmless: a missing parent is asked for, a lost name is
+bridged by the stall timer, push-syncs resend what a peer still lacks, and an event
+whose parents have not arrived waits in a buffer.
 """
 
 from __future__ import annotations
@@ -50,6 +73,12 @@ CHAIN_TX = b"chain "
 """the blockchain-logging baseline: the whole critical-event record goes through
 consensus, and every peer checks it and appends it to its hash chain"""
 IN_FLIGHT_S = 5.0
+RELAY_WANT_S = 0.005
+"""relay: a peer missing parents asks the sender for them at most this often"""
+RELAY_SYNC_S = 0.02
+"""relay: the anti-entropy push-sync period while busy"""
+RELAY_SILENT_S = 1.0
+"""relay: a named member that let the chain stall is not named again for this long"""
 LINGER_S = 0.25
 """a peer goes on gossiping fast this long after its last waiting decision was ordered:
 the others may not have ordered it yet, and they advance only on the events pushed to
@@ -121,7 +150,18 @@ class PeerConfig:
     republish_s: float = 30.0
     """DHT: period of re-storing the records this peer holds"""
     fanout: int = 1
-    """peers each gossip tick syncs to (random, distinct)"""
+    """push: peers each gossip tick syncs to (random, distinct)"""
+    gossip: str = "relay"
+    """relay or push (module docstring): relay orders a decision in a few tens of ms on
+    7 peers here, push in 130-170 ms (bench ledger); push is kept as the baseline"""
+    relay_stall_ms: float = 10.0
+    """relay: a busy peer that hears no event for this long (times 1 to 2, at random, so
+    that one peer and not all bridge a stall) makes an event and names the next member.
+    An event hop takes ~1.7 ms on this 2-core machine with 7 peers, but a named peer can
+    wait several ms for a core: at 4 ms a quarter of the hops were bridged needlessly
+    and the second chains cost more than they saved (7 peers: p50 93-120 ms at 4,
+    45-50 at 10, 50 at 20)"""
+
     behaviour: str = "honest"
     """honest, or fork (Byzantine, for tests and benchmarks: every 5th event it signs a
     second one on the same self-parent and gives it to one peer)"""
@@ -142,13 +182,33 @@ class LedgerPeer:
         self.submitted: dict[bytes, float] = {}
         self.latency_ms: list[float] = []
         self.published = 0
+        self.order_published = 0
+        """positions of the consensus order published so far"""
         self.malformed = 0
         self.rng = random.Random(f"{cfg.seed}/{cfg.index}")
-        self.pubs = {j: session.declare_publisher(f"{keys.base}/ledger/sync/{j}") for j in range(cfg.peers) if j != cfg.index}
+        self.pubs = {j: session.declare_publisher(keys.ledger_sync(j)) for j in range(cfg.peers) if j != cfg.index}
         self.pub_order = session.declare_publisher(f"{keys.base}/ledger/ordered/{cfg.index}",
                                                    congestion_control=zenoh.CongestionControl.BLOCK)
-        self.subs = [session.declare_subscriber(f"{keys.base}/ledger/sync/{cfg.index}", self._on_sync),
-                     session.declare_subscriber(f"{keys.base}/ledger/submit/{cfg.index}", self._on_submit)]
+        self.subs = [session.declare_subscriber(keys.ledger_sync(cfg.index), self._on_sync),
+                     session.declare_subscriber(keys.ledger_submit(cfg.index), self._on_submit)]
+        self.relay = cfg.gossip == "relay"
+        self.pub_events = session.declare_publisher(keys.ledger_events) if self.relay else None
+        now = time.monotonic()
+        self.last_own_at = 0.0
+        """when this peer last made an event (CLOCK_MONOTONIC)"""
+        self.last_event_at = now
+        """when an event last came in or was made here (relay: the stall timer)"""
+        self.named_at = [0.0] * cfg.peers
+        """relay: when each member was last named to make the next event (as heard)"""
+        self.last_named = (-1, now)
+        self.heard_at = [now] * cfg.peers
+        """when an event of each member last came in"""
+        self.silent_until = [0.0] * cfg.peers
+        """relay: a named member that did not answer is not named again before this"""
+        self.want_at = 0.0
+        self.named_by: bytes | None = None
+        """relay: the event that named this peer, while its parents are still missing"""
+        self.relay_counts = {"made_named": 0, "made_bridging": 0, "named_idle": 0, "named_superseded": 0, "named_parents_missing": 0, "asked": 0}
         self.seen_tx: set[bytes] = set()
         self.kick = threading.Event()
         self.linger_until = 0.0
@@ -203,12 +263,15 @@ class LedgerPeer:
                       session.declare_subscriber(keys.ledger_sth, self._on_sth),
                       session.declare_subscriber(keys.ledger_sth_reply(cfg.index), self._on_sth)]
         with self.lock:
-            self._create(None)
+            first = self._create(None)
+        if self.relay:
+            self.subs.append(session.declare_subscriber(keys.ledger_events, self._on_relay))
+            self._relay(first, named=False)
 
     def _now(self) -> int:
         return time.time_ns()
 
-    def _create(self, other: bytes | None) -> None:
+    def _create(self, other: bytes | None) -> Event:
         head = self.hg.heads[self.cfg.index]
         seq = self.hg.nodes[head].ev.seq + 1 if head else 0
         txs = tuple(self.pending_tx[:50])
@@ -219,8 +282,12 @@ class LedgerPeer:
             # Byzantine: sign a second event on the same self-parent, for one other peer
             self.fork_twin = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now() + 1,
                                         (b"twin",))
+        now = time.monotonic()
         if txs:
-            self.in_flight[e.hash] = time.monotonic()
+            self.in_flight[e.hash] = now
+        self.last_own_at = self.last_event_at = now
+        self._publish_order()
+        return e
 
     def _insert_all(self, events: list[Event]) -> None:
         queue = self.waiting + events
@@ -235,6 +302,7 @@ class LedgerPeer:
                 try:
                     self.hg.insert(e)
                     progress = True
+                    self.last_event_at = self.heard_at[e.creator] = time.monotonic()
                     if e.transactions:
                         if not self.in_flight and not self.pending_tx:
                             self.kick.set()         # busy from now: gossip at once, not after the idle period
@@ -263,15 +331,132 @@ class LedgerPeer:
             return
         want = msg.get("want") if isinstance(msg.get("want"), list) else []
         with self.lock:
-            before = len(self.hg.order)
             self._insert_all(events)
             self.sent[sender] = list(last)
-            if isinstance(head, bytes) and self.hg.has(head):
-                self._create(head)
-            self._publish_order(before)
+            e = None
+            if not self.relay and isinstance(head, bytes) and self.hg.has(head):
+                self._create(head)      # push-sync: the receiver makes the next event
+            elif self.named_by is not None and self.hg.has(self.named_by):
+                e = self._answer(self.named_by)
+            self._publish_order()
             fill = self._fill(want[:MAX_WANT])
-        if fill:
+        if fill and sender != self.cfg.index:
             self._send(self.pubs[sender], self._sync_payload(fill), "gossip")
+        if e is not None:
+            self._relay(e)
+
+    # ------------------------------------------------------------ relay gossip
+    def _on_relay(self, sample) -> None:
+        """A relayed event (or fork evidence) from another member; if it names this
+        peer and a decision waits, the next event of the chain."""
+        try:
+            msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+            sender, last, named = int(msg["from"]), list(msg["last"]), int(msg["next"])
+            if not 0 <= sender < self.cfg.peers or len(last) != self.cfg.peers or not -1 <= named < self.cfg.peers:
+                raise ValueError("bad sender, vector or name")
+            if sender == self.cfg.index:
+                return                  # our own put, delivered to our own subscriber
+            raw = msg["events"]
+            events = [decode_event(x) for x in raw if not self._held(x)]
+            top = decode_event(raw[-1]).hash if raw else None
+        except (ValueError, KeyError, TypeError, IndexError, msgpack.UnpackException):
+            with self.lock:
+                self.malformed += 1
+            return
+        e = ask = None
+        with self.lock:
+            now = time.monotonic()
+            self._insert_all(events)
+            self.sent[sender] = [max(a, b) for a, b in zip(self.sent[sender], last)]
+            if named >= 0:
+                self.named_at[named] = now
+                self.last_named = (named, now)
+            if self.waiting and now - self.want_at > RELAY_WANT_S:
+                self.want_at = now
+                ask = self._missing()
+                self.relay_counts["asked"] += 1
+            if named == self.cfg.index and top is not None:
+                if not self.hg.has(top):
+                    self.named_by = top     # its parents were lost: answer once they come
+                    self.relay_counts["named_parents_missing"] += 1
+                else:
+                    e = self._answer(top)
+            self._publish_order()
+        if ask:
+            self._send(self.pubs[sender], msgpack.packb({"from": self.cfg.index, "last": list(last), "head": None,
+                                                         "events": [], "want": ask}), "gossip")
+        if e is not None:
+            self._relay(e)
+
+    def _answer(self, top: bytes) -> Event | None:
+        """Named by ``top`` (held): the next event of the chain, if a decision waits and
+        this peer has not moved on (a second chain ends where it meets the first)."""
+        self.named_by = None
+        if not self._busy():
+            self.relay_counts["named_idle"] += 1
+        elif self.hg.nodes[self.hg.heads[self.cfg.index]].ev.timestamp > self.hg.nodes[top].ev.timestamp:
+            self.relay_counts["named_superseded"] += 1
+        else:
+            self.relay_counts["made_named"] += 1
+            return self._create(top)
+        return None
+
+    def _name_next(self) -> int:
+        """A member to make the next event: at random among the half of the others least
+        recently named or heard from (so the chain visits every member within a few hops,
+        and not one that just made an event), passing over the silent ones."""
+        now = time.monotonic()
+        others = [j for j in range(self.cfg.peers) if j != self.cfg.index]
+        live = [j for j in others if self.silent_until[j] <= now] or others
+        self.rng.shuffle(live)
+        live.sort(key=lambda j: max(self.named_at[j], self.heard_at[j]))
+        return self.rng.choice(live[:max(1, len(others) // 2)])
+
+    def _relay(self, e: Event, named: bool = True) -> None:
+        """Push a new event of this peer to every member (one put; the router sends a copy
+        to each), naming the next event's maker; a forker's twin goes to one peer."""
+        with self.lock:
+            nxt = self._name_next() if named else -1
+            if nxt >= 0:
+                t = time.monotonic()
+                self.named_at[nxt] = t
+                self.last_named = (nxt, t)
+            node = self.hg.nodes[e.hash]
+            payload = msgpack.packb({"from": self.cfg.index, "last": list(node.last), "next": nxt,
+                                     "events": [encode_event(e)]})
+            twin, self.fork_twin = self.fork_twin, None
+        self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+        if twin is not None:            # Byzantine: the other twin, to one peer only
+            j = self.rng.choice(list(self.pubs))
+            self._send(self.pubs[j], self._sync_payload([twin]), "gossip")
+
+    def _relay_evidence(self) -> None:
+        """Fork evidence not yet sent: to every member at once."""
+        with self.lock:
+            sent = min(self.evidence_sent.get(j, 0) for j in self.pubs)
+            out = self.evidence[sent:sent + MAX_WANT]
+            if not out:
+                return
+            for j in self.pubs:
+                self.evidence_sent[j] = sent + len(out)
+            head = self.hg.heads[self.cfg.index]
+            payload = msgpack.packb({"from": self.cfg.index, "last": list(self.hg.nodes[head].last), "next": -1,
+                                     "events": [encode_event(x) for x in out]})
+        self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+
+    def _bridge(self) -> Event | None:
+        """Relay: busy and no event heard for a while (the named member is gone or its
+        name was lost): make one, other-parent the newest event of another member."""
+        with self.lock:
+            now = time.monotonic()
+            j, at = self.last_named
+            if j >= 0 and j != self.cfg.index and self.heard_at[j] < at:
+                self.silent_until[j] = now + RELAY_SILENT_S     # named, and no event of it since
+            others = [h for c, h in enumerate(self.hg.heads) if c != self.cfg.index and h]
+            if not others:
+                return None
+            self.relay_counts["made_bridging"] += 1
+            return self._create(max(others, key=lambda h: (self.hg.nodes[h].ev.timestamp, h)))
 
     def _held(self, x) -> bool:
         """A wire event this peer holds already (same creator, position and signature),
@@ -284,10 +469,11 @@ class LedgerPeer:
         node = self.hg.nodes.get(h) if h is not None else None
         return node is not None and node.ev.signature == x[6]
 
-    def _send(self, pub, payload: bytes, kind: str) -> None:
-        """Publish, counting the bytes per kind (the audit-overhead benchmark reads them)."""
+    def _send(self, pub, payload: bytes, kind: str, copies: int = 1) -> None:
+        """Publish, counting the bytes per kind (the audit-overhead benchmark reads them);
+        ``copies``: how many members the router delivers it to (a relayed event: all)."""
         pub.put(payload)
-        self.bytes_sent[kind] = self.bytes_sent.get(kind, 0) + len(payload)
+        self.bytes_sent[kind] = self.bytes_sent.get(kind, 0) + len(payload) * copies
 
     def _missing(self) -> list[bytes]:
         """Parents of buffered events that this peer does not have (asked for in syncs:
@@ -323,33 +509,46 @@ class LedgerPeer:
         """A decision to order: into an event of this peer at once (its other-parent the
         newest event of another member this peer holds), which the fast gossip then
         carries; waiting for the next sync to arrive would cost up to the others' idle
-        period."""
+        period. Relay, while a chain runs: into this peer's next event of the chain (it is
+        named within a few hops; an event made now would only join the chain then, as that
+        event's self-parent)."""
         tx = sample.payload.to_bytes()
+        e = None
         with self.lock:
             self.pending_tx.append(tx)
             self.submitted.setdefault(tx, time.monotonic())
             others = [h for j, h in enumerate(self.hg.heads) if j != self.cfg.index and h]
-            if others:
-                self._create(max(others, key=lambda h: (self.hg.nodes[h].ev.timestamp, h)))
+            quiet = time.monotonic() - self.last_event_at > self.cfg.relay_stall_ms / 1000.0
+            if others and (quiet or not self.relay):
+                e = self._create(max(others, key=lambda h: (self.hg.nodes[h].ev.timestamp, h)))
+        if e is not None and self.relay:
+            self._relay(e)              # starts a chain
         self.kick.set()
 
     def busy(self) -> bool:
         """Gossip fast: transactions wait for their order, or a fork's evidence has not yet
         gone to every other peer."""
         with self.lock:
-            if self.pending_tx or time.monotonic() < self.linger_until:
-                return True
-            if self.evidence and any(self.evidence_sent.get(j, 0) < len(self.evidence)
-                                     for j in range(self.cfg.peers) if j != self.cfg.index):
-                return True
-            old = time.monotonic() - IN_FLIGHT_S
-            for h in [h for h, t in self.in_flight.items() if t < old]:
-                del self.in_flight[h]   # never ordered (a forker's event): stop hurrying for it
-            return bool(self.in_flight)
+            return self._busy()
+
+    def _busy(self) -> bool:
+        if self.pending_tx or time.monotonic() < self.linger_until:
+            return True
+        if self.evidence and any(self.evidence_sent.get(j, 0) < len(self.evidence)
+                                 for j in range(self.cfg.peers) if j != self.cfg.index):
+            return True
+        old = time.monotonic() - IN_FLIGHT_S
+        for h in [h for h, t in self.in_flight.items() if t < old]:
+            del self.in_flight[h]   # never ordered (a forker's event): stop hurrying for it
+        return bool(self.in_flight)
 
     def run(self, stop: threading.Event) -> None:
-        """Gossip until stopped: every ``gossip_ms`` when idle, every ``busy_gossip_ms``
-        while a decision waits for its order, and at once when one is submitted."""
+        """Gossip until stopped. push: every ``gossip_ms`` when idle, every
+        ``busy_gossip_ms`` while a decision waits for its order, and at once when one is
+        submitted. relay: the chain runs on the callbacks; here, fork evidence, the stall
+        timer while busy, and anti-entropy push-syncs every ``gossip_ms`` when idle."""
+        if self.relay:
+            return self._run_relay(stop)
         while not stop.is_set():
             period = self.cfg.busy_gossip_ms if self.busy() else self.cfg.gossip_ms
             self.kick.wait(period / 1000.0)
@@ -357,8 +556,35 @@ class LedgerPeer:
             if not stop.is_set():
                 self.gossip_once()
 
-    def _publish_order(self, before: int) -> None:
+    def _run_relay(self, stop: threading.Event) -> None:
+        last_sync = time.monotonic()
+        while not stop.is_set():
+            busy = self.busy()
+            # anti-entropy: a push-sync to a random member every gossip_ms when idle, every
+            # RELAY_SYNC_S while busy (repairs what loss took, at a small cost: the member
+            # skips the events it holds without decoding them)
+            sync_at = last_sync + (RELAY_SYNC_S if busy else self.cfg.gossip_ms / 1000.0)
+            if not busy:
+                self.kick.wait(max(0.0, sync_at - time.monotonic()))
+                self.kick.clear()
+            else:
+                self._relay_evidence()
+                stall = self.cfg.relay_stall_ms / 1000.0 * (1.0 + self.rng.random())
+                self.kick.wait(max(0.0, min(sync_at, self.last_event_at + stall) - time.monotonic()))
+                self.kick.clear()
+                if not stop.is_set() and time.monotonic() - self.last_event_at >= stall and self.busy():
+                    e = self._bridge()
+                    if e is not None:
+                        self._relay(e)
+            if not stop.is_set() and time.monotonic() >= sync_at:
+                last_sync = time.monotonic()
+                self.gossip_once()
+
+    def _publish_order(self) -> None:
+        """Publish the events ordered since the last call (an event of this peer's own can
+        complete an order as well as one that came in)."""
         now = time.monotonic()
+        before, self.order_published = self.order_published, len(self.hg.order)
         for pos in range(before, len(self.hg.order)):
             if self.in_flight.pop(self.hg.order[pos], None) is not None:
                 self.linger_until = now + LINGER_S
@@ -658,6 +884,7 @@ class LedgerPeer:
                     "ordered_by_kind": dict(self.kinds), "ordered_at": dict(self.ordered_at),
                     "order": [h.hex() for h in self.hg.order], "consensus_latency_ms": self.latency_ms,
                     "forkers": sorted(self.hg.forkers), "malformed": self.malformed,
+                    "gossip": self.cfg.gossip, "relay": dict(self.relay_counts),
                     "audit": {**self.counts, "reject_reasons": dict(self.reject_reasons), "log_size": len(self.log),
                               "cosigned_tree_size": self.cosigned[0] if self.cosigned else 0,
                               "cosigners": len(self.cosigned[2]) if self.cosigned else 0},
@@ -673,6 +900,8 @@ class LedgerPeer:
         for p in self.pubs.values():
             p.undeclare()
         self.pub_order.undeclare()
+        if self.pub_events is not None:
+            self.pub_events.undeclare()
         self.pub_sth.undeclare()
         for p in self.pub_sth_reply.values():
             p.undeclare()
@@ -714,6 +943,10 @@ def _validate(cfg: PeerConfig) -> None:
         raise ConfigError(f"need 4 or more peers and 0 <= index < peers (got index {cfg.index} of {cfg.peers})")
     if not 1 <= cfg.fanout < cfg.peers:
         raise ConfigError(f"fanout: expected 1 to peers - 1 (got {cfg.fanout})")
+    if cfg.gossip not in ("relay", "push"):
+        raise ConfigError(f"gossip: expected relay or push (got {cfg.gossip!r})")
+    if cfg.relay_stall_ms <= 0:
+        raise ConfigError(f"relay_stall_ms: expected > 0 (got {cfg.relay_stall_ms})")
     if cfg.behaviour not in ("honest", "fork"):
         raise ConfigError(f"behaviour: expected honest or fork (got {cfg.behaviour!r})")
 
