@@ -874,8 +874,9 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
             for u in range(events)]
 
     def one(mode: str) -> dict:
-        run = f"ba{mode}"
-        net = _PeerNet(peers, run, tmp)
+        run = f"ba{mode.replace('_', '')}"
+        gossip = {"gossip": "push"} if mode.endswith("_push") else {}
+        net = _PeerNet(peers, run, tmp, extra={i: gossip for i in range(peers)})
         t0 = None
         try:
             keys = Keys(run)
@@ -893,7 +894,8 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                 client_bytes = 0
                 if mode != "idle":
                     for raw in subs:
-                        key = keys.ledger_store(rng.randrange(peers)) if mode == "hfgat" else keys.ledger_submit(rng.randrange(peers))
+                        key = (keys.ledger_store(rng.randrange(peers)) if mode == "hfgat"
+                               else keys.ledger_submit(rng.randrange(peers)))
                         payload = raw if mode == "hfgat" else b"chain " + raw
                         client_bytes += len(payload)
                         s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -914,19 +916,25 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                 | {"dht": sum(r["dht"]["bytes_out"] for r in res), "client": client_bytes}}
 
     idle, hf, bc = one("idle"), one("hfgat"), one("blockchain")
+    idle_push, bc_push = one("idle_push"), one("blockchain_push")
 
-    def per_event(row):
-        scale = row["wall_s"] / idle["wall_s"]
-        return {"bytes": round((row["bytes"] - idle["bytes"] * scale) / events, 1),
-                "cpu_ms": round((row["cpu_s"] - idle["cpu_s"] * scale) * 1000.0 / events, 3)}
+    def per_event(row, base):
+        scale = row["wall_s"] / base["wall_s"]
+        return {"bytes": round((row["bytes"] - base["bytes"] * scale) / events, 1),
+                "cpu_ms": round((row["cpu_s"] - base["cpu_s"] * scale) * 1000.0 / events, 3)}
 
-    a, b = per_event(hf), per_event(bc)
+    def reduction(a, b):
+        return {"bytes": round(1 - a["bytes"] / b["bytes"], 4) if b["bytes"] > 0 else None,
+                "cpu": round(1 - a["cpu_ms"] / b["cpu_ms"], 4) if b["cpu_ms"] > 0 else None}
+
+    a, b, bp = per_event(hf, idle), per_event(bc, idle), per_event(bc_push, idle_push)
     return {"peers": peers, "events": events, "idle": idle, "hfgat": hf, "blockchain": bc,
-            "per_event": {"hfgat": a, "blockchain": b},
-            "reduction": {"bytes": round(1 - a["bytes"] / b["bytes"], 4) if b["bytes"] > 0 else None,
-                          "cpu": round(1 - a["cpu_ms"] / b["cpu_ms"], 4) if b["cpu_ms"] > 0 else None},
+            "idle_push": idle_push, "blockchain_push": bc_push,
+            "per_event": {"hfgat": a, "blockchain": b, "blockchain_push": bp},
+            "reduction": reduction(a, b), "reduction_vs_push_gossip_blockchain": reduction(a, bp),
             "complete": {"hfgat": sum(hf["logged"]) == events and hf["audit_records_stored"] == events,
-                         "blockchain": all(x == events for x in bc["chain_blocks"])}}
+                         "blockchain": all(x == events for x in bc["chain_blocks"]),
+                         "blockchain_push": all(x == events for x in bc_push["chain_blocks"])}}
 
 
 def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int) -> dict:
@@ -935,16 +943,23 @@ def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int) -> dict:
     moves by a few tenths of a core between runs (1-2 ms per event): the targets are
     judged on the means over the runs, and every run is kept."""
     runs = [_audit_overhead(tmp, peers, events) for _ in range(repeats)]
+    modes = ("hfgat", "blockchain", "blockchain_push")
 
     def mean(mode: str, what: str) -> float:
         return round(sum(r["per_event"][mode][what] for r in runs) / len(runs), 3)
 
-    pe = {m: {"bytes": mean(m, "bytes"), "cpu_ms": mean(m, "cpu_ms")} for m in ("hfgat", "blockchain")}
+    pe = {m: {"bytes": mean(m, "bytes"), "cpu_ms": mean(m, "cpu_ms")} for m in modes}
+
+    def reduction(base: str) -> dict:
+        return {name: round(1 - pe["hfgat"][k] / pe[base][k], 4) if pe[base][k] > 0 else None
+                for name, k in (("bytes", "bytes"), ("cpu", "cpu_ms"))}
+
     return {"peers": peers, "events": events, "repeats": repeats, "runs": runs, "per_event": pe,
-            "reduction": {name: round(1 - pe["hfgat"][k] / pe["blockchain"][k], 4) if pe["blockchain"][k] > 0 else None
-                          for name, k in (("bytes", "bytes"), ("cpu", "cpu_ms"))},
+            "baseline": "blockchain logging over the ledger's default (relay) gossip: the targets are judged on it",
+            "reduction": reduction("blockchain"),
+            "reduction_vs_push_gossip_blockchain": reduction("blockchain_push"),
             "reduction_per_run": [r["reduction"] for r in runs],
-            "complete": {m: all(r["complete"][m] for r in runs) for m in ("hfgat", "blockchain")}}
+            "complete": {m: all(r["complete"][m] for r in runs) for m in modes}}
 
 
 def _dht(tmp: Path, nodes: int, gets: int, per_host: int = 16) -> dict:
@@ -1116,18 +1131,20 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
                                  fork=peers - 1),
                       _consensus(tmp, peers, transactions, interval_ms, "loss_10_percent", loss_percent=10.0),
                       # as in a run: a decision now and then into an idle network (3 s apart)
-                      _consensus(tmp, peers, 8, 3000.0, "sporadic")]
+                      _consensus(tmp, peers, 8, 3000.0, "sporadic"),
+                      # the baseline gossip, for comparison
+                      _consensus(tmp, peers, transactions, interval_ms, "clean_push_gossip", peer_cfg={"gossip": "push"})]
         dht = _dht(tmp, dht_nodes, 100)
         audit = _audit_repeated(tmp, peers, audit_events, audit_repeats)
         print("bench ledger: consensus model (in-process gossip) ...", file=sys.stderr, flush=True)
         model = consensus_model(peers)
         sweep = []
-        for idle, busy in ((1000, 10), (1000, 3), (100, 5)) if gossip_sweep else ():
-            r = _consensus(tmp, peers, transactions, interval_ms, f"sweep_{idle}_{busy}",
-                           peer_cfg={"gossip_ms": idle, "busy_gossip_ms": busy})
-            sweep.append({"gossip_ms": idle, "busy_gossip_ms": busy, "consensus_latency_ms": r["consensus_latency_ms"],
+        for cfg in ({"relay_stall_ms": 4}, {"relay_stall_ms": 20}, {"gossip": "push", "busy_gossip_ms": 3},
+                    {"gossip": "push", "busy_gossip_ms": 10}) if gossip_sweep else ():
+            r = _consensus(tmp, peers, transactions, interval_ms, "sweep", peer_cfg=cfg)
+            sweep.append({**cfg, "consensus_latency_ms": r["consensus_latency_ms"],
                           "ordered_at_every_honest_peer": r["ordered_at_every_honest_peer"],
-                          "orders_agree": r["orders_agree"]})
+                          "orders_agree": r["orders_agree"], "relay_counts": r["relay_counts"]})
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     prove, verify = [], []

@@ -64,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="gossip period while idle (default 1000, as in runs)")
     lp.add_argument("--busy-gossip-ms", type=float, default=5.0,
                     help="gossip period while a decision waits for its order (default 5, as in runs)")
+    lp.add_argument("--gossip", default="relay", help="relay (default) or push (the baseline gossip)")
+    lp.add_argument("--relay-stall-ms", type=float, default=10.0,
+                    help="relay: a busy peer that hears no event this long (x 1-2) bridges the chain")
     lp.add_argument("--out", default="", help="directory for the peer's results at exit")
     au = sub.add_parser("audit", help="audit records of critical events")
     aus = au.add_subparsers(dest="audit", required=True, parser_class=_Parser)
@@ -114,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     lg.add_argument("--audit-repeats", type=int, default=3,
                     help="audit-overhead comparisons on fresh networks; targets on their means (default 3)")
     lg.add_argument("--gossip-sweep", action="store_true",
-                    help="also the clean condition at other idle/busy gossip periods")
+                    help="also the clean condition at other relay stall timers and push-gossip periods")
     lg.add_argument("--out", default="bench/results")
     ag = bs.add_parser("aggregate", help="trimmed mean of 50 x 100 000: compiled kernel vs numpy sort")
     ag.add_argument("--reps", type=int, default=50)
@@ -186,7 +189,8 @@ def _cmd_ledger_peer(a) -> int:
     Keys(a.run)
     if a.gossip_ms <= 0 or a.busy_gossip_ms <= 0:
         raise ConfigError(f"--gossip-ms and --busy-gossip-ms: expected > 0 (got {a.gossip_ms}, {a.busy_gossip_ms})")
-    cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out)
+    cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
+                     gossip=a.gossip, relay_stall_ms=a.relay_stall_ms)
     _validate(cfg)
     return peer_main(cfg)
 

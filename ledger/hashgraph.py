@@ -120,11 +120,11 @@ class Hashgraph:
             return
         if not 0 <= ev.creator < self.n:
             raise HashgraphError(f"creator must be in [0, {self.n}) (got {ev.creator})")
-        if not own and not ed25519.verify(self.keys[ev.creator], ev.signature, ev.content()):
-            raise HashgraphError("bad signature")
         for p in (ev.self_parent, ev.other_parent):
             if p and p not in self.nodes:
-                raise HashgraphError("unknown parent")
+                raise HashgraphError("unknown parent")  # before the signature: a buffered event is retried
+        if not own and not ed25519.verify(self.keys[ev.creator], ev.signature, ev.content()):
+            raise HashgraphError("bad signature")
         sp = self.nodes.get(ev.self_parent) if ev.self_parent else None
         if sp is not None and sp.ev.creator != ev.creator:
             raise HashgraphError("self-parent by another creator")

@@ -192,7 +192,9 @@ class LedgerPeer:
         self.subs = [session.declare_subscriber(keys.ledger_sync(cfg.index), self._on_sync),
                      session.declare_subscriber(keys.ledger_submit(cfg.index), self._on_submit)]
         self.relay = cfg.gossip == "relay"
-        self.pub_events = session.declare_publisher(keys.ledger_events) if self.relay else None
+        self.pub_events = (session.declare_publisher(keys.ledger_events, express=True,
+                                                     congestion_control=zenoh.CongestionControl.BLOCK)
+                           if self.relay else None)
         now = time.monotonic()
         self.last_own_at = 0.0
         """when this peer last made an event (CLOCK_MONOTONIC)"""
@@ -266,30 +268,41 @@ class LedgerPeer:
             first = self._create(None)
         if self.relay:
             self.subs.append(session.declare_subscriber(keys.ledger_events, self._on_relay))
-            self._relay(first, named=False)
+            self._relay(first)
 
     def _now(self) -> int:
         return time.time_ns()
 
-    def _create(self, other: bytes | None) -> Event:
+    def _make(self, other: bytes | None) -> Event:
+        """This peer's next event, signed, carrying the waiting transactions (not yet in
+        the graph: ``_adopt`` puts it there)."""
         head = self.hg.heads[self.cfg.index]
         seq = self.hg.nodes[head].ev.seq + 1 if head else 0
         txs = tuple(self.pending_tx[:50])
         self.pending_tx = self.pending_tx[50:]
         e = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now(), txs)
-        self.hg.insert(e, own=True)
         if self.cfg.behaviour == "fork" and seq % 5 == 4 and self.fork_twin is None:
             # Byzantine: sign a second event on the same self-parent, for one other peer
             self.fork_twin = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now() + 1,
                                         (b"twin",))
+        return e
+
+    def _adopt(self, e: Event) -> None:
+        self.hg.insert(e, own=True)
         now = time.monotonic()
-        if txs:
+        if e.transactions:
             self.in_flight[e.hash] = now
         self.last_own_at = self.last_event_at = now
         self._publish_order()
+
+    def _create(self, other: bytes | None) -> Event:
+        e = self._make(other)
+        self._adopt(e)
         return e
 
-    def _insert_all(self, events: list[Event]) -> None:
+    def _insert_all(self, events: list[Event], checked: bytes | None = None) -> None:
+        """Insert what can be (parents first, whatever order they came in), buffer the
+        rest; ``checked``: the hash of an event whose signature was verified already."""
         queue = self.waiting + events
         self.waiting = []
         progress = True
@@ -300,7 +313,7 @@ class LedgerPeer:
                 if self.hg.has(e.hash):
                     continue
                 try:
-                    self.hg.insert(e)
+                    self.hg.insert(e, own=e.hash == checked)
                     progress = True
                     self.last_event_at = self.heard_at[e.creator] = time.monotonic()
                     if e.transactions:
@@ -337,7 +350,8 @@ class LedgerPeer:
             if not self.relay and isinstance(head, bytes) and self.hg.has(head):
                 self._create(head)      # push-sync: the receiver makes the next event
             elif self.named_by is not None and self.hg.has(self.named_by):
-                e = self._answer(self.named_by)
+                if self._should_answer(self.hg.nodes[self.named_by].ev):
+                    e = self._create(self.named_by)
             self._publish_order()
             fill = self._fill(want[:MAX_WANT])
         if fill and sender != self.cfg.index:
@@ -348,7 +362,9 @@ class LedgerPeer:
     # ------------------------------------------------------------ relay gossip
     def _on_relay(self, sample) -> None:
         """A relayed event (or fork evidence) from another member; if it names this
-        peer and a decision waits, the next event of the chain."""
+        peer and a decision waits, the next event of the chain. The next event goes out
+        before the named one is inserted: inserting (rounds, fame, order) is off the
+        chain's critical path once the named event's signature and parents are checked."""
         try:
             msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
             sender, last, named = int(msg["from"]), list(msg["last"]), int(msg["next"])
@@ -358,48 +374,74 @@ class LedgerPeer:
                 return                  # our own put, delivered to our own subscriber
             raw = msg["events"]
             events = [decode_event(x) for x in raw if not self._held(x)]
-            top = decode_event(raw[-1]).hash if raw else None
+            top = decode_event(raw[-1]) if raw else None
         except (ValueError, KeyError, TypeError, IndexError, msgpack.UnpackException):
             with self.lock:
                 self.malformed += 1
             return
-        e = ask = None
+        ask = None
         with self.lock:
             now = time.monotonic()
-            self._insert_all(events)
+            checked = nxt = None
+            if named == self.cfg.index and top is not None and events and events[-1].hash == top.hash \
+                    and self._insertable(top):
+                checked = top.hash
+                if self._should_answer(top):
+                    nxt = self._make(top.hash)
+                    self._send(self.pub_events, self._relay_payload(nxt, top), "gossip", copies=self.cfg.peers - 1)
+            self._insert_all(events, checked)
             self.sent[sender] = [max(a, b) for a, b in zip(self.sent[sender], last)]
             if named >= 0:
                 self.named_at[named] = now
                 self.last_named = (named, now)
+            if nxt is not None:
+                self._adopt(nxt)
+                self._send_twin()
+            elif named == self.cfg.index and top is not None and checked is None:
+                if self.hg.has(top.hash):
+                    if self._should_answer(top):     # held already (came in a repair)
+                        e = self._create(top.hash)
+                        self._send(self.pub_events, self._relay_payload(e), "gossip", copies=self.cfg.peers - 1)
+                        self._send_twin()
+                else:
+                    self.named_by = top.hash    # its parents were lost: answer once they come
+                    self.relay_counts["named_parents_missing"] += 1
             if self.waiting and now - self.want_at > RELAY_WANT_S:
                 self.want_at = now
                 ask = self._missing()
                 self.relay_counts["asked"] += 1
-            if named == self.cfg.index and top is not None:
-                if not self.hg.has(top):
-                    self.named_by = top     # its parents were lost: answer once they come
-                    self.relay_counts["named_parents_missing"] += 1
-                else:
-                    e = self._answer(top)
             self._publish_order()
         if ask:
             self._send(self.pubs[sender], msgpack.packb({"from": self.cfg.index, "last": list(last), "head": None,
                                                          "events": [], "want": ask}), "gossip")
-        if e is not None:
-            self._relay(e)
 
-    def _answer(self, top: bytes) -> Event | None:
-        """Named by ``top`` (held): the next event of the chain, if a decision waits and
-        this peer has not moved on (a second chain ends where it meets the first)."""
+    def _insertable(self, e: Event) -> bool:
+        """Whether the graph would take ``e`` now: its parents held, its position next in
+        its creator's chain, its signature good (checked here, so not again)."""
+        if self.hg.has(e.hash) or not 0 <= e.creator < self.cfg.peers:
+            return False
+        sp = self.hg.nodes.get(e.self_parent) if e.self_parent else None
+        if (e.self_parent and sp is None) or (e.other_parent and not self.hg.has(e.other_parent)):
+            return False
+        if sp is not None and (sp.ev.creator != e.creator or sp.ev.seq + 1 != e.seq):
+            return False
+        if sp is None and e.seq != 0:
+            return False
+        return ed25519.verify(self.peer_pubs[e.creator], e.signature, e.content())
+
+    def _should_answer(self, top: Event) -> bool:
+        """Named by ``top``: make the next event of the chain if a decision waits and
+        this peer has not moved on since (a second chain ends where it meets the first)."""
         self.named_by = None
+        head = self.hg.heads[self.cfg.index]
         if not self._busy():
             self.relay_counts["named_idle"] += 1
-        elif self.hg.nodes[self.hg.heads[self.cfg.index]].ev.timestamp > self.hg.nodes[top].ev.timestamp:
+        elif head is not None and self.hg.nodes[head].ev.timestamp > top.timestamp:
             self.relay_counts["named_superseded"] += 1
         else:
             self.relay_counts["made_named"] += 1
-            return self._create(top)
-        return None
+            return True
+        return False
 
     def _name_next(self) -> int:
         """A member to make the next event: at random among the half of the others least
@@ -412,20 +454,35 @@ class LedgerPeer:
         live.sort(key=lambda j: max(self.named_at[j], self.heard_at[j]))
         return self.rng.choice(live[:max(1, len(others) // 2)])
 
-    def _relay(self, e: Event, named: bool = True) -> None:
+    def _relay_payload(self, e: Event, top: Event | None = None) -> bytes:
+        """The relay message of this peer's new event ``e``, naming the next event's maker
+        (``top``: the event ``e`` answers, when ``e`` is not in the graph yet: the vector
+        sent is then a lower bound of what this peer holds)."""
+        nxt = self._name_next()
+        t = time.monotonic()
+        self.named_at[nxt] = t
+        self.last_named = (nxt, t)
+        node = self.hg.nodes.get(e.hash)
+        if node is not None:
+            last = list(node.last)
+        else:
+            head = self.hg.nodes.get(e.self_parent)
+            last = list(head.last) if head else [-1] * self.cfg.peers
+            last[e.creator] = e.seq
+            if top is not None:
+                last[top.creator] = max(last[top.creator], top.seq)
+        return msgpack.packb({"from": self.cfg.index, "last": last, "next": nxt, "events": [encode_event(e)]})
+
+    def _relay(self, e: Event) -> None:
         """Push a new event of this peer to every member (one put; the router sends a copy
         to each), naming the next event's maker; a forker's twin goes to one peer."""
         with self.lock:
-            nxt = self._name_next() if named else -1
-            if nxt >= 0:
-                t = time.monotonic()
-                self.named_at[nxt] = t
-                self.last_named = (nxt, t)
-            node = self.hg.nodes[e.hash]
-            payload = msgpack.packb({"from": self.cfg.index, "last": list(node.last), "next": nxt,
-                                     "events": [encode_event(e)]})
-            twin, self.fork_twin = self.fork_twin, None
+            payload = self._relay_payload(e)
         self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+        self._send_twin()
+
+    def _send_twin(self) -> None:
+        twin, self.fork_twin = self.fork_twin, None
         if twin is not None:            # Byzantine: the other twin, to one peer only
             j = self.rng.choice(list(self.pubs))
             self._send(self.pubs[j], self._sync_payload([twin]), "gossip")

@@ -13,7 +13,8 @@ from conftest import ROOT, wait_for
 pytestmark = pytest.mark.slow
 
 
-def test_four_peer_processes_order_submitted_transactions_identically(tmp_path):
+@pytest.mark.parametrize("gossip", ["relay", "push"])
+def test_four_peer_processes_order_submitted_transactions_identically(tmp_path, gossip):
     import zenoh
 
     from hfgat.keys import Keys
@@ -21,7 +22,7 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path):
     from hfgat.zconf import client_config
 
     n = 4
-    ep, procs = _start_peers(tmp_path, "ledgertest", n)
+    ep, procs = _start_peers(tmp_path, "ledgertest", n, {i: {"gossip": gossip} for i in range(n)})
     try:
         keys = Keys("ledgertest")
         got = {i: [] for i in range(n)}
@@ -51,6 +52,53 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path):
     res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(4)]
     lat = [x for r in res for x in r["consensus_latency_ms"]]
     assert lat and all(r["forkers"] == [] for r in res)
+    assert all(r["gossip"] == gossip for r in res)
+    named = sum(r["relay"]["made_named"] for r in res)
+    # relay: the chain (events made because a member was named) carried the consensus;
+    # push makes no named events
+    assert (named > 50) if gossip == "relay" else named == 0, named
+
+
+def test_relay_bridges_a_crashed_member_that_is_named(tmp_path):
+    """A member killed without a word is still named now and then: the stall timer makes
+    the chain go on past it, and every live peer orders every decision."""
+    import zenoh
+
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+
+    n, run, dead = 5, "relaycrash", 2
+    ep, procs = _start_peers(tmp_path, run, n)
+    got = {i: [] for i in range(n)}
+
+    def on_order(sample):
+        m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        got[m["peer"]].append(m["tx"])
+
+    live = [i for i in range(n) if i != dead]
+    try:
+        keys = Keys(run)
+        with zenoh.open(client_config([ep])) as s:
+            alive = set()
+            ls = s.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
+                                                   history=True)
+            sub = s.declare_subscriber(keys.ledger_ordered("*"), on_order)
+            wait_for(lambda: len(alive) == n, 60, "5 ledger peers")
+            procs[1 + dead].kill()
+            procs[1 + dead].wait()
+            txs = [f"quarantine uav {k}".encode() for k in range(30)]
+            for k, tx in enumerate(txs):
+                s.put(keys.ledger_submit(live[k % len(live)]), tx, congestion_control=zenoh.CongestionControl.BLOCK)
+                time.sleep(0.03)
+            wait_for(lambda: all(set(txs) <= set(got[i]) for i in live), 60, "every live peer to order every decision")
+            sub.undeclare()
+            ls.undeclare()
+    finally:
+        stop_processes(procs)
+    res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in live]
+    assert all(got[i][:len(txs)] == got[live[0]][:len(txs)] for i in live)
+    assert sum(r["relay"]["made_bridging"] for r in res) >= 1
 
 
 def test_ledger_peer_command_line_errors_exit_2():
@@ -61,6 +109,9 @@ def test_ledger_peer_command_line_errors_exit_2():
     r = run_hfgat("ledger-peer", "--run", "bad/run", "--connect", "tcp/127.0.0.1:1", "--index", "0", "--peers", "4",
                   timeout=60)
     assert r.returncode == 2 and "run id" in r.stderr
+    r = run_hfgat("ledger-peer", "--run", "x", "--connect", "tcp/127.0.0.1:1", "--index", "0", "--peers", "4",
+                  "--gossip", "flood", timeout=60)
+    assert r.returncode == 2 and "relay or push" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
 def _start_peers(tmp_path, run, n, extra=None):
