@@ -1051,11 +1051,15 @@ def _verify_us(reps: int = 2000) -> dict:
 
 def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> dict:
     """What the consensus latency target asks of a machine, measured without transport:
-    n members gossip at random in one process (the real Hashgraph, real Ed25519
-    signatures, one sync = one new event), counting the syncs (network-wide) from an
-    event's creation to its final order at every member, and the CPU one insertion
-    costs. Latency on a real network is at least syncs / (n * syncs per second per peer),
-    and every sync's event is inserted at all n peers."""
+    n members build a graph in one process (the real Hashgraph, real Ed25519
+    signatures), counting the events made network-wide from an event's creation to its
+    final order at every member, and the CPU one insertion costs.
+
+    push: push-sync with random peer choice, one sync = one new event (the receiver's,
+    other-parent the sender's head), a sync carries all the sender holds. relay: each
+    event is known to all at once and names one of the least recently named half of the
+    others to make the next event on top of it. Latency on a real network is at least
+    events / (events per second): push, n syncs in parallel; relay, one hop at a time."""
     import random
 
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
@@ -1065,15 +1069,17 @@ def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> di
 
     from .stats import percentiles
 
-    lags, inserts, cpu = [], 0, 0.0
+    lags = {"push": [], "relay": []}
+    inserts, cpu = 0, 0.0
     for seed in range(seeds):
         rng = random.Random(seed)
         keys = [Ed25519PrivateKey.generate() for _ in range(n)]
         pubs = [k.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw) for k in keys]
+        steps = steps_per_peer * n
+        # push: every member its own graph
         peers = [Hashgraph(pubs) for _ in range(n)]
         known: list[list] = [[] for _ in range(n)]
         created, done = {}, {}
-        steps = steps_per_peer * n
         c0 = time.process_time()
         for i in range(n):
             e = make_event(keys[i], i, 0, b"", b"", 0)
@@ -1096,17 +1102,39 @@ def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> di
             for h in peers[0].order[len(done):common]:
                 done[h] = step
         cpu += time.process_time() - c0
-        lags += [done[h] - created[h] for h in done if created[h] > steps // 5]   # past the warm-up
-    syncs = percentiles(lags)
+        lags["push"] += [done[h] - created[h] for h in done if created[h] > steps // 5]   # past the warm-up
+        # relay: one graph (every event reaches every member at once)
+        g = Hashgraph(pubs)
+        created, done, named = {}, {}, [0] * n
+        top = None
+        for i in range(n):
+            top = make_event(keys[i], i, 0, b"", b"", 0)
+            g.insert(top, own=True)
+            created[top.hash] = 0
+        for step in range(1, steps):
+            others = [j for j in range(n) if j != top.creator]
+            rng.shuffle(others)
+            others.sort(key=lambda j: named[j])
+            i = rng.choice(others[:max(1, (n - 1) // 2)])
+            named[i] = step
+            top = make_event(keys[i], i, len(g.by_creator[i]), g.heads[i], top.hash, step)
+            g.insert(top, own=True)
+            created[top.hash] = step
+            for h in g.order[len(done):]:
+                done[h] = step
+        lags["relay"] += [done[h] - created[h] for h in done if created[h] > steps // 5]
+    push, relay = percentiles(lags["push"]), percentiles(lags["relay"])
     per_insert_ms = cpu * 1e3 / inserts
     verify_us = _verify_us()
-    need = syncs["p50"] / 0.030 if syncs["p50"] else None
-    return {"members": n, "seeds": seeds, "syncs_to_order_at_every_member": syncs,
+    need = push["p50"] / 0.030 if push["p50"] else None
+    return {"members": n, "seeds": seeds, "syncs_to_order_at_every_member": push,
+            "relay_hops_to_order": relay,
             "cpu_ms_per_event_insertion": round(per_insert_ms, 4), "ed25519_verify_us": verify_us,
             "for_p50_30_ms": {"syncs_per_s_network": round(need, 0) if need else None,
                               "gossip_period_ms_per_peer": round(n / need * 1e3, 2) if need else None,
                               "event_insertions_per_s": round(need * n, 0) if need else None,
-                              "cores_for_insertion_alone": round(need * n * per_insert_ms / 1e3, 2) if need else None}}
+                              "cores_for_insertion_alone": round(need * n * per_insert_ms / 1e3, 2) if need else None,
+                              "relay_hop_ms": round(30.0 / relay["p50"], 2) if relay["p50"] else None}}
 
 
 def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: float = 20.0,
