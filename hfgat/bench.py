@@ -892,7 +892,7 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                 cpu0 = _proc_cpu_s(pids)
                 t0 = _time.monotonic()
                 client_bytes = 0
-                if mode != "idle":
+                if not mode.startswith("idle"):
                     for raw in subs:
                         key = (keys.ledger_store(rng.randrange(peers)) if mode == "hfgat"
                                else keys.ledger_submit(rng.randrange(peers)))
@@ -1214,13 +1214,18 @@ def _ledger_figure(doc: dict, path: Path) -> None:
     ax[0].axhline(30, color="r", lw=0.8, ls="--", label="targets 30 / 50 ms")
     ax[0].axhline(50, color="r", lw=0.8)
     ax[0].set_xticks(list(x), names, rotation=20, fontsize=8)
-    ax[0].set(ylabel="ms", title=f"consensus latency, {doc['peers']} peers")
+    ax[0].set(ylabel="ms (log)", yscale="log", title=f"consensus latency, {doc['peers']} peers")
     ax[0].legend(fontsize=8)
     pe = doc["audit_overhead"]["per_event"]
-    ax[1].bar([0, 1], [pe["hfgat"]["bytes"] / 1000, pe["blockchain"]["bytes"] / 1000], color=["tab:blue", "tab:gray"])
+    modes = [m for m in ("hfgat", "blockchain", "blockchain_push") if m in pe]
+    colors = {"hfgat": "tab:blue", "blockchain": "tab:gray", "blockchain_push": "silver"}
+    labels = {"hfgat": "HF-GAT", "blockchain": "blockchain", "blockchain_push": "blockchain\npush gossip"}
+    k = len(modes)
+    ax[1].bar(range(k), [pe[m]["bytes"] / 1000 for m in modes], color=[colors[m] for m in modes])
     ax2 = ax[1].twinx()
-    ax2.bar([3, 4], [pe["hfgat"]["cpu_ms"], pe["blockchain"]["cpu_ms"]], color=["tab:blue", "tab:gray"])
-    ax[1].set_xticks([0, 1, 3, 4], ["HF-GAT\nkB", "blockchain\nkB", "HF-GAT\nCPU ms", "blockchain\nCPU ms"], fontsize=8)
+    ax2.bar(range(k + 1, 2 * k + 1), [pe[m]["cpu_ms"] for m in modes], color=[colors[m] for m in modes])
+    ax[1].set_xticks(list(range(k)) + list(range(k + 1, 2 * k + 1)),
+                     [f"{labels[m]}\nkB" for m in modes] + [f"{labels[m]}\nCPU ms" for m in modes], fontsize=7)
     ax[1].set(ylabel="kB sent per logged event", title="audit overhead per logged event")
     ax2.set_ylabel("CPU ms per logged event")
     fig.tight_layout()
