@@ -77,6 +77,10 @@ RELAY_WANT_S = 0.005
 """relay: a peer missing parents asks the sender for them at most this often"""
 RELAY_SYNC_S = 0.02
 """relay: the anti-entropy push-sync period while busy"""
+RELAY_RETRY_S = 0.006
+RELAY_RETRIES = 2
+"""relay: a named event with no answer after RELAY_RETRY_S is sent again, at most this
+often (a hop takes ~1.7 ms here; a late answer makes the resend a harmless duplicate)"""
 RELAY_SILENT_S = 1.0
 """relay: a named member that let the chain stall is not named again for this long"""
 LINGER_S = 0.25
@@ -208,9 +212,14 @@ class LedgerPeer:
         self.silent_until = [0.0] * cfg.peers
         """relay: a named member that did not answer is not named again before this"""
         self.want_at = 0.0
+        self.pending_since = 0.0
+        """when the oldest decision still waiting for an event of this peer came"""
+        self.awaiting: tuple[bytes, bytes, float, int] | None = None
+        """relay: our last named event, its message, when it went out, how often resent"""
         self.named_by: bytes | None = None
         """relay: the event that named this peer, while its parents are still missing"""
-        self.relay_counts = {"made_named": 0, "made_bridging": 0, "named_idle": 0, "named_superseded": 0, "named_parents_missing": 0, "asked": 0}
+        self.relay_counts = {"made_named": 0, "made_bridging": 0, "named_idle": 0, "named_superseded": 0,
+                             "named_parents_missing": 0, "asked": 0, "resent": 0, "made_waiting": 0}
         self.seen_tx: set[bytes] = set()
         self.kick = threading.Event()
         self.linger_until = 0.0
@@ -316,6 +325,8 @@ class LedgerPeer:
                     self.hg.insert(e, own=e.hash == checked)
                     progress = True
                     self.last_event_at = self.heard_at[e.creator] = time.monotonic()
+                    if self.awaiting is not None and e.other_parent == self.awaiting[0]:
+                        self.awaiting = None    # the chain went on from our event
                     if e.transactions:
                         if not self.in_flight and not self.pending_tx:
                             self.kick.set()         # busy from now: gossip at once, not after the idle period
@@ -388,9 +399,9 @@ class LedgerPeer:
                 checked = top.hash
                 if self._should_answer(top):
                     nxt = self._make(top.hash)
-                    self._send(self.pub_events, self._relay_payload(nxt, top), "gossip", copies=self.cfg.peers - 1)
+                    self._put_relay(nxt, self._relay_payload(nxt, top))
             self._insert_all(events, checked)
-            self.sent[sender] = [max(a, b) for a, b in zip(self.sent[sender], last)]
+            self.sent[sender] = list(last)      # what it held when it sent this
             if named >= 0:
                 self.named_at[named] = now
                 self.last_named = (named, now)
@@ -401,7 +412,7 @@ class LedgerPeer:
                 if self.hg.has(top.hash):
                     if self._should_answer(top):     # held already (came in a repair)
                         e = self._create(top.hash)
-                        self._send(self.pub_events, self._relay_payload(e), "gossip", copies=self.cfg.peers - 1)
+                        self._put_relay(e, self._relay_payload(e))
                         self._send_twin()
                 else:
                     self.named_by = top.hash    # its parents were lost: answer once they come
@@ -455,31 +466,34 @@ class LedgerPeer:
         return self.rng.choice(live[:max(1, len(others) // 2)])
 
     def _relay_payload(self, e: Event, top: Event | None = None) -> bytes:
-        """The relay message of this peer's new event ``e``, naming the next event's maker
-        (``top``: the event ``e`` answers, when ``e`` is not in the graph yet: the vector
-        sent is then a lower bound of what this peer holds)."""
+        """The relay message of this peer's new event ``e``, naming the next event's maker,
+        with what this peer holds (``top``: the event ``e`` answers, when neither is in
+        the graph yet)."""
         nxt = self._name_next()
         t = time.monotonic()
         self.named_at[nxt] = t
         self.last_named = (nxt, t)
-        node = self.hg.nodes.get(e.hash)
-        if node is not None:
-            last = list(node.last)
-        else:
-            head = self.hg.nodes.get(e.self_parent)
-            last = list(head.last) if head else [-1] * self.cfg.peers
-            last[e.creator] = e.seq
-            if top is not None:
-                last[top.creator] = max(last[top.creator], top.seq)
+        last = self._held_vector()
+        last[e.creator] = max(last[e.creator], e.seq)
+        if top is not None:
+            last[top.creator] = max(last[top.creator], top.seq)
+        for j in self.pubs:                 # sent to all (a loss shows in the member's next vector)
+            self.sent[j][e.creator] = max(self.sent[j][e.creator], e.seq)
         return msgpack.packb({"from": self.cfg.index, "last": last, "next": nxt, "events": [encode_event(e)]})
 
     def _relay(self, e: Event) -> None:
         """Push a new event of this peer to every member (one put; the router sends a copy
         to each), naming the next event's maker; a forker's twin goes to one peer."""
         with self.lock:
-            payload = self._relay_payload(e)
-        self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+            self._put_relay(e, self._relay_payload(e))
         self._send_twin()
+
+    def _put_relay(self, e: Event, payload: bytes) -> None:
+        """Send a relay message and wait for the named member's answer (an event on top of
+        ``e``): the run loop sends it again if none comes within RELAY_RETRY_S (the put or
+        its delivery was lost), before the others' stall timers bridge the chain."""
+        self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+        self.awaiting = (e.hash, payload, time.monotonic(), 0)
 
     def _send_twin(self) -> None:
         twin, self.fork_twin = self.fork_twin, None
@@ -501,18 +515,19 @@ class LedgerPeer:
                                      "events": [encode_event(x) for x in out]})
         self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
 
-    def _bridge(self) -> Event | None:
+    def _bridge(self, count: str = "made_bridging") -> Event | None:
         """Relay: busy and no event heard for a while (the named member is gone or its
-        name was lost): make one, other-parent the newest event of another member."""
+        name was lost), or a decision here waited as long: make an event, other-parent
+        the newest event of another member."""
         with self.lock:
             now = time.monotonic()
             j, at = self.last_named
-            if j >= 0 and j != self.cfg.index and self.heard_at[j] < at:
+            if count == "made_bridging" and j >= 0 and j != self.cfg.index and self.heard_at[j] < at:
                 self.silent_until[j] = now + RELAY_SILENT_S     # named, and no event of it since
             others = [h for c, h in enumerate(self.hg.heads) if c != self.cfg.index and h]
             if not others:
                 return None
-            self.relay_counts["made_bridging"] += 1
+            self.relay_counts[count] += 1
             return self._create(max(others, key=lambda h: (self.hg.nodes[h].ev.timestamp, h)))
 
     def _held(self, x) -> bool:
@@ -556,9 +571,18 @@ class LedgerPeer:
                 h = node.ev.self_parent
         return sorted(got.values(), key=lambda e: sum(self.hg.nodes[e.hash].last))
 
+    def _held_vector(self) -> list[int]:
+        """Per member, the last position of its chain this peer holds (positions are
+        inserted in order, so it holds all before): what relay's anti-entropy needs to
+        know of a peer, where push-sync states its head's ancestry (fewer)."""
+        return [len(chain) - 1 for chain in self.hg.by_creator]
+
     def _sync_payload(self, events: list[Event]) -> bytes:
         head = self.hg.heads[self.cfg.index]
-        last = self.hg.nodes[head].last if head else [-1] * self.cfg.peers
+        if self.relay:
+            last = self._held_vector()
+        else:
+            last = self.hg.nodes[head].last if head else [-1] * self.cfg.peers
         return msgpack.packb({"from": self.cfg.index, "last": list(last), "head": head,
                               "events": [encode_event(e) for e in events], "want": self._missing()})
 
@@ -572,6 +596,8 @@ class LedgerPeer:
         tx = sample.payload.to_bytes()
         e = None
         with self.lock:
+            if not self.pending_tx:
+                self.pending_since = time.monotonic()
             self.pending_tx.append(tx)
             self.submitted.setdefault(tx, time.monotonic())
             others = [h for j, h in enumerate(self.hg.heads) if j != self.cfg.index and h]
@@ -627,8 +653,24 @@ class LedgerPeer:
             else:
                 self._relay_evidence()
                 stall = self.cfg.relay_stall_ms / 1000.0 * (1.0 + self.rng.random())
-                self.kick.wait(max(0.0, min(sync_at, self.last_event_at + stall) - time.monotonic()))
+                aw = self.awaiting
+                retry_at = aw[2] + RELAY_RETRY_S if aw is not None and aw[3] < RELAY_RETRIES else float("inf")
+                own_at = self.pending_since + stall if self.pending_tx else float("inf")
+                self.kick.wait(max(0.0, min(sync_at, self.last_event_at + stall, retry_at, own_at) - time.monotonic()))
                 self.kick.clear()
+                if not stop.is_set() and self.pending_tx and time.monotonic() >= self.pending_since + stall:
+                    # a decision waited a stall period for the chain to name this peer (it
+                    # passes this peer over while it seems silent): into an event now
+                    e = self._bridge(count="made_waiting")
+                    if e is not None:
+                        self._relay(e)
+                if not stop.is_set() and time.monotonic() >= retry_at:
+                    with self.lock:
+                        aw = self.awaiting
+                        if aw is not None and aw[3] < RELAY_RETRIES and time.monotonic() >= aw[2] + RELAY_RETRY_S:
+                            self._send(self.pub_events, aw[1], "gossip", copies=self.cfg.peers - 1)
+                            self.awaiting = (aw[0], aw[1], time.monotonic(), aw[3] + 1)
+                            self.relay_counts["resent"] += 1
                 if not stop.is_set() and time.monotonic() - self.last_event_at >= stall and self.busy():
                     e = self._bridge()
                     if e is not None:
@@ -931,6 +973,8 @@ class LedgerPeer:
             self.evidence_sent[j] = min(len(self.evidence), sent + MAX_WANT)
             for e in out:
                 have[e.creator] = max(have[e.creator], e.seq)
+            if self.relay and not out and not self.waiting:
+                return                      # relay anti-entropy: nothing to repair
             payload = self._sync_payload(out)
         self._send(self.pubs[j], payload, "gossip")
 
