@@ -50,13 +50,18 @@ def _trim_heap() -> None:
         _MALLOC_TRIM(0)
 
 
-def head_gradient(z: np.ndarray, logit: np.ndarray, y: np.ndarray) -> np.ndarray:
+def head_gradient(z: np.ndarray, logit: np.ndarray, y: np.ndarray, pos_weight: float = 1.0) -> np.ndarray:
     """The gradient of the mean BCE w.r.t. the last linear layer (w, b), in closed form,
     from its inputs z (m, h), its logits (m,) and the labels (m,):
-    d/dw = mean (sigmoid(w z + b) - y) z, d/db = mean (sigmoid(w z + b) - y)."""
+    d/dw = mean (sigmoid(w z + b) - y) z, d/db = mean (sigmoid(w z + b) - y).
+    ``pos_weight``: the positives' weight in the loss, as in torch's BCEWithLogitsLoss
+    (their error term is multiplied by it); 1 is plain BCE."""
     z = np.asarray(z, dtype=np.float64)
     logit = np.clip(np.asarray(logit, dtype=np.float64), -60.0, 60.0)     # sigmoid is 0 or 1 there anyway
-    err = 1.0 / (1.0 + np.exp(-logit)) - np.asarray(y, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    err = 1.0 / (1.0 + np.exp(-logit)) - y
+    if pos_weight != 1.0:
+        err = err * np.where(y > 0.5, pos_weight, 1.0)
     return np.concatenate([(err[:, None] * z).mean(axis=0), [err.mean()]])
 
 

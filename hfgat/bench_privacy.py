@@ -72,7 +72,8 @@ def score(theta: np.ndarray, data: dict) -> dict:
 
 
 def simulate(theta0: np.ndarray, train: dict, eps: float | None, eta: float, seed: int, regions: int = 2,
-             releases: int = 20, batch: int = 160, clip: float = 0.1, delta: float = 1e-5) -> dict:
+             releases: int = 20, batch: int = 160, clip: float = 0.1, delta: float = 1e-5,
+             pos_weight: float = 1.0) -> dict:
     """One federated mission of the study: every UAV of ``train`` releases ``releases``
     noised updates to its region's Algorithm 1; the regions' final heads."""
     from agents.federated import head_gradient
@@ -93,7 +94,7 @@ def simulate(theta0: np.ndarray, train: dict, eps: float | None, eta: float, see
             agg = aggs[region_of[u]]
             idx = rng.choice(rows[u], size=min(batch, len(rows[u])), replace=False)
             z, y = train["z"][idx], train["y"][idx]
-            g = head_gradient(z, z @ agg.theta[:-1] + agg.theta[-1], y)
+            g = head_gradient(z, z @ agg.theta[:-1] + agg.theta[-1], y, pos_weight)
             out = clip_norm(g, clip) if eps is None else privatize_update(g, clip, eps, delta, rng, accts[u])
             if not agg.submit(u, agg.version, out, release_sigma(eps, clip, delta)).accepted:
                 rejected += 1
@@ -110,8 +111,16 @@ def _summary(values: list[float]) -> dict:
             "max": round(float(v.max()), 4), "n": int(len(v))}
 
 
+OBJECTIVES = ("bce", "balanced")
+"""bce: the UAVs' objective (plain BCE, as the shipped head was trained); balanced: the
+positives weighted by (1 - p) / p for the training base rate p, which puts the optimum's
+decision at 0.8 where the balanced accuracy is scored (a study of that choice: the
+missions fly bce)"""
+
+
 def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2), uavs: int = 50,
-            duration: float = 40.0, scenario: str = "crossing", releases: int = 20, name: str = "privacy") -> dict:
+            duration: float = 40.0, scenario: str = "crossing", releases: int = 20, name: str = "privacy",
+            objective: str = "bce") -> dict:
     from agents.agent import DEFAULT_CHECKPOINT
     from agents.tgat import HFGATModel
     from regional_server.aggregate import epsilon_adaptive
@@ -125,6 +134,7 @@ def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2),
     head = model.local.head[-1]
     shipped = np.concatenate([head.weight.detach().numpy().ravel(), head.bias.detach().numpy().ravel()]).astype(np.float64)
     base_rate = float(train["y"].mean())
+    pos_weight = (1.0 - base_rate) / base_rate if objective == "balanced" else 1.0
     cold = np.zeros_like(shipped)
     cold[-1] = math.log(base_rate / (1.0 - base_rate))      # constant risk at the base rate
     starts = {"shipped": shipped, "cold": cold}
@@ -140,7 +150,7 @@ def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2),
             for label, eps in levels:
                 runs = []
                 for s in range(seeds):
-                    r = simulate(theta0, train, eps, eta, 1000 * s + 7, releases=releases)
+                    r = simulate(theta0, train, eps, eta, 1000 * s + 7, releases=releases, pos_weight=pos_weight)
                     scores = [score(th, held) for th in r["thetas"]]
                     runs.append({"seed": s, "balanced_accuracy": float(np.mean([x["balanced_accuracy"] for x in scores])),
                                  "auc": float(np.mean([x["auc"] for x in scores])),
@@ -154,7 +164,8 @@ def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2),
                              "epsilon_spent_per_uav": round(runs[0]["epsilon_spent"], 3) if eps is not None else None,
                              "rejected_share": _summary([x["rejected_share"] for x in runs]), "runs": runs})
     bar.close()
-    doc = {"benchmark": "privacy", "scenario": scenario, "uavs": uavs, "duration_s": duration, "releases_per_uav": releases,
+    doc = {"benchmark": "privacy", "objective": objective, "pos_weight": round(pos_weight, 3),
+           "scenario": scenario, "uavs": uavs, "duration_s": duration, "releases_per_uav": releases,
            "seeds": seeds, "clip": 0.1, "delta": 1e-5, "adaptive_epsilon": round(eps_adaptive, 4),
            "adaptive_threat": ADAPTIVE_THREAT, "windows": {"train": int(len(train["y"])), "held_out": int(len(held["y"]))},
            "positives": {"train": int(train["y"].sum()), "held_out": int(held["y"].sum())},

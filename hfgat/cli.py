@@ -128,6 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--etas", default="0.02,0.2", help="server learning rates (eta of Algorithm 1)")
     pv.add_argument("--releases", type=int, default=20, help="updates each UAV releases (a 40 s mission at 2 s)")
     pv.add_argument("--name", default="privacy", help="results file name (NAME.json, NAME.png)")
+    pv.add_argument("--objective", default="bce",
+                    help="bce (the UAVs' loss) or balanced (positives weighted (1-p)/p: a study of that choice)")
     pv.add_argument("--out", default="bench/results")
     fe = bs.add_parser("federated", help="attacks x aggregation, static vs adaptive DP, trimmed-mean speed")
     fe.add_argument("--uavs", type=int, default=50)
@@ -299,7 +301,11 @@ def _cmd_bench(a) -> int:
             raise ConfigError(f"--etas: expected comma-separated learning rates in (0, 10] (got {a.etas!r})")
         if a.seeds < 1 or a.releases < 1:
             raise ConfigError(f"bench privacy: expected --seeds >= 1 and --releases >= 1 (got {a.seeds}, {a.releases})")
-        privacy(a.out, a.seeds, etas, releases=a.releases, name=a.name)
+        from .bench_privacy import OBJECTIVES
+
+        if a.objective not in OBJECTIVES:
+            raise ConfigError(f"--objective: expected one of {', '.join(OBJECTIVES)} (got {a.objective!r})")
+        privacy(a.out, a.seeds, etas, releases=a.releases, name=a.name, objective=a.objective)
         return 0
     if a.bench == "federated":
         from agents.attacks import GRADIENT_ATTACKS

@@ -10,9 +10,11 @@ their order the network so builds one chain of events hopping across the members
 each event strongly sees the round's witnesses after a few hops: 7 members order an
 event ~19 events after it (in-process model; random other-parents as in push-sync need
 ~100-126), and every event reaches every member once. A named member that does not
-answer (crashed, or the message was lost) is bridged by a stall timer: any busy peer
-that hears no event for ``relay_stall_ms`` (randomised) makes one and names another,
-and the silent member is passed over for a second. A peer that receives an event whose
+answer (crashed, or the message was lost) is bridged: its namer sends the message again
+after 6 ms, and any busy peer that hears no event for ``relay_stall_ms`` (randomised)
+makes one and names another; the silent member is then passed over for a second by
+every peer (the bridging message says so), and a member whose liveliness token has gone
+is not named at all. A peer that receives an event whose
 parents it lacks asks the sender for them. Extra chains (two peers bridged one stall)
 die out: a named member whose latest event is younger than the naming one ignores the
 name.
@@ -54,6 +56,7 @@ import zenoh
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.config import config_file_cli
+from hfgat.errors import WireError
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
@@ -213,6 +216,10 @@ class LedgerPeer:
         """relay: a named member that did not answer is not named again before this"""
         self.want_at = 0.0
         self.pending_since = 0.0
+        self.gone: set[int] = set()
+        self.tell_silent: int | None = None
+        """relay: members whose liveliness token went away"""
+        self.keys_ = keys
         """when the oldest decision still waiting for an event of this peer came"""
         self.awaiting: tuple[bytes, bytes, float, int] | None = None
         """relay: our last named event, its message, when it went out, how often resent"""
@@ -277,6 +284,8 @@ class LedgerPeer:
             first = self._create(None)
         if self.relay:
             self.subs.append(session.declare_subscriber(keys.ledger_events, self._on_relay))
+            self.subs.append(session.liveliness().declare_subscriber(keys.alive("ledger", "*"), self._on_alive,
+                                                                     history=True))
             self._relay(first)
 
     def _now(self) -> int:
@@ -405,6 +414,9 @@ class LedgerPeer:
             if named >= 0:
                 self.named_at[named] = now
                 self.last_named = (named, now)
+            silent = msg.get("silent")
+            if isinstance(silent, int) and 0 <= silent < self.cfg.peers and silent != self.cfg.index:
+                self.silent_until[silent] = now + RELAY_SILENT_S
             if nxt is not None:
                 self._adopt(nxt)
                 self._send_twin()
@@ -454,13 +466,28 @@ class LedgerPeer:
             return True
         return False
 
+    def _on_alive(self, sample) -> None:
+        """A member's liveliness token came or went (a crashed peer's goes within ms
+        through the router): a gone member is not named."""
+        try:
+            role, ident = self.keys_.parse_alive(str(sample.key_expr))
+            j = int(ident)
+        except (WireError, ValueError):
+            return
+        if role == "ledger" and 0 <= j < self.cfg.peers:
+            with self.lock:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    self.gone.add(j)
+                else:
+                    self.gone.discard(j)
+
     def _name_next(self) -> int:
         """A member to make the next event: at random among the half of the others least
         recently named or heard from (so the chain visits every member within a few hops,
         and not one that just made an event), passing over the silent ones."""
         now = time.monotonic()
         others = [j for j in range(self.cfg.peers) if j != self.cfg.index]
-        live = [j for j in others if self.silent_until[j] <= now] or others
+        live = [j for j in others if self.silent_until[j] <= now and j not in self.gone] or others
         self.rng.shuffle(live)
         live.sort(key=lambda j: max(self.named_at[j], self.heard_at[j]))
         return self.rng.choice(live[:max(1, len(others) // 2)])
@@ -479,7 +506,10 @@ class LedgerPeer:
             last[top.creator] = max(last[top.creator], top.seq)
         for j in self.pubs:                 # sent to all (a loss shows in the member's next vector)
             self.sent[j][e.creator] = max(self.sent[j][e.creator], e.seq)
-        return msgpack.packb({"from": self.cfg.index, "last": last, "next": nxt, "events": [encode_event(e)]})
+        msg = {"from": self.cfg.index, "last": last, "next": nxt, "events": [encode_event(e)]}
+        if self.tell_silent is not None:
+            msg["silent"], self.tell_silent = self.tell_silent, None     # every peer passes it over
+        return msgpack.packb(msg)
 
     def _relay(self, e: Event) -> None:
         """Push a new event of this peer to every member (one put; the router sends a copy
@@ -524,6 +554,7 @@ class LedgerPeer:
             j, at = self.last_named
             if count == "made_bridging" and j >= 0 and j != self.cfg.index and self.heard_at[j] < at:
                 self.silent_until[j] = now + RELAY_SILENT_S     # named, and no event of it since
+                self.tell_silent = j
             others = [h for c, h in enumerate(self.hg.heads) if c != self.cfg.index and h]
             if not others:
                 return None
@@ -985,7 +1016,7 @@ class LedgerPeer:
                     "ordered_by_kind": dict(self.kinds), "ordered_at": dict(self.ordered_at),
                     "order": [h.hex() for h in self.hg.order], "consensus_latency_ms": self.latency_ms,
                     "forkers": sorted(self.hg.forkers), "malformed": self.malformed,
-                    "gossip": self.cfg.gossip, "relay": dict(self.relay_counts),
+                    "gossip": self.cfg.gossip, "relay": dict(self.relay_counts), "members_gone": sorted(self.gone),
                     "audit": {**self.counts, "reject_reasons": dict(self.reject_reasons), "log_size": len(self.log),
                               "cosigned_tree_size": self.cosigned[0] if self.cosigned else 0,
                               "cosigners": len(self.cosigned[2]) if self.cosigned else 0},

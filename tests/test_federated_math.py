@@ -185,3 +185,24 @@ def test_the_release_policy_allows_the_epsilons_the_region_was_told():
     assert adaptive.check(1.0) is not None and adaptive.check(0.1) is not None
     with pytest.raises(Exception, match="--dp"):
         ReleasePolicy("static:-1")
+
+
+@pytest.mark.parametrize("pos_weight", [1.0, 40.0])
+def test_closed_form_head_gradient_matches_autograd(pos_weight):
+    """The federated head's gradient (no autograd in the UAV processes) against torch's
+    BCEWithLogitsLoss, plain and with the positives weighted."""
+    import torch
+
+    from agents.federated import head_gradient
+
+    rng = np.random.default_rng(3)
+    z = rng.normal(size=(64, 8))
+    y = (rng.random(64) < 0.1).astype(float)
+    w = torch.tensor(rng.normal(size=8), requires_grad=True)
+    b = torch.tensor(0.3, dtype=torch.float64, requires_grad=True)
+    logit = torch.from_numpy(z) @ w + b
+    loss = torch.nn.BCEWithLogitsLoss(pos_weight=torch.tensor(pos_weight, dtype=torch.float64))(logit, torch.from_numpy(y))
+    loss.backward()
+    want = np.concatenate([w.grad.numpy(), [b.grad.item()]])
+    got = head_gradient(z, logit.detach().numpy(), y, pos_weight)
+    assert np.allclose(got, want, atol=1e-12), (got, want)
