@@ -59,16 +59,20 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path, 
     assert (named > 50) if gossip == "relay" else named == 0, named
 
 
-def test_relay_bridges_a_crashed_member_that_is_named(tmp_path):
-    """A member killed without a word is still named now and then: the stall timer makes
-    the chain go on past it, and every live peer orders every decision."""
+def test_relay_bridges_a_frozen_member_that_is_named(tmp_path):
+    """A member frozen by SIGSTOP keeps its liveliness token (its connection stays up)
+    but answers nothing: when it is named, its namer's resends go unanswered and the
+    stall timer makes the chain go on past it; every other peer orders every decision.
+    (A killed member's token goes within ms, and it is not named at all.)"""
+    import signal
+
     import zenoh
 
     from hfgat.keys import Keys
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
 
-    n, run, dead = 5, "relaycrash", 2
+    n, run, dead = 5, "relayfrozen", 2
     ep, procs = _start_peers(tmp_path, run, n)
     got = {i: [] for i in range(n)}
 
@@ -85,8 +89,7 @@ def test_relay_bridges_a_crashed_member_that_is_named(tmp_path):
                                                    history=True)
             sub = s.declare_subscriber(keys.ledger_ordered("*"), on_order)
             wait_for(lambda: len(alive) == n, 60, "5 ledger peers")
-            procs[1 + dead].kill()
-            procs[1 + dead].wait()
+            procs[1 + dead].send_signal(signal.SIGSTOP)
             txs = [f"quarantine uav {k}".encode() for k in range(30)]
             for k, tx in enumerate(txs):
                 s.put(keys.ledger_submit(live[k % len(live)]), tx, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -95,10 +98,12 @@ def test_relay_bridges_a_crashed_member_that_is_named(tmp_path):
             sub.undeclare()
             ls.undeclare()
     finally:
+        procs[1 + dead].send_signal(signal.SIGCONT)
         stop_processes(procs)
     res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in live]
     assert all(got[i][:len(txs)] == got[live[0]][:len(txs)] for i in live)
     assert sum(r["relay"]["made_bridging"] for r in res) >= 1
+    assert sum(r["relay"]["resent"] for r in res) >= 1
 
 
 def test_ledger_peer_command_line_errors_exit_2():
