@@ -64,6 +64,8 @@ class AgentConfig:
     """DP of the updates: adaptive (eq. 5), static:<eps>, off"""
     privacy_budget: float = 0.0
     """total epsilon a UAV may spend on updates (0: no limit)"""
+    fl_pos_weight: float = 1.0
+    """weight of the positives in the federated head's loss (1: plain BCE)"""
     attack: str = ""
     """this UAV is Byzantine with this attack ("" honest)"""
     byzantine_in_region: int = 0
@@ -114,7 +116,8 @@ class Agent:
 
             self.fed = FederatedClient(self.policy.model, cfg.uav, self.region, cfg.region_members or cfg.region_size,
                                        np.random.default_rng(derive_seed(cfg.seed, "uav-fl", cfg.uav)), cfg.dp,
-                                       cfg.privacy_budget or None, cfg.attack or None, cfg.byzantine_in_region)
+                                       cfg.privacy_budget or None, cfg.attack or None, cfg.byzantine_in_region,
+                                       pos_weight=cfg.fl_pos_weight)
 
     def on_ordered(self, raw: bytes) -> None:
         """An ordered ledger decision; a new coordinator of this UAV's region takes effect

@@ -69,7 +69,7 @@ class FederatedClient:
     def __init__(self, model, uav: int, region: int, region_size: int, rng: np.random.Generator,
                  dp: str = "adaptive", budget: float | None = None, attack: str | None = None,
                  n_byzantine_region: int = 0, clip: float = RELEASE_CLIP, delta: float = RELEASE_DELTA,
-                 period_s: float = 2.0) -> None:
+                 period_s: float = 2.0, pos_weight: float = 1.0) -> None:
         self.model, self.uav, self.region = model, uav, region
         self.region_size = region_size
         self.rng = rng
@@ -78,6 +78,7 @@ class FederatedClient:
         self.attack = attack
         self.n_byz = n_byzantine_region
         self.clip, self.delta, self.period = clip, delta, period_s
+        self.pos_weight = pos_weight
         self.head = model.local.head[-1]
         self.version = 0
         self.threat = 0.0
@@ -134,7 +135,7 @@ class FederatedClient:
         with torch.inference_mode():
             z, _, _ = self.model.local.penultimate(torch.from_numpy(feats), own, torch.from_numpy(mask))
             logit = self.head(z).squeeze(-1)
-        grad = head_gradient(z.numpy()[mask], logit.numpy()[mask], y[mask])
+        grad = head_gradient(z.numpy()[mask], logit.numpy()[mask], y[mask], self.pos_weight)
         _trim_heap()
         return grad
 

@@ -66,6 +66,11 @@ class RunOptions:
     """adaptive, static:<eps> or off"""
     privacy_budget: float = 0.0
     """total epsilon per UAV for its updates (0: no limit)"""
+    fl_pos_weight: float = 1.0
+    """weight of the positives in the UAVs' federated loss: 1 plain BCE (as the shipped
+    head was trained); (1 - p) / p (61 for crossing's 1.6 % near misses) makes the loss's
+    optimum decide at 0.8, where the accuracy is scored (hfgat bench privacy --objective
+    balanced)"""
     ledger_peers: int = 0
     """ledger peer processes (0: none; else 4-10)"""
 
@@ -136,6 +141,8 @@ class Launcher:
             raise ConfigError(f"--ledger-peers: expected 0 or 4 to 10 (got {opts.ledger_peers})")
         if opts.privacy_budget < 0:
             raise ConfigError(f"--privacy-budget: expected >= 0 (got {opts.privacy_budget})")
+        if not 0 < opts.fl_pos_weight <= 1e4:
+            raise ConfigError(f"--fl-pos-weight: expected a weight in (0, 10000] (got {opts.fl_pos_weight})")
         self.opts = opts
         over = {"uavs": opts.uavs, "duration": opts.duration, "seed": opts.seed, **(opts.overrides or {})}
         self.spec = world_spec.load(opts.scenario, over)
@@ -403,7 +410,8 @@ class Launcher:
         for f in sorted((self.out / "regions").glob("region*.json")):
             d = json.loads(f.read_text())
             regions.setdefault(d["region"], []).append(d)
-        out = {"aggregation": self.opts.aggregation, "server_lr": self.opts.server_lr, "dp": self.opts.dp, "byzantine_uavs": self.byzantine,
+        out = {"aggregation": self.opts.aggregation, "server_lr": self.opts.server_lr, "dp": self.opts.dp,
+               "fl_pos_weight": self.opts.fl_pos_weight, "byzantine_uavs": self.byzantine,
                "attack": self.opts.attack or None, "server_deaths": self.server_deaths, "regions": []}
         for r, servers in sorted(regions.items()):
             lead = max(servers, key=lambda d: (d["published"], -d["index"]))
@@ -507,7 +515,8 @@ class Launcher:
                                   sum(1 for u in members if u in self.byzantine), len(members),
                                   ledger_peers=opts.ledger_peers, altitude_cap_m=spec.world.altitude_cap_m,
                                   geofence_margin_m=spec.world.geofence_margin_m,
-                                  speed_limit_m_s=SPEED_LIMIT_FACTOR * spec.dynamics.v_max)
+                                  speed_limit_m_s=SPEED_LIMIT_FACTOR * spec.dynamics.v_max,
+                                  fl_pos_weight=opts.fl_pos_weight)
                 c = Child("uav", i, server.spawn(ctx, cfg, log_path))
                 self.children.append(c)
                 self.uav_children[i] = c

@@ -32,11 +32,7 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path, 
             got[m["peer"]].append((m["index"], m["tx"]))
 
         with zenoh.open(client_config([ep])) as s:
-            alive = set()
-            ls = s.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
-                                                   history=True)
-            sub = s.declare_subscriber(f"{keys.base}/ledger/ordered/*", on_order)
-            wait_for(lambda: len(alive) == n, 60, "4 ledger peers")
+            ls, sub = _watch(s, keys, n, on_order)
             txs = [f"quarantine uav {k}".encode() for k in range(20)]
             for k, tx in enumerate(txs):
                 s.put(keys.ledger_submit(k % n), tx, congestion_control=zenoh.CongestionControl.BLOCK)  # through any one peer
@@ -84,11 +80,7 @@ def test_relay_bridges_a_frozen_member_that_is_named(tmp_path):
     try:
         keys = Keys(run)
         with zenoh.open(client_config([ep])) as s:
-            alive = set()
-            ls = s.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
-                                                   history=True)
-            sub = s.declare_subscriber(keys.ledger_ordered("*"), on_order)
-            wait_for(lambda: len(alive) == n, 60, "5 ledger peers")
+            ls, sub = _watch(s, keys, n, on_order)
             procs[1 + dead].send_signal(signal.SIGSTOP)
             txs = [f"quarantine uav {k}".encode() for k in range(30)]
             for k, tx in enumerate(txs):
@@ -117,6 +109,16 @@ def test_ledger_peer_command_line_errors_exit_2():
     r = run_hfgat("ledger-peer", "--run", "x", "--connect", "tcp/127.0.0.1:1", "--index", "0", "--peers", "4",
                   "--gossip", "flood", timeout=60)
     assert r.returncode == 2 and "relay or push" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def _watch(session, keys, n, on_order):
+    """Subscribe to the peers' ordered streams once all n ledger peers are alive."""
+    alive = set()
+    ls = session.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
+                                                 history=True)
+    sub = session.declare_subscriber(keys.ledger_ordered("*"), on_order)
+    wait_for(lambda: len(alive) == n, 60, f"{n} ledger peers")
+    return ls, sub
 
 
 def _start_peers(tmp_path, run, n, extra=None):
@@ -214,11 +216,7 @@ def test_a_forking_peer_process_is_detected_and_the_honest_peers_still_agree(tmp
 
     try:
         with zenoh.open(client_config([ep])) as s:
-            alive = set()
-            ls = s.liveliness().declare_subscriber(keys.alive("ledger", "*"), lambda x: alive.add(str(x.key_expr)),
-                                                   history=True)
-            sub = s.declare_subscriber(keys.ledger_ordered("*"), on_order)
-            wait_for(lambda: len(alive) == n, 60, "5 ledger peers")
+            ls, sub = _watch(s, keys, n, on_order)
             txs = [f"adopt model region=0 version={k}".encode() for k in range(15)]
             for k, tx in enumerate(txs):
                 s.put(keys.ledger_submit(k % (n - 1)), tx, congestion_control=zenoh.CongestionControl.BLOCK)

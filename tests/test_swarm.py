@@ -136,6 +136,7 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(tmp_path):
     (["--scenario", "nosuch"], "unknown scenario"),
     (["--clock", "sometimes"], "invalid choice"),
     (["--duration", "abc"], "invalid float"),
+    (["--fl-pos-weight", "0"], "--fl-pos-weight"),
 ])
 def test_bad_command_lines_exit_2_with_one_line(args, match):
     r = run_hfgat("run", *args, timeout=60)
