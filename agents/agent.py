@@ -64,8 +64,6 @@ class AgentConfig:
     """DP of the updates: adaptive (eq. 5), static:<eps>, off"""
     privacy_budget: float = 0.0
     """total epsilon a UAV may spend on updates (0: no limit)"""
-    fl_pos_weight: float = 1.0
-    """weight of the positives in the federated head's loss (1: plain BCE)"""
     attack: str = ""
     """this UAV is Byzantine with this attack ("" honest)"""
     byzantine_in_region: int = 0
@@ -84,6 +82,8 @@ class AgentConfig:
     """speed limit proven at critical events"""
     critical_min_interval_s: float = 2.0
     """at most one critical-event proof per this many seconds"""
+    fl_pos_weight: float = 1.0
+    """weight of the positives in the federated head's loss (1: plain BCE)"""
 
 
 class Agent:
