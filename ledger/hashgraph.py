@@ -380,7 +380,8 @@ class Hashgraph:
     def _received_times(self, h: bytes, famous: list[bytes]) -> list[int] | None:
         """If h is an ancestor of every famous witness: per famous witness w, the
         timestamp of the earliest self-ancestor of w that has h as ancestor (found by
-        bisection along w's chain: ancestry only grows along it); else None."""
+        bisection along w's chain, or by walking it back for a forker's witness:
+        ancestry only grows along it); else None."""
         nodes, ny = self.nodes, self.nodes[h]
         hc, hs = ny.ev.creator, ny.ev.seq
         if self.forkers:
@@ -394,13 +395,19 @@ class Hashgraph:
         times = []
         for w in famous:
             ev = nodes[w].ev
-            if ev.creator in self.forkers:     # its own chain below w (by_creator holds one branch)
-                chain = [w]
-                while nodes[chain[-1]].ev.self_parent:
-                    chain.append(nodes[chain[-1]].ev.self_parent)
-                chain.reverse()
-            else:
-                chain = self.by_creator[ev.creator]   # seq -> hash: indexed like the list
+            if ev.creator in self.forkers:
+                # by_creator holds one branch, maybe not w's: walk w's own chain back while
+                # h stays below (h is recent, so this is a few steps; building w's whole
+                # chain each time cost O(its length) per event and round)
+                cur = w
+                while True:
+                    sp = nodes[cur].ev.self_parent
+                    if not sp or not below(sp):
+                        break
+                    cur = sp
+                times.append(nodes[cur].ev.timestamp)
+                continue
+            chain = self.by_creator[ev.creator]   # seq -> hash: indexed like the list
             lo, hi = 0, ev.seq
             while lo < hi:
                 mid = (lo + hi) // 2

@@ -286,22 +286,36 @@ def test_the_fast_strongly_seeing_matches_the_definition_with_and_without_a_fork
     assert checked > 100
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_round_received_times_match_a_walk_along_each_famous_witness_chain(seed):
+@pytest.mark.parametrize("seed,fork", [(s, f) for s in range(4) for f in (False, True)])
+def test_round_received_times_match_a_walk_along_each_famous_witness_chain(seed, fork):
+    """Bisection along by_creator (members that never forked) and the walk back along a
+    forker's own chain both give what a walk along each famous witness's chain gives,
+    for the events received in a round and the next (these are not below every famous
+    witness of it: None)."""
     n = 4 + seed % 4
-    g = simulate(n, 40 * n, seed)[0]
-    assert not g.forkers and g.order
-    famous = [w for r in range(g._decided_upto + 1) for w in g.witnesses[r] if g.nodes[w].famous]
-    for h in g.order[:60]:
-        got = g._received_times(h, famous)
-        want = []
-        for w in famous:
-            chain = [w]
-            while g.nodes[chain[-1]].ev.self_parent:
-                chain.append(g.nodes[chain[-1]].ev.self_parent)
-            below = [e for e in reversed(chain) if g.is_ancestor(h, e)]
-            want.append(g.nodes[below[0]].ev.timestamp if below else None)
-        if None in want:
-            assert got is None
-        else:
-            assert got == want
+    if fork:
+        g = next(p for p in _fork_simulation(n, 40 * n, seed) if p.forkers)
+    else:
+        g = simulate(n, 40 * n, seed)[0]
+    assert bool(g.forkers) == fork and g.order
+    compared = forker_walks = 0
+    for r in range(g._decided_upto + 1):
+        famous = [w for w in g.witnesses[r] if g.nodes[w].famous]
+        for h in [h for h in g.order if g.nodes[h].round_received in (r, r + 1)][:40]:
+            got = g._received_times(h, famous)
+            want = []
+            for w in famous:
+                chain = [w]
+                while g.nodes[chain[-1]].ev.self_parent:
+                    chain.append(g.nodes[chain[-1]].ev.self_parent)
+                below = [e for e in reversed(chain) if g.is_ancestor(h, e)]
+                want.append(g.nodes[below[0]].ev.timestamp if below else None)
+                if below and g.nodes[w].ev.creator in g.forkers and below[0] != w:
+                    forker_walks += 1
+            if None in want:
+                assert got is None
+            else:
+                assert got == want
+                compared += 1
+    assert compared > 20
+    assert forker_walks > 0 if fork else forker_walks == 0
