@@ -674,7 +674,13 @@ def _federated_figure(doc: dict, path: Path) -> None:
         ax[2].set_xticks(range(len(levels)), levels, fontsize=8)
         ax[2].set(ylim=(0, 1), title=f"no attack, seeds {', '.join(map(str, pv['seeds']))}")
     for a in ax[:2]:
-        a.legend(fontsize=7)
+        if rows:
+            a.legend(fontsize=7)
+        else:                           # a privacy-only benchmark (--attacks "")
+            a.clear()
+            a.axis("off")
+    if not rows:
+        ax[0].text(0.5, 0.5, "no attack runs (--attacks \"\")", ha="center", va="center", transform=ax[0].transAxes)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
