@@ -82,8 +82,10 @@ RELAY_SYNC_S = 0.02
 """relay: the anti-entropy push-sync period while busy"""
 RELAY_RETRY_S = 0.006
 RELAY_RETRIES = 2
-"""relay: a named event with no answer after RELAY_RETRY_S is sent again, at most this
-often (a hop takes ~1.7 ms here; a late answer makes the resend a harmless duplicate)"""
+"""relay: a named event with no answer after RELAY_RETRY_S, or 3 times the running mean
+of answer times if longer, is sent again, at most this often (an answer takes ~3.5 ms
+here on a quiet machine; a late answer makes a resend a harmless duplicate, but on a
+loaded machine a fixed 6 ms resent a third of the events, which loaded it more)"""
 RELAY_SILENT_S = 1.0
 """relay: a named member that let the chain stall is not named again for this long"""
 LINGER_S = 0.25
@@ -222,6 +224,8 @@ class LedgerPeer:
         self.keys_ = keys
         """when the oldest decision still waiting for an event of this peer came"""
         self.awaiting: tuple[bytes, bytes, float, int] | None = None
+        self.answer_s = RELAY_RETRY_S / 3
+        """relay: a running mean of how long a named member takes to answer"""
         """relay: our last named event, its message, when it went out, how often resent"""
         self.named_by: bytes | None = None
         """relay: the event that named this peer, while its parents are still missing"""
@@ -335,6 +339,8 @@ class LedgerPeer:
                     progress = True
                     self.last_event_at = self.heard_at[e.creator] = time.monotonic()
                     if self.awaiting is not None and e.other_parent == self.awaiting[0]:
+                        if self.awaiting[3] == 0:   # how long an answer takes (the resend waits 3x)
+                            self.answer_s += 0.1 * (time.monotonic() - self.awaiting[2] - self.answer_s)
                         self.awaiting = None    # the chain went on from our event
                     if e.transactions:
                         if not self.in_flight and not self.pending_tx:
@@ -683,9 +689,11 @@ class LedgerPeer:
                 self.kick.clear()
             else:
                 self._relay_evidence()
-                stall = self.cfg.relay_stall_ms / 1000.0 * (1.0 + self.rng.random())
+                # the stall timer, at least 3 answer times too (a loaded machine answers late)
+                stall = max(self.cfg.relay_stall_ms / 1000.0, 3.0 * self.answer_s) * (1.0 + self.rng.random())
                 aw = self.awaiting
-                retry_at = aw[2] + RELAY_RETRY_S if aw is not None and aw[3] < RELAY_RETRIES else float("inf")
+                wait = max(RELAY_RETRY_S, 3.0 * self.answer_s)
+                retry_at = aw[2] + wait if aw is not None and aw[3] < RELAY_RETRIES else float("inf")
                 own_at = self.pending_since + stall if self.pending_tx else float("inf")
                 self.kick.wait(max(0.0, min(sync_at, self.last_event_at + stall, retry_at, own_at) - time.monotonic()))
                 self.kick.clear()
@@ -698,7 +706,7 @@ class LedgerPeer:
                 if not stop.is_set() and time.monotonic() >= retry_at:
                     with self.lock:
                         aw = self.awaiting
-                        if aw is not None and aw[3] < RELAY_RETRIES and time.monotonic() >= aw[2] + RELAY_RETRY_S:
+                        if aw is not None and aw[3] < RELAY_RETRIES and time.monotonic() >= aw[2] + wait:
                             self._send(self.pub_events, aw[1], "gossip", copies=self.cfg.peers - 1)
                             self.awaiting = (aw[0], aw[1], time.monotonic(), aw[3] + 1)
                             self.relay_counts["resent"] += 1
