@@ -86,6 +86,8 @@ RELAY_RETRIES = 2
 of answer times if longer, is sent again, at most this often (an answer takes ~3.5 ms
 here on a quiet machine; a late answer makes a resend a harmless duplicate, but on a
 loaded machine a fixed 6 ms resent a third of the events, which loaded it more)"""
+RELAY_ANSWER_CAP_S = 0.02
+"""relay: one answer time counts at most this much in the running mean"""
 RELAY_SILENT_S = 1.0
 """relay: a named member that let the chain stall is not named again for this long"""
 LINGER_S = 0.25
@@ -223,10 +225,11 @@ class LedgerPeer:
         """relay: members whose liveliness token went away"""
         self.keys_ = keys
         """when the oldest decision still waiting for an event of this peer came"""
-        self.awaiting: tuple[bytes, bytes, float, int] | None = None
+        self.awaiting: tuple[bytes, bytes, float, int, int] | None = None
+        """relay: our last named event, its message, when it went out, how often resent, and
+        the member it named"""
         self.answer_s = RELAY_RETRY_S / 3
         """relay: a running mean of how long a named member takes to answer"""
-        """relay: our last named event, its message, when it went out, how often resent"""
         self.named_by: bytes | None = None
         """relay: the event that named this peer, while its parents are still missing"""
         self.relay_counts = {"made_named": 0, "made_bridging": 0, "named_idle": 0, "named_superseded": 0,
@@ -338,9 +341,14 @@ class LedgerPeer:
                     self.hg.insert(e, own=e.hash == checked)
                     progress = True
                     self.last_event_at = self.heard_at[e.creator] = time.monotonic()
-                    if self.awaiting is not None and e.other_parent == self.awaiting[0]:
-                        if self.awaiting[3] == 0:   # how long an answer takes (the resend waits 3x)
-                            self.answer_s += 0.1 * (time.monotonic() - self.awaiting[2] - self.answer_s)
+                    aw = self.awaiting
+                    if aw is not None and e.other_parent == aw[0]:
+                        if aw[3] == 0 and e.creator == aw[4]:
+                            # how long the named member takes to answer (the resend waits 3x);
+                            # not a bridging peer's event, which comes after a stall and would
+                            # feed the timers their own delays back
+                            delay = min(time.monotonic() - aw[2], RELAY_ANSWER_CAP_S)
+                            self.answer_s += 0.1 * (delay - self.answer_s)
                         self.awaiting = None    # the chain went on from our event
                     if e.transactions:
                         if not self.in_flight and not self.pending_tx:
@@ -529,7 +537,7 @@ class LedgerPeer:
         ``e``): the run loop sends it again if none comes within RELAY_RETRY_S (the put or
         its delivery was lost), before the others' stall timers bridge the chain."""
         self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
-        self.awaiting = (e.hash, payload, time.monotonic(), 0)
+        self.awaiting = (e.hash, payload, time.monotonic(), 0, self.last_named[0])
 
     def _send_twin(self) -> None:
         twin, self.fork_twin = self.fork_twin, None
@@ -708,7 +716,7 @@ class LedgerPeer:
                         aw = self.awaiting
                         if aw is not None and aw[3] < RELAY_RETRIES and time.monotonic() >= aw[2] + wait:
                             self._send(self.pub_events, aw[1], "gossip", copies=self.cfg.peers - 1)
-                            self.awaiting = (aw[0], aw[1], time.monotonic(), aw[3] + 1)
+                            self.awaiting = (aw[0], aw[1], time.monotonic(), aw[3] + 1, aw[4])
                             self.relay_counts["resent"] += 1
                 if not stop.is_set() and time.monotonic() - self.last_event_at >= stall and self.busy():
                     e = self._bridge()
