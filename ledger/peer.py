@@ -10,12 +10,12 @@ their order the network so builds one chain of events hopping across the members
 each event strongly sees the round's witnesses after a few hops: 7 members order an
 event ~19 events after it (in-process model; random other-parents as in push-sync need
 ~100-126), and every event reaches every member once. A named member that does not
-answer (crashed, or the message was lost) is bridged: its namer sends the message again
-after 3 times the mean answer time (at least 6 ms), and any busy peer that hears no event for ``relay_stall_ms`` (randomised)
-makes one and names another; the silent member is then passed over for a second by
-every peer (the bridging message says so), and a member whose liveliness token has gone
-is not named at all. A peer that receives an event whose
-parents it lacks asks the sender for them. Extra chains (two peers bridged one stall)
+answer (frozen, or the message was lost) is bridged: its namer sends the message again
+after 3 times the mean answer time (at least 6 ms), and any busy peer that hears no
+event for ``relay_stall_ms`` (randomised) makes one and names another; the silent member
+is then passed over for a second by every peer (the bridging message says so), and a
+member whose liveliness token has gone (crashed) is not named at all. A peer that
+receives an event whose parents it lacks asks the sender for them. Extra chains (two peers bridged one stall)
 die out: a named member whose latest event is younger than the naming one ignores the
 name.
 Idle, a peer sends push-syncs (below) every ``gossip_ms`` as anti-entropy, without
