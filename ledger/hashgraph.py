@@ -113,11 +113,10 @@ class Hashgraph:
     def has(self, h: bytes) -> bool:
         return h in self.nodes
 
-    def insert(self, ev: Event, own: bool = False) -> None:
-        """Add an event whose parents are in the graph. ``own``: this peer signed it just
-        now (its signature is not checked again; every other event's is)."""
-        if ev.hash in self.nodes:
-            return
+    def check(self, ev: Event, own: bool = False) -> None:
+        """HashgraphError unless ``insert`` would take ev now: creator a member, parents
+        in the graph, signature good (not checked when ``own``), next position in its
+        creator's chain."""
         if not 0 <= ev.creator < self.n:
             raise HashgraphError(f"creator must be in [0, {self.n}) (got {ev.creator})")
         for p in (ev.self_parent, ev.other_parent):
@@ -131,6 +130,14 @@ class Hashgraph:
         expect = sp.ev.seq + 1 if sp else 0
         if ev.seq != expect:
             raise HashgraphError(f"sequence number {ev.seq}, expected {expect}")
+
+    def insert(self, ev: Event, own: bool = False) -> None:
+        """Add an event whose parents are in the graph. ``own``: this peer signed it just
+        now (its signature is not checked again; every other event's is)."""
+        if ev.hash in self.nodes:
+            return
+        self.check(ev, own)
+        sp = self.nodes.get(ev.self_parent) if ev.self_parent else None
         c = ev.creator
         twin = self.by_creator[c].get(ev.seq)
         if twin is not None:

@@ -207,8 +207,6 @@ class LedgerPeer:
                                                      congestion_control=zenoh.CongestionControl.BLOCK)
                            if self.relay else None)
         now = time.monotonic()
-        self.last_own_at = 0.0
-        """when this peer last made an event (CLOCK_MONOTONIC)"""
         self.last_event_at = now
         """when an event last came in or was made here (relay: the stall timer)"""
         self.named_at = [0.0] * cfg.peers
@@ -220,11 +218,11 @@ class LedgerPeer:
         """relay: a named member that did not answer is not named again before this"""
         self.want_at = 0.0
         self.pending_since = 0.0
-        self.gone: set[int] = set()
-        self.tell_silent: int | None = None
-        """relay: members whose liveliness token went away"""
-        self.keys_ = keys
         """when the oldest decision still waiting for an event of this peer came"""
+        self.gone: set[int] = set()
+        """relay: members whose liveliness token went away"""
+        self.tell_silent: int | None = None
+        """relay: a member this peer passed over, for its next relay message to say so"""
         self.awaiting: tuple[bytes, bytes, float, int, int] | None = None
         """relay: our last named event, its message, when it went out, how often resent, and
         the member it named"""
@@ -317,7 +315,7 @@ class LedgerPeer:
         now = time.monotonic()
         if e.transactions:
             self.in_flight[e.hash] = now
-        self.last_own_at = self.last_event_at = now
+        self.last_event_at = now
         self._publish_order()
 
     def _create(self, other: bytes | None) -> Event:
@@ -445,26 +443,22 @@ class LedgerPeer:
                     self.relay_counts["named_parents_missing"] += 1
             if self.waiting and now - self.want_at > RELAY_WANT_S:
                 self.want_at = now
-                ask = self._missing()
+                ask = self._sync_payload([])    # what we hold, and the parents we want
                 self.relay_counts["asked"] += 1
             self._publish_order()
         if ask:
-            self._send(self.pubs[sender], msgpack.packb({"from": self.cfg.index, "last": list(last), "head": None,
-                                                         "events": [], "want": ask}), "gossip")
+            self._send(self.pubs[sender], ask, "gossip")
 
     def _insertable(self, e: Event) -> bool:
-        """Whether the graph would take ``e`` now: its parents held, its position next in
-        its creator's chain, its signature good (checked here, so not again)."""
-        if self.hg.has(e.hash) or not 0 <= e.creator < self.cfg.peers:
+        """Whether the graph would take ``e`` now (its signature checked here, so that the
+        insertion need not check it again)."""
+        if self.hg.has(e.hash):
             return False
-        sp = self.hg.nodes.get(e.self_parent) if e.self_parent else None
-        if (e.self_parent and sp is None) or (e.other_parent and not self.hg.has(e.other_parent)):
+        try:
+            self.hg.check(e)
+        except HashgraphError:
             return False
-        if sp is not None and (sp.ev.creator != e.creator or sp.ev.seq + 1 != e.seq):
-            return False
-        if sp is None and e.seq != 0:
-            return False
-        return ed25519.verify(self.peer_pubs[e.creator], e.signature, e.content())
+        return True
 
     def _should_answer(self, top: Event) -> bool:
         """Named by ``top``: make the next event of the chain if a decision waits and
@@ -484,7 +478,7 @@ class LedgerPeer:
         """A member's liveliness token came or went (a crashed peer's goes within ms
         through the router): a gone member is not named."""
         try:
-            role, ident = self.keys_.parse_alive(str(sample.key_expr))
+            role, ident = self.k.parse_alive(str(sample.key_expr))
             j = int(ident)
         except (WireError, ValueError):
             return
@@ -554,10 +548,14 @@ class LedgerPeer:
                 return
             for j in self.pubs:
                 self.evidence_sent[j] = sent + len(out)
-            head = self.hg.heads[self.cfg.index]
-            payload = msgpack.packb({"from": self.cfg.index, "last": list(self.hg.nodes[head].last), "next": -1,
+            payload = msgpack.packb({"from": self.cfg.index, "last": self._held_vector(), "next": -1,
                                      "events": [encode_event(x) for x in out]})
         self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+
+    def _newest_other(self) -> bytes | None:
+        """The newest head of another member this peer holds (None before any)."""
+        others = [h for c, h in enumerate(self.hg.heads) if c != self.cfg.index and h]
+        return max(others, key=lambda h: (self.hg.nodes[h].ev.timestamp, h)) if others else None
 
     def _bridge(self, count: str = "made_bridging") -> Event | None:
         """Relay: busy and no event heard for a while (the named member is gone or its
@@ -569,11 +567,11 @@ class LedgerPeer:
             if count == "made_bridging" and j >= 0 and j != self.cfg.index and self.heard_at[j] < at:
                 self.silent_until[j] = now + RELAY_SILENT_S     # named, and no event of it since
                 self.tell_silent = j
-            others = [h for c, h in enumerate(self.hg.heads) if c != self.cfg.index and h]
-            if not others:
+            other = self._newest_other()
+            if other is None:
                 return None
             self.relay_counts[count] += 1
-            return self._create(max(others, key=lambda h: (self.hg.nodes[h].ev.timestamp, h)))
+            return self._create(other)
 
     def _held(self, x) -> bool:
         """A wire event this peer holds already (same creator, position and signature),
@@ -645,10 +643,10 @@ class LedgerPeer:
                 self.pending_since = time.monotonic()
             self.pending_tx.append(tx)
             self.submitted.setdefault(tx, time.monotonic())
-            others = [h for j, h in enumerate(self.hg.heads) if j != self.cfg.index and h]
+            other = self._newest_other()
             quiet = time.monotonic() - self.last_event_at > self.cfg.relay_stall_ms / 1000.0
-            if others and (quiet or not self.relay):
-                e = self._create(max(others, key=lambda h: (self.hg.nodes[h].ev.timestamp, h)))
+            if other is not None and (quiet or not self.relay):
+                e = self._create(other)
         if e is not None and self.relay:
             self._relay(e)              # starts a chain
         self.kick.set()
