@@ -859,6 +859,29 @@ def _proc_cpu_s(pids: list[int]) -> float:
     return total / tick
 
 
+def _tcp_bytes_at_port(port: int) -> tuple[int, int] | None:
+    """Bytes received and sent, summed over the established TCP connections whose local
+    port is ``port`` (a router's accepted connections), from the kernel's tcp_info
+    (``ss -ti``); None where ``ss`` is missing or does not report them."""
+    import re
+    import shutil
+    import subprocess
+
+    if shutil.which("ss") is None:
+        return None
+    out = subprocess.run(["ss", "-tinHO", "state", "established", "sport", "=", f":{port}"],
+                         capture_output=True, text=True).stdout
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    if not lines:
+        return None
+
+    def field(name: str, line: str) -> int:      # ss leaves a counter out while it is 0
+        m = re.search(rf"\b{name}:(\d+)", line)
+        return int(m.group(1)) if m else 0
+
+    return sum(field("bytes_received", ln) for ln in lines), sum(field("bytes_sent", ln) for ln in lines)
+
+
 def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
     """Bytes sent and CPU per logged critical event: HF-GAT (the record to one peer, into
     that peer's log, tree heads co-signed by the other peers as witnesses, the audit
@@ -896,6 +919,12 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                 # than the difference being measured
                 pids = [p.pid for p in net.peer_procs.values()]
                 cpu0 = _proc_cpu_s(pids)
+                router0 = _proc_cpu_s([net.procs[0].pid])
+                # what the network carries, at the router that every message crosses: the
+                # TCP bytes it receives (every message sent, once) and sends (every
+                # delivery, once per receiver), with Zenoh's framing; the processes' own counts
+                # above see a publication to six peers once and six queries six times
+                wire0 = _tcp_bytes_at_port(net.port)
                 t0 = _time.monotonic()
                 client_bytes = 0
                 if not mode.startswith("idle"):
@@ -910,11 +939,16 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                 _time.sleep(12.0)
                 wall = _time.monotonic() - t0
                 cpu = _proc_cpu_s(pids) - cpu0
+                router_cpu = _proc_cpu_s([net.procs[0].pid]) - router0
+                wire1 = _tcp_bytes_at_port(net.port)
         finally:
             net.close()
         res = net.results()
         sent = sum(sum(r["bytes_sent"].values()) + r["dht"]["bytes_out"] for r in res) + client_bytes
         return {"mode": mode, "wall_s": round(wall, 2), "bytes": sent, "cpu_s": round(cpu, 3),
+                "router_cpu_s": round(router_cpu, 3),
+                "wire_bytes": ({"into_router": wire1[0] - wire0[0], "out_of_router": wire1[1] - wire0[1]}
+                               if wire0 and wire1 else None),
                 "cpu_s_with_startup": round(sum(r["cpu_s"] for r in res), 3),
                 "logged": [r["audit"]["logged"] for r in res], "audit_records_stored": sum(r["audit"]["audit_records_stored"] for r in res),
                 "chain_blocks": [r["chain"]["blocks"] for r in res],
@@ -926,12 +960,21 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
 
     def per_event(row, base):
         scale = row["wall_s"] / base["wall_s"]
-        return {"bytes": round((row["bytes"] - base["bytes"] * scale) / events, 1),
-                "cpu_ms": round((row["cpu_s"] - base["cpu_s"] * scale) * 1000.0 / events, 3)}
+
+        def diff(f):
+            return (f(row) - f(base) * scale) / events
+
+        got = {"bytes_sent": round(diff(lambda r: r["bytes"]), 1),
+               "cpu_ms_peers": round(diff(lambda r: r["cpu_s"]) * 1000.0, 3)}
+        got["cpu_ms"] = round(got["cpu_ms_peers"] + diff(lambda r: r["router_cpu_s"]) * 1000.0, 3)
+        if row["wire_bytes"] and base["wire_bytes"]:
+            got["bytes"] = round(diff(lambda r: r["wire_bytes"]["into_router"] + r["wire_bytes"]["out_of_router"]), 1)
+        return got
 
     def reduction(a, b):
-        return {"bytes": round(1 - a["bytes"] / b["bytes"], 4) if b["bytes"] > 0 else None,
-                "cpu": round(1 - a["cpu_ms"] / b["cpu_ms"], 4) if b["cpu_ms"] > 0 else None}
+        return {what: round(1 - a[k] / b[k], 4) if k in a and k in b and b[k] > 0 else None
+                for what, k in (("bytes", "bytes"), ("cpu", "cpu_ms"), ("bytes_sent", "bytes_sent"),
+                                ("cpu_peers", "cpu_ms_peers"))}
 
     a, b, bp = per_event(hf, idle), per_event(bc, idle), per_event(bc_push, idle_push)
     return {"peers": peers, "events": events, "idle": idle, "hfgat": hf, "blockchain": bc,
@@ -954,14 +997,22 @@ def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int) -> dict:
     def mean(mode: str, what: str) -> float:
         return round(sum(r["per_event"][mode][what] for r in runs) / len(runs), 3)
 
-    pe = {m: {"bytes": mean(m, "bytes"), "cpu_ms": mean(m, "cpu_ms")} for m in modes}
+    what = [k for k in ("bytes", "cpu_ms", "bytes_sent", "cpu_ms_peers") if all(k in r["per_event"]["hfgat"] for r in runs)]
+    pe = {m: {k: mean(m, k) for k in what} for m in modes}
 
     def reduction(base: str) -> dict:
-        return {name: round(1 - pe["hfgat"][k] / pe[base][k], 4) if pe[base][k] > 0 else None
-                for name, k in (("bytes", "bytes"), ("cpu", "cpu_ms"))}
+        return {name: round(1 - pe["hfgat"][k] / pe[base][k], 4) if k in what and pe[base][k] > 0 else None
+                for name, k in (("bytes", "bytes"), ("cpu", "cpu_ms"), ("bytes_sent", "bytes_sent"),
+                                ("cpu_peers", "cpu_ms_peers"))}
 
     return {"peers": peers, "events": events, "repeats": repeats, "runs": runs, "per_event": pe,
             "baseline": "blockchain logging over the ledger's default (relay) gossip: the targets are judged on it",
+            "measures": {"bytes": "TCP bytes through the router (received plus sent, from the kernel's tcp_info): "
+                                  "what the network carries, every delivery counted; the targets are judged on it",
+                         "bytes_sent": "payload bytes the processes hand to Zenoh (one publication to six "
+                                       "peers counts once)",
+                         "cpu_ms": "CPU of the peers and of the router they all talk through (the targets)",
+                         "cpu_ms_peers": "CPU of the peers alone"},
             "reduction": reduction("blockchain"),
             "reduction_vs_push_gossip_blockchain": reduction("blockchain_push"),
             "reduction_per_run": [r["reduction"] for r in runs],
@@ -1227,12 +1278,13 @@ def _ledger_figure(doc: dict, path: Path) -> None:
     colors = {"hfgat": "tab:blue", "blockchain": "tab:gray", "blockchain_push": "silver"}
     labels = {"hfgat": "HF-GAT", "blockchain": "blockchain", "blockchain_push": "blockchain\npush gossip"}
     k = len(modes)
-    ax[1].bar(range(k), [pe[m]["bytes"] / 1000 for m in modes], color=[colors[m] for m in modes])
+    ax[1].bar(range(k), [pe[m].get("bytes", pe[m].get("bytes_sent", 0)) / 1000 for m in modes],
+              color=[colors[m] for m in modes])
     ax2 = ax[1].twinx()
     ax2.bar(range(k + 1, 2 * k + 1), [pe[m]["cpu_ms"] for m in modes], color=[colors[m] for m in modes])
     ax[1].set_xticks(list(range(k)) + list(range(k + 1, 2 * k + 1)),
                      [f"{labels[m]}\nkB" for m in modes] + [f"{labels[m]}\nCPU ms" for m in modes], fontsize=7)
-    ax[1].set(ylabel="kB sent per logged event", title="audit overhead per logged event")
+    ax[1].set(ylabel="kB on the wire per logged event", title="audit overhead per logged event")
     ax2.set_ylabel("CPU ms per logged event")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -13,6 +13,11 @@ forged request is dropped (and counted). Values are the signed mutable records o
 ``ledger.records`` (BEP 44 style), validated on put (signature, key, sequence number,
 compare-and-swap) and again by the reader on get.
 
+In a network smaller than k every node is a replica of every key: a store then goes out
+as one query on every node's key, which the router fans out (the record crosses the
+storing node's link once, not once per replica; replies come back from each node's own
+key).
+
 Reads are quorum reads: the ``read_quorum`` closest replicas that hold or should hold the
 key are asked together; the newest valid record wins, and replicas that returned
 nothing or an older one are sent the newest (read-repair). Every node republishes what
@@ -97,7 +102,9 @@ class DHTNode:
         self._small_network: tuple[float, frozenset[int]] | None = None
         """(when, who) of the last lookup that found fewer than k live nodes"""
         self.stats["puts_without_lookup"] = 0
-        self.queryable = session.declare_queryable(f"{base}/dht/{id_hex(self.id)}", self._on_query)
+        self.stats["stores_to_all"] = 0
+        self.key_expr = f"{base}/dht/{id_hex(self.id)}"
+        self.queryable = session.declare_queryable(self.key_expr, self._on_query)
 
     # ------------------------------------------------------------ server side
     def _on_query(self, query) -> None:
@@ -124,7 +131,7 @@ class DHTNode:
             self.known.add(caller)
             reply = self._serve(op, msg, caller)
         data = msgpack.packb(reply)
-        query.reply(query.key_expr, data)
+        query.reply(self.key_expr, data)    # its own key: a query to every node tells replies apart by it
         with self.lock:
             self.stats["bytes_out"] += len(data)
 
@@ -193,9 +200,41 @@ class DHTNode:
                 except (ValueError, TypeError, msgpack.UnpackException):
                     pass
             out[n] = rep
+        self._account(out, len(payload) * len(nodes))
+        return out
+
+    def rpc_all(self, nodes: list[int], msg: dict) -> dict[int, dict | None]:
+        """The same RPC to ``nodes`` when they are every other node of the network (a
+        small network's replica set): one query on every node's key at once, which the
+        router fans out, so the request crosses the caller's link once instead of once per
+        node. Replies are told apart by the key they come from; a node of ``nodes`` that
+        does not answer in time is None, as in ``rpc_many``."""
+        import zenoh
+
+        payload = self._request(msg)
+        want = set(nodes)
+        out: dict[int, dict | None] = {n: None for n in nodes}
+        prefix = f"{self.base}/dht/"
+        for r in self.s.get(f"{prefix}*", payload=payload, timeout=self.p.rpc_timeout_ms / 1000.0,
+                            target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                            allowed_destination=zenoh.Locality.REMOTE):
+            try:
+                if r.ok is None:
+                    continue
+                n = int(str(r.ok.key_expr)[len(prefix):], 16)
+                got = msgpack.unpackb(r.ok.payload.to_bytes(), raw=False)
+                if n in want and isinstance(got, dict):
+                    out[n] = got
+            except (ValueError, TypeError, msgpack.UnpackException):
+                pass
+        self._account(out, len(payload))
+        return out
+
+    def _account(self, out: dict[int, dict | None], sent: int) -> None:
+        """Counts and routing-table upkeep after RPCs whose replies are ``out``."""
         with self.lock:
-            self.stats["rpc_out"] += len(nodes)
-            self.stats["bytes_out"] += len(payload) * len(nodes)
+            self.stats["rpc_out"] += len(out)
+            self.stats["bytes_out"] += sent
             for n, rep in out.items():
                 if rep is None:
                     self.stats["rpc_timeouts"] += 1
@@ -203,7 +242,25 @@ class DHTNode:
                 else:
                     self.table.seen(n, time.monotonic())
                     self.known.add(n)
-        return out
+
+    def _whole_network(self, nodes: list[int]) -> bool:
+        """Are ``nodes`` every other live node of a network smaller than k (the routing
+        table's, holding at least what the last lookup that saw the whole network found)?
+        Then every node is a replica of every key, and a query to every node's key
+        reaches them (and any node the table has not met yet, a replica as well)."""
+        with self.lock:
+            small = self._small_network
+            return (small is not None and time.monotonic() - small[0] < self.p.small_network_s
+                    and len(nodes) > 1 and small[1] <= set(nodes) | {self.id})
+
+    def _to_replicas(self, nodes: list[int], msg: dict) -> dict[int, dict | None]:
+        """A store to a record's replicas: one query to all when they are the whole
+        network, else one per replica."""
+        if self._whole_network(nodes):
+            with self.lock:
+                self.stats["stores_to_all"] += 1
+            return self.rpc_all(nodes, msg)
+        return self.rpc_many(nodes, msg)
 
     def bootstrap(self, known: list[int]) -> int:
         """Join: ping the known nodes, then look up our own id (fills the buckets)."""
@@ -290,7 +347,7 @@ class DHTNode:
         here, others = self.replicas(t, self._closest_for_put(t))
         ok = self._store_here(rec, cas) if here else 0
         msg = {"op": "store", "target": key, "record": record_to_wire(rec), "cas": cas}
-        replies = self.rpc_many(others, msg)
+        replies = self._to_replicas(others, msg)
         ok += sum(1 for r in replies.values() if r and r.get("ok"))
         return ok
 
@@ -327,7 +384,7 @@ class DHTNode:
                 groups.setdefault(tuple(idx), []).append(n)
             for idx, nodes in groups.items():
                 msg = {"op": "store_many", "items": [[recs[i].key, record_to_wire(recs[i]), None] for i in idx]}
-                for rep in self.rpc_many(nodes, msg).values():
+                for rep in self._to_replicas(nodes, msg).values():
                     res = rep.get("results") if rep and rep.get("ok") else None
                     if isinstance(res, list) and len(res) == len(idx):
                         for i, r in zip(idx, res):

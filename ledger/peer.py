@@ -949,7 +949,7 @@ class LedgerPeer:
         if not made:
             return
         try:
-            replicas = self.dht.put_many([r for _, r in made])    # one RPC per replica for the batch
+            replicas = self.dht.put_many([r for _, r in made])    # one RPC for the batch (to all replicas at once in a small network)
         except Exception as exc:  # a DHT failure must not stop the peer; it is counted
             print(f"ledger {self.cfg.index}: audit store failed: {exc}", file=sys.stderr)
             replicas = [0] * len(made)

@@ -174,8 +174,8 @@ def test_forged_and_malformed_requests_are_dropped_and_counted(swarm, router):
 
 def test_in_a_network_smaller_than_k_a_put_reaches_every_node_without_a_lookup(router):
     """With 4 nodes and k = 5 every node is among any key's k closest: once a lookup has
-    found the whole network smaller than k, puts go to the table's live nodes directly;
-    with the window set to 0 every put looks up, and both reach the same replicas."""
+    found the whole network smaller than k, puts go to the table's live nodes directly,
+    in one query to every node's key; with the window set to 0 every put looks up, and both reach the same replicas."""
     import zenoh
 
     from hfgat.zconf import client_config
@@ -193,10 +193,12 @@ def test_in_a_network_smaller_than_k_a_put_reaches_every_node_without_a_lookup(r
             for j in range(3):
                 assert writer.put(sign(_key(200 + j), b"v%d" % j, 1)) == 4
             looked_up = len(writer.lookup_rounds) - before
-            if window:
+            if window:   # the replicas are the whole network: one query to all of them
                 assert writer.stats["puts_without_lookup"] == 3 and looked_up == 0
+                assert writer.stats["stores_to_all"] == 3 and writer.stats["rpc_timeouts"] == 0
             else:
                 assert writer.stats["puts_without_lookup"] == 0 and looked_up == 3
+                assert writer.stats["stores_to_all"] == 0
             assert all(len(nd.store) == 3 for nd in nodes)
             for nd in nodes:
                 nd.close()

@@ -1,0 +1,32 @@
+"""The benchmarks' kernel-side measures, checked against real sockets."""
+
+import shutil
+import socket
+import time
+
+import pytest
+
+from hfgat.bench import _tcp_bytes_at_port
+
+
+@pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2)")
+def test_router_side_tcp_bytes_count_what_crossed_the_listening_port():
+    srv = socket.create_server(("127.0.0.1", 0))
+    port = srv.getsockname()[1]
+    cli = socket.create_connection(("127.0.0.1", port))
+    conn, _ = srv.accept()
+    try:
+        assert _tcp_bytes_at_port(port) == (0, 0)
+        cli.sendall(b"x" * 10000)
+        conn.sendall(b"y" * 3000)
+        got = b""
+        while len(got) < 3000:
+            got += cli.recv(4096)
+        end = time.monotonic() + 2.0
+        while _tcp_bytes_at_port(port) != (10000, 3000) and time.monotonic() < end:
+            time.sleep(0.02)
+        # received by the listening side, sent by it; the client's own socket is not counted
+        assert _tcp_bytes_at_port(port) == (10000, 3000)
+    finally:
+        for s in (conn, cli, srv):
+            s.close()
