@@ -84,6 +84,9 @@ class AgentConfig:
     """at most one critical-event proof per this many seconds"""
     fl_pos_weight: float = 1.0
     """weight of the positives in the federated head's loss (1: plain BCE)"""
+    fl_experience: int = 0
+    """0: local steps on the last 32 self-labelled windows; N: on 32 drawn from a
+    reservoir of N windows sampled over the whole mission"""
 
 
 class Agent:
@@ -117,7 +120,7 @@ class Agent:
             self.fed = FederatedClient(self.policy.model, cfg.uav, self.region, cfg.region_members or cfg.region_size,
                                        np.random.default_rng(derive_seed(cfg.seed, "uav-fl", cfg.uav)), cfg.dp,
                                        cfg.privacy_budget or None, cfg.attack or None, cfg.byzantine_in_region,
-                                       pos_weight=cfg.fl_pos_weight)
+                                       pos_weight=cfg.fl_pos_weight, experience=cfg.fl_experience)
 
     def on_ordered(self, raw: bytes) -> None:
         """An ordered ledger decision; a new coordinator of this UAV's region takes effect

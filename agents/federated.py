@@ -31,6 +31,10 @@ from . import attacks
 from .features import SelfLabeler
 
 
+BATCH = 32
+"""self-labelled windows per local gradient"""
+
+
 def _load_malloc_trim():
     try:
         import ctypes
@@ -69,7 +73,7 @@ class FederatedClient:
     def __init__(self, model, uav: int, region: int, region_size: int, rng: np.random.Generator,
                  dp: str = "adaptive", budget: float | None = None, attack: str | None = None,
                  n_byzantine_region: int = 0, clip: float = RELEASE_CLIP, delta: float = RELEASE_DELTA,
-                 period_s: float = 2.0, pos_weight: float = 1.0) -> None:
+                 period_s: float = 2.0, pos_weight: float = 1.0, experience: int = 0) -> None:
         self.model, self.uav, self.region = model, uav, region
         self.region_size = region_size
         self.rng = rng
@@ -83,7 +87,12 @@ class FederatedClient:
         self.version = 0
         self.threat = 0.0
         self.labeler = SelfLabeler(radius=RISK_RADIUS_M, horizon=RISK_HORIZON_S)
-        self.data: deque = deque(maxlen=32)
+        self.experience = experience
+        self.data: deque | list = deque(maxlen=BATCH) if experience == 0 else []
+        """the UAV's self-labelled windows: the last BATCH, or (``experience`` > 0) a
+        uniform sample of all the mission's so far, ``experience`` at most (Algorithm R)"""
+        self.seen = 0
+        """self-labelled windows so far"""
         self.history: deque = deque(maxlen=10)
         self.last_send = 0.0
         self.sent = 0
@@ -115,11 +124,25 @@ class FederatedClient:
         if len(ids):
             self.labeler.add(t, ids, feats, own)
         self.labeler.observe(t, all_ids, all_dist)
-        for f, o, y in self.labeler.ready(t):
-            self.data.append((f, o, y))
+        for row in self.labeler.ready(t):
+            self.seen += 1
+            if self.experience == 0 or len(self.data) < self.experience:
+                self.data.append(row)
+            else:
+                j = int(self.rng.integers(self.seen))
+                if j < self.experience:
+                    self.data[j] = row
+
+    def _batch(self) -> list:
+        """The windows of one local step: all the recent ones, or BATCH drawn from the
+        reservoir (windows from the whole mission: consecutive windows repeat the same
+        encounters, a sample of the mission's does not)."""
+        if self.experience == 0 or len(self.data) <= BATCH:
+            return list(self.data)
+        return [self.data[i] for i in self.rng.choice(len(self.data), size=BATCH, replace=False)]
 
     def _gradient(self, flip: bool = False) -> np.ndarray:
-        rows = list(self.data)
+        rows = self._batch()
         N = max(len(r[0]) for r in rows)
         T, F = rows[0][0].shape[1:]
         feats = np.zeros((len(rows), N, T, F), dtype=np.float32)

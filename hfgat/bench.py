@@ -380,7 +380,8 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
               attacks_: tuple[str, ...] = ("signflip", "scale", "gaussian", "labelflip", "alie", "ipm"),
               scenario: str = "crossing", name: str = "federated-crossing", server_lr: float = 0.2, extras: bool = True,
               summarize_only: bool = False, privacy_seeds: tuple[int, ...] = (1, 2, 3),
-              attack_seeds: tuple[int, ...] = (1,), resume: bool = False, fl_pos_weight: float = 1.0) -> dict:
+              attack_seeds: tuple[int, ...] = (1,), resume: bool = False, fl_pos_weight: float = 1.0,
+              fl_experience: int = 0) -> dict:
     """Layer-2 learning under attack: for each gradient attack with f of n UAVs Byzantine,
     trimmed mean (the paper) and FedAvg side by side; the clean run; the false-position
     attack; static epsilon 0.1 and 1.0 beside adaptive over ``privacy_seeds`` missions;
@@ -416,7 +417,8 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
             return _federated_row(tag, json.loads(path.read_text()), held)
         print(f"bench federated: {tag} ...", file=sys.stderr, flush=True)
         res = Launcher(RunOptions(scenario, n, duration, run_seed, "lockstep", True, str(runs_dir / tag), quiet=True,
-                                  figures=False, server_lr=server_lr, fl_pos_weight=fl_pos_weight, **kw)).run()
+                                  figures=False, server_lr=server_lr, fl_pos_weight=fl_pos_weight,
+                                  fl_experience=fl_experience, **kw)).run()
         return _federated_row(tag, res, held)
 
     def tagged(base, s):

@@ -43,6 +43,9 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--privacy-budget", type=float, default=0.0, help="total epsilon per UAV (0: no limit)")
     p.add_argument("--fl-pos-weight", type=float, default=1.0,
                    help="weight of the positives in the federated loss (1: plain BCE; 61: balanced for crossing)")
+    p.add_argument("--fl-experience", type=int, default=0,
+                   help="0: local steps on the last 32 self-labelled windows; N (32-4096): on 32 drawn from a "
+                        "reservoir of N windows of the whole mission")
     p.add_argument("--ledger-peers", type=int, default=0, help="ledger peer processes (4-10; 0: none)")
 
 
@@ -142,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--name", default="federated-crossing", help="results file name (NAME.json)")
     fe.add_argument("--server-lr", type=float, default=0.2, help="eta of Algorithm 1")
     fe.add_argument("--fl-pos-weight", type=float, default=1.0, help="the runs' --fl-pos-weight (1: plain BCE)")
+    fe.add_argument("--fl-experience", type=int, default=0, help="the runs' --fl-experience (0: the last 32 windows)")
     fe.add_argument("--privacy-seeds", default="1,2,3,4,5", help="missions of adaptive vs static epsilon")
     fe.add_argument("--attack-seeds", default="1,2,3,4,5", help="missions of each attack with the trimmed mean")
     fe.add_argument("--resume", action="store_true", help="run only the missions without results under NAME-runs/")
@@ -159,7 +163,7 @@ def _cmd_run(a) -> int:
                       not a.no_figures, stack=a.stack, privacy_epsilon=a.privacy_epsilon, checkpoint=a.checkpoint,
                       fl=not a.no_fl, byzantine=a.byzantine, attack=a.attack, aggregation=a.aggregation, dp=a.dp,
                       privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers, server_lr=a.server_lr,
-                      fl_pos_weight=a.fl_pos_weight)
+                      fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
     launcher = Launcher(opts)
     res = launcher.run()
     if res.get("end_reason") == "interrupted":
@@ -330,7 +334,7 @@ def _cmd_bench(a) -> int:
         bench.federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name,
                         server_lr=a.server_lr, extras=not a.skip_extras, summarize_only=a.summarize_only,
                         privacy_seeds=seeds["privacy_seeds"], attack_seeds=seeds["attack_seeds"], resume=a.resume,
-                        fl_pos_weight=a.fl_pos_weight)
+                        fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
         return 0
     if a.bench == "avoidance":
         seeds = tuple(int(s) for s in a.seeds.split(",") if s.strip().isdigit())

@@ -71,6 +71,9 @@ class RunOptions:
     head was trained); (1 - p) / p (61 for crossing's 1.6 % near misses) makes the loss's
     optimum decide at 0.8, where the accuracy is scored (hfgat bench privacy --objective
     balanced)"""
+    fl_experience: int = 0
+    """the UAVs' experience for local steps: 0 the last 32 self-labelled windows; N a
+    reservoir of N windows sampled over the whole mission, 32 drawn from it per step"""
     ledger_peers: int = 0
     """ledger peer processes (0: none; else 4-10)"""
 
@@ -143,6 +146,8 @@ class Launcher:
             raise ConfigError(f"--privacy-budget: expected >= 0 (got {opts.privacy_budget})")
         if not 0 < opts.fl_pos_weight <= 1e4:
             raise ConfigError(f"--fl-pos-weight: expected a weight in (0, 10000] (got {opts.fl_pos_weight})")
+        if opts.fl_experience != 0 and not 32 <= opts.fl_experience <= 4096:
+            raise ConfigError(f"--fl-experience: expected 0 (the last 32 windows) or 32 to 4096 (got {opts.fl_experience})")
         self.opts = opts
         over = {"uavs": opts.uavs, "duration": opts.duration, "seed": opts.seed, **(opts.overrides or {})}
         self.spec = world_spec.load(opts.scenario, over)
@@ -411,7 +416,8 @@ class Launcher:
             d = json.loads(f.read_text())
             regions.setdefault(d["region"], []).append(d)
         out = {"aggregation": self.opts.aggregation, "server_lr": self.opts.server_lr, "dp": self.opts.dp,
-               "fl_pos_weight": self.opts.fl_pos_weight, "byzantine_uavs": self.byzantine,
+               "fl_pos_weight": self.opts.fl_pos_weight, "fl_experience": self.opts.fl_experience,
+               "byzantine_uavs": self.byzantine,
                "attack": self.opts.attack or None, "server_deaths": self.server_deaths, "regions": []}
         for r, servers in sorted(regions.items()):
             lead = max(servers, key=lambda d: (d["published"], -d["index"]))
@@ -516,7 +522,7 @@ class Launcher:
                                   ledger_peers=opts.ledger_peers, altitude_cap_m=spec.world.altitude_cap_m,
                                   geofence_margin_m=spec.world.geofence_margin_m,
                                   speed_limit_m_s=SPEED_LIMIT_FACTOR * spec.dynamics.v_max,
-                                  fl_pos_weight=opts.fl_pos_weight)
+                                  fl_pos_weight=opts.fl_pos_weight, fl_experience=opts.fl_experience)
                 c = Child("uav", i, server.spawn(ctx, cfg, log_path))
                 self.children.append(c)
                 self.uav_children[i] = c

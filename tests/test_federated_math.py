@@ -146,6 +146,51 @@ def test_stealthy_attacks_are_noise_matched_and_blunt_ones_are_not():
     assert np.linalg.norm(client("scale")._attack(g, 1.0)) > 10 * max(norms)
 
 
+def test_experience_is_the_last_windows_or_a_reservoir_of_the_whole_mission():
+    """Default: local steps on the last 32 self-labelled windows. With a reservoir of 64
+    (Algorithm R): at most 64 kept, a uniform sample of every window so far (early and
+    late ones alike), and each step draws 32 distinct windows from it."""
+    from agents.agent import DEFAULT_CHECKPOINT
+    from agents.federated import BATCH, FederatedClient
+    from agents.tgat import HFGATModel
+
+    model, _ = HFGATModel.load(DEFAULT_CHECKPOINT)
+
+    class Windows:                     # stands in for the self-labeller: window q is ready at time q
+        def __init__(self):
+            self.q = 0
+
+        def add(self, *a):
+            pass
+
+        def observe(self, *a):
+            pass
+
+        def ready(self, t):
+            out = []
+            while self.q <= t:
+                out.append((np.full((1, 2, 3), self.q, np.float32), np.zeros(3, np.float32), np.zeros(1)))
+                self.q += 1
+            return out
+
+    kept = {}
+    for experience in (0, 64):
+        c = FederatedClient(model, 1, 0, 30, np.random.default_rng(5), "off", experience=experience)
+        c.labeler = Windows()
+        for t in range(2000):
+            c.record(float(t), np.zeros(0), np.zeros(0), np.zeros(3), np.zeros(0), np.zeros(0))
+        kept[experience] = sorted(int(r[0][0, 0, 0]) for r in c.data)
+        assert c.seen == 2000
+        batch = [int(r[0][0, 0, 0]) for r in c._batch()]
+        assert len(batch) == BATCH == len(set(batch)) and set(batch) <= set(kept[experience])
+    assert kept[0] == list(range(2000 - BATCH, 2000))
+    res = kept[64]
+    assert len(res) == 64 == len(set(res))
+    # uniform over the stream: windows from each quarter of it, mean near the middle
+    assert all(any(a <= q < a + 500 for q in res) for a in (0, 500, 1000, 1500))
+    assert 700 < np.mean(res) < 1300
+
+
 def test_leave_one_out_medians_match_brute_force():
     rng = np.random.default_rng(3)
     for n in range(2, 12):
