@@ -19,7 +19,7 @@ from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
 from .attacks import false_position
 from .controller import ControllerParams, choose_velocity, goal_velocity
-from .features import Sample, TrackTable
+from .features import EXPERIENCE, POS_WEIGHT, Sample, TrackTable
 from .hierarchy import HierarchicalPolicy
 from .orca import orca_velocity
 from .privacy import privatize
@@ -82,9 +82,9 @@ class AgentConfig:
     """speed limit proven at critical events"""
     critical_min_interval_s: float = 2.0
     """at most one critical-event proof per this many seconds"""
-    fl_pos_weight: float = 1.0
+    fl_pos_weight: float = POS_WEIGHT
     """weight of the positives in the federated head's loss (1: plain BCE)"""
-    fl_experience: int = 0
+    fl_experience: int = EXPERIENCE
     """0: local steps on the last 32 self-labelled windows; N: on 32 drawn from a
     reservoir of N windows sampled over the whole mission"""
 

@@ -18,6 +18,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+POS_WEIGHT = 61.0
+"""the positives' weight in the local loss by default: (1 - p) / p for the near-miss
+rate p = 1.6 % of the shipped head's training data, so that the loss's optimum decides
+at 0.8, where the risk is used and scored (hfgat bench privacy --objective balanced:
+with plain BCE, for which the head was trained, learning cannot raise the balanced
+accuracy at 0.8 and only the noise moves it)"""
+EXPERIENCE = 256
+"""self-labelled windows a UAV keeps by default, a uniform sample of its mission's"""
 N_FEATURES = 12
 N_OWN = 6
 POS_SCALE = 100.0

@@ -28,13 +28,11 @@ from regional_server.privacy import (RELEASE_CLIP, RELEASE_DELTA, Accountant, cl
                                      privatize_update)
 
 from . import attacks
-from .features import SelfLabeler
+from .features import EXPERIENCE, POS_WEIGHT, SelfLabeler
 
 
 BATCH = 32
 """self-labelled windows per local gradient"""
-
-
 def _load_malloc_trim():
     try:
         import ctypes
@@ -194,7 +192,7 @@ class FederatedClient:
         disc = tuple(sorted(self.suspects))
         self.suspects.clear()
         return wire.GradUpdate(f"uav/{self.uav}", self.uav, self.region, self.version, out.astype(np.float32),
-                               len(self.data), round(self.acct.epsilon, 6), disc, eps or 0.0)
+                               len(self.data), round(self.acct.epsilon, 6), disc, eps or 0.0, self.sent)
 
     def _as_sent(self, g: np.ndarray, eps: float | None) -> np.ndarray:
         """Clipped and noised as an honest release at ``eps`` would be (not accounted:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from agents.features import EXPERIENCE, POS_WEIGHT
+
 from .errors import ConfigError, RunError
 
 
@@ -41,11 +43,12 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--server-lr", type=float, default=0.2, help="eta of Algorithm 1 (default 0.2)")
     p.add_argument("--dp", default="adaptive", help="adaptive (eq. 5), static:<epsilon> or off")
     p.add_argument("--privacy-budget", type=float, default=0.0, help="total epsilon per UAV (0: no limit)")
-    p.add_argument("--fl-pos-weight", type=float, default=1.0,
-                   help="weight of the positives in the federated loss (1: plain BCE; 61: balanced for crossing)")
-    p.add_argument("--fl-experience", type=int, default=0,
-                   help="0: local steps on the last 32 self-labelled windows; N (32-4096): on 32 drawn from a "
-                        "reservoir of N windows of the whole mission")
+    p.add_argument("--fl-pos-weight", type=float, default=POS_WEIGHT,
+                   help=f"weight of the positives in the federated loss (default {POS_WEIGHT:g}: balanced for the "
+                        "shipped head's 1.6 %% near misses; 1: plain BCE)")
+    p.add_argument("--fl-experience", type=int, default=EXPERIENCE,
+                   help=f"local steps on 32 windows drawn from a reservoir of N (32-4096, default {EXPERIENCE}) "
+                        "sampled over the whole mission; 0: on the last 32")
     p.add_argument("--ledger-peers", type=int, default=0, help="ledger peer processes (4-10; 0: none)")
 
 
@@ -144,8 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--attacks", default="signflip,scale,gaussian,labelflip,alie,ipm")
     fe.add_argument("--name", default="federated-crossing", help="results file name (NAME.json)")
     fe.add_argument("--server-lr", type=float, default=0.2, help="eta of Algorithm 1")
-    fe.add_argument("--fl-pos-weight", type=float, default=1.0, help="the runs' --fl-pos-weight (1: plain BCE)")
-    fe.add_argument("--fl-experience", type=int, default=0, help="the runs' --fl-experience (0: the last 32 windows)")
+    fe.add_argument("--fl-pos-weight", type=float, default=POS_WEIGHT, help="the runs' --fl-pos-weight (1: plain BCE)")
+    fe.add_argument("--fl-experience", type=int, default=EXPERIENCE, help="the runs' --fl-experience (0: the last 32 windows)")
     fe.add_argument("--privacy-seeds", default="1,2,3,4,5", help="missions of adaptive vs static epsilon")
     fe.add_argument("--attack-seeds", default="1,2,3,4,5", help="missions of each attack with the trimmed mean")
     fe.add_argument("--resume", action="store_true", help="run only the missions without results under NAME-runs/")

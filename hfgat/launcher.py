@@ -23,6 +23,7 @@ from .keys import Keys
 from .proc import cpu_s, pss_mb, send_signal
 from .stats import percentiles
 from .progress import ProgressBar
+from agents.features import EXPERIENCE, POS_WEIGHT
 
 UAVS_PER_ROUTER = 250
 
@@ -66,12 +67,12 @@ class RunOptions:
     """adaptive, static:<eps> or off"""
     privacy_budget: float = 0.0
     """total epsilon per UAV for its updates (0: no limit)"""
-    fl_pos_weight: float = 1.0
+    fl_pos_weight: float = POS_WEIGHT
     """weight of the positives in the UAVs' federated loss: 1 plain BCE (as the shipped
     head was trained); (1 - p) / p (61 for crossing's 1.6 % near misses) makes the loss's
     optimum decide at 0.8, where the accuracy is scored (hfgat bench privacy --objective
     balanced)"""
-    fl_experience: int = 0
+    fl_experience: int = EXPERIENCE
     """the UAVs' experience for local steps: 0 the last 32 self-labelled windows; N a
     reservoir of N windows sampled over the whole mission, 32 drawn from it per step"""
     ledger_peers: int = 0

@@ -274,7 +274,8 @@ class GradUpdate:
     """UAV -> regional server: a privatised model delta against ``base_version``, with
     the UAV's evidence for the threat score (false-position discrepancies it saw).
     ``epsilon`` is the total the UAV's accountant has spent, ``release_epsilon`` the one
-    this delta was released at (0: without noise), which sets its noise std."""
+    this delta was released at (0: without noise), which sets its noise std; ``seq``
+    numbers the UAV's releases, so the server counts what the network lost."""
 
     KIND: ClassVar[str] = "grad"
     src: str
@@ -286,18 +287,20 @@ class GradUpdate:
     epsilon: float = 0.0
     discrepancies: tuple[int, ...] = ()
     release_epsilon: float = 0.0
+    seq: int = 0
+    """the UAV's release number (1, 2, ...): gaps are updates the network lost"""
 
     def body(self) -> dict:
         return {"uav": self.uav, "region": self.region, "base_version": self.base_version, "delta": _pack(self.delta),
                 "samples": self.samples, "epsilon": self.epsilon, "discrepancies": list(self.discrepancies),
-                "release_epsilon": self.release_epsilon}
+                "release_epsilon": self.release_epsilon, "seq": self.seq}
 
     @classmethod
     def from_body(cls, src: str, d: dict) -> "GradUpdate":
         k = "GradUpdate"
         return cls(src, _int(d, "uav", k), _int(d, "region", k), _int(d, "base_version", k), _array(d, "delta", k),
                    _int(d, "samples", k), _float(d, "epsilon", k), _ints(d, "discrepancies", k),
-                   _float(d, "release_epsilon", k))
+                   _float(d, "release_epsilon", k), _int(d, "seq", k))
 
 
 @dataclass(frozen=True, eq=False)

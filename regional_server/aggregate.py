@@ -216,6 +216,21 @@ def drift_score(stat: float, reference_stats, z_scale: float = 3.5) -> float:
     return excess_score(stat, reference_stats, z_scale, mad_floor=0.15)
 
 
+def sequence_loss(windows) -> float:
+    """The share of messages lost, from each sender's recent sequence numbers (a window of
+    the last ones received per sender, as RTP receivers count loss): the numbers a window
+    spans that did not arrive, over all it spans. Clock-free: a lockstep run whose
+    simulated time runs slower than the wall clock, or a sender with nothing to send
+    yet, loses nothing. 0 when nothing has arrived."""
+    spanned = got = 0
+    for w in windows:
+        seqs = set(w)
+        if seqs:
+            spanned += max(seqs) - min(seqs) + 1
+            got += len(seqs)
+    return 1.0 - got / spanned if spanned else 0.0
+
+
 def threat_score(r_reject: float, d_anomaly: float, c_comm: float,
                  alpha: float = 0.5, beta: float = 0.3, gamma: float = 0.2) -> float:
     """Eq. 4: theta = alpha r_reject + beta d_anomaly + gamma c_comm, each in [0, 1]."""

@@ -33,7 +33,7 @@ from hfgat.decisions import ordered_tx, region_uav
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
-from .aggregate import threat_score
+from .aggregate import sequence_loss, threat_score
 from .algorithm1 import RegionalAggregator
 from .privacy import ReleasePolicy, parse_dp, release_sigma
 
@@ -43,6 +43,8 @@ POLICY_REFUSED = "release epsilon"
 
 
 RESUBMIT_S = 2.0
+SEQ_WINDOW = 10
+"""release numbers kept per UAV for the communication anomaly"""
 
 
 @dataclass(frozen=True)
@@ -69,8 +71,6 @@ class ServerConfig:
     eta: float = 0.2
     """server learning rate (hfgat bench privacy: at 0.02 neither learning nor DP noise
     moves the head within a mission)"""
-    send_period_s: float = 2.0
-    """how often each UAV sends an update (for the communication anomaly)"""
     threat_period_s: float = 1.0
     """how often the threat score is published"""
     global_period_s: float = 10.0
@@ -98,7 +98,8 @@ class RegionalServer:
         self.members = set(cfg.members)
         self.policy = ReleasePolicy(cfg.dp)
         self.verdicts: deque = deque(maxlen=200)
-        self.arrivals: deque = deque(maxlen=2000)
+        self.seqs: dict[int, deque] = {}
+        """per UAV, the release numbers of its last SEQ_WINDOW updates received"""
         self.discrepancy_msgs: deque = deque(maxlen=200)
         self.epsilon: dict[int, float] = {}
         self.malformed = 0
@@ -171,7 +172,8 @@ class RegionalServer:
                 # servers of the region see the same updates and decide alike)
                 self._quarantine(uav)
             self.verdicts.append(v.accepted or v.reason.startswith("waiting"))
-            self.arrivals.append(time.monotonic())
+            if g.seq > 0:
+                self.seqs.setdefault(uav, deque(maxlen=SEQ_WINDOW)).append(g.seq)
             self.discrepancy_msgs.append(bool(g.discrepancies))
             self.epsilon[uav] = g.epsilon
             changed = self.agg.version != before
@@ -319,12 +321,11 @@ class RegionalServer:
             r_reject = 1.0 - (sum(v) / len(v)) if v else 0.0
             d = list(self.discrepancy_msgs)
             d_anomaly = sum(d) / len(d) if d else 0.0
-            now = time.monotonic()
-            window = 10.0
-            got = sum(1 for t in self.arrivals if now - t <= window)
-            span = min(window, now - self.t0)
-            expected = len(self.members) * span / self.cfg.send_period_s
-            c_comm = float(np.clip(1.0 - got / expected, 0.0, 1.0)) if expected >= len(self.members) else 0.0
+            # the updates the network lost, from the UAVs' release numbers (it was the
+            # arrival rate against the send period in wall-clock time: in a lockstep run,
+            # whose simulated seconds take longer than wall ones, and while UAVs had no
+            # experience to send yet, that read as 40-100 % loss in a clean region)
+            c_comm = sequence_loss(self.seqs.values())
         theta = threat_score(r_reject, d_anomaly, c_comm)
         return wire.Threat(self.name, self.cfg.region, theta, r_reject, d_anomaly, c_comm)
 

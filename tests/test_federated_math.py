@@ -5,7 +5,7 @@ import pytest
 
 from agents import attacks
 from regional_server.aggregate import (anomaly_score, leave_one_out_medians, byzantine_bound, epsilon_adaptive, fedavg, staleness_weight,
-                                       threat_score, trimmed_mean)
+                                       sequence_loss, threat_score, trimmed_mean)
 from regional_server.privacy import (Accountant, ReleasePolicy, clip, gaussian_sigma, privatize_update, rdp_to_dp,
                                      rdp_gaussian)
 
@@ -189,6 +189,13 @@ def test_experience_is_the_last_windows_or_a_reservoir_of_the_whole_mission():
     # uniform over the stream: windows from each quarter of it, mean near the middle
     assert all(any(a <= q < a + 500 for q in res) for a in (0, 500, 1000, 1500))
     assert 700 < np.mean(res) < 1300
+
+
+def test_communication_anomaly_is_the_share_of_release_numbers_lost():
+    assert sequence_loss([]) == 0.0 and sequence_loss([[]]) == 0.0
+    assert sequence_loss([[1, 2, 3], [7, 8]]) == 0.0                  # none lost, however late they start
+    assert sequence_loss([[1, 2, 4], [5, 8]]) == pytest.approx(1 - 5 / 8)   # 3 of 4 and 2 of 4 arrived
+    assert sequence_loss([[3, 1, 2, 2]]) == 0.0                       # reordered, duplicated
 
 
 def test_leave_one_out_medians_match_brute_force():

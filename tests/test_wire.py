@@ -34,8 +34,9 @@ def random_messages(seed):
 
 
 def test_federated_messages_round_trip_and_reject_bad_arrays():
-    g = wire.GradUpdate("uav/1", 1, 0, 3, np.arange(5, dtype=np.float32), 10, 0.5, (2, 3), 0.64)
+    g = wire.GradUpdate("uav/1", 1, 0, 3, np.arange(5, dtype=np.float32), 10, 0.5, (2, 3), 0.64, 7)
     d = wire.decode(wire.encode(g))
+    assert d.seq == 7
     np.testing.assert_array_equal(d.delta, g.delta)
     assert (d.uav, d.region, d.base_version, d.samples, d.discrepancies) == (1, 0, 3, 10, (2, 3))
     assert (d.epsilon, d.release_epsilon) == (0.5, 0.64)
