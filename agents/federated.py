@@ -28,7 +28,7 @@ from regional_server.privacy import (RELEASE_CLIP, RELEASE_DELTA, Accountant, cl
                                      privatize_update)
 
 from . import attacks
-from .features import EXPERIENCE, POS_WEIGHT, SelfLabeler
+from .features import SelfLabeler
 
 
 BATCH = 32

@@ -1,11 +1,12 @@
-"""Zero-knowledge compliance proofs (eq. 3) on ristretto255: Pedersen commitments,
-Fiat-Shamir Schnorr OR proofs (Cramer-Damgard-Schoenmakers) per bit, and a bit-
-decomposition range proof, so a UAV proves "altitude under the cap" or "speed under the
-limit" about a committed value without revealing it.
+"""Zero-knowledge compliance proofs (eq. 3) on ristretto255: Pedersen commitments and a
+range proof made of Fiat-Shamir Schnorr OR proofs, one per base-4 digit, chained into a
+Borromean ring signature (``RangeProof``), so a UAV proves "altitude under the cap" or
+"speed under the limit" about a committed value without revealing it.
 
     C = v G + r H            H = hash-to-group("HF-GAT/pedersen/H"): nobody knows log_G H
-    v in [0, 2^n)  <=>  C = sum 2^i C_i,  each C_i commits to a bit (OR proof);
-                        C_{n-1} is derived from C and the others, not sent
+    v in [0, 2^n)  <=>  C = sum C_i,  C_i commits to d_i 4^i with d_i in {0, 1, 2, 3}
+                        (an OR proof over the four; the top digit a bit if n is odd);
+                        C_{m-1} is derived from C and the others, not sent
     v <= cap       <=>  cap G - C commits to cap - v in [0, 2^n)  (blinding -r)
 
 The group is libsodium's (through ``rbcl``). Scalars are 32-byte little-endian mod l.
@@ -72,109 +73,148 @@ def _valid_point(p: bytes) -> bool:
     return isinstance(p, (bytes, bytearray)) and len(p) == POINT and bool(rbcl.crypto_core_ristretto255_is_valid_point(p))
 
 
-@dataclass(frozen=True)
-class BitProof:
-    """A CDS OR proof in challenge form: the challenges and responses of both branches
-    (128 bytes); the verifier recomputes the commitments a0, a1 from them and checks that
-    the challenges add up to the Fiat-Shamir hash (the commitment form, a0 a1 c0 z0 z1,
-    is 160 bytes and costs the same)."""
-
-    c0: int
-    c1: int
-    z0: int
-    z1: int
-
-    def to_bytes(self) -> bytes:
-        return _s(self.c0) + _s(self.c1) + _s(self.z0) + _s(self.z1)
-
-    @classmethod
-    def from_bytes(cls, b: bytes) -> "BitProof":
-        return cls(*(_i(b[32 * k:32 * (k + 1)]) for k in range(4)))
-
-
-def prove_bit(bit: int, r: int, c: bytes, ctx: bytes) -> BitProof:
-    """OR proof that C = r H (bit 0) or C - G = r H (bit 1)."""
-    targets = (c, sub(c, G))
-    k = rand_scalar()
-    fake = 1 - bit
-    c_f, z_f = rand_scalar(), rand_scalar()
-    a = [b"", b""]
-    a[bit] = mul(k, H)
-    a[fake] = sub(mul(z_f, H), mul(c_f, targets[fake]))
-    ch = _challenge(b"bit/2", ctx, c, a[0], a[1])
-    cs, zs = [0, 0], [0, 0]
-    cs[bit], zs[bit] = (ch - c_f) % L, (k + (ch - c_f) * r) % L
-    cs[fake], zs[fake] = c_f, z_f
-    return BitProof(cs[0], cs[1], zs[0], zs[1])
-
-
-def verify_bit(c: bytes, p: BitProof, ctx: bytes) -> bool:
-    if not all(0 <= x < L for x in (p.c0, p.c1, p.z0, p.z1)):
-        return False        # non-canonical scalars (a malleated proof)
-    a0 = sub(mul(p.z0, H), mul(p.c0, c))
-    a1 = sub(mul(p.z1, H), mul(p.c1, sub(c, G)))
-    return (p.c0 + p.c1) % L == _challenge(b"bit/2", ctx, c, a0, a1)
-
-
-BIT_PROOF = 128
+def _ring_sizes(bits: int) -> list[int]:
+    """Members of each digit's ring: base-4 digits (4 members: 0, 1, 2, 3), the top one a
+    bit (2 members) when ``bits`` is odd, so the proven range is exactly [0, 2^bits)."""
+    m = (bits + 1) // 2
+    return [4] * (m - 1) + [2 if bits % 2 else 4]
 
 
 @dataclass(frozen=True)
 class RangeProof:
-    """Bit commitments C_0 .. C_{n-2} and n bit proofs; C_{n-1} is not sent, the
-    verifier derives it from C = sum 2^i C_i (the group has prime order, so 2^(n-1) is
-    invertible), which also makes the sum hold by construction."""
+    """A Borromean ring signature (Maxwell and Poelstra 2015, the range proofs of
+    Confidential Transactions) over the digits of v in base 4: digit commitments
+    C_i = d_i 4^i G + r_i H with sum r_i = r, so sum C_i = C; for each digit an OR proof
+    over its ring of keys P_ij = C_i - j 4^i G (j = 0..3): a Schnorr proof for the one key
+    whose H-discrete log the prover knows (r_i, at j = d_i), simulated for the others. The
+    rings' challenge chains are closed by one shared Fiat-Shamir hash e0, so a proof is e0
+    and one response per ring member: 80 bytes per bit with the digit commitments, half
+    the 160 of per-bit CDS OR proofs (four responses and three challenges per 2 bits in a
+    1-of-4 CDS proof would be 128). C_{m-1} is not sent: it is C minus the others."""
 
     bits: int
     commitments: tuple[bytes, ...]
-    proofs: tuple[BitProof, ...]
+    e0: int
+    responses: tuple[tuple[int, ...], ...]
 
     def to_bytes(self) -> bytes:
-        return bytes([self.bits]) + b"".join(self.commitments) + b"".join(p.to_bytes() for p in self.proofs)
+        return (bytes([self.bits]) + b"".join(self.commitments) + _s(self.e0)
+                + b"".join(_s(x) if 0 <= x < 2 ** 256 else b"\xff" * 32 for ring in self.responses for x in ring))
 
     @classmethod
     def from_bytes(cls, b: bytes) -> "RangeProof":
-        n = b[0]
-        want = 1 + (n - 1) * POINT + n * BIT_PROOF
-        if not 1 <= n <= 64 or len(b) != want:
-            raise ValueError(f"range proof of {n} bits must be {want} bytes (got {len(b)}; 1 to 64 bits)")
-        cs = tuple(b[1 + POINT * i: 1 + POINT * (i + 1)] for i in range(n - 1))
-        off = 1 + POINT * (n - 1)
-        ps = tuple(BitProof.from_bytes(b[off + BIT_PROOF * i: off + BIT_PROOF * (i + 1)]) for i in range(n))
-        return cls(n, cs, ps)
+        n = b[0] if b else 0
+        if not 1 <= n <= 64:
+            raise ValueError(f"a range proof has 1 to 64 bits (got {n})")
+        sizes = _ring_sizes(n)
+        want = 1 + (len(sizes) - 1) * POINT + 32 + 32 * sum(sizes)
+        if len(b) != want:
+            raise ValueError(f"range proof of {n} bits must be {want} bytes (got {len(b)})")
+        cs = tuple(b[1 + POINT * i: 1 + POINT * (i + 1)] for i in range(len(sizes) - 1))
+        off = 1 + POINT * (len(sizes) - 1)
+        e0 = _i(b[off:off + 32])
+        off += 32
+        rings = []
+        for size in sizes:
+            rings.append(tuple(_i(b[off + 32 * j: off + 32 * (j + 1)]) for j in range(size)))
+            off += 32 * size
+        return cls(n, cs, e0, tuple(rings))
 
 
-def _last_commitment(c: bytes, cs: tuple[bytes, ...], bits: int) -> bytes:
-    """C_{n-1} = (C - sum_{i < n-1} 2^i C_i) / 2^(n-1) (the sum by doubling, Horner)."""
-    acc = IDENTITY
-    for ci in reversed(cs):
-        acc = add(add(acc, acc), ci)
-    return mul(pow(1 << (bits - 1), -1, L), sub(c, acc))
+def _ring_message(c: bytes, cs: list[bytes], bits: int, ctx: bytes) -> bytes:
+    """What every challenge of a range proof binds: the context, the commitment, the
+    number of bits and every digit commitment."""
+    h = hashlib.sha512(b"hfgat-range/borromean/1")
+    for part in (ctx, c, bytes([bits]), *cs):
+        h.update(len(part).to_bytes(4, "big"))
+        h.update(part)
+    return h.digest()
+
+
+def _ring_keys(cs: list[bytes], sizes: list[int]) -> list[list[bytes]]:
+    """P_ij = C_i - j 4^i G."""
+    keys = []
+    for i, (ci, size) in enumerate(zip(cs, sizes)):
+        step = base(4 ** i)
+        ring = [ci]
+        for _ in range(size - 1):
+            ring.append(sub(ring[-1], step))
+        keys.append(ring)
+    return keys
+
+
+def _next_challenge(msg: bytes, r: bytes, i: int, j: int) -> int:
+    return _challenge(b"ring", msg, r, i.to_bytes(2, "big"), bytes([j]))
+
+
+def _first_challenge(msg: bytes, e0: int, i: int) -> int:
+    return _challenge(b"start", msg, _s(e0), i.to_bytes(2, "big"))
 
 
 def prove_range(v: int, r: int, c: bytes, bits: int, ctx: bytes) -> RangeProof:
-    """v in [0, 2^bits) for C = v G + r H; the bit blindings sum (weighted) to r."""
+    """v in [0, 2^bits) for C = v G + r H (the digit blindings sum to r)."""
+    if not 1 <= bits <= 64:
+        raise ValueError(f"a range proof has 1 to 64 bits (got {bits})")
     if not 0 <= v < 2 ** bits:
         raise ValueError(f"value {v} is outside [0, 2^{bits}): no honest proof exists")
-    rs = [rand_scalar() for _ in range(bits - 1)]
-    acc = sum((1 << i) * ri for i, ri in enumerate(rs)) % L
-    last = ((r - acc) * pow(1 << (bits - 1), -1, L)) % L
-    rs.append(last)
-    cs, ps = [], []
-    for i in range(bits):
-        b = (v >> i) & 1
-        ci = commit(b, rs[i])
-        cs.append(ci)
-        ps.append(prove_bit(b, rs[i], ci, ctx + i.to_bytes(2, "big")))
-    return RangeProof(bits, tuple(cs[:-1]), tuple(ps))
+    return _prove_digits(v, r, c, bits, ctx)
+
+
+def _prove_digits(v: int, r: int, c: bytes, bits: int, ctx: bytes) -> RangeProof:
+    """The prover's steps, without the range check (a test runs them on values out of
+    range: the derived top commitment then falls outside its ring)."""
+    sizes = _ring_sizes(bits)
+    m = len(sizes)
+    digits = [(v >> (2 * i)) & (size - 1) for i, size in enumerate(sizes)]
+    rs = [rand_scalar() for _ in range(m - 1)]
+    rs.append((r - sum(rs)) % L)
+    cs = [commit(d * 4 ** i, ri) for i, (d, ri) in enumerate(zip(digits, rs))]
+    msg = _ring_message(c, cs[:-1], bits, ctx)
+    keys = _ring_keys(cs, sizes)
+    ks = [rand_scalar() for _ in range(m)]
+    resp = [[0] * size for size in sizes]
+    ends = []
+    for i in range(m):      # from the known member to the ring's end
+        R = mul(ks[i], H)
+        for j in range(digits[i] + 1, sizes[i]):
+            e = _next_challenge(msg, R, i, j)
+            resp[i][j] = rand_scalar()
+            R = sub(mul(resp[i][j], H), mul(e, keys[i][j]))
+        ends.append(R)
+    e0 = _challenge(b"e0", msg, *ends)
+    for i in range(m):      # from e0 round to the known member, which closes the ring
+        e = _first_challenge(msg, e0, i)
+        for j in range(digits[i]):
+            resp[i][j] = rand_scalar()
+            R = sub(mul(resp[i][j], H), mul(e, keys[i][j]))
+            e = _next_challenge(msg, R, i, j + 1)
+        resp[i][digits[i]] = (ks[i] + e * rs[i]) % L
+    return RangeProof(bits, tuple(cs[:-1]), e0, tuple(tuple(x) for x in resp))
 
 
 def verify_range(c: bytes, p: RangeProof, ctx: bytes) -> bool:
-    if (not _valid_point(c) or not 1 <= p.bits <= 64 or len(p.commitments) != p.bits - 1
-            or len(p.proofs) != p.bits or not all(_valid_point(ci) for ci in p.commitments)):
+    if not (1 <= p.bits <= 64 and _valid_point(c)):
         return False
-    cs = p.commitments + (_last_commitment(c, p.commitments, p.bits),)
-    return all(verify_bit(ci, p.proofs[i], ctx + i.to_bytes(2, "big")) for i, ci in enumerate(cs))
+    sizes = _ring_sizes(p.bits)
+    if (len(p.commitments) != len(sizes) - 1 or not all(_valid_point(ci) for ci in p.commitments)
+            or [len(ring) for ring in p.responses] != sizes
+            or not all(0 <= x < L for ring in p.responses for x in ring) or not 0 <= p.e0 < L):
+        return False        # malformed, or non-canonical scalars (a malleated proof)
+    acc = IDENTITY
+    for ci in p.commitments:
+        acc = add(acc, ci)
+    cs = list(p.commitments) + [sub(c, acc)]
+    msg = _ring_message(c, list(p.commitments), p.bits, ctx)
+    keys = _ring_keys(cs, sizes)
+    ends = []
+    for i, size in enumerate(sizes):
+        e = _first_challenge(msg, p.e0, i)
+        for j in range(size):
+            R = sub(mul(p.responses[i][j], H), mul(e, keys[i][j]))
+            if j + 1 < size:
+                e = _next_challenge(msg, R, i, j + 1)
+        ends.append(R)
+    return p.e0 == _challenge(b"e0", msg, *ends)
 
 
 # ---------------------------------------------------------------- compliance rules

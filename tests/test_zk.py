@@ -1,9 +1,12 @@
-"""Pedersen commitments, OR proofs and range proofs on ristretto255."""
+"""Pedersen commitments and Borromean range proofs (OR proofs per base-4 digit) on
+ristretto255."""
+
+import dataclasses
 
 import pytest
 
-from ledger.zk import (BitProof, ComplianceProof, H, G, commit, prove_at_most, prove_bit, prove_range, rand_scalar,
-                       verify_at_most, verify_bit, verify_range)
+from ledger.zk import (ComplianceProof, H, G, L, RangeProof, commit, prove_at_most, prove_range, rand_scalar,
+                       verify_at_most, verify_range)
 
 
 def test_commitments_are_homomorphic_and_hiding_keys_differ():
@@ -14,14 +17,29 @@ def test_commitments_are_homomorphic_and_hiding_keys_differ():
     assert G != H
 
 
-@pytest.mark.parametrize("bit", [0, 1])
-def test_bit_proofs(bit):
-    r = rand_scalar()
-    c = commit(bit, r)
-    p = prove_bit(bit, r, c, b"ctx")
-    assert verify_bit(c, p, b"ctx")
-    assert not verify_bit(c, p, b"other context")
-    assert not verify_bit(commit(2, r), prove_bit(bit, r, commit(2, r), b"ctx"), b"ctx")  # 2 is no bit
+@pytest.mark.parametrize("bits", [1, 2, 3, 11, 12])
+def test_every_digit_of_every_range_verifies_and_the_range_is_exact(bits):
+    """Odd bit counts end in a 2-member ring: 2^bits itself is out of range."""
+    for v in sorted({0, 1, 2, 3, 2 ** bits // 3, 2 ** bits - 2, 2 ** bits - 1} & set(range(2 ** bits))):
+        r = rand_scalar()
+        c = commit(v, r)
+        assert verify_range(c, prove_range(v, r, c, bits, b"ctx"), b"ctx"), (bits, v)
+    with pytest.raises(ValueError, match="outside"):
+        prove_range(2 ** bits, 1, commit(2 ** bits, 1), bits, b"ctx")
+
+
+def test_the_provers_steps_on_a_value_out_of_range_do_not_verify():
+    """Run on v >= 2^bits (or a negative v, i.e. l - k), the prover's steps commit to the
+    low digits; the top commitment the verifier derives, C minus the others, then commits
+    to more than a digit, which no member of its ring matches."""
+    from ledger.zk import _prove_digits
+
+    for bits, v in ((4, 16), (4, 21), (5, 32), (12, 5000), (12, L - 1), (11, L - 300)):
+        r = rand_scalar()
+        c = commit(v, r)
+        assert not verify_range(c, _prove_digits(v, r, c, bits, b"ctx"), b"ctx"), (bits, v)
+        w = v % 2 ** bits                                       # the same steps in range do
+        assert verify_range(commit(w, r), _prove_digits(w, r, commit(w, r), bits, b"ctx"), b"ctx")
 
 
 def test_range_proof_verifies_and_tampering_fails():
@@ -30,10 +48,14 @@ def test_range_proof_verifies_and_tampering_fails():
     p = prove_range(40000, r, c, 16, b"ctx")
     assert verify_range(c, p, b"ctx")
     assert not verify_range(commit(40001, r), p, b"ctx")
-    raw = bytearray(p.to_bytes())
-    raw[40] ^= 1
-    from ledger.zk import RangeProof
-    assert not verify_range(c, RangeProof.from_bytes(bytes(raw)), b"ctx")
+    for pos in (1, 40, 1 + 7 * 32 + 5, len(p.to_bytes()) - 1):    # a commitment, e0, a response
+        raw = bytearray(p.to_bytes())
+        raw[pos] ^= 1
+        try:
+            tampered = RangeProof.from_bytes(bytes(raw))
+        except ValueError:
+            continue
+        assert not verify_range(c, tampered, b"ctx"), pos
     with pytest.raises(ValueError):
         prove_range(70000, r, commit(70000, r), 16, b"ctx")   # out of range: no honest proof
 
@@ -56,22 +78,29 @@ def test_speed_rule_and_malformed_bytes():
     assert verify_at_most(p, b"e")
     with pytest.raises(ValueError):
         ComplianceProof.from_bytes(p.to_bytes()[:-5])
-    bad = BitProof(1, 2, 3, 4)
-    assert not verify_bit(commit(0, 1), bad, b"e")
-    r = rand_scalar()
-    good = prove_bit(1, r, commit(1, r), b"e")
-    from ledger.zk import L
-    assert verify_bit(commit(1, r), good, b"e")
-    malleated = BitProof(good.c0 + L, good.c1, good.z0, good.z1)     # the same value mod l
-    assert not verify_bit(commit(1, r), malleated, b"e")
+    rp = p.range_proof
+    derived = __import__("ledger.zk", fromlist=["sub"]).sub(__import__("ledger.zk", fromlist=["base"]).base(1200),
+                                                            p.commitment)
+    assert verify_range(derived, rp, b"espeed_cms")
+    # the same values mod l, not canonical: a malleated proof is refused
+    ring0 = (rp.responses[0][0] + L,) + rp.responses[0][1:]
+    assert not verify_range(derived, dataclasses.replace(rp, responses=(ring0,) + rp.responses[1:]), b"espeed_cms")
+    assert not verify_range(derived, dataclasses.replace(rp, e0=rp.e0 + L), b"espeed_cms")
+    # each part tampered
+    assert not verify_range(derived, dataclasses.replace(rp, e0=(rp.e0 + 1) % L), b"espeed_cms")
+    ring_last = rp.responses[-1][:-1] + ((rp.responses[-1][-1] + 1) % L,)
+    assert not verify_range(derived, dataclasses.replace(rp, responses=rp.responses[:-1] + (ring_last,)), b"espeed_cms")
+    assert not verify_range(derived, dataclasses.replace(rp, commitments=rp.commitments[1:] + rp.commitments[:1]),
+                            b"espeed_cms")
+    assert not verify_range(derived, dataclasses.replace(rp, bits=11), b"espeed_cms")   # another ring layout
 
 
 def test_range_proof_size_and_a_proof_for_another_commitment():
-    from ledger.zk import RangeProof
     r = rand_scalar()
     c = commit(1234, r)
     p = prove_range(1234, r, c, 16, b"ctx")
-    assert len(p.to_bytes()) == 1 + 15 * 32 + 16 * 128          # the top bit's commitment is derived
+    # 8 digits: 7 commitments (the top one is derived), e0, 4 responses per digit
+    assert len(p.to_bytes()) == 1 + 7 * 32 + 32 + 8 * 4 * 32
     assert RangeProof.from_bytes(p.to_bytes()) == p
     assert not verify_range(commit(1234, r + 1), p, b"ctx")       # derives another top commitment
     with pytest.raises(ValueError, match="must be"):
