@@ -111,9 +111,15 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(tmp_path):
         run = json.loads((out / "run.json").read_text())
         keys = Keys(run["run"])
         with zenoh.open(client_config(run["routers"][:1])) as s:
+            # a fresh session drops what it puts until it has heard of the subscriber
+            # (seen on a loaded machine: 3 of the 5 reached agent 0)
+            to_agent = s.declare_publisher(keys.obs(0))
+            to_world = s.declare_publisher(keys.act(1))
+            wait_for(lambda: to_agent.matching_status and to_world.matching_status, 20,
+                     "the subscribers of agent 0 and of the world to be known")
             for _ in range(5):
-                s.put(keys.obs(0), b"\x00not msgpack")       # to agent 0
-                s.put(keys.act(1), b"\xc1")                   # to the world
+                to_agent.put(b"\x00not msgpack")                   # to agent 0
+                to_world.put(b"\xc1")                             # to the world
                 s.put(keys.act(2), wire.encode(wire.Start("x", (1,))))   # foreign kind on the act key
                 s.put(keys.act(4), wire.encode(wire.Action("x", 1, 3, (0.0, 0.0, 0.0), 0.1)))  # wrong UAV
                 time.sleep(0.05)
