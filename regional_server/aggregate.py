@@ -218,17 +218,18 @@ def drift_score(stat: float, reference_stats, z_scale: float = 3.5) -> float:
 
 def sequence_loss(windows) -> float:
     """The share of messages lost, from each sender's recent sequence numbers (a window of
-    the last ones received per sender, as RTP receivers count loss): the numbers a window
-    spans that did not arrive, over all it spans. Clock-free: a lockstep run whose
-    simulated time runs slower than the wall clock, or a sender with nothing to send
-    yet, loses nothing. 0 when nothing has arrived."""
-    spanned = got = 0
+    the last ones received per sender, as RTP receivers count loss): per sender, the
+    numbers its window spans that did not arrive over all it spans; the median over the
+    senders, so that a minority sending made-up numbers (a jump of 10^9 would read as all
+    lost) cannot raise it. Clock-free: a lockstep run whose simulated time runs slower than
+    the wall clock, or a sender with nothing to send yet, loses nothing. 0 when nothing
+    has arrived."""
+    rates = []
     for w in windows:
         seqs = set(w)
         if seqs:
-            spanned += max(seqs) - min(seqs) + 1
-            got += len(seqs)
-    return 1.0 - got / spanned if spanned else 0.0
+            rates.append(1.0 - len(seqs) / (max(seqs) - min(seqs) + 1))
+    return float(np.median(rates)) if rates else 0.0
 
 
 def threat_score(r_reject: float, d_anomaly: float, c_comm: float,

@@ -194,8 +194,11 @@ def test_experience_is_the_last_windows_or_a_reservoir_of_the_whole_mission():
 def test_communication_anomaly_is_the_share_of_release_numbers_lost():
     assert sequence_loss([]) == 0.0 and sequence_loss([[]]) == 0.0
     assert sequence_loss([[1, 2, 3], [7, 8]]) == 0.0                  # none lost, however late they start
-    assert sequence_loss([[1, 2, 4], [5, 8]]) == pytest.approx(1 - 5 / 8)   # 3 of 4 and 2 of 4 arrived
+    assert sequence_loss([[1, 2, 4], [5, 8]]) == pytest.approx((0.25 + 0.5) / 2)   # 3 of 4 and 2 of 4 arrived
+    assert sequence_loss([[1, 2, 4], [5, 8], [1, 2, 3]]) == pytest.approx(0.25)     # the median sender
     assert sequence_loss([[3, 1, 2, 2]]) == 0.0                       # reordered, duplicated
+    # two liars of five claiming huge gaps do not move it
+    assert sequence_loss([[1, 2, 3]] * 3 + [[1, 10 ** 9]] * 2) == 0.0
 
 
 def test_leave_one_out_medians_match_brute_force():
