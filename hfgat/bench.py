@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.features import EXPERIENCE, POS_WEIGHT
+
 from .launcher import Launcher, RunOptions
 
 
@@ -380,8 +382,8 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
               attacks_: tuple[str, ...] = ("signflip", "scale", "gaussian", "labelflip", "alie", "ipm"),
               scenario: str = "crossing", name: str = "federated-crossing", server_lr: float = 0.2, extras: bool = True,
               summarize_only: bool = False, privacy_seeds: tuple[int, ...] = (1, 2, 3),
-              attack_seeds: tuple[int, ...] = (1,), resume: bool = False, fl_pos_weight: float | None = None,
-              fl_experience: int | None = None) -> dict:
+              attack_seeds: tuple[int, ...] = (1,), resume: bool = False, fl_pos_weight: float = POS_WEIGHT,
+              fl_experience: int = EXPERIENCE) -> dict:
     """Layer-2 learning under attack: for each gradient attack with f of n UAVs Byzantine,
     trimmed mean (the paper) and FedAvg side by side; the clean run; the false-position
     attack; static epsilon 0.1 and 1.0 beside adaptive over ``privacy_seeds`` missions;
@@ -404,7 +406,6 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
     runs_dir = out / f"{name}-runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     held = _held_out_set(runs_dir / "held-out.npz", scenario, n, duration)
-    fl = {k: v for k, v in (("fl_pos_weight", fl_pos_weight), ("fl_experience", fl_experience)) if v is not None}
 
     def one(tag, run_seed=seed, **kw):
         path = runs_dir / tag / "results.json"
@@ -418,7 +419,8 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
             return _federated_row(tag, json.loads(path.read_text()), held)
         print(f"bench federated: {tag} ...", file=sys.stderr, flush=True)
         res = Launcher(RunOptions(scenario, n, duration, run_seed, "lockstep", True, str(runs_dir / tag), quiet=True,
-                                  figures=False, server_lr=server_lr, **fl, **kw)).run()
+                                  figures=False, server_lr=server_lr, fl_pos_weight=fl_pos_weight,
+                                  fl_experience=fl_experience, **kw)).run()
         return _federated_row(tag, res, held)
 
     def tagged(base, s):
@@ -466,8 +468,7 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
                                     "(a run without a near miss: the negatives' recall); closed-loop, beside it"},
            "held_out_windows": int(len(held["y"])), "held_out_positives": int(held["y"].sum()),
            "uavs": n, "byzantine": f, "duration_s": duration, "seed": seed, "attack_seeds": list(attack_seeds),
-           "server_lr": server_lr, "fl_pos_weight": RunOptions.fl_pos_weight if fl_pos_weight is None else fl_pos_weight,
-           "fl_experience": RunOptions.fl_experience if fl_experience is None else fl_experience,
+           "server_lr": server_lr, "fl_pos_weight": fl_pos_weight, "fl_experience": fl_experience,
            "scenario": scenario, "clean_adaptive": clean, "attacks": rows, "false_position": fp,
            "privacy": privacy,
            "static_dp": {k: privacy[f"static {k}"]["runs"][privacy_seeds.index(seed)] for k in ("0.1", "1.0")}

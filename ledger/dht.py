@@ -94,15 +94,13 @@ class DHTNode:
         self.lock = threading.Lock()
         self.stats = {"rpc_in": 0, "rpc_out": 0, "rpc_timeouts": 0, "malformed": 0, "forged": 0,
                       "puts_rejected": 0, "gets_rejected": 0, "read_repairs": 0, "republished": 0,
-                      "bytes_out": 0}
+                      "bytes_out": 0, "puts_without_lookup": 0, "stores_to_all": 0}
         self.lookup_rounds: list[int] = []
         self.known: set[int] = set()
         """every node id ever heard from (sizes the read quorum in a small network)"""
         self._last_republish = time.monotonic()
         self._small_network: tuple[float, frozenset[int]] | None = None
         """(when, who) of the last lookup that found fewer than k live nodes"""
-        self.stats["puts_without_lookup"] = 0
-        self.stats["stores_to_all"] = 0
         self.key_expr = f"{base}/dht/{id_hex(self.id)}"
         self.queryable = session.declare_queryable(self.key_expr, self._on_query)
 

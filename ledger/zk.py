@@ -99,7 +99,7 @@ class RangeProof:
 
     def to_bytes(self) -> bytes:
         return (bytes([self.bits]) + b"".join(self.commitments) + _s(self.e0)
-                + b"".join(_s(x) if 0 <= x < 2 ** 256 else b"\xff" * 32 for ring in self.responses for x in ring))
+                + b"".join(_s(x) for ring in self.responses for x in ring))
 
     @classmethod
     def from_bytes(cls, b: bytes) -> "RangeProof":
