@@ -9,6 +9,7 @@ small for it anyway). Ports are chosen free per run.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import time
 
@@ -23,6 +24,21 @@ def _base(mode: str) -> "zenoh.Config":
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("transport/shared_memory/enabled", "false")
     return conf
+
+
+LEAN_RUNTIME = "(rx: (handover: app), acc: (handover: app), app: (worker_threads: 1))"
+"""Zenoh's runtime for a process whose work is its Python callbacks (``ZENOH_RUNTIME``):
+the receive and accept tasks run on the one application worker instead of handing each
+message from a receive thread to an application thread. Measured here (7 ledger peers
+and their router on 2 cores): a peer's Zenoh threads use a quarter less CPU per message,
+and the clean consensus p50 fell from 47-53 to 43-44 ms (two runs each). Zenoh reads the
+variable when a process opens its first session."""
+
+
+def lean_runtime() -> None:
+    """Use LEAN_RUNTIME in this process unless ``ZENOH_RUNTIME`` is set already (the
+    user's choice wins); call before the first ``zenoh.open``."""
+    os.environ.setdefault("ZENOH_RUNTIME", LEAN_RUNTIME)
 
 
 def client_config(connect: list[str]) -> "zenoh.Config":

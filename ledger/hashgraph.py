@@ -365,6 +365,10 @@ class Hashgraph:
             famous = [ws[0] for ws in per.values() if len(ws) == 1]
             fresh = []
             for h in list(self._unordered):
+                # an event of a later round is no ancestor of round r's witnesses (rounds
+                # never fall along ancestry), so it cannot be received in r
+                if self.nodes[h].round > r:
+                    continue
                 times = self._received_times(h, famous) if famous else None
                 if times is not None:
                     times.sort()

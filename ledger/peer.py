@@ -203,8 +203,10 @@ class LedgerPeer:
         self.subs = [session.declare_subscriber(keys.ledger_sync(cfg.index), self._on_sync),
                      session.declare_subscriber(keys.ledger_submit(cfg.index), self._on_submit)]
         self.relay = cfg.gossip == "relay"
+        # not to this peer's own subscriber (it would only decode its own event again)
         self.pub_events = (session.declare_publisher(keys.ledger_events, express=True,
-                                                     congestion_control=zenoh.CongestionControl.BLOCK)
+                                                     congestion_control=zenoh.CongestionControl.BLOCK,
+                                                     allowed_destination=zenoh.Locality.REMOTE)
                            if self.relay else None)
         now = time.monotonic()
         self.last_event_at = now
@@ -423,6 +425,13 @@ class LedgerPeer:
                     self._put_relay(nxt, self._relay_payload(nxt, top))
             self._insert_all(events, checked)
             self.sent[sender] = list(last)      # what it held when it sent this
+            for e in events:
+                # a relayed event went to every member at once: count it as theirs, so that
+                # anti-entropy does not send it again (a member that lost it asks for it, or
+                # shows the gap in its next vector, which replaces this guess)
+                for j, have in self.sent.items():
+                    if j != sender and j != self.cfg.index and self.hg.has(e.hash):
+                        have[e.creator] = max(have[e.creator], e.seq)
             if named >= 0:
                 self.named_at[named] = now
                 self.last_named = (named, now)
@@ -1055,8 +1064,9 @@ class LedgerPeer:
 
 
 def main(cfg: PeerConfig) -> int:
-    from hfgat.zconf import client_config
+    from hfgat.zconf import client_config, lean_runtime
 
+    lean_runtime()
     die_with_parent()
     stop = install_stop_handlers()
     keys = Keys(cfg.run)
