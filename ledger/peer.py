@@ -28,7 +28,9 @@ last); j inserts them, then creates a new event whose other-parent is the sender
 latest event. Each event reaches a member 2-3 times; kept as the baseline of relay.
 
 In both, a decision is submitted through any one peer (``ledger/submit/<j>``) and goes
-into an event of that peer at once. Each peer publishes the ordered transactions (each
+into an event of that peer at once; in relay, while a chain runs, that peer also pushes a
+small decision (POOL_TX_BYTES) to every member, and the next member the chain names puts
+it into its event (it no longer waits for the chain to name its own peer, 3.7 hops p50). Each peer publishes the ordered transactions (each
 once) on ``ledger/ordered/<i>``, numbered.
 
 Why Zenoh rather than raw sockets: the swarm's processes already share the routers,
@@ -76,6 +78,15 @@ CHAIN_TX = b"chain "
 """the blockchain-logging baseline: the whole critical-event record goes through
 consensus, and every peer checks it and appends it to its hash chain"""
 IN_FLIGHT_S = 5.0
+POOL_TX_BYTES = 512
+"""relay: a decision of at most this many bytes submitted while a chain runs also goes
+to every member at once, and whichever member the chain names next puts it into its
+event; bigger ones (the blockchain-logging baseline's whole records) wait for their own
+peer's turn. Measured (7 peers, clean): the wait from submission to an event was p50
+5.9 ms, p95 14.4 ms (3.7 and 9 hops) for a decision that waited for its own peer"""
+POOL_MAX = 1000
+POOL_S = 5.0
+"""a pooled decision is dropped after this long (its own peer still holds it)"""
 RELAY_WANT_S = 0.005
 """relay: a peer missing parents asks the sender for them at most this often"""
 RELAY_SYNC_S = 0.02
@@ -190,6 +201,11 @@ class LedgerPeer:
         self.sent = {j: [-1] * cfg.peers for j in range(cfg.peers)}
         self.waiting: list[Event] = []
         self.pending_tx: list[bytes] = []
+        self.pool: dict[bytes, float] = {}
+        """relay: decisions other peers took in while a chain ran (POOL_TX_BYTES), and when"""
+        self.graph_txs: dict[bytes, None] = {}
+        """the transactions of the events in the graph not yet ordered (a pooled copy of
+        one is not taken again)"""
         self.submitted: dict[bytes, float] = {}
         self.latency_ms: list[float] = []
         self.published = 0
@@ -233,7 +249,8 @@ class LedgerPeer:
         self.named_by: bytes | None = None
         """relay: the event that named this peer, while its parents are still missing"""
         self.relay_counts = {"made_named": 0, "made_bridging": 0, "named_idle": 0, "named_superseded": 0,
-                             "named_parents_missing": 0, "asked": 0, "resent": 0, "made_waiting": 0}
+                             "named_parents_missing": 0, "asked": 0, "resent": 0, "made_waiting": 0,
+                             "pool_taken": 0}
         self.seen_tx: set[bytes] = set()
         self.kick = threading.Event()
         self.linger_until = 0.0
@@ -298,13 +315,26 @@ class LedgerPeer:
     def _now(self) -> int:
         return time.time_ns()
 
-    def _make(self, other: bytes | None) -> Event:
-        """This peer's next event, signed, carrying the waiting transactions (not yet in
-        the graph: ``_adopt`` puts it there)."""
+    def _make(self, other: bytes | None, exclude: tuple[bytes, ...] = ()) -> Event:
+        """This peer's next event, signed, carrying the waiting transactions, its own and
+        pooled ones (``exclude``: those of the event it answers, not yet in the graph).
+        The event is not yet in the graph: ``_adopt`` puts it there."""
         head = self.hg.heads[self.cfg.index]
         seq = self.hg.nodes[head].ev.seq + 1 if head else 0
-        txs = tuple(self.pending_tx[:50])
+        if exclude:
+            self.pending_tx = [t for t in self.pending_tx if t not in exclude]
+        txs = self.pending_tx[:50]
         self.pending_tx = self.pending_tx[50:]
+        if self.pool:
+            now = time.monotonic()
+            for t, at in list(self.pool.items()):
+                if len(txs) >= 50:
+                    break
+                del self.pool[t]
+                if now - at < POOL_S and t not in exclude and t not in txs:
+                    txs.append(t)
+                    self.relay_counts["pool_taken"] += 1
+        txs = tuple(txs)
         e = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now(), txs)
         if self.cfg.behaviour == "fork" and seq % 5 == 4 and self.fork_twin is None:
             # Byzantine: sign a second event on the same self-parent, for one other peer
@@ -314,11 +344,22 @@ class LedgerPeer:
 
     def _adopt(self, e: Event) -> None:
         self.hg.insert(e, own=True)
+        self._took(e)
         now = time.monotonic()
         if e.transactions:
             self.in_flight[e.hash] = now
         self.last_event_at = now
         self._publish_order()
+
+    def _took(self, e: Event) -> None:
+        """An event went into the graph: its transactions need no event of this peer."""
+        for t in e.transactions:
+            self.graph_txs[t] = None
+            self.pool.pop(t, None)
+            if t in self.pending_tx:
+                self.pending_tx.remove(t)
+        while len(self.graph_txs) > 4 * MAX_JOBS:
+            del self.graph_txs[next(iter(self.graph_txs))]
 
     def _create(self, other: bytes | None) -> Event:
         e = self._make(other)
@@ -339,6 +380,7 @@ class LedgerPeer:
                     continue
                 try:
                     self.hg.insert(e, own=e.hash == checked)
+                    self._took(e)
                     progress = True
                     self.last_event_at = self.heard_at[e.creator] = time.monotonic()
                     aw = self.awaiting
@@ -409,6 +451,10 @@ class LedgerPeer:
             raw = msg["events"]
             events = [decode_event(x) for x in raw if not self._held(x)]
             top = decode_event(raw[-1]) if raw else None
+            pooled = msg.get("txs", [])
+            if not (isinstance(pooled, list) and len(pooled) <= 50
+                    and all(isinstance(t, bytes) and len(t) <= POOL_TX_BYTES for t in pooled)):
+                raise ValueError("pooled decisions: a list of at most 50 byte strings of at most 512 bytes")
         except (ValueError, KeyError, TypeError, IndexError, msgpack.UnpackException):
             with self.lock:
                 self.malformed += 1
@@ -421,7 +467,7 @@ class LedgerPeer:
                     and self._insertable(top):
                 checked = top.hash
                 if self._should_answer(top):
-                    nxt = self._make(top.hash)
+                    nxt = self._make(top.hash, top.transactions)
                     self._put_relay(nxt, self._relay_payload(nxt, top))
             self._insert_all(events, checked)
             self.sent[sender] = list(last)      # what it held when it sent this
@@ -435,6 +481,10 @@ class LedgerPeer:
             if named >= 0:
                 self.named_at[named] = now
                 self.last_named = (named, now)
+            for t in pooled:
+                if t not in self.graph_txs and len(self.pool) < POOL_MAX \
+                        and hashlib.sha256(t).digest() not in self.seen_tx:
+                    self.pool.setdefault(t, now)
             silent = msg.get("silent")
             if isinstance(silent, int) and 0 <= silent < self.cfg.peers and silent != self.cfg.index:
                 self.silent_until[silent] = now + RELAY_SILENT_S
@@ -646,7 +696,7 @@ class LedgerPeer:
         named within a few hops; an event made now would only join the chain then, as that
         event's self-parent)."""
         tx = sample.payload.to_bytes()
-        e = None
+        e = pool = None
         with self.lock:
             if not self.pending_tx:
                 self.pending_since = time.monotonic()
@@ -656,8 +706,14 @@ class LedgerPeer:
             quiet = time.monotonic() - self.last_event_at > self.cfg.relay_stall_ms / 1000.0
             if other is not None and (quiet or not self.relay):
                 e = self._create(other)
+            elif self.relay and len(tx) <= POOL_TX_BYTES:
+                # a chain runs: to every member, for whichever the chain names next
+                pool = msgpack.packb({"from": self.cfg.index, "last": self._held_vector(), "next": -1,
+                                      "events": [], "txs": [tx]})
         if e is not None and self.relay:
             self._relay(e)              # starts a chain
+        elif pool is not None:
+            self._send(self.pub_events, pool, "gossip", copies=self.cfg.peers - 1)
         self.kick.set()
 
     def busy(self) -> bool:
@@ -669,6 +725,12 @@ class LedgerPeer:
     def _busy(self) -> bool:
         if self.pending_tx or time.monotonic() < self.linger_until:
             return True
+        if self.pool:
+            old = time.monotonic() - POOL_S
+            for t in [t for t, at in self.pool.items() if at < old]:
+                del self.pool[t]
+            if self.pool:
+                return True
         if self.evidence and any(self.evidence_sent.get(j, 0) < len(self.evidence)
                                  for j in range(self.cfg.peers) if j != self.cfg.index):
             return True
@@ -743,6 +805,7 @@ class LedgerPeer:
                 self.linger_until = now + LINGER_S
             ev = self.hg.nodes[self.hg.order[pos]].ev
             for tx in ev.transactions:
+                self.graph_txs.pop(tx, None)
                 digest = hashlib.sha256(tx).digest()
                 if digest in self.seen_tx:
                     continue  # the same decision submitted twice takes effect once

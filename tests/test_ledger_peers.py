@@ -55,6 +55,49 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path, 
     assert (named > 50) if gossip == "relay" else named == 0, named
 
 
+def test_relay_decisions_submitted_while_a_chain_runs_go_into_the_next_named_members_events(tmp_path):
+    """All decisions through peer 0: the other members carry many of them (pooled; with
+    4 members about half: peer 0 is itself one of the next two named a third of the
+    time), and each still takes effect exactly once at every peer."""
+    import zenoh
+
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+
+    n, run = 4, "pooltest"
+    ep, procs = _start_peers(tmp_path, run, n)
+    try:
+        keys = Keys(run)
+        got = {i: [] for i in range(n)}
+
+        def on_order(sample):
+            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+            got[m["peer"]].append(m["tx"])
+
+        with zenoh.open(client_config([ep])) as s:
+            ls, sub = _watch(s, keys, n, on_order)
+            for bad in ([1, 2], [b"x" * 600]):      # not bytes; longer than a pooled decision may be
+                s.put(keys.ledger_events, msgpack.packb({"from": 1, "last": [-1] * n, "next": -1, "events": [],
+                                                         "txs": bad}), congestion_control=zenoh.CongestionControl.BLOCK)
+            txs = [f"quarantine uav {k}".encode() for k in range(40)]
+            for tx in txs:
+                s.put(keys.ledger_submit(0), tx, congestion_control=zenoh.CongestionControl.BLOCK)
+                time.sleep(0.015)
+            wait_for(lambda: all(len(got[i]) >= len(txs) for i in range(n)), 60, "every peer to order every decision")
+            time.sleep(0.5)         # a decision taken twice would be published twice by now
+            sub.undeclare()
+            ls.undeclare()
+    finally:
+        stop_processes(procs)
+    assert all(sorted(got[i]) == sorted(txs) for i in range(n))
+    res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(n)]
+    pooled = sum(r["relay"]["pool_taken"] for r in res if r["peer"] != 0)
+    assert pooled >= len(txs) // 4, (pooled, [r["relay"] for r in res])
+    assert res[0]["relay"]["pool_taken"] == 0      # its own decisions are not pooled to itself
+    assert sum(r["malformed"] for r in res if r["peer"] != 1) == 2 * (n - 1)   # dropped and counted
+
+
 def test_relay_bridges_a_frozen_member_that_is_named(tmp_path):
     """A member frozen by SIGSTOP keeps its liveliness token (its connection stays up)
     but answers nothing: when it is named, its namer's resends go unanswered and the
