@@ -56,9 +56,10 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path, 
 
 
 def test_relay_decisions_submitted_while_a_chain_runs_go_into_the_next_named_members_events(tmp_path):
-    """All decisions through peer 0: the other members carry many of them (pooled; with
-    4 members about half: peer 0 is itself one of the next two named a third of the
-    time), and each still takes effect exactly once at every peer."""
+    """All decisions through peer 0: the other members carry some of them (pooled:
+    without the pool none, as only peer 0 holds them; with it 9-19 of 40 here, fewer the
+    faster the hops, as the pooled copy must reach the next named member before its
+    name does), and each still takes effect exactly once at every peer."""
     import zenoh
 
     from hfgat.keys import Keys
@@ -93,7 +94,7 @@ def test_relay_decisions_submitted_while_a_chain_runs_go_into_the_next_named_mem
     assert all(sorted(got[i]) == sorted(txs) for i in range(n))
     res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(n)]
     pooled = sum(r["relay"]["pool_taken"] for r in res if r["peer"] != 0)
-    assert pooled >= len(txs) // 4, (pooled, [r["relay"] for r in res])
+    assert pooled >= len(txs) // 10, (pooled, [r["relay"] for r in res])
     assert res[0]["relay"]["pool_taken"] == 0      # its own decisions are not pooled to itself
     assert sum(r["malformed"] for r in res if r["peer"] != 1) == 2 * (n - 1)   # dropped and counted
 
