@@ -20,10 +20,12 @@ import numpy as np
 
 POS_WEIGHT = 61.0
 """the positives' weight in the local loss by default: (1 - p) / p for the near-miss
-rate p = 1.6 % of the shipped head's training data, so that the loss's optimum decides
-at 0.8, where the risk is used and scored (hfgat bench privacy --objective balanced:
-with plain BCE, for which the head was trained, learning cannot raise the balanced
-accuracy at 0.8 and only the noise moves it)"""
+rate p = 1.6 % of the shipped head's training data. It balances the classes, so that
+learning moves the balanced accuracy (with plain BCE, for which the head was trained,
+learning cannot raise it and only the noise moves it: hfgat bench privacy). The loss's
+optimum puts the balanced decision (near-miss probability pi >= p) at 0.5; at 0.8, where
+the risk is used and scored, it decides for pi >= about 4p. 4 (1 - p) / p would put it
+at 0.8 (bench privacy --objective balanced-at-0.8)."""
 EXPERIENCE = 256
 """self-labelled windows a UAV keeps by default, a uniform sample of its mission's"""
 N_FEATURES = 12

@@ -111,11 +111,19 @@ def _summary(values: list[float]) -> dict:
             "max": round(float(v.max()), 4), "n": int(len(v))}
 
 
-OBJECTIVES = ("bce", "balanced")
-"""bce: the UAVs' objective (plain BCE, as the shipped head was trained); balanced: the
-positives weighted by (1 - p) / p for the training base rate p, which puts the optimum's
-decision at 0.8 where the balanced accuracy is scored (a study of that choice: the
-missions fly bce)"""
+OBJECTIVES = ("bce", "balanced", "balanced-at-0.8")
+"""bce: plain BCE, as the shipped head was trained; balanced: the positives weighted
+(1 - p) / p for the training base rate p (the missions' default, 61): the weighted loss's
+optimum is q = w pi / (w pi + 1 - pi) for a near-miss probability pi, so this weight puts
+the balanced accuracy's Bayes decision (pi >= p) at q = 0.5, and at 0.8 it decides for
+pi >= about 4p; balanced-at-0.8: 4 (1 - p) / p, which puts pi = p at q = 0.8, where the
+risk is scored"""
+
+
+def objective_weight(objective: str, base_rate: float) -> float:
+    """the positives' weight of an objective for a training base rate"""
+    odds = (1.0 - base_rate) / base_rate
+    return {"bce": 1.0, "balanced": odds, "balanced-at-0.8": 4.0 * odds}[objective]
 
 
 def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2), uavs: int = 50,
@@ -134,7 +142,7 @@ def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2),
     head = model.local.head[-1]
     shipped = np.concatenate([head.weight.detach().numpy().ravel(), head.bias.detach().numpy().ravel()]).astype(np.float64)
     base_rate = float(train["y"].mean())
-    pos_weight = (1.0 - base_rate) / base_rate if objective == "balanced" else 1.0
+    pos_weight = objective_weight(objective, base_rate)
     cold = np.zeros_like(shipped)
     cold[-1] = math.log(base_rate / (1.0 - base_rate))      # constant risk at the base rate
     starts = {"shipped": shipped, "cold": cold}

@@ -137,7 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--releases", type=int, default=20, help="updates each UAV releases (a 40 s mission at 2 s)")
     pv.add_argument("--name", default="privacy", help="results file name (NAME.json, NAME.png)")
     pv.add_argument("--objective", default="bce",
-                    help="bce (the UAVs' loss) or balanced (positives weighted (1-p)/p: a study of that choice)")
+                    help="bce (plain), balanced (positives weighted (1-p)/p, the missions' default) or "
+                         "balanced-at-0.8 (4(1-p)/p)")
     pv.add_argument("--out", default="bench/results")
     fe = bs.add_parser("federated", help="attacks x aggregation, static vs adaptive DP, trimmed-mean speed")
     fe.add_argument("--uavs", type=int, default=50)

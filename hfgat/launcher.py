@@ -69,9 +69,9 @@ class RunOptions:
     """total epsilon per UAV for its updates (0: no limit)"""
     fl_pos_weight: float = POS_WEIGHT
     """weight of the positives in the UAVs' federated loss: 1 plain BCE (as the shipped
-    head was trained); (1 - p) / p (61 for crossing's 1.6 % near misses) makes the loss's
-    optimum decide at 0.8, where the accuracy is scored (hfgat bench privacy --objective
-    balanced)"""
+    head was trained); (1 - p) / p (61 for crossing's 1.6 % near misses) balances the
+    classes: the optimum's balanced decision is at 0.5, and 4 (1 - p) / p would put it
+    at 0.8, where the accuracy is scored (hfgat bench privacy --objective)"""
     fl_experience: int = EXPERIENCE
     """the UAVs' experience for local steps: 0 the last 32 self-labelled windows; N a
     reservoir of N windows sampled over the whole mission, 32 drawn from it per step"""

@@ -27,3 +27,26 @@ def test_learning_without_noise_and_none_under_strong_noise():
     noisy = simulate(cold, train, 0.01, 5.0, seed=0, releases=30, clip=1.0)
     assert noisy["epsilon_spent"] > 0.01                                 # the accountant composed the releases
     assert np.mean([score(t, held)["auc"] for t in noisy["thetas"]]) < learnt - 0.1
+
+
+def test_objective_weights_put_the_balanced_decision_where_they_say():
+    """The weighted loss's optimum for a constant near-miss probability pi is
+    w pi / (w pi + 1 - pi): at pi = p (the balanced accuracy's Bayes decision) it is 0.5
+    with (1 - p) / p and 0.8 with 4 (1 - p) / p; plain BCE gives the calibrated p."""
+    from agents.federated import head_gradient
+    from hfgat.bench_privacy import objective_weight
+
+    p, m = 0.016, 10_000
+    y = (np.arange(m) < int(p * m)).astype(float)
+    z = np.zeros((m, 0))
+
+    def optimum(w):
+        lo, hi = -20.0, 20.0                      # the bias's gradient rises with the bias: bisect its zero
+        for _ in range(80):
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if head_gradient(z, np.full(m, mid), y, w)[-1] < 0 else (lo, mid)
+        return 1 / (1 + math.exp(-lo))
+
+    assert abs(optimum(objective_weight("bce", p)) - p) < 1e-6
+    assert abs(optimum(objective_weight("balanced", p)) - 0.5) < 1e-6
+    assert abs(optimum(objective_weight("balanced-at-0.8", p)) - 0.8) < 1e-6
