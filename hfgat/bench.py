@@ -886,13 +886,14 @@ def _tcp_bytes_at_port(port: int) -> tuple[int, int] | None:
     return sum(field("bytes_received", ln) for ln in lines), sum(field("bytes_sent", ln) for ln in lines)
 
 
-def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
+def _audit_overhead(tmp: Path, peers: int, events: int, push: bool = True) -> dict:
     """Bytes sent and CPU per logged critical event: HF-GAT (the record to one peer, into
     that peer's log, tree heads co-signed by the other peers as witnesses, the audit
     record in the DHT; no consensus) and
     blockchain logging (the whole record through consensus, checked and chained by every
     peer), on fresh 7-peer networks, minus what an idle network of the same size spends
-    in the same time. CPU is counted from the first submission on (start-up excluded)."""
+    in the same time. CPU is counted from the first submission on (start-up excluded).
+    ``push``: also blockchain logging on push gossip (and its idle network)."""
     import random
     import time as _time
 
@@ -960,7 +961,7 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                 | {"dht": sum(r["dht"]["bytes_out"] for r in res), "client": client_bytes}}
 
     idle, hf, bc = one("idle"), one("hfgat"), one("blockchain")
-    idle_push, bc_push = one("idle_push"), one("blockchain_push")
+    idle_push, bc_push = (one("idle_push"), one("blockchain_push")) if push else (None, None)
 
     def per_event(row, base):
         scale = row["wall_s"] / base["wall_s"]
@@ -980,23 +981,27 @@ def _audit_overhead(tmp: Path, peers: int, events: int) -> dict:
                 for what, k in (("bytes", "bytes"), ("cpu", "cpu_ms"), ("bytes_sent", "bytes_sent"),
                                 ("cpu_peers", "cpu_ms_peers"))}
 
-    a, b, bp = per_event(hf, idle), per_event(bc, idle), per_event(bc_push, idle_push)
-    return {"peers": peers, "events": events, "idle": idle, "hfgat": hf, "blockchain": bc,
-            "idle_push": idle_push, "blockchain_push": bc_push,
-            "per_event": {"hfgat": a, "blockchain": b, "blockchain_push": bp},
-            "reduction": reduction(a, b), "reduction_vs_push_gossip_blockchain": reduction(a, bp),
-            "complete": {"hfgat": sum(hf["logged"]) == events and hf["audit_records_stored"] == events,
-                         "blockchain": all(x == events for x in bc["chain_blocks"]),
-                         "blockchain_push": all(x == events for x in bc_push["chain_blocks"])}}
+    a, b = per_event(hf, idle), per_event(bc, idle)
+    doc = {"peers": peers, "events": events, "idle": idle, "hfgat": hf, "blockchain": bc,
+           "per_event": {"hfgat": a, "blockchain": b}, "reduction": reduction(a, b),
+           "complete": {"hfgat": sum(hf["logged"]) == events and hf["audit_records_stored"] == events,
+                        "blockchain": all(x == events for x in bc["chain_blocks"])}}
+    if push:
+        bp = per_event(bc_push, idle_push)
+        doc.update({"idle_push": idle_push, "blockchain_push": bc_push,
+                    "reduction_vs_push_gossip_blockchain": reduction(a, bp)})
+        doc["per_event"]["blockchain_push"] = bp
+        doc["complete"]["blockchain_push"] = all(x == events for x in bc_push["chain_blocks"])
+    return doc
 
 
-def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int) -> dict:
+def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int, push: bool = True) -> dict:
     """The audit-overhead comparison ``repeats`` times on fresh networks. Each per-event
     CPU figure is a difference against an idle network measured in its own run, which
     moves by a few tenths of a core between runs (1-2 ms per event): the targets are
     judged on the means over the runs, and every run is kept."""
-    runs = [_audit_overhead(tmp, peers, events) for _ in range(repeats)]
-    modes = ("hfgat", "blockchain", "blockchain_push")
+    runs = [_audit_overhead(tmp, peers, events, push) for _ in range(repeats)]
+    modes = ("hfgat", "blockchain", "blockchain_push") if push else ("hfgat", "blockchain")
 
     def mean(mode: str, what: str) -> float:
         return round(sum(r["per_event"][mode][what] for r in runs) / len(runs), 3)
@@ -1018,7 +1023,7 @@ def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int) -> dict:
                          "cpu_ms": "CPU of the peers and of the router they all talk through (the targets)",
                          "cpu_ms_peers": "CPU of the peers alone"},
             "reduction": reduction("blockchain"),
-            "reduction_vs_push_gossip_blockchain": reduction("blockchain_push"),
+            **({"reduction_vs_push_gossip_blockchain": reduction("blockchain_push")} if push else {}),
             "reduction_per_run": [r["reduction"] for r in runs],
             "complete": {m: all(r["complete"][m] for r in runs) for m in modes}}
 
@@ -1260,6 +1265,60 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
                "range_proof_prove_and_verify_at_most_15_ms": max(percentiles(prove)["p95"], percentiles(verify)["p95"]) <= 15.0,
            }}
     return _write_results(doc, Path(out_dir), "ledger", _ledger_figure)
+
+
+def ledger_audit_sweep(out_dir: str, peer_counts: tuple[int, ...] = (4, 7, 10), events: int = 200,
+                       repeats: int = 2, name: str = "ledger-audit-peers") -> dict:
+    """The audit-overhead comparison (HF-GAT's audit log against blockchain logging on
+    the same relay gossip) at several numbers of ledger peers. With fewer peers than
+    the DHT's k = 20, an audit record is stored at every peer, as blockchain logging
+    delivers every record to every peer: the audit path saves the consensus traffic
+    only, which grows faster with the peers than the record's copies do. The issue's
+    target is judged in ``bench ledger`` (7 peers); this says how it moves."""
+    import shutil
+    import tempfile
+
+    t0 = time.monotonic()
+    tmp = Path(tempfile.mkdtemp(prefix="hfgat-ledger-"))
+    rows = []
+    try:
+        for n in peer_counts:
+            print(f"bench ledger-audit: {n} peers ...", file=sys.stderr, flush=True)
+            r = _audit_repeated(tmp, n, events, repeats, push=False)
+            rows.append({"peers": n, "per_event": r["per_event"], "reduction": r["reduction"],
+                         "reduction_per_run": r["reduction_per_run"], "complete": r["complete"], "runs": r["runs"]})
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    doc = {"benchmark": "ledger-audit-peers", "events": events, "repeats": repeats, "dht_k": 20,
+           "measures": "per logged event beyond an idle network of the same size; bytes: TCP bytes through the "
+                       "router (received plus sent); cpu: peers and router (as bench ledger)",
+           "rows": rows, "wall_s": round(time.monotonic() - t0, 1),
+           "targets": {f"audit_bytes_at_least_85_percent_below_blockchain_{r['peers']}_peers":
+                       (r["reduction"]["bytes"] or 0) >= 0.85 for r in rows}
+           | {f"audit_cpu_at_least_85_percent_below_blockchain_{r['peers']}_peers":
+              (r["reduction"]["cpu"] or 0) >= 0.85 for r in rows}}
+    return _write_results(doc, Path(out_dir), name, _audit_sweep_figure)
+
+
+def _audit_sweep_figure(doc: dict, path: Path) -> None:
+    from .figures import _plt
+
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    n = [r["peers"] for r in doc["rows"]]
+    for mode, style in (("hfgat", "o-"), ("blockchain", "s--")):
+        ax[0].plot(n, [r["per_event"][mode].get("bytes", 0) / 1000 for r in doc["rows"]], style, label=mode)
+    ax[0].set(xlabel="ledger peers", ylabel="kB on the wire per logged event", yscale="log",
+              title="bytes per logged event")
+    ax[0].legend(fontsize=8)
+    for what, style in (("bytes", "o-"), ("cpu", "s-")):
+        ax[1].plot(n, [100 * (r["reduction"][what] or 0) for r in doc["rows"]], style, label=what)
+    ax[1].axhline(85, color="r", lw=0.8, ls="--", label="target 85 %")
+    ax[1].set(xlabel="ledger peers", ylabel="% below blockchain logging", title="audit overhead reduction")
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _ledger_figure(doc: dict, path: Path) -> None:

@@ -127,6 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
     lg.add_argument("--gossip-sweep", action="store_true",
                     help="also the clean condition at other relay stall timers and push-gossip periods")
     lg.add_argument("--out", default="bench/results")
+    la = bs.add_parser("ledger-audit", help="audit overhead vs blockchain logging at several numbers of ledger peers")
+    la.add_argument("--peers", default="4,7,10", help="comma-separated peer counts, each 4-10")
+    la.add_argument("--events", type=int, default=200, help="critical events per run")
+    la.add_argument("--repeats", type=int, default=2, help="fresh networks per peer count")
+    la.add_argument("--name", default="ledger-audit-peers", help="results file name (NAME.json, NAME.png)")
+    la.add_argument("--out", default="bench/results")
     ag = bs.add_parser("aggregate", help="trimmed mean of 50 x 100 000: compiled kernel vs numpy sort")
     ag.add_argument("--reps", type=int, default=50)
     ag.add_argument("--out", default="bench/results")
@@ -283,6 +289,14 @@ def _cmd_audit(a) -> int:
     return 0
 
 
+def _int_list(text: str, opt: str) -> tuple[int, ...]:
+    """A comma-separated list of non-negative integers, or a ConfigError naming ``opt``."""
+    parts = [x.strip() for x in text.split(",") if x.strip()]
+    if not parts or not all(x.isdigit() for x in parts):
+        raise ConfigError(f"{opt}: expected comma-separated non-negative integers (got {text!r})")
+    return tuple(int(x) for x in parts)
+
+
 def _cmd_bench(a) -> int:
     from . import bench
 
@@ -296,6 +310,13 @@ def _cmd_bench(a) -> int:
                               "--audit-events >= 1, --audit-repeats >= 1")
         bench.ledger(a.out, a.peers, a.transactions, dht_nodes=a.dht_nodes, audit_events=a.audit_events,
                      gossip_sweep=a.gossip_sweep, audit_repeats=a.audit_repeats)
+        return 0
+    if a.bench == "ledger-audit":
+        counts = _int_list(a.peers, "--peers")
+        if not all(4 <= n <= 10 for n in counts) or a.events < 1 or a.repeats < 1:
+            raise ConfigError(f"bench ledger-audit: expected --peers each 4-10 (got {a.peers!r}), --events >= 1, "
+                              "--repeats >= 1")
+        bench.ledger_audit_sweep(a.out, counts, a.events, a.repeats, a.name)
         return 0
     if a.bench == "aggregate":
         if a.reps < 1:
@@ -328,22 +349,15 @@ def _cmd_bench(a) -> int:
             raise ConfigError(f"--attacks: unknown {bad[0]!r}; accepted: {', '.join(GRADIENT_ATTACKS)}")
         if not 0 < a.server_lr <= 10:
             raise ConfigError(f"--server-lr: expected in (0, 10] (got {a.server_lr})")
-        seeds = {}
-        for opt in ("privacy_seeds", "attack_seeds"):
-            text = getattr(a, opt)
-            vals = tuple(int(x) for x in text.split(",") if x.strip().isdigit())
-            if not vals or len(vals) != len([x for x in text.split(",") if x.strip()]):
-                raise ConfigError(f"--{opt.replace('_', '-')}: expected comma-separated non-negative integers (got {text!r})")
-            seeds[opt] = vals
+        seeds = {opt: _int_list(getattr(a, opt), "--" + opt.replace("_", "-"))
+                 for opt in ("privacy_seeds", "attack_seeds")}
         bench.federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name,
                         server_lr=a.server_lr, extras=not a.skip_extras, summarize_only=a.summarize_only,
                         privacy_seeds=seeds["privacy_seeds"], attack_seeds=seeds["attack_seeds"], resume=a.resume,
                         fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
         return 0
     if a.bench == "avoidance":
-        seeds = tuple(int(s) for s in a.seeds.split(",") if s.strip().isdigit())
-        if not seeds:
-            raise ConfigError(f"--seeds: expected comma-separated non-negative integers (got {a.seeds!r})")
+        seeds = _int_list(a.seeds, "--seeds")
         bench.avoidance(a.out, a.uavs, seeds, a.planar_uavs, a.urban_duration)
         return 0
 

@@ -150,3 +150,18 @@ def test_bad_command_lines_exit_2_with_one_line(args, match):
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and match in lines[0], r.stderr
+
+
+@pytest.mark.parametrize("args,match", [
+    (["ledger-audit", "--peers", "3,7"], "--peers each 4-10"),
+    (["ledger-audit", "--peers", "4,x"], "--peers: expected comma-separated"),
+    (["federated", "--privacy-seeds", "1..5"], "--privacy-seeds: expected comma-separated"),
+    (["avoidance", "--seeds", "1,a"], "--seeds: expected comma-separated"),
+    (["privacy", "--objective", "accuracy"], "--objective"),
+])
+def test_bad_bench_command_lines_exit_2_with_one_line(args, match, tmp_path):
+    r = run_hfgat("bench", *args, "--out", str(tmp_path), timeout=60)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and match in lines[0], r.stderr
+    assert not any(tmp_path.iterdir())          # nothing ran
