@@ -104,14 +104,11 @@ class Keys:
         """relay gossip: each new event, pushed to every peer (every peer listens)"""
         return f"{self.base}/ledger/events"
 
-    @property
-    def ledger_sth(self) -> str:
-        """audit logs' requests to their witnesses to co-sign a tree head (every peer listens)"""
-        return f"{self.base}/ledger/sth"
-
-    def ledger_sth_reply(self, log: int) -> str:
-        """the witnesses' co-signatures (or refusals) of one peer's log, for that peer"""
-        return f"{self.base}/ledger/sth-reply/{log}"
+    def ledger_sth(self, peer: int) -> str:
+        """tree-head traffic for one peer: other logs' requests to co-sign their heads (each
+        with this witness's consistency proof only), and its witnesses' co-signatures or
+        refusals of its own log's heads"""
+        return f"{self.base}/ledger/sth/{peer}"
 
     def alive(self, role: str, ident: int | str) -> str:
         if role not in ROLES:

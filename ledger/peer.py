@@ -297,13 +297,10 @@ class LedgerPeer:
         self.dht = DHTNode(session, keys.base, self.key, DHTParams(rpc_timeout_ms=cfg.rpc_timeout_ms,
                                                                   republish_s=cfg.republish_s))
         self.dht_peers = [node_id(p) for i, p in enumerate(pubs) if i != cfg.index]
-        self.pub_sth = session.declare_publisher(keys.ledger_sth, congestion_control=zenoh.CongestionControl.BLOCK)
-        self.pub_sth_reply = {j: session.declare_publisher(keys.ledger_sth_reply(j),
-                                                           congestion_control=zenoh.CongestionControl.BLOCK)
-                              for j in range(cfg.peers) if j != cfg.index}
+        self.pub_sth = {j: session.declare_publisher(keys.ledger_sth(j), congestion_control=zenoh.CongestionControl.BLOCK)
+                        for j in range(cfg.peers) if j != cfg.index}
         self.subs += [session.declare_subscriber(keys.ledger_store(cfg.index), self._on_store),
-                      session.declare_subscriber(keys.ledger_sth, self._on_sth),
-                      session.declare_subscriber(keys.ledger_sth_reply(cfg.index), self._on_sth)]
+                      session.declare_subscriber(keys.ledger_sth(cfg.index), self._on_sth)]
         with self.lock:
             first = self._create(None)
         if self.relay:
@@ -853,8 +850,10 @@ class LedgerPeer:
     def request_sth(self, now_please: bool = False) -> None:
         """Ask the witnesses to co-sign this log's current head: at most every
         STH_INTERVAL_S (entries batch up; ``now_please``: at once, when stopping), again
-        after STH_RETRY_S while fewer than 2/3 have. Each witness gets the consistency
-        proof from the last head it co-signed."""
+        after STH_RETRY_S while fewer than 2/3 have. Each witness that has not co-signed
+        this head gets a request of its own with the consistency proof from the last head
+        it co-signed (one request to all, carrying every witness's proof, cost each witness
+        the others' proofs: ~2 kB on the wire per logged event with 7 peers)."""
         with self.lock:
             size, now = len(self.log), time.monotonic()
             last, when = self.sth_requested
@@ -862,17 +861,21 @@ class LedgerPeer:
             if not size or (self.cosigned is not None and self.cosigned[0] >= size) or now - when < wait:
                 return
             root, hashes = self._root(size), self.log[:size]
-            proofs = []
-            for w in range(self.cfg.peers):
-                if w != self.cfg.index:
-                    m = self.witness_last.get(w, 0)
-                    proofs.append([w, m, merkle.consistency_proof(m, hashes) if 0 < m < size else []])
-            sig = self.key.sign(sth_message(self.cfg.index, size, root))
+            signed = self.cosigs.get((size, root), {})
+            sig = signed.get(self.cfg.index) or self.key.sign(sth_message(self.cfg.index, size, root))
+            reqs = []
+            for w in self.pub_sth:
+                m = self.witness_last.get(w, 0)
+                if w not in signed:
+                    proof = merkle.consistency_proof(m, hashes) if 0 < m < size else []
+                    reqs.append((w, msgpack.packb({"t": "req", "log": self.cfg.index, "peer": self.cfg.index,
+                                                   "size": size, "root": root, "sig": sig,
+                                                   "proofs": [[w, m, proof]]})))
             self.sth_requested = (size, now)
             self.counts["sth_requests"] += 1
             self._add_cosig(self.cfg.index, size, root, sig)
-        self._send(self.pub_sth, msgpack.packb({"t": "req", "log": self.cfg.index, "peer": self.cfg.index,
-                                                "size": size, "root": root, "sig": sig, "proofs": proofs}), "sth")
+        for w, payload in reqs:
+            self._send(self.pub_sth[w], payload, "sth")
 
     def _add_cosig(self, peer: int, size: int, root: bytes, sig: bytes) -> None:
         """A signature of this log's head (size, root) (under the lock)."""
@@ -917,7 +920,7 @@ class LedgerPeer:
         else:
             self.counts["sth_refused"] += 1
             msg = {"t": "nack", "log": log, "peer": self.cfg.index, "size": last, "root": last_root, "sig": b""}
-        self._send(self.pub_sth_reply[log], msgpack.packb(msg), "sth")
+        self._send(self.pub_sth[log], msgpack.packb(msg), "sth")
 
     def _on_sth(self, sample) -> None:
         """Tree-head traffic: a log's request ("req", signed by the log's peer), a
@@ -1120,8 +1123,7 @@ class LedgerPeer:
         self.pub_order.undeclare()
         if self.pub_events is not None:
             self.pub_events.undeclare()
-        self.pub_sth.undeclare()
-        for p in self.pub_sth_reply.values():
+        for p in self.pub_sth.values():
             p.undeclare()
         self.dht.close()
 

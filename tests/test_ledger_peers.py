@@ -323,3 +323,55 @@ def test_a_witness_cosigns_only_heads_that_extend_the_last_one_it_cosigned(tmp_p
             w.close()
     finally:
         stop_processes(procs)
+
+
+def test_a_log_asks_each_witness_alone_with_its_own_proof_and_not_again_once_it_cosigned(tmp_path):
+    """Tree-head requests go to each witness's own key with that witness's consistency
+    proof only; a retry asks only the witnesses whose co-signature is missing; the next
+    head's request proves from the head each witness last co-signed."""
+    import zenoh
+
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+    from ledger import merkle
+    from ledger.audit import sth_message
+    from ledger.peer import LedgerPeer, PeerConfig, peer_key
+
+    ep, procs = _start_peers(tmp_path, "q", 0)
+    try:
+        with zenoh.open(client_config([ep])) as s:
+            keys = Keys("q")
+            log = LedgerPeer(PeerConfig("q", (ep,), 0, 4), s, keys)
+            sent = []
+            log._send = lambda pub, payload, kind: sent.append((str(pub.key_expr), msgpack.unpackb(payload, raw=False)))
+            hashes = [merkle.leaf_hash(b"e%d" % i) for i in range(6)]
+            with log.lock:
+                log.log = hashes[:3]
+            log.request_sth()
+            assert sorted(k for k, _ in sent) == [keys.ledger_sth(w) for w in (1, 2, 3)]
+            for key, m in sent:
+                w = int(key.rsplit("/", 1)[1])
+                assert m["t"] == "req" and m["size"] == 3 and m["proofs"] == [[w, 0, []]]
+            root3 = merkle.root_from_hashes(hashes[:3])
+            with log.lock:                                   # witness 1 co-signs; 2 and 3 do not answer
+                log._add_cosig(1, 3, root3, peer_key(0, 1).sign(sth_message(0, 3, root3)))
+                log.sth_requested = (3, 0.0)                 # the retry is due
+            sent.clear()
+            log.request_sth()
+            assert sorted(k for k, _ in sent) == [keys.ledger_sth(w) for w in (2, 3)]
+            with log.lock:
+                log._add_cosig(2, 3, root3, peer_key(0, 2).sign(sth_message(0, 3, root3)))   # 3 of 4: co-signed
+                assert log.cosigned[0] == 3
+                log.log = hashes[:6]
+                log.sth_requested = (3, 0.0)
+            sent.clear()
+            log.request_sth()
+            got = {int(k.rsplit("/", 1)[1]): m["proofs"][0] for k, m in sent}
+            assert set(got) == {1, 2, 3}
+            assert got[1][1] == 3 and merkle.verify_consistency(3, 6, root3, merkle.root_from_hashes(hashes),
+                                                               list(got[1][2]))
+            assert got[3][1] == 0 and got[3][2] == []        # never co-signed: from nothing
+            log.close()
+    finally:
+        stop_processes(procs)
