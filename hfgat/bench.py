@@ -676,7 +676,7 @@ def _federated_figure(doc: dict, path: Path) -> None:
             ax[2].bar(i, pv[k]["means"]["held_out_balanced_accuracy"] or 0, 0.6, color="tab:blue" if i == 0 else "tab:gray")
             ax[2].plot([i] * len(vals), vals, "ko", ms=3)
         ax[2].set_xticks(range(len(levels)), levels, fontsize=8)
-        ax[2].set(ylim=(0, 1), title=f"no attack, seeds {', '.join(map(str, pv['seeds']))}")
+        ax[2].set(ylim=(0, 1), title=f"no attack, seeds {_seed_list(pv['seeds'])}")
     for a in ax[:2]:
         if rows:
             a.legend(fontsize=7)
@@ -1319,6 +1319,19 @@ def _audit_sweep_figure(doc: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _seed_list(seeds) -> str:
+    """Seeds for a title: runs of consecutive ones as ranges (1-15, 20)."""
+    out, run = [], []
+    for s in sorted(seeds):
+        if run and s != run[-1] + 1:
+            out.append(run)
+            run = []
+        run.append(s)
+    if run:
+        out.append(run)
+    return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 2 else ", ".join(map(str, r)) for r in out)
 
 
 def _ledger_figure(doc: dict, path: Path) -> None:

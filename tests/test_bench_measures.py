@@ -30,3 +30,11 @@ def test_router_side_tcp_bytes_count_what_crossed_the_listening_port():
     finally:
         for s in (conn, cli, srv):
             s.close()
+
+
+def test_seed_lists_in_titles_collapse_consecutive_runs():
+    from hfgat.bench import _seed_list
+
+    assert _seed_list(range(1, 16)) == "1-15"
+    assert _seed_list([10, 1, 6, 7, 8, 9]) == "1, 6-10"
+    assert _seed_list([1, 2, 4]) == "1, 2, 4"
