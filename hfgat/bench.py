@@ -1267,6 +1267,101 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
     return _write_results(doc, Path(out_dir), "ledger", _ledger_figure)
 
 
+def _speed_yardstick() -> dict:
+    """What this machine does per unit of time right now, for reading a timing against:
+    Ed25519 verifications (what a ledger peer does for every event) and a pure-Python
+    loop (the interpreter's speed), each the best of 3 short runs."""
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    key = Ed25519PrivateKey.from_private_bytes(bytes(32))
+    pub, msg = key.public_key(), b"yardstick" * 20
+    sig = key.sign(msg)
+    best_verify = best_loop = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(300):
+            pub.verify(sig, msg)
+        best_verify = min(best_verify, (time.perf_counter() - t0) / 300 * 1e6)
+        t0 = time.perf_counter()
+        acc = 0
+        for i in range(200_000):
+            acc += i & 7
+        best_loop = min(best_loop, (time.perf_counter() - t0) * 1e3)
+    return {"ed25519_verify_us": round(best_verify, 2), "python_loop_200k_ms": round(best_loop, 2)}
+
+
+def ledger_consensus_repeats(out_dir: str, peers: int = 7, repeats: int = 10, transactions: int = 200,
+                             gap_s: float = 10.0, name: str = "ledger-consensus-repeats") -> dict:
+    """The clean consensus condition of ``bench ledger`` ``repeats`` times, ``gap_s``
+    apart, each beside a speed yardstick of the machine: how often the latency targets
+    hold on this machine, and how the latency follows its speed."""
+    import shutil
+    import tempfile
+
+    t0 = time.monotonic()
+    tmp = Path(tempfile.mkdtemp(prefix="hfgat-ledger-"))
+    rows = []
+    try:
+        for i in range(repeats):
+            if i:
+                time.sleep(gap_s)
+            speed = _speed_yardstick()
+            print(f"bench consensus: run {i + 1}/{repeats} ({speed['ed25519_verify_us']} us per verify) ...",
+                  file=sys.stderr, flush=True)
+            r = _consensus(tmp, peers, transactions, 20.0, "clean")
+            lat = r["consensus_latency_ms"]
+            rows.append({"run": i + 1, "at_s": round(time.monotonic() - t0, 1), **speed,
+                         "p50_ms": lat["p50"], "p95_ms": lat["p95"], "events_per_peer": r["events_per_peer"],
+                         "ordered_at_every_honest_peer": r["ordered_at_every_honest_peer"],
+                         "orders_agree": r["orders_agree"]})
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    met = [r for r in rows if (r["p50_ms"] or 1e9) <= 30.0 and (r["p95_ms"] or 1e9) <= 50.0]
+
+    def corr(a: str, b: str) -> float | None:
+        x = np.array([r[a] for r in rows if r[b] is not None], dtype=float)
+        y = np.array([r[b] for r in rows if r[b] is not None], dtype=float)
+        return round(float(np.corrcoef(x, y)[0, 1]), 3) if len(x) > 2 and x.std() > 0 and y.std() > 0 else None
+
+    p50 = [r["p50_ms"] for r in rows if r["p50_ms"] is not None]
+    doc = {"benchmark": "ledger-consensus-repeats", "peers": peers, "decisions": transactions,
+           "interval_ms": 20.0, "gap_s": gap_s, "rows": rows,
+           "runs_meeting_both_targets": len(met), "runs": len(rows),
+           "p50_ms_median": round(float(np.median(p50)), 2) if p50 else None,
+           "p50_ms_range": [round(min(p50), 2), round(max(p50), 2)] if p50 else None,
+           "correlation_p50_with_verify_us": corr("ed25519_verify_us", "p50_ms"),
+           "correlation_p50_with_python_loop_ms": corr("python_loop_200k_ms", "p50_ms"),
+           "correlation_p50_with_events_per_peer": corr("events_per_peer", "p50_ms"),
+           "all_ordered_and_agreeing": all(r["ordered_at_every_honest_peer"] == transactions and r["orders_agree"]
+                                           for r in rows),
+           "wall_s": round(time.monotonic() - t0, 1),
+           "targets": {"share_of_runs_with_p50_at_most_30_and_p95_at_most_50_ms":
+                       round(len(met) / len(rows), 3) if rows else None}}
+    return _write_results(doc, Path(out_dir), name, _consensus_repeats_figure)
+
+
+def _consensus_repeats_figure(doc: dict, path: Path) -> None:
+    from .figures import _plt
+
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    rows = doc["rows"]
+    n = [r["run"] for r in rows]
+    ax[0].plot(n, [r["p50_ms"] or 0 for r in rows], "o-", label="p50")
+    ax[0].plot(n, [r["p95_ms"] or 0 for r in rows], "s-", label="p95")
+    ax[0].axhline(30, color="r", lw=0.8, ls="--", label="targets 30 / 50 ms")
+    ax[0].axhline(50, color="r", lw=0.8)
+    ax[0].set(xlabel=f"run ({doc['gap_s']:.0f} s apart)", ylabel="ms",
+              title=f"clean consensus latency, {doc['peers']} peers")
+    ax[0].legend(fontsize=8)
+    ax[1].scatter([r["ed25519_verify_us"] for r in rows], [r["p50_ms"] or 0 for r in rows])
+    ax[1].set(xlabel="Ed25519 verify, us (machine speed now)", ylabel="p50 ms",
+              title=f"latency against the machine's speed (r = {doc['correlation_p50_with_verify_us']})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def ledger_audit_sweep(out_dir: str, peer_counts: tuple[int, ...] = (4, 7, 10), events: int = 200,
                        repeats: int = 2, name: str = "ledger-audit-peers") -> dict:
     """The audit-overhead comparison (HF-GAT's audit log against blockchain logging on

@@ -127,6 +127,13 @@ def build_parser() -> argparse.ArgumentParser:
     lg.add_argument("--gossip-sweep", action="store_true",
                     help="also the clean condition at other relay stall timers and push-gossip periods")
     lg.add_argument("--out", default="bench/results")
+    lc = bs.add_parser("consensus", help="the clean consensus condition repeated, beside the machine's speed")
+    lc.add_argument("--peers", type=int, default=7)
+    lc.add_argument("--repeats", type=int, default=10)
+    lc.add_argument("--transactions", type=int, default=200, help="decisions per run")
+    lc.add_argument("--gap", type=float, default=10.0, help="seconds between runs")
+    lc.add_argument("--name", default="ledger-consensus-repeats", help="results file name (NAME.json, NAME.png)")
+    lc.add_argument("--out", default="bench/results")
     la = bs.add_parser("ledger-audit", help="audit overhead vs blockchain logging at several numbers of ledger peers")
     la.add_argument("--peers", default="4,7,10", help="comma-separated peer counts, each 4-10")
     la.add_argument("--events", type=int, default=200, help="critical events per run")
@@ -310,6 +317,12 @@ def _cmd_bench(a) -> int:
                               "--audit-events >= 1, --audit-repeats >= 1")
         bench.ledger(a.out, a.peers, a.transactions, dht_nodes=a.dht_nodes, audit_events=a.audit_events,
                      gossip_sweep=a.gossip_sweep, audit_repeats=a.audit_repeats)
+        return 0
+    if a.bench == "consensus":
+        if not 4 <= a.peers <= 10 or a.repeats < 1 or a.transactions < 1 or a.gap < 0:
+            raise ConfigError("bench consensus: expected 4 <= --peers <= 10, --repeats >= 1, --transactions >= 1, "
+                              "--gap >= 0")
+        bench.ledger_consensus_repeats(a.out, a.peers, a.repeats, a.transactions, a.gap, a.name)
         return 0
     if a.bench == "ledger-audit":
         counts = _int_list(a.peers, "--peers")
