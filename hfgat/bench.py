@@ -1269,8 +1269,9 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
 
 def _speed_yardstick() -> dict:
     """What this machine does per unit of time right now, for reading a timing against:
-    Ed25519 verifications (what a ledger peer does for every event) and a pure-Python
-    loop (the interpreter's speed), each the best of 3 short runs."""
+    Ed25519 verifications through OpenSSL (the peers verify every event's signature, through
+    libsodium) and a pure-Python loop (the interpreter's speed), each the best of 3 short
+    runs on one core: it says how fast a core is, not how busy the other one is."""
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
     key = Ed25519PrivateKey.from_private_bytes(bytes(32))
