@@ -1256,8 +1256,8 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
            "range_proof_16_bit_ms": {"prove": percentiles(prove), "verify": percentiles(verify),
                                      "bytes": len(p.to_bytes())},
            "targets": {
-               "consensus_clean_p50_at_most_30_ms": (clean["p50"] or 1e9) <= 30.0,
-               "consensus_clean_p95_at_most_50_ms": (clean["p95"] or 1e9) <= 50.0,
+               "consensus_clean_p50_at_most_30_ms": _consensus_met(clean["p50"], clean["p95"])[0],
+               "consensus_clean_p95_at_most_50_ms": _consensus_met(clean["p50"], clean["p95"])[1],
                "dht_get_p95_at_most_20_ms": (dht["get_ms"]["p95"] or 1e9) <= 20.0,
                "dht_lookups_within_ceil_log2_n_rounds": dht["max_rounds"] <= dht["rounds_bound_ceil_log2_n"],
                "audit_bytes_at_least_85_percent_below_blockchain": (audit["reduction"]["bytes"] or 0) >= 0.85,
@@ -1265,6 +1265,21 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
                "range_proof_prove_and_verify_at_most_15_ms": max(percentiles(prove)["p95"], percentiles(verify)["p95"]) <= 15.0,
            }}
     return _write_results(doc, Path(out_dir), "ledger", _ledger_figure)
+
+
+CONSENSUS_P50_MS, CONSENSUS_P95_MS = 30.0, 50.0
+"""the consensus latency targets (7 peers, clean)"""
+
+
+def _consensus_met(p50: float | None, p95: float | None) -> tuple[bool, bool]:
+    """Whether a run's clean consensus latency meets the p50 and the p95 target."""
+    return (p50 or 1e9) <= CONSENSUS_P50_MS, (p95 or 1e9) <= CONSENSUS_P95_MS
+
+
+def _latency_target_lines(ax) -> None:
+    ax.axhline(CONSENSUS_P50_MS, color="r", lw=0.8, ls="--",
+               label=f"targets {CONSENSUS_P50_MS:.0f} / {CONSENSUS_P95_MS:.0f} ms")
+    ax.axhline(CONSENSUS_P95_MS, color="r", lw=0.8)
 
 
 def _speed_yardstick() -> dict:
@@ -1296,13 +1311,12 @@ def ledger_consensus_repeats(out_dir: str, peers: int = 7, repeats: int = 10, tr
     """The clean consensus condition of ``bench ledger`` ``repeats`` times, ``gap_s``
     apart, each beside a speed yardstick of the machine: how often the latency targets
     hold on this machine, and how the latency follows its speed."""
-    import shutil
     import tempfile
 
     t0 = time.monotonic()
-    tmp = Path(tempfile.mkdtemp(prefix="hfgat-ledger-"))
     rows = []
-    try:
+    with tempfile.TemporaryDirectory(prefix="hfgat-ledger-", ignore_cleanup_errors=True) as d:
+        tmp = Path(d)
         for i in range(repeats):
             if i:
                 time.sleep(gap_s)
@@ -1315,9 +1329,7 @@ def ledger_consensus_repeats(out_dir: str, peers: int = 7, repeats: int = 10, tr
                          "p50_ms": lat["p50"], "p95_ms": lat["p95"], "events_per_peer": r["events_per_peer"],
                          "ordered_at_every_honest_peer": r["ordered_at_every_honest_peer"],
                          "orders_agree": r["orders_agree"]})
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    met = [r for r in rows if (r["p50_ms"] or 1e9) <= 30.0 and (r["p95_ms"] or 1e9) <= 50.0]
+    met = [r for r in rows if all(_consensus_met(r["p50_ms"], r["p95_ms"]))]
 
     def corr(a: str, b: str) -> float | None:
         x = np.array([r[a] for r in rows if r[b] is not None], dtype=float)
@@ -1350,8 +1362,7 @@ def _consensus_repeats_figure(doc: dict, path: Path) -> None:
     n = [r["run"] for r in rows]
     ax[0].plot(n, [r["p50_ms"] or 0 for r in rows], "o-", label="p50")
     ax[0].plot(n, [r["p95_ms"] or 0 for r in rows], "s-", label="p95")
-    ax[0].axhline(30, color="r", lw=0.8, ls="--", label="targets 30 / 50 ms")
-    ax[0].axhline(50, color="r", lw=0.8)
+    _latency_target_lines(ax[0])
     ax[0].set(xlabel=f"run ({doc['gap_s']:.0f} s apart)", ylabel="ms",
               title=f"clean consensus latency, {doc['peers']} peers")
     ax[0].legend(fontsize=8)
@@ -1369,22 +1380,20 @@ def ledger_audit_sweep(out_dir: str, peer_counts: tuple[int, ...] = (4, 7, 10), 
     the same relay gossip) at several numbers of ledger peers. With fewer peers than
     the DHT's k = 20, an audit record is stored at every peer, as blockchain logging
     delivers every record to every peer: the audit path saves the consensus traffic
-    only, which grows faster with the peers than the record's copies do. The issue's
-    target is judged in ``bench ledger`` (7 peers); this says how it moves."""
-    import shutil
+    only, and each added peer is one more copy of every record. The issue's target is
+    judged in ``bench ledger`` (7 peers); this says how the reduction moves with the
+    number of peers."""
     import tempfile
 
     t0 = time.monotonic()
-    tmp = Path(tempfile.mkdtemp(prefix="hfgat-ledger-"))
     rows = []
-    try:
+    with tempfile.TemporaryDirectory(prefix="hfgat-ledger-", ignore_cleanup_errors=True) as d:
+        tmp = Path(d)
         for n in peer_counts:
             print(f"bench ledger-audit: {n} peers ...", file=sys.stderr, flush=True)
             r = _audit_repeated(tmp, n, events, repeats, push=False)
             rows.append({"peers": n, "per_event": r["per_event"], "reduction": r["reduction"],
                          "reduction_per_run": r["reduction_per_run"], "complete": r["complete"], "runs": r["runs"]})
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     doc = {"benchmark": "ledger-audit-peers", "events": events, "repeats": repeats, "dht_k": 20,
            "measures": "per logged event beyond an idle network of the same size; bytes: TCP bytes through the "
                        "router (received plus sent); cpu: peers and router (as bench ledger)",
@@ -1440,8 +1449,7 @@ def _ledger_figure(doc: dict, path: Path) -> None:
     x = range(len(rows))
     ax[0].bar([i - 0.2 for i in x], [c["consensus_latency_ms"]["p50"] or 0 for c in rows], 0.4, label="p50")
     ax[0].bar([i + 0.2 for i in x], [c["consensus_latency_ms"]["p95"] or 0 for c in rows], 0.4, label="p95")
-    ax[0].axhline(30, color="r", lw=0.8, ls="--", label="targets 30 / 50 ms")
-    ax[0].axhline(50, color="r", lw=0.8)
+    _latency_target_lines(ax[0])
     ax[0].set_xticks(list(x), names, rotation=20, fontsize=8)
     ax[0].set(ylabel="ms (log)", yscale="log", title=f"consensus latency, {doc['peers']} peers")
     ax[0].legend(fontsize=8)

@@ -322,15 +322,14 @@ class LedgerPeer:
             self.pending_tx = [t for t in self.pending_tx if t not in exclude]
         txs = self.pending_tx[:50]
         self.pending_tx = self.pending_tx[50:]
-        if self.pool:
-            now = time.monotonic()
-            for t, at in list(self.pool.items()):
-                if len(txs) >= 50:
-                    break
-                del self.pool[t]
-                if now - at < POOL_S and t not in exclude and t not in txs:
-                    txs.append(t)
-                    self.relay_counts["pool_taken"] += 1
+        self._expire_pool()
+        for t in list(self.pool):
+            if len(txs) >= 50:
+                break
+            del self.pool[t]
+            if t not in exclude and t not in txs:
+                txs.append(t)
+                self.relay_counts["pool_taken"] += 1
         txs = tuple(txs)
         e = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now(), txs)
         if self.cfg.behaviour == "fork" and seq % 5 == 4 and self.fork_twin is None:
@@ -347,6 +346,13 @@ class LedgerPeer:
             self.in_flight[e.hash] = now
         self.last_event_at = now
         self._publish_order()
+
+    def _expire_pool(self) -> None:
+        """Drop the pooled decisions older than POOL_S (their own peer still holds them)."""
+        if self.pool:
+            old = time.monotonic() - POOL_S
+            for t in [t for t, at in self.pool.items() if at < old]:
+                del self.pool[t]
 
     def _took(self, e: Event) -> None:
         """An event went into the graph: its transactions need no event of this peer."""
@@ -472,8 +478,10 @@ class LedgerPeer:
                 # a relayed event went to every member at once: count it as theirs, so that
                 # anti-entropy does not send it again (a member that lost it asks for it, or
                 # shows the gap in its next vector, which replaces this guess)
+                if not self.hg.has(e.hash):
+                    continue
                 for j, have in self.sent.items():
-                    if j != sender and j != self.cfg.index and self.hg.has(e.hash):
+                    if j != sender and j != self.cfg.index:
                         have[e.creator] = max(have[e.creator], e.seq)
             if named >= 0:
                 self.named_at[named] = now
@@ -722,12 +730,9 @@ class LedgerPeer:
     def _busy(self) -> bool:
         if self.pending_tx or time.monotonic() < self.linger_until:
             return True
+        self._expire_pool()
         if self.pool:
-            old = time.monotonic() - POOL_S
-            for t in [t for t, at in self.pool.items() if at < old]:
-                del self.pool[t]
-            if self.pool:
-                return True
+            return True
         if self.evidence and any(self.evidence_sent.get(j, 0) < len(self.evidence)
                                  for j in range(self.cfg.peers) if j != self.cfg.index):
             return True
@@ -865,8 +870,8 @@ class LedgerPeer:
             sig = signed.get(self.cfg.index) or self.key.sign(sth_message(self.cfg.index, size, root))
             reqs = []
             for w in self.pub_sth:
-                m = self.witness_last.get(w, 0)
                 if w not in signed:
+                    m = self.witness_last.get(w, 0)
                     proof = merkle.consistency_proof(m, hashes) if 0 < m < size else []
                     reqs.append((w, msgpack.packb({"t": "req", "log": self.cfg.index, "peer": self.cfg.index,
                                                    "size": size, "root": root, "sig": sig,
