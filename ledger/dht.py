@@ -125,8 +125,7 @@ class DHTNode:
         caller = node_id(pub)
         with self.lock:
             self.stats["rpc_in"] += 1
-            self.table.seen(caller, time.monotonic())
-            self.known.add(caller)
+            self._met(caller)
             reply = self._serve(op, msg, caller)
         data = msgpack.packb(reply)
         query.reply(self.key_expr, data)    # its own key: a query to every node tells replies apart by it
@@ -238,8 +237,16 @@ class DHTNode:
                     self.stats["rpc_timeouts"] += 1
                     self.table.remove(n)
                 else:
-                    self.table.seen(n, time.monotonic())
-                    self.known.add(n)
+                    self._met(n)
+
+    def _met(self, n: int) -> None:
+        """A node answered or asked (under the lock): into the table; a node the last
+        small-network lookup did not find ends that snapshot (the network grew)."""
+        self.table.seen(n, time.monotonic())
+        self.known.add(n)
+        small = self._small_network
+        if small is not None and n not in small[1]:
+            self._small_network = None
 
     def _whole_network(self, nodes: list[int]) -> bool:
         """Are ``nodes`` every other live node of a network smaller than k (the routing
@@ -248,8 +255,9 @@ class DHTNode:
         reaches them (and any node the table has not met yet, a replica as well)."""
         with self.lock:
             small = self._small_network
+            everyone = set(nodes) | {self.id}
             return (small is not None and time.monotonic() - small[0] < self.p.small_network_s
-                    and len(nodes) > 1 and small[1] <= set(nodes) | {self.id})
+                    and 1 < len(nodes) and len(everyone) < self.p.k and small[1] <= everyone)
 
     def _to_replicas(self, nodes: list[int], msg: dict) -> dict[int, dict | None]:
         """A store to a record's replicas: one query to all when they are the whole
@@ -316,6 +324,8 @@ class DHTNode:
             if len(result) < self.p.k and all(q for n, q in shortlist.items() if n not in dead):
                 # every live node met was asked, and fewer than k answered: that is all of them
                 self._small_network = (time.monotonic(), frozenset(result))
+            elif len(result) >= self.p.k:
+                self._small_network = None   # k or more live nodes: not a small network now
         return result[:self.p.k], found
 
     def _closest_for_put(self, t: int) -> list[int]:

@@ -102,6 +102,21 @@ def test_bad_signature_stale_seq_and_failed_cas_are_rejected_on_put(swarm):
     assert swarm[9].get(rec.key).value == b"v3"
 
 
+def test_a_network_that_grew_past_k_is_not_taken_for_a_small_one(swarm):
+    """A node that joined when the network had fewer than k nodes saw all of it then; once
+    more nodes join, a store must go to the k replicas alone, never to every node (a
+    snapshot of the small network that outlived its growth once sent a put to all 13)."""
+    early = swarm[2]                        # it joined when nodes 0 and 1 were all there was
+    ids = [nd.id for nd in swarm]
+    others = [ids[0], ids[1]] + [i for i in ids[3:]][:PARAMS.k - 3]
+    assert not early._whole_network(others)
+    for i, nd in enumerate(swarm):
+        rec = sign(Ed25519PrivateKey.generate(), b"v", 1, b"grown-%d" % i)
+        assert nd.put(rec) == PARAMS.k
+        assert len(_holders(swarm, rec.key)) == PARAMS.k
+    assert sum(nd.stats["stores_to_all"] for nd in swarm) == 0
+
+
 def test_a_forged_value_is_rejected_on_get_and_the_stale_replica_repaired(swarm):
     rec = sign(Ed25519PrivateKey.generate(), b"true value", 1, b"x")
     swarm[0].put(rec)
