@@ -288,10 +288,11 @@ def test_the_fast_strongly_seeing_matches_the_definition_with_and_without_a_fork
 
 @pytest.mark.parametrize("seed,fork", [(s, f) for s in range(4) for f in (False, True)])
 def test_round_received_times_match_a_walk_along_each_famous_witness_chain(seed, fork):
-    """Bisection along by_creator (members that never forked) and the walk back along a
-    forker's own chain both give what a walk along each famous witness's chain gives,
-    for the events received in a round and the next (these are not below every famous
-    witness of it: None)."""
+    """Galloping and bisection along by_creator (members that never forked) and the walk
+    back along a forker's own chain both give what a walk along each famous witness's
+    chain gives, for the events received in a round and the next (these are not below
+    every famous witness of it: None) and for events received up to four rounds earlier
+    (their answer lies far below the witness: the gallop takes many steps)."""
     n = 4 + seed % 4
     if fork:
         g = next(p for p in _fork_simulation(n, 40 * n, seed) if p.forkers)
@@ -301,7 +302,7 @@ def test_round_received_times_match_a_walk_along_each_famous_witness_chain(seed,
     compared = forker_walks = 0
     for r in range(g._decided_upto + 1):
         famous = [w for w in g.witnesses[r] if g.nodes[w].famous]
-        for h in [h for h in g.order if g.nodes[h].round_received in (r, r + 1)][:40]:
+        for h in [h for h in g.order if r - 4 <= g.nodes[h].round_received <= r + 1][-80:]:
             got = g._received_times(h, famous)
             want = []
             for w in famous:
