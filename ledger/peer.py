@@ -558,10 +558,17 @@ class LedgerPeer:
     def _name_next(self) -> int:
         """A member to make the next event: at random among the half of the others least
         recently named or heard from (so the chain visits every member within a few hops,
-        and not one that just made an event), passing over the silent ones."""
+        and not one that just made an event), passing over the silent ones, but never so
+        many that fewer than a supermajority of the members are left: rounds advance
+        only on events of a supermajority, so a chain among fewer orders nothing (one
+        stall on a loaded machine made five peers bridge at once, and three members passed
+        over for RELAY_SILENT_S stopped every round for a second)."""
         now = time.monotonic()
         others = [j for j in range(self.cfg.peers) if j != self.cfg.index]
-        live = [j for j in others if self.silent_until[j] <= now and j not in self.gone] or others
+        up = [j for j in others if j not in self.gone]
+        silent = sorted((j for j in up if self.silent_until[j] > now), key=lambda j: -self.silent_until[j])
+        passed = set(silent[:max(0, len(up) + 1 - self.hg.supermajority)])    # the most recently silent
+        live = [j for j in up if j not in passed] or others
         self.rng.shuffle(live)
         live.sort(key=lambda j: max(self.named_at[j], self.heard_at[j]))
         return self.rng.choice(live[:max(1, len(others) // 2)])

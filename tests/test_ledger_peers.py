@@ -325,6 +325,46 @@ def test_a_witness_cosigns_only_heads_that_extend_the_last_one_it_cosigned(tmp_p
         stop_processes(procs)
 
 
+def test_the_relay_never_passes_over_so_many_silent_members_that_rounds_stop(tmp_path):
+    """Members that let the chain stall are passed over for a second, but a chain must
+    keep visiting a supermajority (5 of 7) or no round advances: with four members
+    silent, the two most recently silenced are passed over and the other two named."""
+    import zenoh
+
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+    from ledger.peer import LedgerPeer, PeerConfig
+
+    ep, procs = _start_peers(tmp_path, "sil", 0)
+    try:
+        with zenoh.open(client_config([ep])) as s:
+            p = LedgerPeer(PeerConfig("sil", (ep,), 0, 7), s, Keys("sil"))
+            now = time.monotonic()
+
+            def named(k=400):
+                out = set()
+                for _ in range(k):
+                    j = p._name_next()
+                    p.named_at[j] = time.monotonic()
+                    out.add(j)
+                return out
+
+            assert named() == {1, 2, 3, 4, 5, 6}
+            for j, ago in ((1, 0.4), (2, 0.3), (3, 0.2), (4, 0.1)):    # 4 silenced last
+                p.silent_until[j] = now + 1.0 - ago
+            assert named() == {1, 2, 5, 6}          # 3 and 4 passed over, 1 and 2 not
+            assert len(named() | {0}) >= p.hg.supermajority
+            for j in (1, 2, 3):
+                p.silent_until[j] = 0.0
+            assert named() == {1, 2, 3, 5, 6}       # one silent member left: passed over
+            p.gone.update({5, 6})                   # two crashed: nobody silent is passed over
+            assert named() == {1, 2, 3, 4}
+            p.close()
+    finally:
+        stop_processes(procs)
+
+
 def test_a_log_asks_each_witness_alone_with_its_own_proof_and_not_again_once_it_cosigned(tmp_path):
     """Tree-head requests go to each witness's own key with that witness's consistency
     proof only; a retry asks only the witnesses whose co-signature is missing; the next
