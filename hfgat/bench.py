@@ -1327,6 +1327,8 @@ def ledger_consensus_repeats(out_dir: str, peers: int = 7, repeats: int = 10, tr
             lat = r["consensus_latency_ms"]
             rows.append({"run": i + 1, "at_s": round(time.monotonic() - t0, 1), **speed,
                          "p50_ms": lat["p50"], "p95_ms": lat["p95"], "events_per_peer": r["events_per_peer"],
+                         "bridged": r["relay_counts"].get("made_bridging", 0),
+                         "resent": r["relay_counts"].get("resent", 0),
                          "ordered_at_every_honest_peer": r["ordered_at_every_honest_peer"],
                          "orders_agree": r["orders_agree"]})
     met = [r for r in rows if all(_consensus_met(r["p50_ms"], r["p95_ms"]))]
