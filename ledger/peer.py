@@ -250,7 +250,7 @@ class LedgerPeer:
         """relay: the event that named this peer, while its parents are still missing"""
         self.relay_counts = {"made_named": 0, "made_bridging": 0, "named_idle": 0, "named_superseded": 0,
                              "named_parents_missing": 0, "asked": 0, "resent": 0, "made_waiting": 0,
-                             "pool_taken": 0}
+                             "pool_taken": 0, "silence_doubted": 0}
         self.seen_tx: set[bytes] = set()
         self.kick = threading.Event()
         self.linger_until = 0.0
@@ -494,7 +494,12 @@ class LedgerPeer:
                     self.pool.setdefault(t, now)
             silent = msg.get("silent")
             if isinstance(silent, int) and 0 <= silent < self.cfg.peers and silent != self.cfg.index:
-                self.silent_until[silent] = now + RELAY_SILENT_S
+                if now - self.heard_at[silent] > self.cfg.relay_stall_ms / 1000.0:
+                    self.silent_until[silent] = now + RELAY_SILENT_S
+                else:
+                    # an event of it came in a moment ago: the bridging peer was the slow one
+                    # (starved of a core, it had not yet taken in what the member sent)
+                    self.relay_counts["silence_doubted"] += 1
             if nxt is not None:
                 self._adopt(nxt)
                 self._send_twin()

@@ -360,6 +360,19 @@ def test_the_relay_never_passes_over_so_many_silent_members_that_rounds_stop(tmp
             assert named() == {1, 2, 3, 5, 6}       # one silent member left: passed over
             p.gone.update({5, 6})                   # two crashed: nobody silent is passed over
             assert named() == {1, 2, 3, 4}
+
+            # a bridging peer says member 2 went silent; this peer heard from 2 a moment
+            # ago (the bridging peer was the slow one) and doubts it, but takes it for 3
+            class Sample:
+                def __init__(self, msg):
+                    self.payload = type("P", (), {"to_bytes": lambda _, b=msgpack.packb(msg): b})()
+
+            p.silent_until = [0.0] * 7
+            p.heard_at[2], p.heard_at[3] = time.monotonic(), time.monotonic() - 1.0
+            for j in (2, 3):
+                p._on_relay(Sample({"from": 1, "last": [-1] * 7, "next": -1, "events": [], "silent": j}))
+            assert p.silent_until[2] == 0.0 and p.silent_until[3] > time.monotonic()
+            assert p.relay_counts["silence_doubted"] == 1 and p.malformed == 0
             p.close()
     finally:
         stop_processes(procs)
