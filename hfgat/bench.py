@@ -1069,8 +1069,8 @@ def _dht(tmp: Path, nodes: int, gets: int, per_host: int = 16) -> dict:
             reader_s = zenoh.open(client_config([ep]))
             reader = DHTNode(reader_s, base, Ed25519PrivateKey.generate())
             ids = node_ids(3, nodes)
-            writer.bootstrap([ids[0]])
-            reader.bootstrap([ids[1]])
+            writer.bootstrap([ids[0]], retry_s=5.0)
+            reader.bootstrap([ids[1]], retry_s=5.0)
             owner = Ed25519PrivateKey.generate()
             recs = [sign(owner, f"audit record {k}".encode() * 20, 1, f"event-{k}".encode()) for k in range(gets)]
             replicas = [writer.put(r) for r in recs]

@@ -268,9 +268,17 @@ class DHTNode:
             return self.rpc_all(nodes, msg)
         return self.rpc_many(nodes, msg)
 
-    def bootstrap(self, known: list[int]) -> int:
-        """Join: ping the known nodes, then look up our own id (fills the buckets)."""
-        alive = [n for n, r in self.rpc_many([n for n in known if n != self.id], {"op": "ping"}).items() if r]
+    def bootstrap(self, known: list[int], retry_s: float = 0.0) -> int:
+        """Join: ping the known nodes, then look up our own id (fills the buckets); the
+        number of known nodes that answered. ``retry_s``: ping again every 50 ms for this
+        long while none answers (a node that has just declared its queryable may not be
+        reachable yet: a query that finds no queryable ends at once, without a reply)."""
+        deadline = time.monotonic() + retry_s
+        while True:
+            alive = [n for n, r in self.rpc_many([n for n in known if n != self.id], {"op": "ping"}).items() if r]
+            if alive or time.monotonic() >= deadline:
+                break
+            time.sleep(0.05)
         if alive:
             self.lookup(self.id)
         return len(alive)

@@ -48,7 +48,7 @@ def swarm(router):
     sessions = [zenoh.open(client_config([router])) for _ in range(N)]
     nodes = [DHTNode(s, "hfgat/dhttest", _key(i), PARAMS) for i, s in enumerate(sessions)]
     for nd in nodes[1:]:
-        assert nd.bootstrap([nodes[0].id]) == 1
+        assert nd.bootstrap([nodes[0].id], retry_s=5.0) == 1
     try:
         yield nodes
     finally:
@@ -201,7 +201,7 @@ def test_in_a_network_smaller_than_k_a_put_reaches_every_node_without_a_lookup(r
             params = dataclasses.replace(PARAMS, small_network_s=window)
             nodes = [DHTNode(s, f"hfgat/dhtsmall{int(window)}", _key(100 + i), params) for i, s in enumerate(sessions)]
             for nd in nodes[1:]:
-                assert nd.bootstrap([nodes[0].id]) == 1
+                assert nd.bootstrap([nodes[0].id], retry_s=5.0) == 1
             writer = nodes[1]
             writer.lookup(writer.id)                     # a complete lookup: 3 others, fewer than k
             before = len(writer.lookup_rounds)
