@@ -267,6 +267,15 @@ def test_a_forking_peer_process_is_detected_and_the_honest_peers_still_agree(tmp
                 time.sleep(0.05)
             wait_for(lambda: all(len([t for _, t in got[i] if t in txs]) >= len(txs) for i in range(n - 1)), 90,
                      "every honest peer to order every decision")
+            # one more decision ordered everywhere before the peers stop: the evidence of a
+            # fork made late in the run (its second twin goes to one peer, which then relays
+            # it) has a whole consensus round trip to reach every honest peer (on a loaded
+            # machine, beside a CPU hog, one run ended with an honest peer that had not
+            # detected the fork, likely for this)
+            last = b"adopt model region=0 version=last"
+            s.put(keys.ledger_submit(0), last, congestion_control=zenoh.CongestionControl.BLOCK)
+            wait_for(lambda: all(any(t == last for _, t in got[i]) for i in range(n - 1)), 90,
+                     "every honest peer to order the last decision")
             sub.undeclare()
             ls.undeclare()
     finally:
