@@ -1250,14 +1250,15 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
         verify.append((time.perf_counter() - t1) * 1e3)
         prove.append((t1 - t0) * 1e3)
     clean = conditions[0]["consensus_latency_ms"]
+    p50_met, p95_met = _consensus_met(clean["p50"], clean["p95"])
     doc = {"benchmark": "ledger", "peers": peers, "decisions": transactions, "interval_ms": interval_ms,
            "consensus": conditions, "consensus_model": model, "dht": dht, "audit_overhead": audit,
            **({"gossip_sweep": sweep} if sweep else {}),
            "range_proof_16_bit_ms": {"prove": percentiles(prove), "verify": percentiles(verify),
                                      "bytes": len(p.to_bytes())},
            "targets": {
-               "consensus_clean_p50_at_most_30_ms": _consensus_met(clean["p50"], clean["p95"])[0],
-               "consensus_clean_p95_at_most_50_ms": _consensus_met(clean["p50"], clean["p95"])[1],
+               "consensus_clean_p50_at_most_30_ms": p50_met,
+               "consensus_clean_p95_at_most_50_ms": p95_met,
                "dht_get_p95_at_most_20_ms": (dht["get_ms"]["p95"] or 1e9) <= 20.0,
                "dht_lookups_within_ceil_log2_n_rounds": dht["max_rounds"] <= dht["rounds_bound_ceil_log2_n"],
                "audit_bytes_at_least_85_percent_below_blockchain": (audit["reduction"]["bytes"] or 0) >= 0.85,

@@ -255,9 +255,8 @@ class DHTNode:
         reaches them (and any node the table has not met yet, a replica as well)."""
         with self.lock:
             small = self._small_network
-            everyone = set(nodes) | {self.id}
             return (small is not None and time.monotonic() - small[0] < self.p.small_network_s
-                    and 1 < len(nodes) and len(everyone) < self.p.k and small[1] <= everyone)
+                    and len(nodes) > 1 and small[1] <= set(nodes) | {self.id})
 
     def _to_replicas(self, nodes: list[int], msg: dict) -> dict[int, dict | None]:
         """A store to a record's replicas: one query to all when they are the whole
@@ -332,8 +331,6 @@ class DHTNode:
             if len(result) < self.p.k and all(q for n, q in shortlist.items() if n not in dead):
                 # every live node met was asked, and fewer than k answered: that is all of them
                 self._small_network = (time.monotonic(), frozenset(result))
-            elif len(result) >= self.p.k:
-                self._small_network = None   # k or more live nodes: not a small network now
         return result[:self.p.k], found
 
     def _closest_for_put(self, t: int) -> list[int]:

@@ -454,8 +454,10 @@ class LedgerPeer:
             raw = msg["events"]
             fresh = [(x, decode_event(x)) for x in raw if not self._held(x)]
             events = [e for _, e in fresh]
-            # the named event, last: decoded (and hashed) once, as one of ``events`` unless held
-            top = fresh[-1][1] if fresh and fresh[-1][0] is raw[-1] else decode_event(raw[-1]) if raw else None
+            if fresh and fresh[-1][0] is raw[-1]:
+                top = fresh[-1][1]      # the named event, last: decoded (and hashed) once
+            else:
+                top = decode_event(raw[-1]) if raw else None
             pooled = msg.get("txs", [])
             if not (isinstance(pooled, list) and len(pooled) <= 50
                     and all(isinstance(t, bytes) and len(t) <= POOL_TX_BYTES for t in pooled)):
