@@ -17,7 +17,9 @@ is then passed over for a second by every peer (the bridging message says so), a
 member whose liveliness token has gone (crashed) is not named at all. A peer that
 receives an event whose parents it lacks asks the sender for them. Extra chains (two peers bridged one stall)
 die out: a named member whose latest event is younger than the naming one ignores the
-name.
+name. A named member with no decision waiting answers while the naming message's
+``want`` budget lasts (``peers`` from a member that waits for an order, one less per
+hop after it): the chain ends within ``peers`` hops of the last waiting member's event.
 Idle, a peer sends push-syncs (below) every ``gossip_ms`` as anti-entropy, without
 making events.
 
@@ -102,9 +104,12 @@ RELAY_ANSWER_CAP_S = 0.02
 RELAY_SILENT_S = 1.0
 """relay: a named member that let the chain stall is not named again for this long"""
 LINGER_S = 0.25
-"""a peer goes on gossiping fast this long after its last waiting decision was ordered:
-the others may not have ordered it yet, and they advance only on the events pushed to
-them (idle peers push once a second)"""
+"""push: a peer goes on gossiping fast this long after its last waiting decision was
+ordered: the others may not have ordered it yet, and they advance only on the events
+pushed to them (idle peers push once a second). Not in relay, where the chain runs on
+while any member still waits (the "want" budget of its messages): a quarter second of
+lingering there made ~170 events per peer for each decision submitted alone (7 peers,
+decisions 0.5 s apart: 5500-5900 events for 30 decisions, 820-870 without)"""
 STH_INTERVAL_S = 1.0
 """a log asks its witnesses to co-sign its head at most this often: entries batch up, and
 a tree head's signatures are shared by every entry under it. 1 s rather than 50 ms: with
@@ -248,9 +253,13 @@ class LedgerPeer:
         """relay: a running mean of how long a named member takes to answer"""
         self.named_by: bytes | None = None
         """relay: the event that named this peer, while its parents are still missing"""
+        self.named_want = 0
+        """relay: the want budget of the message that named this peer (named_by)"""
+        self.want_in = 0
+        """relay: the want budget of the message this peer last answered"""
         self.relay_counts = {"made_named": 0, "made_bridging": 0, "named_idle": 0, "named_superseded": 0,
                              "named_parents_missing": 0, "asked": 0, "resent": 0, "made_waiting": 0,
-                             "pool_taken": 0, "silence_doubted": 0}
+                             "pool_taken": 0, "silence_doubted": 0, "made_for_want": 0}
         self.seen_tx: set[bytes] = set()
         self.kick = threading.Event()
         self.linger_until = 0.0
@@ -429,7 +438,7 @@ class LedgerPeer:
             if not self.relay and isinstance(head, bytes) and self.hg.has(head):
                 self._create(head)      # push-sync: the receiver makes the next event
             elif self.named_by is not None and self.hg.has(self.named_by):
-                if self._should_answer(self.hg.nodes[self.named_by].ev):
+                if self._should_answer(self.hg.nodes[self.named_by].ev, self.named_want):
                     e = self._create(self.named_by)
             self._publish_order()
             fill = self._fill(want[:MAX_WANT])
@@ -458,6 +467,9 @@ class LedgerPeer:
                 top = fresh[-1][1]      # the named event, last: decoded (and hashed) once
             else:
                 top = decode_event(raw[-1]) if raw else None
+            want = msg.get("want", 0)
+            if not (isinstance(want, int) and 0 <= want <= self.cfg.peers):
+                raise ValueError(f"want: an integer in [0, {self.cfg.peers}]")
             pooled = msg.get("txs", [])
             if not (isinstance(pooled, list) and len(pooled) <= 50
                     and all(isinstance(t, bytes) and len(t) <= POOL_TX_BYTES for t in pooled)):
@@ -473,7 +485,7 @@ class LedgerPeer:
             if named == self.cfg.index and top is not None and events and events[-1].hash == top.hash \
                     and self._insertable(top):
                 checked = top.hash
-                if self._should_answer(top):
+                if self._should_answer(top, want):
                     nxt = self._make(top.hash, top.transactions)
                     self._put_relay(nxt, self._relay_payload(nxt, top))
             self._insert_all(events, checked)
@@ -507,12 +519,12 @@ class LedgerPeer:
                 self._send_twin()
             elif named == self.cfg.index and top is not None and checked is None:
                 if self.hg.has(top.hash):
-                    if self._should_answer(top):     # held already (came in a repair)
+                    if self._should_answer(top, want):     # held already (came in a repair)
                         e = self._create(top.hash)
                         self._put_relay(e, self._relay_payload(e))
                         self._send_twin()
                 else:
-                    self.named_by = top.hash    # its parents were lost: answer once they come
+                    self.named_by, self.named_want = top.hash, want    # its parents were lost: answer once they come
                     self.relay_counts["named_parents_missing"] += 1
             if self.waiting and now - self.want_at > RELAY_WANT_S:
                 self.want_at = now
@@ -533,17 +545,24 @@ class LedgerPeer:
             return False
         return True
 
-    def _should_answer(self, top: Event) -> bool:
-        """Named by ``top``: make the next event of the chain if a decision waits and
-        this peer has not moved on since (a second chain ends where it meets the first)."""
+    def _should_answer(self, top: Event, want: int = 0) -> bool:
+        """Named by ``top``: make the next event of the chain if a decision waits here or
+        ``want`` (the naming message's budget: a member that still waits for an order
+        named within the last ``want`` hops) and this peer has not moved on since (a
+        second chain ends where it meets the first). Without the budget a member that
+        had ordered everything let the chain stall until a waiting member's stall timer
+        bridged it (10-20 ms); with it the chain dies within ``peers`` hops of the last
+        waiting member's event."""
         self.named_by = None
         head = self.hg.heads[self.cfg.index]
-        if not self._busy():
+        busy = self._busy()
+        if not busy and want <= 0:
             self.relay_counts["named_idle"] += 1
         elif head is not None and self.hg.nodes[head].ev.timestamp > top.timestamp:
             self.relay_counts["named_superseded"] += 1
         else:
-            self.relay_counts["made_named"] += 1
+            self.relay_counts["made_named" if busy else "made_for_want"] += 1
+            self.want_in = want
             return True
         return False
 
@@ -594,7 +613,9 @@ class LedgerPeer:
             last[top.creator] = max(last[top.creator], top.seq)
         for j in self.pubs:                 # sent to all (a loss shows in the member's next vector)
             self.sent[j][e.creator] = max(self.sent[j][e.creator], e.seq)
-        msg = {"from": self.cfg.index, "last": last, "next": nxt, "events": [encode_event(e)]}
+        msg = {"from": self.cfg.index, "last": last, "next": nxt, "events": [encode_event(e)],
+               "want": self.cfg.peers if self._busy() else max(0, self.want_in - 1)}
+        self.want_in = 0
         if self.tell_silent is not None:
             msg["silent"], self.tell_silent = self.tell_silent, None     # every peer passes it over
         return msgpack.packb(msg)
@@ -820,7 +841,7 @@ class LedgerPeer:
         before, self.order_published = self.order_published, len(self.hg.order)
         for pos in range(before, len(self.hg.order)):
             if self.in_flight.pop(self.hg.order[pos], None) is not None:
-                self.linger_until = now + LINGER_S
+                self.linger_until = now + (0.0 if self.relay else LINGER_S)
             ev = self.hg.nodes[self.hg.order[pos]].ev
             for tx in ev.transactions:
                 self.graph_txs.pop(tx, None)

@@ -99,6 +99,49 @@ def test_relay_decisions_submitted_while_a_chain_runs_go_into_the_next_named_mem
     assert sum(r["malformed"] for r in res if r["peer"] != 1) == 2 * (n - 1)   # dropped and counted
 
 
+def test_a_decision_submitted_alone_costs_a_short_chain_that_ends_once_every_member_ordered_it(tmp_path):
+    """Relay: a member named when nothing waits at it answers while the naming message's
+    want budget lasts (a member that still waits named within the last `peers` hops), so
+    the chain neither stalls on members that ordered already nor runs on after everyone
+    has: decisions 0.6 s apart each cost a few tens of events (a quarter second of
+    lingering after each order made ~260 each here: 1043 for 4)."""
+    import zenoh
+
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+
+    n, run, k = 5, "wanttest", 4
+    ep, procs = _start_peers(tmp_path, run, n)
+    try:
+        keys = Keys(run)
+        got = {i: [] for i in range(n)}
+
+        def on_order(sample):
+            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+            got[m["peer"]].append(m["tx"])
+
+        with zenoh.open(client_config([ep])) as s:
+            ls, sub = _watch(s, keys, n, on_order)
+            s.put(keys.ledger_events, msgpack.packb({"from": 1, "last": [-1] * n, "next": -1, "events": [],
+                                                     "want": 99}), congestion_control=zenoh.CongestionControl.BLOCK)
+            txs = [f"quarantine uav {j}".encode() for j in range(k)]
+            for j, tx in enumerate(txs):
+                s.put(keys.ledger_submit(j % n), tx, congestion_control=zenoh.CongestionControl.BLOCK)
+                wait_for(lambda: all(len(got[i]) > j for i in range(n)), 30, "every peer to order the decision")
+                time.sleep(0.6)
+            sub.undeclare()
+            ls.undeclare()
+    finally:
+        stop_processes(procs)
+    assert all(got[i] == got[0] and sorted(got[0]) == sorted(txs) for i in range(n))
+    res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(n)]
+    events = max(r["events"] for r in res)
+    assert events <= 60 * k, (events, [r["relay"] for r in res])
+    assert sum(r["relay"]["made_for_want"] for r in res) > 0, [r["relay"] for r in res]
+    assert sum(r["malformed"] for r in res if r["peer"] != 1) == n - 1     # want out of range: dropped, counted
+
+
 def test_relay_bridges_a_frozen_member_that_is_named(tmp_path):
     """A member frozen by SIGSTOP keeps its liveliness token (its connection stays up)
     but answers nothing: when it is named, its namer's resends go unanswered and the
