@@ -13,6 +13,7 @@ import numpy as np
 
 from agents.features import EXPERIENCE, POS_WEIGHT
 
+from .decisions import SUBMIT_COPIES, submit
 from .launcher import Launcher, RunOptions
 
 
@@ -745,9 +746,10 @@ def _wait_alive(session, keys, want: int, timeout: float = 60.0) -> None:
 
 
 def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag: str, crash: int | None = None,
-               fork: int | None = None, loss_percent: float = 0.0, peer_cfg: dict | None = None) -> dict:
-    """Submission (through a random honest live peer) to final order at every honest live
-    peer, for one network condition."""
+               fork: int | None = None, loss_percent: float = 0.0, peer_cfg: dict | None = None,
+               copies: int = SUBMIT_COPIES) -> dict:
+    """Submission (through ``copies`` random honest live peers, as a regional server
+    submits) to final order at every honest live peer, for one network condition."""
     import random
     import threading
     import time as _time
@@ -796,7 +798,7 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
                     tx = f"adopt model region=0 version={k} sha256={k:064x}".encode()
                     with lock:
                         sent[tx] = _time.monotonic()
-                    s.put(keys.ledger_submit(rng.choice(honest)), tx, congestion_control=zenoh.CongestionControl.BLOCK)
+                    submit(s, keys, tx, rng.sample(honest, min(copies, len(honest))))
                     _time.sleep(interval_ms / 1000.0)
                 end = _time.monotonic() + 60
                 retry_at = _time.monotonic() + 1.0
@@ -807,8 +809,7 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
                         with lock:
                             lost = [tx for tx in sent if not seen.get(tx)]
                         for tx in lost:
-                            s.put(keys.ledger_submit(rng.choice(honest)), tx,
-                                  congestion_control=zenoh.CongestionControl.BLOCK)
+                            submit(s, keys, tx, rng.sample(honest, min(copies, len(honest))))
                         resent += len(lost)
                         retry_at = _time.monotonic() + 1.0
                     with lock:
@@ -839,7 +840,7 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
     k = min(len(x) for x in seqs)
     return {"condition": tag, "peers": peers, "honest_live": len(honest), "crashed": crash, "forking": fork,
             "loss_percent": loss_percent, "transport": "udp" if loss_percent else "tcp",
-            "decisions": transactions, "resubmitted": resent, "ordered_at_every_honest_peer": len(lat),
+            "decisions": transactions, "submitted_through": copies, "resubmitted": resent, "ordered_at_every_honest_peer": len(lat),
             "orders_agree": len(seqs) == len(honest) and all(x[:k] == seqs[0][:k] for x in seqs),
             "common_prefix_events": k,
             "forker_detected_by": [p for p in honest if fork is not None and fork in res.get(p, {}).get("forkers", [])],

@@ -10,6 +10,26 @@ import msgpack
 
 from .errors import WireError
 
+SUBMIT_COPIES = 2
+"""a decision goes to this many distinct ledger peers at once (the ledger orders it once,
+at the first of its copies' places in the order): one peer's copy can be lost on a lossy
+link (Zenoh over UDP does not resend) or sit with a peer that has just crashed, and the
+submitter then waits its resubmission period (a second) before trying again"""
+
+
+def submit(session, keys, tx: bytes, peers: list[int]) -> None:
+    """Submit a critical decision through each of ``peers`` (ledger peer indices)."""
+    import zenoh
+
+    for j in peers:
+        # BLOCK: a decision must not be dropped by a congested queue (DROP is Zenoh's default)
+        session.put(keys.ledger_submit(j), tx, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def submit_peers(first: int, members: int, copies: int = SUBMIT_COPIES) -> list[int]:
+    """The peers a decision goes to: ``first`` and the next ones (mod ``members``)."""
+    return [(first + i) % members for i in range(min(copies, members))]
+
 
 def ordered_tx(raw: bytes) -> bytes:
     """The transaction of one message of the ordered stream; WireError if malformed."""

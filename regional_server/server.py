@@ -29,7 +29,7 @@ import zenoh
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.decisions import ordered_tx, region_uav
+from hfgat.decisions import ordered_tx, region_uav, submit, submit_peers
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
@@ -204,10 +204,9 @@ class RegionalServer:
             self.quarantine_effective.append(uav)
 
     def _submit(self, tx: bytes, peer: int = 0) -> None:
-        """A critical decision to the ledger (through one peer); it takes effect when
-        ordered, and is submitted again until it is seen ordered."""
-        # BLOCK: a decision must not be dropped by a congested queue (DROP is Zenoh's default)
-        self.s.put(self.k.ledger_submit(peer % self.cfg.ledger_peers), tx, congestion_control=zenoh.CongestionControl.BLOCK)
+        """A critical decision to the ledger (through SUBMIT_COPIES peers from ``peer``
+        on); it takes effect when ordered, and is submitted again until it is seen ordered."""
+        submit(self.s, self.k, tx, submit_peers(peer, self.cfg.ledger_peers))
         with self.lock:
             self.unordered[tx] = time.monotonic()
 

@@ -17,6 +17,7 @@ pytestmark = pytest.mark.slow
 def test_four_peer_processes_order_submitted_transactions_identically(tmp_path, gossip):
     import zenoh
 
+    from hfgat.decisions import submit, submit_peers
     from hfgat.keys import Keys
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
@@ -35,9 +36,13 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path, 
             ls, sub = _watch(s, keys, n, on_order)
             txs = [f"quarantine uav {k}".encode() for k in range(20)]
             for k, tx in enumerate(txs):
-                s.put(keys.ledger_submit(k % n), tx, congestion_control=zenoh.CongestionControl.BLOCK)  # through any one peer
+                # through any peer; the odd ones through two at once, as a regional server
+                # submits (SUBMIT_COPIES): each must still take effect once
+                submit(s, keys, tx, submit_peers(k % n, n, 1 + k % 2))
                 time.sleep(0.02)
             wait_for(lambda: all(len(got[i]) >= len(txs) for i in range(n)), 60, "every peer to order every transaction")
+            time.sleep(0.5)         # a decision ordered twice would be published twice by now
+            assert all(len(got[i]) == len(txs) for i in range(n)), {i: len(got[i]) for i in range(n)}
             sub.undeclare()
             ls.undeclare()
         orders = [[tx for _, tx in sorted(got[i])][:len(txs)] for i in range(n)]

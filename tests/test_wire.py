@@ -134,3 +134,13 @@ def test_ordered_decisions_parse_and_malformed_ones_raise():
             ordered_tx(bad)
     with pytest.raises(WireError, match="integer"):
         region_uav(b"quarantine uav=x region=0", "quarantine")
+
+
+def test_a_decision_goes_to_submit_copies_distinct_peers():
+    from hfgat.decisions import SUBMIT_COPIES, submit_peers
+
+    assert SUBMIT_COPIES == 2
+    assert submit_peers(3, 5) == [3, 4] and submit_peers(4, 5) == [4, 0]
+    assert submit_peers(7, 5, 1) == [2]
+    assert submit_peers(0, 1) == [0]            # one peer: one copy, not the same one twice
+    assert all(len(set(submit_peers(f, n))) == min(2, n) for n in range(1, 11) for f in range(12))
