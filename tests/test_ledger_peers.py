@@ -67,22 +67,14 @@ def test_relay_decisions_submitted_while_a_chain_runs_go_into_the_next_named_mem
     name does), and each still takes effect exactly once at every peer."""
     import zenoh
 
-    from hfgat.keys import Keys
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
 
     n, run = 4, "pooltest"
     ep, procs = _start_peers(tmp_path, run, n)
     try:
-        keys = Keys(run)
-        got = {i: [] for i in range(n)}
-
-        def on_order(sample):
-            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-            got[m["peer"]].append(m["tx"])
-
         with zenoh.open(client_config([ep])) as s:
-            ls, sub = _watch(s, keys, n, on_order)
+            keys, got, ls, sub = _watch_orders(s, run, n)
             for bad in ([1, 2], [b"x" * 600]):      # not bytes; longer than a pooled decision may be
                 s.put(keys.ledger_events, msgpack.packb({"from": 1, "last": [-1] * n, "next": -1, "events": [],
                                                          "txs": bad}), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -112,22 +104,14 @@ def test_a_decision_submitted_alone_costs_a_short_chain_that_ends_once_every_mem
     lingering after each order made ~260 each here: 1043 for 4)."""
     import zenoh
 
-    from hfgat.keys import Keys
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
 
     n, run, k = 5, "wanttest", 4
     ep, procs = _start_peers(tmp_path, run, n)
     try:
-        keys = Keys(run)
-        got = {i: [] for i in range(n)}
-
-        def on_order(sample):
-            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-            got[m["peer"]].append(m["tx"])
-
         with zenoh.open(client_config([ep])) as s:
-            ls, sub = _watch(s, keys, n, on_order)
+            keys, got, ls, sub = _watch_orders(s, run, n)
             s.put(keys.ledger_events, msgpack.packb({"from": 1, "last": [-1] * n, "next": -1, "events": [],
                                                      "want": 99}), congestion_control=zenoh.CongestionControl.BLOCK)
             txs = [f"quarantine uav {j}".encode() for j in range(k)]
@@ -201,6 +185,21 @@ def test_ledger_peer_command_line_errors_exit_2():
     r = run_hfgat("ledger-peer", "--run", "x", "--connect", "tcp/127.0.0.1:1", "--index", "0", "--peers", "4",
                   "--gossip", "flood", timeout=60)
     assert r.returncode == 2 and "relay or push" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def _watch_orders(session, run, n):
+    """The run's keys and, per peer, the decisions it publishes as ordered (filled as they
+    come), once all n ledger peers are alive; and the two subscribers."""
+    from hfgat.keys import Keys
+
+    got = {i: [] for i in range(n)}
+
+    def on_order(sample):
+        m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        got[m["peer"]].append(m["tx"])
+
+    keys = Keys(run)
+    return (keys, got) + _watch(session, keys, n, on_order)
 
 
 def _watch(session, keys, n, on_order):
