@@ -745,6 +745,27 @@ def _wait_alive(session, keys, want: int, timeout: float = 60.0) -> None:
         raise RuntimeError(f"only {len(alive)} of {want} ledger peers came up")
 
 
+def _host_cpu() -> list[int] | None:
+    """The machine's CPU time so far, per state (user nice system idle iowait irq softirq
+    steal ...), from /proc/stat's first line; None where there is none (not Linux)."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
+def _host_shares(a: list[int] | None, b: list[int] | None) -> dict:
+    """Shares of the machine's CPU time between two _host_cpu readings: idle, and stolen
+    by the hypervisor (a virtual CPU that the host does not run: on this VM a few percent
+    of steal came with the slowest consensus runs)."""
+    if not a or not b or len(a) < 8 or len(b) < 8 or sum(b) <= sum(a):
+        return {}
+    total = sum(b) - sum(a)
+    return {"idle_percent": round(100.0 * (b[3] - a[3]) / total, 2),
+            "steal_percent": round(100.0 * (b[7] - a[7]) / total, 2)}
+
+
 def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag: str, crash: int | None = None,
                fork: int | None = None, loss_percent: float = 0.0, peer_cfg: dict | None = None,
                copies: int = SUBMIT_COPIES) -> dict:
@@ -793,6 +814,7 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
             lossy = netfault.ingress_loss(loss_percent, proto="udp", port=net.port) if loss_percent else nullcontext()
             print(f"bench ledger: consensus, {tag}: {peers} peers, {transactions} decisions ...", file=sys.stderr,
                   flush=True)
+            host0 = _host_cpu()
             with lossy:
                 for k in range(transactions):
                     tx = f"adopt model region=0 version={k} sha256={k:064x}".encode()
@@ -821,6 +843,7 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
                             _time.sleep(3.0)
                             break
                     _time.sleep(0.05)
+            host1 = _host_cpu()
             sub.undeclare()
     finally:
         net.close()
@@ -847,6 +870,7 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
             "consensus_latency_ms": percentiles(lat),
             "gossip": sorted({r.get("gossip", "?") for r in res.values()}),
             "events_per_peer": max((r["events"] for r in res.values()), default=0),
+            "host_cpu": _host_shares(host0, host1),
             "relay_counts": {k: sum(r.get("relay", {}).get(k, 0) for r in res.values())
                              for k in sorted({k for r in res.values() for k in r.get("relay", {})})}}
 
@@ -1330,14 +1354,14 @@ def ledger_consensus_repeats(out_dir: str, peers: int = 7, repeats: int = 10, tr
             rows.append({"run": i + 1, "at_s": round(time.monotonic() - t0, 1), **speed,
                          "p50_ms": lat["p50"], "p95_ms": lat["p95"], "events_per_peer": r["events_per_peer"],
                          "bridged": r["relay_counts"].get("made_bridging", 0),
-                         "resent": r["relay_counts"].get("resent", 0),
+                         "resent": r["relay_counts"].get("resent", 0), **r["host_cpu"],
                          "ordered_at_every_honest_peer": r["ordered_at_every_honest_peer"],
                          "orders_agree": r["orders_agree"]})
     met = [r for r in rows if all(_consensus_met(r["p50_ms"], r["p95_ms"]))]
 
     def corr(a: str, b: str) -> float | None:
-        x = np.array([r[a] for r in rows if r[b] is not None], dtype=float)
-        y = np.array([r[b] for r in rows if r[b] is not None], dtype=float)
+        x = np.array([r[a] for r in rows if r[b] is not None and a in r], dtype=float)
+        y = np.array([r[b] for r in rows if r[b] is not None and a in r], dtype=float)
         return round(float(np.corrcoef(x, y)[0, 1]), 3) if len(x) > 2 and x.std() > 0 and y.std() > 0 else None
 
     p50 = [r["p50_ms"] for r in rows if r["p50_ms"] is not None]
@@ -1349,6 +1373,9 @@ def ledger_consensus_repeats(out_dir: str, peers: int = 7, repeats: int = 10, tr
            "correlation_p50_with_verify_us": corr("ed25519_verify_us", "p50_ms"),
            "correlation_p50_with_python_loop_ms": corr("python_loop_200k_ms", "p50_ms"),
            "correlation_p50_with_events_per_peer": corr("events_per_peer", "p50_ms"),
+           "correlation_p50_with_steal_percent": corr("steal_percent", "p50_ms"),
+           "correlation_p95_with_steal_percent": corr("steal_percent", "p95_ms"),
+           "correlation_p50_with_idle_percent": corr("idle_percent", "p50_ms"),
            "all_ordered_and_agreeing": all(r["ordered_at_every_honest_peer"] == transactions and r["orders_agree"]
                                            for r in rows),
            "wall_s": round(time.monotonic() - t0, 1),
@@ -1361,7 +1388,7 @@ def _consensus_repeats_figure(doc: dict, path: Path) -> None:
     from .figures import _plt
 
     plt = _plt()
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
     rows = doc["rows"]
     n = [r["run"] for r in rows]
     ax[0].plot(n, [r["p50_ms"] or 0 for r in rows], "o-", label="p50")
@@ -1370,9 +1397,13 @@ def _consensus_repeats_figure(doc: dict, path: Path) -> None:
     ax[0].set(xlabel=f"run ({doc['gap_s']:.0f} s apart)", ylabel="ms",
               title=f"clean consensus latency, {doc['peers']} peers")
     ax[0].legend(fontsize=8)
-    ax[1].scatter([r["ed25519_verify_us"] for r in rows], [r["p50_ms"] or 0 for r in rows])
-    ax[1].set(xlabel="Ed25519 verify, us (machine speed now)", ylabel="p50 ms",
-              title=f"latency against the machine's speed (r = {doc['correlation_p50_with_verify_us']})")
+    ax[1].scatter([r["events_per_peer"] for r in rows], [r["p50_ms"] or 0 for r in rows])
+    ax[1].set(xlabel="events per peer (the chain's speed)", ylabel="p50 ms",
+              title=f"p50 against the chain's speed (r = {doc['correlation_p50_with_events_per_peer']})")
+    st = [r for r in rows if "steal_percent" in r]
+    ax[2].scatter([r["steal_percent"] for r in st], [r["p95_ms"] or 0 for r in st], color="tab:red")
+    ax[2].set(xlabel="CPU time stolen by the host during the run, %", ylabel="p95 ms",
+              title=f"p95 against steal (r = {doc.get('correlation_p95_with_steal_percent')})")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

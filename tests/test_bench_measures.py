@@ -38,3 +38,14 @@ def test_seed_lists_in_titles_collapse_consecutive_runs():
     assert _seed_list(range(1, 16)) == "1-15"
     assert _seed_list([10, 1, 6, 7, 8, 9]) == "1, 6-10"
     assert _seed_list([1, 2, 4]) == "1, 2, 4"
+
+
+def test_host_cpu_shares_are_idle_and_steal_over_the_interval():
+    from hfgat.bench import _host_cpu, _host_shares
+
+    a = [100, 0, 50, 800, 0, 0, 10, 40, 0, 0]
+    b = [300, 0, 100, 1400, 0, 0, 20, 80, 0, 0]          # 900 jiffies: 600 idle, 40 stolen
+    assert _host_shares(a, b) == {"idle_percent": round(100 * 600 / 900, 2), "steal_percent": round(100 * 40 / 900, 2)}
+    assert _host_shares(b, a) == {} and _host_shares(None, b) == {} and _host_shares(a[:4], b[:4]) == {}
+    now = _host_cpu()
+    assert now is None or (len(now) >= 8 and all(x >= 0 for x in now))
