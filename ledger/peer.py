@@ -14,7 +14,7 @@ answer (frozen, or the message was lost) is bridged: its namer sends the message
 after 3 times the mean answer time (at least 6 ms), and any busy peer that hears no
 event for ``relay_stall_ms`` (randomised) makes one and names another; the silent member
 is then passed over for a second by every peer (the bridging message says so), and a
-member whose liveliness token has gone (crashed) is not named at all. A peer that
+member whose liveliness token has gone (crashed), or that is known to fork, is not named at all. A peer that
 receives an event whose parents it lacks asks the sender for them. Extra chains (two peers bridged one stall)
 die out: a named member whose latest event is younger than the naming one ignores the
 name. A named member with no decision waiting answers while the naming message's
@@ -591,7 +591,9 @@ class LedgerPeer:
         over for RELAY_SILENT_S stopped every round for a second)."""
         now = time.monotonic()
         others = [j for j in range(self.cfg.peers) if j != self.cfg.index]
-        up = [j for j in others if j not in self.gone]
+        # a member known to fork is not named either: an event that sees its fork sees
+        # none of its events, so a hop through it counts for no round
+        up = [j for j in others if j not in self.gone and j not in self.hg.forkers]
         silent = sorted((j for j in up if self.silent_until[j] > now), key=lambda j: -self.silent_until[j])
         passed = set(silent[:max(0, len(up) + 1 - self.hg.supermajority)])    # the most recently silent
         live = [j for j in up if j not in passed] or others

@@ -384,7 +384,8 @@ def test_a_witness_cosigns_only_heads_that_extend_the_last_one_it_cosigned(tmp_p
 def test_the_relay_never_passes_over_so_many_silent_members_that_rounds_stop(tmp_path):
     """Members that let the chain stall are passed over for a second, but a chain must
     keep visiting a supermajority (5 of 7) or no round advances: with four members
-    silent, the two most recently silenced are passed over and the other two named."""
+    silent, the two most recently silenced are passed over and the other two named. A
+    crashed member (its token gone) or one known to fork is not named at all."""
     import zenoh
 
     from hfgat.keys import Keys
@@ -416,6 +417,9 @@ def test_the_relay_never_passes_over_so_many_silent_members_that_rounds_stop(tmp
             assert named() == {1, 2, 3, 5, 6}       # one silent member left: passed over
             p.gone.update({5, 6})                   # two crashed: nobody silent is passed over
             assert named() == {1, 2, 3, 4}
+            p.hg.forkers.add(3)                     # a member known to fork is not named
+            assert named() == {1, 2, 4}
+            p.hg.forkers.discard(3)
 
             # a bridging peer says member 2 went silent; this peer heard from 2 a moment
             # ago (the bridging peer was the slow one) and doubts it, but takes it for 3
