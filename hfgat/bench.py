@@ -810,6 +810,10 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
                 net.peer_procs[crash].kill()   # crashed: gone without a word
                 _time.sleep(0.5)
             rng = random.Random(0)
+
+            def through() -> list[int]:      # distinct honest live peers, at random
+                return rng.sample(honest, min(copies, len(honest)))
+
             resent = 0
             lossy = netfault.ingress_loss(loss_percent, proto="udp", port=net.port) if loss_percent else nullcontext()
             print(f"bench ledger: consensus, {tag}: {peers} peers, {transactions} decisions ...", file=sys.stderr,
@@ -820,7 +824,7 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
                     tx = f"adopt model region=0 version={k} sha256={k:064x}".encode()
                     with lock:
                         sent[tx] = _time.monotonic()
-                    submit(s, keys, tx, rng.sample(honest, min(copies, len(honest))))
+                    submit(s, keys, tx, through())
                     _time.sleep(interval_ms / 1000.0)
                 end = _time.monotonic() + 60
                 retry_at = _time.monotonic() + 1.0
@@ -831,7 +835,7 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
                         with lock:
                             lost = [tx for tx in sent if not seen.get(tx)]
                         for tx in lost:
-                            submit(s, keys, tx, rng.sample(honest, min(copies, len(honest))))
+                            submit(s, keys, tx, through())
                         resent += len(lost)
                         retry_at = _time.monotonic() + 1.0
                     with lock:

@@ -255,8 +255,9 @@ class LedgerPeer:
         """relay: the event that named this peer, while its parents are still missing"""
         self.named_want = 0
         """relay: the want budget of the message that named this peer (named_by)"""
-        self.want_in = 0
-        """relay: the want budget of the message this peer last answered"""
+        self.want_next: int | None = None
+        """relay: the want budget of this peer's next relay message, set when it answers a
+        name (None: it makes the event because a decision waits here, the full budget)"""
         self.relay_counts = {"made_named": 0, "made_bridging": 0, "named_idle": 0, "named_superseded": 0,
                              "named_parents_missing": 0, "asked": 0, "resent": 0, "made_waiting": 0,
                              "pool_taken": 0, "silence_doubted": 0, "made_for_want": 0}
@@ -562,7 +563,7 @@ class LedgerPeer:
             self.relay_counts["named_superseded"] += 1
         else:
             self.relay_counts["made_named" if busy else "made_for_want"] += 1
-            self.want_in = want
+            self.want_next = None if busy else want - 1
             return True
         return False
 
@@ -615,9 +616,10 @@ class LedgerPeer:
             last[top.creator] = max(last[top.creator], top.seq)
         for j in self.pubs:                 # sent to all (a loss shows in the member's next vector)
             self.sent[j][e.creator] = max(self.sent[j][e.creator], e.seq)
+        # an event not made in answer to a name is made because a decision waits here
         msg = {"from": self.cfg.index, "last": last, "next": nxt, "events": [encode_event(e)],
-               "want": self.cfg.peers if self._busy() else max(0, self.want_in - 1)}
-        self.want_in = 0
+               "want": self.cfg.peers if self.want_next is None else self.want_next}
+        self.want_next = None
         if self.tell_silent is not None:
             msg["silent"], self.tell_silent = self.tell_silent, None     # every peer passes it over
         return msgpack.packb(msg)
@@ -842,8 +844,8 @@ class LedgerPeer:
         now = time.monotonic()
         before, self.order_published = self.order_published, len(self.hg.order)
         for pos in range(before, len(self.hg.order)):
-            if self.in_flight.pop(self.hg.order[pos], None) is not None:
-                self.linger_until = now + (0.0 if self.relay else LINGER_S)
+            if self.in_flight.pop(self.hg.order[pos], None) is not None and not self.relay:
+                self.linger_until = now + LINGER_S
             ev = self.hg.nodes[self.hg.order[pos]].ev
             for tx in ev.transactions:
                 self.graph_txs.pop(tx, None)
