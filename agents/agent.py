@@ -13,7 +13,7 @@ import numpy as np
 
 from hfgat import wire
 from hfgat.errors import WireError
-from hfgat.decisions import ordered_tx, region_uav
+from hfgat.decisions import quorum_for, region_uav
 from hfgat.keys import Keys
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
@@ -74,6 +74,9 @@ class AgentConfig:
     """exit if no observation arrives for this long after the first"""
     ledger_peers: int = 0
     """ledger peers of the run (0: none): critical events go to peer uav mod this"""
+    ledger_keys: tuple[str, ...] = ()
+    """the ledger peers' Ed25519 public keys (hex): an ordered decision takes effect here
+    once f + 1 of them signed it (hfgat.decisions.OrderedQuorum)"""
     altitude_cap_m: float = 400.0
     """geofence ceiling proven at critical events"""
     geofence_margin_m: float = 20.0
@@ -113,6 +116,7 @@ class Agent:
         self._last_critical = -math.inf
         self.region = cfg.uav // cfg.region_size
         self.coordinators = (self.region * cfg.region_size,)
+        self.ordered = quorum_for(Keys(cfg.run).base, cfg.ledger_keys)
         self.fed = None
         if cfg.fl and self.policy is not None:
             from .federated import FederatedClient
@@ -123,15 +127,24 @@ class Agent:
                                        pos_weight=cfg.fl_pos_weight, experience=cfg.fl_experience)
 
     def on_ordered(self, raw: bytes) -> None:
-        """An ordered ledger decision; a new coordinator of this UAV's region takes effect
-        (it becomes one of the sparse layer's neighbours)."""
+        """A peer's copy of an ordered ledger decision; once f + 1 peers signed it, a new
+        coordinator of this UAV's region takes effect (it becomes one of the sparse
+        layer's neighbours)."""
+        if self.ordered is None:
+            return
         try:
-            got = region_uav(ordered_tx(raw), "coordinator")
+            txs = self.ordered.offer(raw, time.monotonic())
         except WireError:
             self.malformed += 1
             return
-        if got is not None and got[0] == self.region:
-            self.coordinators = (got[1],)
+        for tx in txs:
+            try:
+                got = region_uav(tx, "coordinator")
+            except WireError:
+                self.malformed += 1
+                continue
+            if got is not None and got[0] == self.region:
+                self.coordinators = (got[1],)
 
     def perceive(self, obs: wire.Observation) -> None:
         sensed = np.asarray(obs.sensed).reshape(-1, wire.SENSED_WIDTH)
@@ -232,7 +245,7 @@ def main(cfg: AgentConfig) -> int:
             grad_pub = session.declare_publisher(keys.grad(agent.region, cfg.uav),
                                                  congestion_control=zenoh.CongestionControl.BLOCK)
         ledger_inbox: queue.SimpleQueue = queue.SimpleQueue()
-        if cfg.ledger_peers:
+        if cfg.ledger_keys:
             # ordered decisions that concern this UAV: its region's coordinator
             subs.append(session.declare_subscriber(keys.ledger_ordered("*"),
                                                       lambda s: ledger_inbox.put(s.payload.to_bytes())))

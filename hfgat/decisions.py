@@ -2,13 +2,22 @@
 
 A decision is a text transaction ``b"<kind words> key=value ..."`` ("quarantine uav=3
 region=0", "adopt model version=4 sha256=...", "coordinator region=0 uav=1 was=0");
-every ledger peer publishes the ordered ones as msgpack ``{"peer", "index", "tx"}``."""
+every ledger peer publishes the ordered ones as msgpack ``{"peer", "index", "tx", "sig"}``,
+signed with its Ed25519 key (``ordered_message``).
+
+No single peer's word makes a decision take effect: up to f = floor((n - 1) / 3) of the
+n peers may be Byzantine, and one of them (or any process on the network) could publish
+a decision that was never ordered. A process acts on index i of the order once f + 1
+peers of the run's membership have signed the same transaction at i, and on the indices
+in order (``OrderedQuorum``): f + 1 signers hold at least one honest peer, and taking
+the order as it comes instead would let f Byzantine peers make a later decision take
+effect before an earlier one (say, two coordinator changes of one region)."""
 
 from __future__ import annotations
 
 import msgpack
 
-from .errors import WireError
+from .errors import ConfigError, WireError
 
 SUBMIT_COPIES = 2
 """a decision goes to this many distinct ledger peers at once (the ledger orders it once,
@@ -31,17 +40,6 @@ def submit_peers(first: int, members: int, copies: int = SUBMIT_COPIES) -> list[
     return [(first + i) % members for i in range(min(copies, members))]
 
 
-def ordered_tx(raw: bytes) -> bytes:
-    """The transaction of one message of the ordered stream; WireError if malformed."""
-    try:
-        tx = msgpack.unpackb(raw, raw=False)["tx"]
-    except (ValueError, KeyError, TypeError, msgpack.UnpackException) as exc:
-        raise WireError(f"not an ordered-decision message ({exc})") from None
-    if not isinstance(tx, bytes):
-        raise WireError("an ordered decision's tx must be bytes")
-    return tx
-
-
 def parse_decision(tx: bytes) -> tuple[str, dict[str, str]]:
     """(kind, fields): the kind is the words before the first key=value."""
     words = tx.decode(errors="replace").split()
@@ -59,3 +57,126 @@ def region_uav(tx: bytes, kind: str) -> tuple[int, int] | None:
         return int(f["region"]), int(f["uav"])
     except (KeyError, ValueError):
         raise WireError(f"{kind} decision needs integer region= and uav= (got {tx[:80]!r})") from None
+
+
+ORDERED_DOMAIN = b"hfgat-ordered/1|"
+GAP_S = 2.0
+"""a process that missed an index of the order (it subscribed late, or every copy of it
+was lost) goes on past it once a later index has had its quorum this long"""
+MAX_AHEAD = 10_000
+"""copies for indices this far beyond the next one to take effect are refused (a
+Byzantine peer cannot make a process hold copies without bound)"""
+
+
+def ordered_signed_part(base: str, peer: int, index: int, tx: bytes) -> bytes:
+    """What a ledger peer signs for the transaction at ``index`` of its order, in the
+    run whose key base is ``base`` (a signature cannot be replayed into another run)."""
+    b = base.encode()
+    return ORDERED_DOMAIN + len(b).to_bytes(2, "big") + b + peer.to_bytes(2, "big") + index.to_bytes(8, "big") + tx
+
+
+def ordered_message(key, base: str, peer: int, index: int, tx: bytes) -> bytes:
+    """One message of a peer's ordered stream (``key``: its Ed25519PrivateKey)."""
+    return msgpack.packb({"peer": peer, "index": index, "tx": tx,
+                          "sig": key.sign(ordered_signed_part(base, peer, index, tx))})
+
+
+class OrderedQuorum:
+    """The decisions that take effect at one process, from the copies that the ledger
+    peers publish (module docstring). ``offer`` takes one message and returns the
+    transactions that take effect now, in the order's order; a message that is not a
+    validly signed copy from a member raises WireError and changes nothing."""
+
+    def __init__(self, base: str, peer_keys: list[bytes], gap_s: float = GAP_S) -> None:
+        from ledger.ed25519 import verify
+
+        if len(peer_keys) < 1 or not all(isinstance(k, bytes) and len(k) == 32 for k in peer_keys):
+            raise ValueError("peer_keys: the members' 32-byte Ed25519 public keys")
+        self._verify = verify
+        self.base, self.keys, self.gap_s = base, list(peer_keys), gap_s
+        self.need = (len(peer_keys) - 1) // 3 + 1
+        self.next = 0
+        """the next index of the order to take effect"""
+        self.votes: dict[int, dict[int, bytes]] = {}
+        """index -> peer -> the transaction it signed there (its first; a second is a conflict)"""
+        self.ready_at: dict[int, float] = {}
+        """indices past ``next`` that have a quorum, and since when"""
+        self.counts = {"copies": 0, "applied": 0, "skipped": 0, "conflicting": 0, "late": 0}
+
+    def offer(self, raw: bytes, now: float) -> list[bytes]:
+        try:
+            m = msgpack.unpackb(raw, raw=False)
+            peer, index, tx, sig = m["peer"], m["index"], m["tx"], m["sig"]
+        except (ValueError, KeyError, TypeError, msgpack.UnpackException) as exc:
+            raise WireError(f"not an ordered-decision message ({exc})") from None
+        if not (isinstance(peer, int) and 0 <= peer < len(self.keys)):
+            raise WireError(f"ordered decision from peer {peer!r}: the members are 0..{len(self.keys) - 1}")
+        if not (isinstance(index, int) and 0 <= index and isinstance(tx, bytes) and isinstance(sig, bytes)):
+            raise WireError("an ordered decision needs an integer index >= 0, and bytes tx and sig")
+        if index >= self.next + MAX_AHEAD:
+            raise WireError(f"ordered decision at index {index}, more than {MAX_AHEAD} beyond the next ({self.next})")
+        if not self._verify(self.keys[peer], sig, ordered_signed_part(self.base, peer, index, tx)):
+            raise WireError(f"ordered decision with a bad signature of peer {peer}")
+        self.counts["copies"] += 1
+        if index < self.next:
+            self.counts["late"] += 1      # taken effect (or gone past) already
+            return self.poll(now)
+        got = self.votes.setdefault(index, {})
+        if peer in got:
+            if got[peer] != tx:
+                self.counts["conflicting"] += 1     # a Byzantine peer: its first copy stands
+            return self.poll(now)
+        got[peer] = tx
+        if index not in self.ready_at and self._quorum(index) is not None:
+            self.ready_at[index] = now
+        return self.poll(now)
+
+    def _quorum(self, index: int) -> bytes | None:
+        tally: dict[bytes, int] = {}
+        for tx in self.votes.get(index, {}).values():
+            tally[tx] = tally.get(tx, 0) + 1
+            if tally[tx] >= self.need:
+                return tx
+        return None
+
+    def poll(self, now: float) -> list[bytes]:
+        """The transactions that take effect now: the next indices in order while each has
+        its quorum, past a missing one only after GAP_S (see ``gap_s``)."""
+        out = []
+        while True:
+            tx = self._quorum(self.next) if self.next in self.ready_at else None
+            if tx is not None:
+                out.append(tx)
+                self.counts["applied"] += 1
+                self._advance(self.next + 1)
+                continue
+            later = [i for i in self.ready_at if i > self.next]
+            if later and now - self.ready_at[min(later)] >= self.gap_s:
+                self.counts["skipped"] += min(later) - self.next
+                self._advance(min(later))
+                continue
+            return out
+
+    def _advance(self, to: int) -> None:
+        for i in [i for i in self.votes if i < to]:
+            del self.votes[i]
+        for i in [i for i in self.ready_at if i < to]:
+            del self.ready_at[i]
+        self.next = to
+
+
+def ledger_public_keys(hexes) -> list[bytes]:
+    """The ledger members' public keys from a config's hex strings; ConfigError naming
+    what is wrong otherwise."""
+    try:
+        keys = [bytes.fromhex(h) for h in hexes]
+    except (TypeError, ValueError):
+        raise ConfigError("ledger_keys: expected the ledger peers' Ed25519 public keys as 64-digit hex strings") from None
+    if any(len(k) != 32 for k in keys):
+        raise ConfigError("ledger_keys: every key must be 32 bytes (64 hex digits)")
+    return keys
+
+
+def quorum_for(base: str, hexes) -> OrderedQuorum | None:
+    """The OrderedQuorum of a process configured with ``ledger_keys`` (None: no ledger)."""
+    return OrderedQuorum(base, ledger_public_keys(hexes)) if hexes else None

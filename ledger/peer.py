@@ -33,7 +33,8 @@ In both, a decision is submitted through any one peer (``ledger/submit/<j>``) an
 into an event of that peer at once; in relay, while a chain runs, that peer also pushes a
 small decision (POOL_TX_BYTES) to every member, and the next member the chain names puts
 it into its event (it no longer waits for the chain to name its own peer, 3.7 hops p50). Each peer publishes the ordered transactions (each
-once) on ``ledger/ordered/<i>``, numbered.
+once) on ``ledger/ordered/<i>``, numbered and signed; a process acts on a decision once
+f + 1 peers signed it at the same position (``hfgat.decisions.OrderedQuorum``).
 
 Why Zenoh rather than raw sockets: the swarm's processes already share the routers,
 liveliness tokens give membership health for free, the router fans a relayed event out
@@ -60,6 +61,7 @@ import zenoh
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.config import config_file_cli
+from hfgat.decisions import ordered_message
 from hfgat.errors import WireError
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
@@ -858,7 +860,7 @@ class LedgerPeer:
                 t0 = self.submitted.pop(tx, None)
                 if t0 is not None:
                     self.latency_ms.append((now - t0) * 1000.0)
-                self._send(self.pub_order, msgpack.packb({"peer": self.cfg.index, "index": self.published, "tx": tx}),
+                self._send(self.pub_order, ordered_message(self.key, self.k.base, self.cfg.index, self.published, tx),
                            "ordered")
                 self.published += 1
                 kind = tx.split(b" ", 1)[0].decode(errors="replace")[:24]

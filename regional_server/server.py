@@ -29,7 +29,7 @@ import zenoh
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.decisions import ordered_tx, region_uav, submit, submit_peers
+from hfgat.decisions import quorum_for, region_uav, submit, submit_peers
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
@@ -79,6 +79,9 @@ class ServerConfig:
     """number of regions (region 0 merges them)"""
     ledger_peers: int = 0
     """ledger peers of the run (0: none); the leader submits quarantine decisions to them"""
+    ledger_keys: tuple[str, ...] = ()
+    """their Ed25519 public keys (hex), one per peer: an ordered decision takes effect here
+    once f + 1 of them signed it (hfgat.decisions.OrderedQuorum)"""
     quarantine_after: int = 5
     """rejections as anomalous (or persistently biased, or malformed) after which a UAV is
     quarantined: proposed to the ledger, or at once in a run without ledger peers. 5: an
@@ -124,9 +127,10 @@ class RegionalServer:
         self.coordinator = min(self.members) if self.members else 0
         self.live_uavs: set[int] = set()
         self.coordinator_changes: list[int] = []
+        self.ordered = quorum_for(keys.base, cfg.ledger_keys)
         if cfg.ledger_peers:
-            # a critical decision takes effect when the ledger orders it (every peer
-            # publishes the same order; the first copy of each transaction counts)
+            # a critical decision takes effect when the ledger orders it: once f + 1 of its
+            # peers signed it at the same place of the order
             self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), self._on_ordered))
             # the region's coordinator: when its process goes, propose the next live member
             self.subs.append(session.liveliness().declare_subscriber(keys.alive("uav", "*"), self._on_uav_alive,
@@ -211,28 +215,33 @@ class RegionalServer:
             self.unordered[tx] = time.monotonic()
 
     def _on_ordered(self, sample) -> None:
-        """A decision ordered by the ledger takes effect here (the first copy counts)."""
-        try:
-            tx = ordered_tx(sample.payload.to_bytes())
-            coord = region_uav(tx, "coordinator")
-            quarantine = region_uav(tx, "quarantine")
-        except WireError:
-            with self.lock:
-                self.malformed += 1
-            return
+        """A peer's copy of an ordered decision: once f + 1 peers signed it, the decision
+        takes effect here (in the order's order)."""
         with self.lock:
-            self.unordered.pop(tx, None)
-            if tx in self.ordered_seen:
+            try:
+                txs = self.ordered.offer(sample.payload.to_bytes(), time.monotonic())
+            except WireError:
+                self.malformed += 1
                 return
-            self.ordered_seen.add(tx)
             before = self.agg.version
-            if coord is not None and coord[0] == self.cfg.region:
-                self.coordinator = coord[1]
-                self.coordinator_changes.append(coord[1])
-            elif tx.startswith(b"adopt model "):
-                self.adopted.append(tx.decode(errors="replace"))
-            elif quarantine is not None and quarantine[0] == self.cfg.region:
-                self._quarantine(quarantine[1])
+            for tx in txs:
+                try:
+                    coord = region_uav(tx, "coordinator")
+                    quarantine = region_uav(tx, "quarantine")
+                except WireError:
+                    self.malformed += 1
+                    continue
+                self.unordered.pop(tx, None)
+                if tx in self.ordered_seen:
+                    continue
+                self.ordered_seen.add(tx)
+                if coord is not None and coord[0] == self.cfg.region:
+                    self.coordinator = coord[1]
+                    self.coordinator_changes.append(coord[1])
+                elif tx.startswith(b"adopt model "):
+                    self.adopted.append(tx.decode(errors="replace"))
+                elif quarantine is not None and quarantine[0] == self.cfg.region:
+                    self._quarantine(quarantine[1])
             changed = self.agg.version != before
         if changed:
             self._publish_model()    # the quarantine let the buffer aggregate
@@ -383,6 +392,7 @@ class RegionalServer:
                     "epsilon_spent": {str(k): round(v, 4) for k, v in self.epsilon.items()},
                     "threat": self.threat_log, "models": self.model_log, "published": self.published,
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
+                    "ordered_copies": dict(self.ordered.counts) if self.ordered else None,
                     "policy_refused": sum(self.agg.rejected_as(POLICY_REFUSED).values()),
                     "quarantine_proposed": self.proposed,
                     "quarantine_effective": self.quarantine_effective, "decisions_resubmitted": self.resubmitted,
@@ -424,6 +434,9 @@ def _validate(cfg: ServerConfig) -> None:
     if cfg.aggregation not in ("trimmed-mean", "fedavg"):
         raise ConfigError(f"aggregation: expected trimmed-mean or fedavg (got {cfg.aggregation!r})")
     parse_dp(cfg.dp)
+    if cfg.ledger_peers and len(cfg.ledger_keys) != cfg.ledger_peers:
+        raise ConfigError(f"ledger_keys: one public key per ledger peer ({cfg.ledger_peers}), got {len(cfg.ledger_keys)}")
+    quorum_for("check", cfg.ledger_keys)
 
 
 def cli(argv: list[str] | None = None) -> int:

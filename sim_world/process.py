@@ -20,7 +20,7 @@ import zenoh
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.decisions import ordered_tx, region_uav
+from hfgat.decisions import quorum_for, region_uav
 from hfgat.keys import Keys
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall,
                            truth_labels)
@@ -45,13 +45,17 @@ class WorldConfig:
     """"lockstep" or "realtime\""""
     start_timeout_s: float = 600.0
     """give up if no start arrives within this"""
+    ledger_keys: tuple[str, ...] = ()
+    """the ledger peers' Ed25519 public keys (hex; none: no ledger): an ordered decision
+    (a region's new coordinator) takes effect once f + 1 of them signed it"""
 
 
 class Link:
     """The world's Zenoh side: actions in, observations out, liveliness of the UAVs."""
 
-    def __init__(self, session, keys: Keys, world: World) -> None:
+    def __init__(self, session, keys: Keys, world: World, ledger_keys: tuple[str, ...] = ()) -> None:
         self.s, self.k, self.world = session, keys, world
+        self.ordered = quorum_for(keys.base, ledger_keys)
         self.cond = threading.Condition()
         self.pending: dict[int, wire.Action] = {}
         self.answered: set[int] = set()
@@ -89,10 +93,11 @@ class Link:
         self.subs = [
             session.declare_subscriber(keys.act_all, self._on_act),
             session.declare_subscriber(keys.ctl_start, self._on_start),
-            # ordered ledger decisions that change the radio: a region's new coordinator
-            session.declare_subscriber(keys.ledger_ordered("*"), self._on_ordered),
             session.liveliness().declare_subscriber(keys.alive("uav", "*"), self._on_alive, history=True),
         ]
+        if self.ordered is not None:
+            # ordered ledger decisions that change the radio: a region's new coordinator
+            self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), self._on_ordered))
 
     def _on_act(self, sample) -> None:
         now = time.monotonic()
@@ -139,19 +144,23 @@ class Link:
                 self.cond.notify_all()
 
     def _on_ordered(self, sample) -> None:
-        try:
-            tx = ordered_tx(sample.payload.to_bytes())
-            got = region_uav(tx, "coordinator")
-        except WireError:
-            with self.cond:
-                self.malformed += 1
-            return
-        if got is None:
-            return
+        """A peer's copy of an ordered decision; a new coordinator takes effect once f + 1
+        peers signed it (applied by the run loop between ticks)."""
         with self.cond:
-            if tx not in self.coord_seen:
-                self.coord_seen.add(tx)
-                self.pending_coord.append(got)
+            try:
+                txs = self.ordered.offer(sample.payload.to_bytes(), time.monotonic())
+            except WireError:
+                self.malformed += 1
+                return
+            for tx in txs:
+                try:
+                    got = region_uav(tx, "coordinator")
+                except WireError:
+                    self.malformed += 1
+                    continue
+                if got is not None and tx not in self.coord_seen:
+                    self.coord_seen.add(tx)
+                    self.pending_coord.append(got)
 
     def _on_start(self, sample) -> None:
         try:
@@ -333,7 +342,7 @@ def main(cfg: WorldConfig) -> int:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     with zenoh.open(client_config(list(cfg.connect))) as session:
-        link = Link(session, keys, world)
+        link = Link(session, keys, world, cfg.ledger_keys)
         token = session.liveliness().declare_token(keys.alive("world", 0))
         try:
             give_up = time.monotonic() + cfg.start_timeout_s
@@ -390,6 +399,7 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
         "missed_deadlines": getattr(link, "missed_deadlines", 0),
         "observations_resent": link.resent,
         "coordinator_changes": link.coordinator_changes,
+        "ordered_copies": dict(link.ordered.counts) if link.ordered else None,
         "observations_published": link.published,
         "observations_answered": len(link.e2e_ms),
         "late_actions": link.late,
@@ -439,6 +449,7 @@ def risk_accuracy(link: Link, world: World, regional: bool = False) -> dict | No
 def _validate(cfg: WorldConfig) -> None:
     if cfg.clock not in ("lockstep", "realtime"):
         raise ConfigError(f"clock: expected lockstep or realtime (got {cfg.clock!r})")
+    quorum_for("check", cfg.ledger_keys)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -60,6 +60,64 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path, 
     assert (named > 50) if gossip == "relay" else named == 0, named
 
 
+def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_forged_copy_never(tmp_path):
+    import threading
+
+    import zenoh
+
+    from hfgat.decisions import OrderedQuorum, ordered_message, submit
+    from hfgat.errors import WireError
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+    from ledger.peer import peer_key
+    from ledger.records import public_bytes
+
+    n, run = 4, "ledgerquorum"
+    ep, procs = _start_peers(tmp_path, run, n)
+    try:
+        keys = Keys(run)
+        quorum = OrderedQuorum(keys.base, [public_bytes(peer_key(7, i)) for i in range(n)])
+        lock = threading.Lock()
+        applied, refused, streams = [], [], {i: [] for i in range(n)}
+
+        def on_order(sample):
+            raw = sample.payload.to_bytes()
+            with lock:
+                try:
+                    applied.extend(quorum.offer(raw, time.monotonic()))
+                except WireError as exc:
+                    refused.append(str(exc))
+                m = msgpack.unpackb(raw, raw=False)
+                streams[m["peer"]].append((m["index"], m["tx"]))
+
+        with zenoh.open(client_config([ep])) as s:
+            ls, sub = _watch(s, keys, n, on_order)
+            forged = b"quarantine region=0 uav=9"
+            # peer 0 turned Byzantine: its own valid signature on a decision never ordered,
+            # at the first place of the order; and an outsider signing as peer 1
+            s.put(keys.ledger_ordered(0), ordered_message(peer_key(7, 0), keys.base, 0, 0, forged))
+            s.put(keys.ledger_ordered(1), ordered_message(peer_key(8, 1), keys.base, 1, 0, forged))
+            txs = [f"quarantine region=0 uav={k}".encode() for k in range(5)]
+            for k, tx in enumerate(txs):
+                submit(s, keys, tx, [k % n])
+                time.sleep(0.02)
+            wait_for(lambda: len(applied) >= len(txs), 60, "every decision to take effect")
+            time.sleep(0.3)
+            sub.undeclare()
+            ls.undeclare()
+        with lock:
+            honest = [tx for _, tx in sorted(streams[2])]     # nobody forged peer 2's stream
+            assert applied == honest[:len(applied)] and sorted(applied) == sorted(txs)
+            assert forged not in applied
+            assert refused == ["ordered decision with a bad signature of peer 1"]
+            # the forged copy came first: peer 0's own copy of index 0 conflicts with it, or
+            # comes after the other three made the true one take effect
+            assert quorum.counts["applied"] == len(txs) and quorum.counts["conflicting"] <= 1
+    finally:
+        stop_processes(procs)
+
+
 def test_relay_decisions_submitted_while_a_chain_runs_go_into_the_next_named_members_events(tmp_path):
     """All decisions through peer 0: the other members carry some of them (pooled:
     without the pool none, as only peer 0 holds them; with it 9-19 of 40 here, fewer the

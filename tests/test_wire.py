@@ -120,18 +120,12 @@ def test_keys_are_scoped_by_run_and_parse_back():
 
 
 def test_ordered_decisions_parse_and_malformed_ones_raise():
-    import msgpack
+    from hfgat.decisions import parse_decision, region_uav
 
-    from hfgat.decisions import ordered_tx, parse_decision, region_uav
-
-    raw = msgpack.packb({"peer": 2, "index": 7, "tx": b"coordinator region=1 uav=31 was=30"})
-    tx = ordered_tx(raw)
+    tx = b"coordinator region=1 uav=31 was=30"
     assert parse_decision(tx) == ("coordinator", {"region": "1", "uav": "31", "was": "30"})
     assert region_uav(tx, "coordinator") == (1, 31) and region_uav(tx, "quarantine") is None
     assert parse_decision(b"adopt model version=4 sha256=ab")[0] == "adopt model"
-    for bad in (b"\xc1", msgpack.packb({"tx": "text"}), msgpack.packb([1, 2])):
-        with pytest.raises(WireError):
-            ordered_tx(bad)
     with pytest.raises(WireError, match="integer"):
         region_uav(b"quarantine uav=x region=0", "quarantine")
 

@@ -1,0 +1,122 @@
+"""A ledger decision takes effect at a process once f + 1 of the n peers signed it at the
+same place of the order, and in the order's order (hfgat.decisions.OrderedQuorum): one
+Byzantine peer, or any process on the network, cannot make a decision take effect or
+reorder two. Real Ed25519 keys and signatures; the transport is left out (the
+coordinator-handover run test covers the processes)."""
+
+import msgpack
+import pytest
+
+from hfgat.decisions import GAP_S, OrderedQuorum, ledger_public_keys, ordered_message, quorum_for
+from hfgat.errors import ConfigError, WireError
+from ledger.peer import peer_key
+from ledger.records import public_bytes
+
+BASE = "hfgat/qtest"
+
+
+def _members(n: int, seed: int = 5):
+    keys = [peer_key(seed, i) for i in range(n)]
+    return keys, [public_bytes(k) for k in keys]
+
+
+def test_a_decision_takes_effect_at_the_f_plus_1th_signed_copy_and_once():
+    keys, pubs = _members(7)                 # f = 2: three copies
+    q = OrderedQuorum(BASE, pubs)
+    tx = b"quarantine region=0 uav=4"
+    assert q.offer(ordered_message(keys[0], BASE, 0, 0, tx), 0.0) == []
+    assert q.offer(ordered_message(keys[0], BASE, 0, 0, tx), 0.0) == []    # the same peer twice counts once
+    assert q.offer(ordered_message(keys[5], BASE, 5, 0, tx), 0.0) == []
+    assert q.offer(ordered_message(keys[3], BASE, 3, 0, tx), 0.0) == [tx]
+    for j in (1, 2, 4, 6):                   # the other copies change nothing
+        assert q.offer(ordered_message(keys[j], BASE, j, 0, tx), 0.1) == []
+    assert q.counts["applied"] == 1 and q.counts["late"] == 4
+
+
+def test_f_byzantine_peers_cannot_make_a_decision_take_effect_or_replace_one():
+    keys, pubs = _members(4)                 # f = 1: two copies
+    q = OrderedQuorum(BASE, pubs)
+    forged, real = b"coordinator region=0 uav=3 was=0", b"coordinator region=0 uav=1 was=0"
+    assert q.offer(ordered_message(keys[2], BASE, 2, 0, forged), 0.0) == []       # peer 2 is Byzantine
+    assert q.offer(ordered_message(keys[2], BASE, 2, 0, real), 0.0) == []         # and changes its mind: a conflict
+    assert q.counts["conflicting"] == 1
+    assert q.offer(ordered_message(keys[0], BASE, 0, 0, real), 0.0) == []
+    assert q.offer(ordered_message(keys[1], BASE, 1, 0, real), 0.0) == [real]
+    # a copy signed by a key outside the membership, claiming to be a member, is refused
+    outsider = peer_key(99, 0)
+    with pytest.raises(WireError, match="bad signature of peer 1"):
+        q.offer(ordered_message(outsider, BASE, 1, 1, forged), 0.0)
+    # ... and so is a member's copy from another run (the signature binds the run's key base)
+    with pytest.raises(WireError, match="bad signature"):
+        q.offer(ordered_message(keys[0], "hfgat/other", 0, 1, forged), 0.0)
+    for bad, why in ((b"\xc1", "not an ordered"), (msgpack.packb({"peer": 0, "index": 1, "tx": b"x"}), "not an ordered"),
+                     (ordered_message(keys[0], BASE, 7, 1, forged), "members are 0..3"),
+                     (msgpack.packb({"peer": 0, "index": -1, "tx": b"x", "sig": b"s"}), "index >= 0")):
+        with pytest.raises(WireError, match=why):
+            q.offer(bad, 0.0)
+    assert q.counts["applied"] == 1 and q.next == 1
+
+
+def test_decisions_take_effect_in_the_order_even_when_a_later_one_reaches_its_quorum_first():
+    keys, pubs = _members(4)
+    q = OrderedQuorum(BASE, pubs)
+    first, second = b"coordinator region=0 uav=1 was=0", b"coordinator region=0 uav=2 was=1"
+    # the Byzantine peer 3 rushes index 1; with the first honest copy of it, index 1 has
+    # its two signers while index 0 has one
+    assert q.offer(ordered_message(keys[3], BASE, 3, 1, second), 0.0) == []
+    assert q.offer(ordered_message(keys[0], BASE, 0, 0, first), 0.0) == []
+    assert q.offer(ordered_message(keys[0], BASE, 0, 1, second), 0.0) == []      # held back behind index 0
+    assert q.offer(ordered_message(keys[1], BASE, 1, 0, first), 0.0) == [first, second]
+
+
+def test_a_missed_index_is_passed_over_only_after_the_gap_period():
+    keys, pubs = _members(4)
+    q = OrderedQuorum(BASE, pubs)
+    tx = b"adopt model version=2 sha256=ab"
+    # subscribed late: index 0 went by before; index 1 has its quorum at t = 10
+    for j in (0, 1):
+        assert q.offer(ordered_message(keys[j], BASE, j, 1, tx), 10.0) == []
+    assert q.poll(10.0 + GAP_S / 2) == []
+    assert q.poll(10.0 + GAP_S) == [tx]
+    assert q.counts["skipped"] == 1 and q.next == 2
+
+
+def test_copies_far_beyond_the_next_index_are_refused():
+    keys, pubs = _members(4)
+    q = OrderedQuorum(BASE, pubs)
+    with pytest.raises(WireError, match="beyond the next"):
+        q.offer(ordered_message(keys[0], BASE, 0, 10**9, b"x"), 0.0)
+    assert q.votes == {}
+
+
+def test_ledger_keys_in_a_config_are_checked():
+    _, pubs = _members(4)
+    assert ledger_public_keys([p.hex() for p in pubs]) == pubs
+    assert quorum_for(BASE, ()) is None
+    assert quorum_for(BASE, [p.hex() for p in pubs]).need == 2
+    for bad in (["zz"], [pubs[0].hex()[:10]], [3]):
+        with pytest.raises(ConfigError, match="ledger_keys"):
+            ledger_public_keys(bad)
+
+
+@pytest.mark.parametrize("module,cfg,match", [
+    ("regional_server", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "region": 0, "index": 0, "members": [0, 1], "theta0": [0.0], "out": "o",
+                         "ledger_peers": 4, "ledger_keys": ["00" * 32] * 3}, "one public key per ledger peer (4), got 3"),
+    ("regional_server", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "region": 0, "index": 0, "members": [0, 1], "theta0": [0.0], "out": "o",
+                         "ledger_peers": 4, "ledger_keys": ["xy"] * 4}, "64-digit hex"),
+    ("sim_world", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "spec": {}, "out": "o", "ledger_keys": ["ab"]},
+     "32 bytes"),
+])
+def test_a_process_configured_with_bad_ledger_keys_exits_2_with_one_line(tmp_path, module, cfg, match):
+    import json
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    path = tmp_path / "cfg.json"
+    path.write_text(json.dumps(cfg))
+    r = subprocess.run([sys.executable, "-m", module, "--config", str(path)], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and match in lines[0], r.stderr
