@@ -76,6 +76,13 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--relay-stall-ms", type=float, default=10.0,
                     help="relay: a busy peer that hears no event this long (x 1-2) bridges the chain")
     lp.add_argument("--out", default="", help="directory for the peer's results at exit")
+    lp.add_argument("--key-file", default="", help="this peer's Ed25519 private key (hfgat ledger-keys); default: "
+                                                   "derived from --seed, which lets whoever knows the seed sign as any peer")
+    lp.add_argument("--members", default="", help="with --key-file: JSON list of every member's public key (hex, "
+                                                  "index order), e.g. the members.json of hfgat ledger-keys")
+    lk = sub.add_parser("ledger-keys", help="make the Ed25519 keys of a ledger membership (for peers on several hosts)")
+    lk.add_argument("--peers", type=int, required=True, help="number of members (4-10)")
+    lk.add_argument("--out", required=True, help="directory for peer<I>.pem (mode 600) and members.json")
     au = sub.add_parser("audit", help="audit records of critical events")
     aus = au.add_subparsers(dest="audit", required=True, parser_class=_Parser)
     av_ = aus.add_parser("verify", help="check a record offline: signature, proof, inclusion, co-signed tree head")
@@ -216,10 +223,50 @@ def _cmd_ledger_peer(a) -> int:
     Keys(a.run)
     if a.gossip_ms <= 0 or a.busy_gossip_ms <= 0:
         raise ConfigError(f"--gossip-ms and --busy-gossip-ms: expected > 0 (got {a.gossip_ms}, {a.busy_gossip_ms})")
+    members: tuple[str, ...] = ()
+    if a.members:
+        import json
+        from pathlib import Path
+
+        try:
+            members = tuple(json.loads(Path(a.members).read_text()))
+        except (OSError, ValueError, TypeError) as exc:
+            raise ConfigError(f"--members: {a.members} is not a readable JSON list of hex public keys ({exc})") from None
     cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
-                     gossip=a.gossip, relay_stall_ms=a.relay_stall_ms)
+                     gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file, members=members)
     _validate(cfg)
     return peer_main(cfg)
+
+
+def _cmd_ledger_keys(a) -> int:
+    """Fresh keys for a membership: each peer's private key in its own file (PEM, readable
+    by its owner only), every public key in members.json (what the peers' --members, the
+    processes' ledger_keys and hfgat audit --peers take)."""
+    import json
+    import os
+    from pathlib import Path
+
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+    from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat
+
+    from ledger.records import public_bytes
+
+    if not 4 <= a.peers <= 10:
+        raise ConfigError(f"--peers: expected 4 to 10 (got {a.peers})")
+    out = Path(a.out)
+    if any((out / f"peer{i}.pem").exists() for i in range(a.peers)):
+        raise ConfigError(f"--out: {out} already holds peer keys; not overwritten")
+    out.mkdir(parents=True, exist_ok=True)
+    pubs = []
+    for i in range(a.peers):
+        key = Ed25519PrivateKey.generate()
+        fd = os.open(out / f"peer{i}.pem", os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(key.private_bytes(Encoding.PEM, PrivateFormat.PKCS8, NoEncryption()))
+        pubs.append(public_bytes(key).hex())
+    (out / "members.json").write_text(json.dumps(pubs, indent=1) + "\n")
+    print(f"{a.peers} peer keys in {out} (peer0.pem .. peer{a.peers - 1}.pem), public keys in {out / 'members.json'}")
+    return 0
 
 
 def _audit_peers(a, near):
@@ -394,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return {"run": _cmd_run, "scenarios": _cmd_scenarios, "train": _cmd_train, "audit": _cmd_audit,
-                "ledger-peer": _cmd_ledger_peer, "bench": _cmd_bench}[args.cmd](args)
+                "ledger-peer": _cmd_ledger_peer, "ledger-keys": _cmd_ledger_keys, "bench": _cmd_bench}[args.cmd](args)
     except ConfigError as exc:
         print(f"hfgat: error: {exc}", file=sys.stderr)
         return 2

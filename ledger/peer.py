@@ -61,8 +61,8 @@ import zenoh
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.config import config_file_cli
-from hfgat.decisions import ordered_message
-from hfgat.errors import WireError
+from hfgat.decisions import ledger_public_keys, ordered_message
+from hfgat.errors import ConfigError, WireError
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
@@ -130,8 +130,48 @@ STH_RETRY_S = 0.5
 
 
 def peer_key(run_seed: int, index: int) -> Ed25519PrivateKey:
-    """A run's peer identities, derived from its seed (membership fixed per run)."""
+    """A run's peer identities, derived from its seed (membership fixed per run): for
+    local runs and tests, where every process is ours. Whoever knows the seed can sign as
+    any peer, so peers on several hosts use key files instead (``key_file``, ``members``,
+    ``hfgat ledger-keys``)."""
     return Ed25519PrivateKey.from_private_bytes(hashlib.sha256(f"hfgat-ledger|{run_seed}|{index}".encode()).digest())
+
+
+def load_key(path: str) -> Ed25519PrivateKey:
+    """A peer's Ed25519 private key from a file: PEM (PKCS #8, unencrypted, as ``hfgat
+    ledger-keys`` writes) or the raw 32-byte seed. ConfigError naming what is wrong."""
+    from cryptography.hazmat.primitives.serialization import load_pem_private_key
+
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"key_file: cannot read {path} ({exc.strerror})") from None
+    if len(data) == 32:
+        return Ed25519PrivateKey.from_private_bytes(data)
+    try:
+        key = load_pem_private_key(data, password=None)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"key_file: {path} is neither a PEM private key nor 32 raw bytes ({exc})") from None
+    if not isinstance(key, Ed25519PrivateKey):
+        raise ConfigError(f"key_file: {path} holds a {type(key).__name__}, not an Ed25519 key")
+    return key
+
+
+def identity(cfg: "PeerConfig") -> tuple[Ed25519PrivateKey, list[bytes]]:
+    """This peer's key and the members' public keys (index order): from ``key_file`` and
+    ``members`` when given, else derived from the run seed. ConfigError if they disagree."""
+    if not cfg.key_file and not cfg.members:
+        return peer_key(cfg.seed, cfg.index), [public_bytes(peer_key(cfg.seed, i)) for i in range(cfg.peers)]
+    if not (cfg.key_file and cfg.members):
+        raise ConfigError("key_file and members: give both (this peer's private key and every member's public key)")
+    pubs = ledger_public_keys(cfg.members)
+    if len(pubs) != cfg.peers or len(set(pubs)) != len(pubs):
+        raise ConfigError(f"members: {cfg.peers} distinct public keys, one per peer (got {len(pubs)}, "
+                          f"{len(set(pubs))} distinct)")
+    key = load_key(cfg.key_file)
+    if public_bytes(key) != pubs[cfg.index]:
+        raise ConfigError(f"key_file: its public key is not member {cfg.index}'s in members")
+    return key, pubs
 
 
 def encode_event(e: Event) -> list:
@@ -191,6 +231,11 @@ class PeerConfig:
     and the second chains cost more than they saved (7 peers: p50 93-120 ms at 4,
     45-50 at 10, 50 at 20)"""
 
+    key_file: str = ""
+    """this peer's Ed25519 private key (PEM or 32 raw bytes); "" : derived from ``seed``"""
+    members: tuple[str, ...] = ()
+    """every member's public key (hex, index order), with ``key_file``"""
+
     behaviour: str = "honest"
     """honest, or fork (Byzantine, for tests and benchmarks: every 5th event it signs a
     second one on the same self-parent and gives it to one peer)"""
@@ -199,8 +244,7 @@ class PeerConfig:
 class LedgerPeer:
     def __init__(self, cfg: PeerConfig, session, keys: Keys) -> None:
         self.cfg, self.s, self.k = cfg, session, keys
-        self.key = peer_key(cfg.seed, cfg.index)
-        pubs = [public_bytes(peer_key(cfg.seed, i)) for i in range(cfg.peers)]
+        self.key, pubs = identity(cfg)
         self.hg = Hashgraph(pubs)
         self.lock = threading.Lock()
         # what each member is known to hold (from its last message) and what we have sent
@@ -1206,8 +1250,6 @@ def main(cfg: PeerConfig) -> int:
 
 
 def _validate(cfg: PeerConfig) -> None:
-    from hfgat.errors import ConfigError
-
     if not 0 <= cfg.index < cfg.peers or cfg.peers < 4:
         raise ConfigError(f"need 4 or more peers and 0 <= index < peers (got index {cfg.index} of {cfg.peers})")
     if not 1 <= cfg.fanout < cfg.peers:
@@ -1218,6 +1260,7 @@ def _validate(cfg: PeerConfig) -> None:
         raise ConfigError(f"relay_stall_ms: expected > 0 (got {cfg.relay_stall_ms})")
     if cfg.behaviour not in ("honest", "fork"):
         raise ConfigError(f"behaviour: expected honest or fork (got {cfg.behaviour!r})")
+    identity(cfg)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -8,7 +8,7 @@ import time
 import msgpack
 import pytest
 
-from conftest import ROOT, wait_for
+from conftest import ROOT, run_hfgat, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -60,7 +60,8 @@ def test_four_peer_processes_order_submitted_transactions_identically(tmp_path, 
     assert (named > 50) if gossip == "relay" else named == 0, named
 
 
-def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_forged_copy_never(tmp_path):
+@pytest.mark.parametrize("identities", ["seed", "key files"])
+def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_forged_copy_never(tmp_path, identities):
     import threading
 
     import zenoh
@@ -70,14 +71,23 @@ def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_fo
     from hfgat.keys import Keys
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
-    from ledger.peer import peer_key
+    from ledger.peer import load_key, peer_key
     from ledger.records import public_bytes
 
     n, run = 4, "ledgerquorum"
-    ep, procs = _start_peers(tmp_path, run, n)
+    if identities == "seed":
+        extra, pubs, byzantine = None, [public_bytes(peer_key(7, i)) for i in range(n)], peer_key(7, 0)
+    else:
+        # hfgat ledger-keys: keys no seed can derive; the seed's keys are then outsiders'
+        made = run_hfgat("ledger-keys", "--peers", str(n), "--out", str(tmp_path / "keys"), timeout=60)
+        assert made.returncode == 0, made.stderr
+        members = json.loads((tmp_path / "keys" / "members.json").read_text())
+        extra = {i: {"key_file": str(tmp_path / "keys" / f"peer{i}.pem"), "members": members} for i in range(n)}
+        pubs, byzantine = [bytes.fromhex(h) for h in members], load_key(str(tmp_path / "keys" / "peer0.pem"))
+    ep, procs = _start_peers(tmp_path, run, n, extra)
     try:
         keys = Keys(run)
-        quorum = OrderedQuorum(keys.base, [public_bytes(peer_key(7, i)) for i in range(n)])
+        quorum = OrderedQuorum(keys.base, pubs)
         lock = threading.Lock()
         applied, refused, streams = [], [], {i: [] for i in range(n)}
 
@@ -96,7 +106,7 @@ def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_fo
             forged = b"quarantine region=0 uav=9"
             # peer 0 turned Byzantine: its own valid signature on a decision never ordered,
             # at the first place of the order; and an outsider signing as peer 1
-            s.put(keys.ledger_ordered(0), ordered_message(peer_key(7, 0), keys.base, 0, 0, forged))
+            s.put(keys.ledger_ordered(0), ordered_message(byzantine, keys.base, 0, 0, forged))
             s.put(keys.ledger_ordered(1), ordered_message(peer_key(8, 1), keys.base, 1, 0, forged))
             txs = [f"quarantine region=0 uav={k}".encode() for k in range(5)]
             for k, tx in enumerate(txs):
@@ -232,9 +242,24 @@ def test_relay_bridges_a_frozen_member_that_is_named(tmp_path):
     assert sum(r["relay"]["resent"] for r in res) >= 1
 
 
-def test_ledger_peer_command_line_errors_exit_2():
+def test_ledger_peer_command_line_errors_exit_2(tmp_path):
     from conftest import run_hfgat
 
+    keys = tmp_path / "keys"
+    assert run_hfgat("ledger-keys", "--peers", "4", "--out", str(keys), timeout=60).returncode == 0
+    again = run_hfgat("ledger-keys", "--peers", "4", "--out", str(keys), timeout=60)
+    assert again.returncode == 2 and "not overwritten" in again.stderr
+    (tmp_path / "junk.pem").write_text("not a key")
+    for extra, match in ((["--key-file", str(keys / "peer0.pem"), "--members", str(keys / "members.json")],
+                          "not member 1's"),
+                         (["--key-file", str(keys / "peer1.pem")], "give both"),
+                         (["--key-file", str(tmp_path / "junk.pem"), "--members", str(keys / "members.json")],
+                          "neither a PEM private key"),
+                         (["--key-file", str(keys / "peer1.pem"), "--members", str(tmp_path / "nosuch.json")],
+                          "--members")):
+        r = run_hfgat("ledger-peer", "--run", "x", "--connect", "tcp/127.0.0.1:1", "--index", "1", "--peers", "4",
+                      *extra, timeout=60)
+        assert r.returncode == 2 and match in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     r = run_hfgat("ledger-peer", "--run", "x", "--connect", "tcp/127.0.0.1:1", "--index", "5", "--peers", "4", timeout=60)
     assert r.returncode == 2 and "index" in r.stderr
     r = run_hfgat("ledger-peer", "--run", "bad/run", "--connect", "tcp/127.0.0.1:1", "--index", "0", "--peers", "4",
