@@ -13,7 +13,7 @@ import numpy as np
 
 from hfgat import wire
 from hfgat.errors import WireError
-from hfgat.decisions import quorum_for, region_uav
+from hfgat.decisions import decision_stream, region_uav
 from hfgat.keys import Keys
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
@@ -77,6 +77,8 @@ class AgentConfig:
     ledger_keys: tuple[str, ...] = ()
     """the ledger peers' Ed25519 public keys (hex): an ordered decision takes effect here
     once f + 1 of them signed it (hfgat.decisions.OrderedQuorum)"""
+    authority_keys: tuple[str, ...] = ()
+    """per region, the public key its servers sign their decisions with (hex)"""
     altitude_cap_m: float = 400.0
     """geofence ceiling proven at critical events"""
     geofence_margin_m: float = 20.0
@@ -116,7 +118,7 @@ class Agent:
         self._last_critical = -math.inf
         self.region = cfg.uav // cfg.region_size
         self.coordinators = (self.region * cfg.region_size,)
-        self.ordered = quorum_for(Keys(cfg.run).base, cfg.ledger_keys)
+        self.ordered = decision_stream(Keys(cfg.run).base, cfg.ledger_keys, cfg.authority_keys)
         self.fed = None
         if cfg.fl and self.policy is not None:
             from .federated import FederatedClient
@@ -127,8 +129,8 @@ class Agent:
                                        pos_weight=cfg.fl_pos_weight, experience=cfg.fl_experience)
 
     def on_ordered(self, raw: bytes) -> None:
-        """A peer's copy of an ordered ledger decision; once f + 1 peers signed it, a new
-        coordinator of this UAV's region takes effect (it becomes one of the sparse
+        """A peer's copy of an ordered ledger decision; once f + 1 peers signed it (and the
+        region's authority signed the decision), a new coordinator of this UAV's region takes effect (it becomes one of the sparse
         layer's neighbours)."""
         if self.ordered is None:
             return
@@ -137,9 +139,9 @@ class Agent:
         except WireError:
             self.malformed += 1
             return
-        for tx in txs:
+        for _, text in txs:
             try:
-                got = region_uav(tx, "coordinator")
+                got = region_uav(text, "coordinator")
             except WireError:
                 self.malformed += 1
                 continue

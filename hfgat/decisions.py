@@ -5,6 +5,12 @@ region=0", "adopt model version=4 sha256=...", "coordinator region=0 uav=1 was=0
 every ledger peer publishes the ordered ones as msgpack ``{"peer", "index", "tx", "sig"}``,
 signed with its Ed25519 key (``ordered_message``).
 
+Who may decide: a decision names the region it concerns (``region=R``; none: region 0,
+which merges the global model) and ends in `` sig=<hex>``, the Ed25519 signature of that
+region's authority (its servers, ``sign_decision``); the ledger orders any transaction,
+but a process acts only on the decisions so signed (``authorize``), so a UAV or any other
+process that submits one has it ordered and ignored.
+
 No single peer's word makes a decision take effect: up to f = floor((n - 1) / 3) of the
 n peers may be Byzantine, and one of them (or any process on the network) could publish
 a decision that was never ordered. A process acts on index i of the order once f + 1
@@ -165,18 +171,83 @@ class OrderedQuorum:
         self.next = to
 
 
-def ledger_public_keys(hexes) -> list[bytes]:
-    """The ledger members' public keys from a config's hex strings; ConfigError naming
-    what is wrong otherwise."""
+def ledger_public_keys(hexes, what: str = "ledger_keys") -> list[bytes]:
+    """Ed25519 public keys from a config's hex strings; ConfigError naming what is wrong."""
     try:
         keys = [bytes.fromhex(h) for h in hexes]
     except (TypeError, ValueError):
-        raise ConfigError("ledger_keys: expected the ledger peers' Ed25519 public keys as 64-digit hex strings") from None
+        raise ConfigError(f"{what}: expected Ed25519 public keys as 64-digit hex strings") from None
     if any(len(k) != 32 for k in keys):
-        raise ConfigError("ledger_keys: every key must be 32 bytes (64 hex digits)")
+        raise ConfigError(f"{what}: every key must be 32 bytes (64 hex digits)")
     return keys
 
 
-def quorum_for(base: str, hexes) -> OrderedQuorum | None:
-    """The OrderedQuorum of a process configured with ``ledger_keys`` (None: no ledger)."""
-    return OrderedQuorum(base, ledger_public_keys(hexes)) if hexes else None
+DECISION_DOMAIN = b"hfgat-decision/1|"
+
+
+def _decision_signed_part(base: str, text: bytes) -> bytes:
+    b = base.encode()
+    return DECISION_DOMAIN + len(b).to_bytes(2, "big") + b + text
+
+
+def sign_decision(key, base: str, text: bytes) -> bytes:
+    """The transaction of a decision: its text and its region authority's signature."""
+    if b" sig=" in text:
+        raise ValueError("a decision's text cannot hold ' sig='")
+    return text + b" sig=" + key.sign(_decision_signed_part(base, text)).hex().encode()
+
+
+def authorize(tx: bytes, base: str, authorities: list[bytes]) -> bytes:
+    """The text of decision ``tx`` if the authority of the region it concerns signed it
+    in this run; WireError naming what is wrong otherwise."""
+    from ledger.ed25519 import verify
+
+    text, sep, sig = tx.rpartition(b" sig=")
+    if not sep:
+        raise WireError(f"unsigned decision {tx[:60]!r}")
+    try:
+        region = int(parse_decision(text)[1].get("region", 0))
+        sig_b = bytes.fromhex(sig.decode())
+    except (ValueError, UnicodeDecodeError):
+        raise WireError(f"decision with a bad region or signature field {tx[:60]!r}") from None
+    if not 0 <= region < len(authorities):
+        raise WireError(f"decision for region {region}: the regions are 0..{len(authorities) - 1}")
+    if not verify(authorities[region], sig_b, _decision_signed_part(base, text)):
+        raise WireError(f"decision not signed by region {region}'s authority {text[:60]!r}")
+    return text
+
+
+class DecisionStream:
+    """What a process acts on: the decisions that f + 1 ledger peers ordered
+    (``OrderedQuorum``) and that the region they concern signed (``authorize``)."""
+
+    def __init__(self, base: str, ledger_keys: list[bytes], authority_keys: list[bytes]) -> None:
+        self.base, self.authorities = base, list(authority_keys)
+        self.quorum = OrderedQuorum(base, ledger_keys)
+        self.unauthorized = 0
+
+    def offer(self, raw: bytes, now: float) -> list[tuple[bytes, bytes]]:
+        """(transaction, text) of each decision that takes effect now; WireError (and
+        nothing changes) for a copy that is not a member's validly signed one."""
+        out = []
+        for tx in self.quorum.offer(raw, now):
+            try:
+                out.append((tx, authorize(tx, self.base, self.authorities)))
+            except WireError:
+                self.unauthorized += 1      # ordered, and not ours to act on
+        return out
+
+    @property
+    def counts(self) -> dict:
+        return {**self.quorum.counts, "unauthorized": self.unauthorized}
+
+
+def decision_stream(base: str, ledger_hexes, authority_hexes) -> DecisionStream | None:
+    """The DecisionStream of a process configured with ``ledger_keys`` and
+    ``authority_keys`` (None: no ledger); ConfigError for bad or missing keys."""
+    if not ledger_hexes:
+        return None
+    peers = ledger_public_keys(ledger_hexes)
+    if not authority_hexes:
+        raise ConfigError("authority_keys: the regions' public keys (hex), needed with ledger_keys")
+    return DecisionStream(base, peers, ledger_public_keys(authority_hexes, "authority_keys"))

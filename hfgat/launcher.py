@@ -323,7 +323,8 @@ class Launcher:
                 cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k, "members": members,
                        "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
                        "dp": self.opts.dp, "eta": self.opts.server_lr, "regions": regions, "ledger_peers": self.opts.ledger_peers,
-                       "ledger_keys": self._ledger_keys()}
+                       "ledger_keys": self._ledger_keys(), "authority_keys": self._authority_keys(),
+                       "seed": self.spec.seed}
                 path = self.out / f"region{r}.{k}.json"
                 path.write_text(json.dumps(cfg))
                 c = self._popen("region", r * 10 + k, ["-m", "regional_server", "--config", str(path)])
@@ -334,10 +335,17 @@ class Launcher:
     def _ledger_keys(self) -> list[str]:
         """The ledger peers' public keys (hex), as every process that acts on their
         ordered decisions is configured with them (none without ledger peers)."""
-        from ledger.peer import peer_key
-        from ledger.records import public_bytes
+        from .identity import peer_key, public_bytes
 
         return [public_bytes(peer_key(self.spec.seed, i)).hex() for i in range(self.opts.ledger_peers)]
+
+    def _authority_keys(self) -> list[str]:
+        """Per region, the public key its servers sign their decisions with (hex; none
+        without ledger peers)."""
+        from .identity import public_bytes, region_key
+
+        regions = (self.spec.uavs + self.spec.world.region_size - 1) // self.spec.world.region_size
+        return [public_bytes(region_key(self.spec.seed, r)).hex() for r in range(regions)] if self.opts.ledger_peers else []
 
     def _start_ledger_peers(self, endpoints: list[str]) -> set[tuple[str, str]]:
         tokens = set()
@@ -501,9 +509,9 @@ class Launcher:
             subs = [session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True),
                     session.declare_subscriber(self.keys.ctl_progress, self._on_ctl),
                     session.declare_subscriber(self.keys.ctl_done, self._on_ctl)]
-            ledger_keys = tuple(self._ledger_keys())
+            ledger_keys, authority_keys = tuple(self._ledger_keys()), tuple(self._authority_keys())
             world_cfg = {"run": self.run_id, "connect": endpoints[:1], "spec": spec.to_dict(), "out": str(self.out),
-                         "clock": opts.clock, "ledger_keys": list(ledger_keys)}
+                         "clock": opts.clock, "ledger_keys": list(ledger_keys), "authority_keys": list(authority_keys)}
             (self.out / "world.json").write_text(json.dumps(world_cfg))
             self._write_state("starting", endpoints)
             self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
@@ -527,7 +535,7 @@ class Launcher:
                                   1.0 / spec.world.decision_hz, self.fl, opts.dp, opts.privacy_budget,
                                   opts.attack if i in self.byzantine else "",
                                   sum(1 for u in members if u in self.byzantine), len(members),
-                                  ledger_peers=opts.ledger_peers, ledger_keys=ledger_keys,
+                                  ledger_peers=opts.ledger_peers, ledger_keys=ledger_keys, authority_keys=authority_keys,
                                   altitude_cap_m=spec.world.altitude_cap_m,
                                   geofence_margin_m=spec.world.geofence_margin_m,
                                   speed_limit_m_s=SPEED_LIMIT_FACTOR * spec.dynamics.v_max,

@@ -63,6 +63,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from hfgat.config import config_file_cli
 from hfgat.decisions import ledger_public_keys, ordered_message
 from hfgat.errors import ConfigError, WireError
+from hfgat.identity import load_key, peer_key
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
@@ -127,34 +128,6 @@ last tree head and writes its last audit records: the peers of a run stop togeth
 each needs the others' signatures and replicas for its last entries"""
 STH_RETRY_S = 0.5
 """and asks again after this long while short of 2/3 (a request or answer was lost)"""
-
-
-def peer_key(run_seed: int, index: int) -> Ed25519PrivateKey:
-    """A run's peer identities, derived from its seed (membership fixed per run): for
-    local runs and tests, where every process is ours. Whoever knows the seed can sign as
-    any peer, so peers on several hosts use key files instead (``key_file``, ``members``,
-    ``hfgat ledger-keys``)."""
-    return Ed25519PrivateKey.from_private_bytes(hashlib.sha256(f"hfgat-ledger|{run_seed}|{index}".encode()).digest())
-
-
-def load_key(path: str) -> Ed25519PrivateKey:
-    """A peer's Ed25519 private key from a file: PEM (PKCS #8, unencrypted, as ``hfgat
-    ledger-keys`` writes) or the raw 32-byte seed. ConfigError naming what is wrong."""
-    from cryptography.hazmat.primitives.serialization import load_pem_private_key
-
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"key_file: cannot read {path} ({exc.strerror})") from None
-    if len(data) == 32:
-        return Ed25519PrivateKey.from_private_bytes(data)
-    try:
-        key = load_pem_private_key(data, password=None)
-    except (ValueError, TypeError) as exc:
-        raise ConfigError(f"key_file: {path} is neither a PEM private key nor 32 raw bytes ({exc})") from None
-    if not isinstance(key, Ed25519PrivateKey):
-        raise ConfigError(f"key_file: {path} holds a {type(key).__name__}, not an Ed25519 key")
-    return key
 
 
 def identity(cfg: "PeerConfig") -> tuple[Ed25519PrivateKey, list[bytes]]:

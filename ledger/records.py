@@ -10,7 +10,8 @@ import hashlib
 from dataclasses import dataclass
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
-from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
+
+from hfgat.identity import public_bytes
 
 from . import ed25519
 
@@ -19,10 +20,6 @@ MAX_VALUE = 64 * 1024
 
 class RecordError(Exception):
     """A record that must not be stored or returned; the message says why."""
-
-
-def public_bytes(key: Ed25519PrivateKey) -> bytes:
-    return key.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw)
 
 
 def target(pub: bytes, salt: bytes = b"") -> bytes:

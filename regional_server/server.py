@@ -29,7 +29,8 @@ import zenoh
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.decisions import quorum_for, region_uav, submit, submit_peers
+from hfgat.decisions import decision_stream, region_uav, sign_decision, submit, submit_peers
+from hfgat.identity import load_key, public_bytes, region_key
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
@@ -82,6 +83,13 @@ class ServerConfig:
     ledger_keys: tuple[str, ...] = ()
     """their Ed25519 public keys (hex), one per peer: an ordered decision takes effect here
     once f + 1 of them signed it (hfgat.decisions.OrderedQuorum)"""
+    authority_keys: tuple[str, ...] = ()
+    """per region, the public key its servers sign their decisions with (hex): a decision
+    takes effect only if the region it concerns signed it"""
+    seed: int = 0
+    """run seed: this region's authority key is derived from it (local runs)"""
+    authority_key_file: str = ""
+    """instead, this region's authority key from a file (PEM or 32 raw bytes)"""
     quarantine_after: int = 5
     """rejections as anomalous (or persistently biased, or malformed) after which a UAV is
     quarantined: proposed to the ledger, or at once in a run without ledger peers. 5: an
@@ -127,7 +135,8 @@ class RegionalServer:
         self.coordinator = min(self.members) if self.members else 0
         self.live_uavs: set[int] = set()
         self.coordinator_changes: list[int] = []
-        self.ordered = quorum_for(keys.base, cfg.ledger_keys)
+        self.ordered = decision_stream(keys.base, cfg.ledger_keys, cfg.authority_keys)
+        self.authority = _authority(cfg)
         if cfg.ledger_peers:
             # a critical decision takes effect when the ledger orders it: once f + 1 of its
             # peers signed it at the same place of the order
@@ -187,7 +196,7 @@ class RegionalServer:
             # a critical decision for layer 3: it takes effect once the ledger orders it
             with self.lock:
                 self.proposed.append(uav)
-            self._submit(f"quarantine uav={uav} region={self.cfg.region} by={self.name}".encode(), uav)
+            self._propose(f"quarantine uav={uav} region={self.cfg.region} by={self.name}".encode(), uav)
 
     def _on_threat(self, sample) -> None:
         try:
@@ -207,6 +216,10 @@ class RegionalServer:
             self.agg.quarantine(uav)
             self.quarantine_effective.append(uav)
 
+    def _propose(self, text: bytes, peer: int = 0) -> None:
+        """A decision of this region, signed with its authority key, to the ledger."""
+        self._submit(sign_decision(self.authority, self.k.base, text), peer)
+
     def _submit(self, tx: bytes, peer: int = 0) -> None:
         """A critical decision to the ledger (through SUBMIT_COPIES peers from ``peer``
         on); it takes effect when ordered, and is submitted again until it is seen ordered."""
@@ -224,10 +237,10 @@ class RegionalServer:
                 self.malformed += 1
                 return
             before = self.agg.version
-            for tx in txs:
+            for tx, text in txs:
                 try:
-                    coord = region_uav(tx, "coordinator")
-                    quarantine = region_uav(tx, "quarantine")
+                    coord = region_uav(text, "coordinator")
+                    quarantine = region_uav(text, "quarantine")
                 except WireError:
                     self.malformed += 1
                     continue
@@ -238,8 +251,8 @@ class RegionalServer:
                 if coord is not None and coord[0] == self.cfg.region:
                     self.coordinator = coord[1]
                     self.coordinator_changes.append(coord[1])
-                elif tx.startswith(b"adopt model "):
-                    self.adopted.append(tx.decode(errors="replace"))
+                elif text.startswith(b"adopt model "):
+                    self.adopted.append(text.decode(errors="replace"))
                 elif quarantine is not None and quarantine[0] == self.cfg.region:
                     self._quarantine(quarantine[1])
             changed = self.agg.version != before
@@ -280,7 +293,7 @@ class RegionalServer:
         if propose is not None:
             # no proposer in it: the same decision from the standby is the same transaction,
             # which the ledger orders once
-            self._submit(f"coordinator region={self.cfg.region} uav={propose} was={uav}".encode(), propose)
+            self._propose(f"coordinator region={self.cfg.region} uav={propose} was={uav}".encode(), propose)
 
     def _on_global(self, sample) -> None:
         try:
@@ -363,7 +376,7 @@ class RegionalServer:
             if version > 0 and version not in self.checkpoints:
                 digest = hashlib.sha256(theta.tobytes()).hexdigest()
                 self.checkpoints[version] = digest
-                self._submit(f"adopt model region=0 version={version} sha256={digest} by={self.name}".encode(), version)
+                self._propose(f"adopt model region=0 version={version} sha256={digest} by={self.name}".encode(), version)
         if self.cfg.region == 0 and self.cfg.regions > 1 and now - last["global"] >= self.cfg.global_period_s:
             last["global"] = now
             with self.lock:
@@ -378,7 +391,7 @@ class RegionalServer:
                     digest = hashlib.sha256(merged.astype(np.float32).tobytes()).hexdigest()
                     with self.lock:
                         self.checkpoints[version] = digest
-                    self._submit(f"adopt model version={version} sha256={digest} by={self.name}".encode(), version)
+                    self._propose(f"adopt model version={version} sha256={digest} by={self.name}".encode(), version)
 
     def results(self) -> dict:
         with self.lock:
@@ -392,7 +405,7 @@ class RegionalServer:
                     "epsilon_spent": {str(k): round(v, 4) for k, v in self.epsilon.items()},
                     "threat": self.threat_log, "models": self.model_log, "published": self.published,
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
-                    "ordered_copies": dict(self.ordered.counts) if self.ordered else None,
+                    "ordered_copies": self.ordered.counts if self.ordered else None,
                     "policy_refused": sum(self.agg.rejected_as(POLICY_REFUSED).values()),
                     "quarantine_proposed": self.proposed,
                     "quarantine_effective": self.quarantine_effective, "decisions_resubmitted": self.resubmitted,
@@ -436,7 +449,18 @@ def _validate(cfg: ServerConfig) -> None:
     parse_dp(cfg.dp)
     if cfg.ledger_peers and len(cfg.ledger_keys) != cfg.ledger_peers:
         raise ConfigError(f"ledger_keys: one public key per ledger peer ({cfg.ledger_peers}), got {len(cfg.ledger_keys)}")
-    quorum_for("check", cfg.ledger_keys)
+    stream = decision_stream("check", cfg.ledger_keys, cfg.authority_keys)
+    if stream is not None and not 0 <= cfg.region < len(stream.authorities):
+        raise ConfigError(f"authority_keys: one per region, and region {cfg.region} has none")
+    if stream is not None and public_bytes(_authority(cfg)) != stream.authorities[cfg.region]:
+        raise ConfigError(f"authority key of region {cfg.region} is not the one in authority_keys")
+
+
+def _authority(cfg: ServerConfig):
+    """This region's authority key (the decisions its servers propose are signed with it)."""
+    if cfg.authority_key_file:
+        return load_key(cfg.authority_key_file, "authority_key_file")
+    return region_key(cfg.seed, cfg.region)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -20,7 +20,7 @@ import zenoh
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.decisions import quorum_for, region_uav
+from hfgat.decisions import decision_stream, region_uav
 from hfgat.keys import Keys
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall,
                            truth_labels)
@@ -48,14 +48,17 @@ class WorldConfig:
     ledger_keys: tuple[str, ...] = ()
     """the ledger peers' Ed25519 public keys (hex; none: no ledger): an ordered decision
     (a region's new coordinator) takes effect once f + 1 of them signed it"""
+    authority_keys: tuple[str, ...] = ()
+    """per region, the public key its servers sign their decisions with (hex)"""
 
 
 class Link:
     """The world's Zenoh side: actions in, observations out, liveliness of the UAVs."""
 
-    def __init__(self, session, keys: Keys, world: World, ledger_keys: tuple[str, ...] = ()) -> None:
+    def __init__(self, session, keys: Keys, world: World, ledger_keys: tuple[str, ...] = (),
+                 authority_keys: tuple[str, ...] = ()) -> None:
         self.s, self.k, self.world = session, keys, world
-        self.ordered = quorum_for(keys.base, ledger_keys)
+        self.ordered = decision_stream(keys.base, ledger_keys, authority_keys)
         self.cond = threading.Condition()
         self.pending: dict[int, wire.Action] = {}
         self.answered: set[int] = set()
@@ -152,9 +155,9 @@ class Link:
             except WireError:
                 self.malformed += 1
                 return
-            for tx in txs:
+            for tx, text in txs:
                 try:
-                    got = region_uav(tx, "coordinator")
+                    got = region_uav(text, "coordinator")
                 except WireError:
                     self.malformed += 1
                     continue
@@ -342,7 +345,7 @@ def main(cfg: WorldConfig) -> int:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     with zenoh.open(client_config(list(cfg.connect))) as session:
-        link = Link(session, keys, world, cfg.ledger_keys)
+        link = Link(session, keys, world, cfg.ledger_keys, cfg.authority_keys)
         token = session.liveliness().declare_token(keys.alive("world", 0))
         try:
             give_up = time.monotonic() + cfg.start_timeout_s
@@ -399,7 +402,7 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
         "missed_deadlines": getattr(link, "missed_deadlines", 0),
         "observations_resent": link.resent,
         "coordinator_changes": link.coordinator_changes,
-        "ordered_copies": dict(link.ordered.counts) if link.ordered else None,
+        "ordered_copies": link.ordered.counts if link.ordered else None,
         "observations_published": link.published,
         "observations_answered": len(link.e2e_ms),
         "late_actions": link.late,
@@ -449,7 +452,7 @@ def risk_accuracy(link: Link, world: World, regional: bool = False) -> dict | No
 def _validate(cfg: WorldConfig) -> None:
     if cfg.clock not in ("lockstep", "realtime"):
         raise ConfigError(f"clock: expected lockstep or realtime (got {cfg.clock!r})")
-    quorum_for("check", cfg.ledger_keys)
+    decision_stream("check", cfg.ledger_keys, cfg.authority_keys)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -59,3 +59,44 @@ def test_when_the_coordinator_dies_the_ordered_decision_moves_the_role(tmp_path)
     assert [(c["region"], c["uav"]) for c in res["coordinator_changes"]] == [(0, 1)]   # the world's radio
     servers = [json.loads(f.read_text()) for f in sorted((out / "regions").glob("region0.*.json"))]
     assert all(s["coordinator"] == 1 for s in servers)
+
+
+def test_a_decision_its_region_did_not_sign_is_ordered_and_ignored(tmp_path):
+    import os
+    import signal
+    import time
+
+    import zenoh
+
+    from conftest import start_background, wait_started
+    from hfgat.decisions import sign_decision, submit
+    from hfgat.identity import region_key
+    from hfgat.keys import Keys
+    from hfgat.zconf import client_config
+
+    out = tmp_path / "forged"
+    p = start_background(out, "--uavs", "12", "--duration", "10", "--clock", "realtime", "--ledger-peers", "4",
+                         "--seed", "2", "--quiet")
+    try:
+        wait_started(p, out)
+        state = json.loads((out / "run.json").read_text())
+        keys = Keys(state["run"])
+        with zenoh.open(client_config(state["routers"][:1])) as s:
+            # a rogue process wants UAV 3 quarantined and UAV 7 made region 0's coordinator:
+            # one decision unsigned, one signed with a key that is not region 0's
+            submit(s, keys, b"quarantine uav=3 region=0 by=region0.0", [0, 1])
+            submit(s, keys, sign_decision(region_key(99, 0), keys.base, b"coordinator region=0 uav=7 was=0"), [2, 3])
+            time.sleep(1.0)
+        _, stderr = p.communicate(timeout=180)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 0, stderr
+    res = json.loads((out / "results.json").read_text())
+    kinds = res["ledger"]["ordered_by_kind"]
+    assert kinds.get("quarantine") == 1 and kinds.get("coordinator") == 1     # the ledger orders any transaction
+    servers = [json.loads(f.read_text()) for f in sorted((out / "regions").glob("region0.*.json"))]
+    assert len(servers) == 2
+    assert all(s["quarantine_effective"] == [] and s["coordinator"] == 0 for s in servers), servers
+    assert all(s["ordered_copies"]["unauthorized"] == 2 for s in servers)
+    assert res["coordinator_changes"] == []

@@ -7,7 +7,9 @@ coordinator-handover run test covers the processes)."""
 import msgpack
 import pytest
 
-from hfgat.decisions import GAP_S, OrderedQuorum, ledger_public_keys, ordered_message, quorum_for
+from hfgat.decisions import (GAP_S, DecisionStream, OrderedQuorum, authorize, decision_stream, ledger_public_keys,
+                             ordered_message, sign_decision)
+from hfgat.identity import region_key
 from hfgat.errors import ConfigError, WireError
 from ledger.peer import peer_key
 from ledger.records import public_bytes
@@ -92,8 +94,10 @@ def test_copies_far_beyond_the_next_index_are_refused():
 def test_ledger_keys_in_a_config_are_checked():
     _, pubs = _members(4)
     assert ledger_public_keys([p.hex() for p in pubs]) == pubs
-    assert quorum_for(BASE, ()) is None
-    assert quorum_for(BASE, [p.hex() for p in pubs]).need == 2
+    assert decision_stream(BASE, (), ()) is None
+    assert decision_stream(BASE, [p.hex() for p in pubs], [pubs[0].hex()]).quorum.need == 2
+    with pytest.raises(ConfigError, match="authority_keys"):
+        decision_stream(BASE, [p.hex() for p in pubs], ())
     for bad in (["zz"], [pubs[0].hex()[:10]], [3]):
         with pytest.raises(ConfigError, match="ledger_keys"):
             ledger_public_keys(bad)
@@ -106,6 +110,11 @@ def test_ledger_keys_in_a_config_are_checked():
                          "ledger_peers": 4, "ledger_keys": ["xy"] * 4}, "64-digit hex"),
     ("sim_world", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "spec": {}, "out": "o", "ledger_keys": ["ab"]},
      "32 bytes"),
+    ("sim_world", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "spec": {}, "out": "o", "ledger_keys": ["ab" * 32]},
+     "authority_keys"),
+    ("regional_server", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "region": 1, "index": 0, "members": [0, 1],
+                         "theta0": [0.0], "out": "o", "ledger_peers": 4, "ledger_keys": ["00" * 32] * 4,
+                         "authority_keys": ["00" * 32] * 2}, "not the one in authority_keys"),
 ])
 def test_a_process_configured_with_bad_ledger_keys_exits_2_with_one_line(tmp_path, module, cfg, match):
     import json
@@ -120,3 +129,30 @@ def test_a_process_configured_with_bad_ledger_keys_exits_2_with_one_line(tmp_pat
                        text=True, timeout=120)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and match in lines[0], r.stderr
+
+
+def test_only_a_decision_signed_by_the_region_it_concerns_takes_effect():
+    keys, pubs = _members(4)
+    regions = [region_key(5, r) for r in range(2)]
+    stream = DecisionStream(BASE, pubs, [public_bytes(k) for k in regions])
+    good = sign_decision(regions[1], BASE, b"quarantine uav=30 region=1 by=region1.0")
+    assert authorize(good, BASE, stream.authorities) == b"quarantine uav=30 region=1 by=region1.0"
+    assert authorize(sign_decision(regions[0], BASE, b"adopt model version=3 sha256=ab"), BASE,
+                     stream.authorities) == b"adopt model version=3 sha256=ab"       # global: region 0
+    for bad, why in ((b"quarantine uav=30 region=1", "unsigned"),
+                     (sign_decision(regions[0], BASE, b"quarantine uav=30 region=1"), "not signed by region 1"),
+                     (good.replace(b"uav=30", b"uav=31"), "not signed by region 1"),
+                     (sign_decision(regions[1], "hfgat/other", b"quarantine uav=30 region=1"), "not signed"),
+                     (sign_decision(regions[1], BASE, b"quarantine uav=3 region=7"), "regions are 0..1"),
+                     (b"coordinator region=x uav=1 sig=zz", "bad region or signature")):
+        with pytest.raises(WireError, match=why):
+            authorize(bad, BASE, stream.authorities)
+    # through the stream: an unauthorized decision ordered by the ledger is counted, not acted on
+    forged = b"quarantine uav=31 region=1 by=region1.0"
+    for i, tx in enumerate((forged, good)):
+        for j in (0, 1):
+            got = stream.offer(ordered_message(keys[j], BASE, j, i, tx), 0.0)
+    assert got == [(good, b"quarantine uav=30 region=1 by=region1.0")]
+    assert stream.counts["unauthorized"] == 1 and stream.counts["applied"] == 2
+    with pytest.raises(ValueError):
+        sign_decision(regions[0], BASE, b"x sig=00")

@@ -1,0 +1,55 @@
+"""Ed25519 identities of a run's ledger peers and regional authorities.
+
+In a local run every key is derived from the run seed: runs are reproducible and every
+process is ours. Whoever knows the seed can sign as anyone, so processes on several
+hosts load real keys from files (``load_key``; ``hfgat ledger-keys`` makes them)."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
+
+from .errors import ConfigError
+
+
+def _derived(label: str) -> Ed25519PrivateKey:
+    return Ed25519PrivateKey.from_private_bytes(hashlib.sha256(label.encode()).digest())
+
+
+def peer_key(run_seed: int, index: int) -> Ed25519PrivateKey:
+    """Ledger peer ``index``'s key in a local run."""
+    return _derived(f"hfgat-ledger|{run_seed}|{index}")
+
+
+def region_key(run_seed: int, region: int) -> Ed25519PrivateKey:
+    """Region ``region``'s authority in a local run: its active and standby servers sign
+    the decisions they propose with it (one key, so that the same decision from both is
+    the same transaction, which the ledger orders once)."""
+    return _derived(f"hfgat-region|{run_seed}|{region}")
+
+
+def public_bytes(key: Ed25519PrivateKey) -> bytes:
+    return key.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw)
+
+
+def load_key(path: str, what: str = "key_file") -> Ed25519PrivateKey:
+    """An Ed25519 private key from a file: PEM (PKCS #8, unencrypted, as ``hfgat
+    ledger-keys`` writes) or the raw 32-byte seed. ConfigError naming what is wrong."""
+    from cryptography.hazmat.primitives.serialization import load_pem_private_key
+
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{what}: cannot read {path} ({exc.strerror})") from None
+    if len(data) == 32:
+        return Ed25519PrivateKey.from_private_bytes(data)
+    try:
+        key = load_pem_private_key(data, password=None)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{what}: {path} is neither a PEM private key nor 32 raw bytes ({exc})") from None
+    if not isinstance(key, Ed25519PrivateKey):
+        raise ConfigError(f"{what}: {path} holds a {type(key).__name__}, not an Ed25519 key")
+    return key
