@@ -227,7 +227,9 @@ def main(cfg: AgentConfig) -> int:
 
     keys = Keys(cfg.run)
     agent = Agent(cfg)
-    from .compliance import NonCompliant, critical_event, uav_key
+    from hfgat.identity import uav_key
+
+    from .compliance import NonCompliant, critical_event
 
     ukey = uav_key(cfg.seed, cfg.uav)
     inbox: queue.SimpleQueue = queue.SimpleQueue()

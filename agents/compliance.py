@@ -11,13 +11,11 @@ Each range proof has as many bits as the cap needs: the proof shows cap - value 
 
 from __future__ import annotations
 
-import hashlib
-
 import msgpack
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
+from hfgat.identity import public_bytes
 from ledger.audit import entry_signed_part
-from ledger.records import public_bytes
 from ledger.zk import bundle, prove_at_most
 
 ALT_SCALE = 10     # altitude committed in decimetres
@@ -27,11 +25,6 @@ SPEED_SCALE = 100  # speed committed in cm/s
 def cap_bits(cap: int) -> int:
     """Bits of the range proof for a cap (units): enough for cap - value, value >= 0."""
     return max(1, int(cap).bit_length())
-
-
-def uav_key(run_seed: int, uav: int) -> Ed25519PrivateKey:
-    """A UAV's identity for the run, derived from the run seed (reproducible runs)."""
-    return Ed25519PrivateKey.from_private_bytes(hashlib.sha256(f"hfgat-uav|{run_seed}|{uav}".encode()).digest())
 
 
 class NonCompliant(Exception):

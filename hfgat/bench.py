@@ -928,7 +928,8 @@ def _audit_overhead(tmp: Path, peers: int, events: int, push: bool = True) -> di
 
     import zenoh
 
-    from agents.compliance import critical_event, uav_key
+    from agents.compliance import critical_event
+    from hfgat.identity import uav_key
 
     from .keys import Keys
     from .zconf import client_config

@@ -92,9 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
     av_.add_argument("--run", help="a run directory (hfgat run --out) holding ledger/audit and ledger/peers.json")
     av_.add_argument("--peers", help="JSON list of the ledger peers' public keys (hex); default: the run's "
                                      "ledger/peers.json")
+    av_.add_argument("--uavs", help="JSON list of the UAVs' public keys (hex, by UAV id); default: the run's "
+                                    "ledger/uavs.json if there is one (else the record's own key is not checked)")
     al_ = aus.add_parser("list", help="list a run's audit records (and verify each)")
     al_.add_argument("run", help="a run directory (hfgat run --out)")
     al_.add_argument("--peers", help="JSON list of the ledger peers' public keys (hex); default: the run's")
+    al_.add_argument("--uavs", help="JSON list of the UAVs' public keys (hex, by UAV id); default: the run's")
     b = sub.add_parser("bench", help="benchmarks that write JSON (and PNG) results")
     bs = b.add_subparsers(dest="bench", required=True, parser_class=_Parser)
     sc = bs.add_parser("scale", help="10..500 UAV processes in lockstep")
@@ -269,23 +272,33 @@ def _cmd_ledger_keys(a) -> int:
     return 0
 
 
-def _audit_peers(a, near):
+def _audit_keys(given: str | None, name: str, a, near) -> list[bytes] | None:
+    """Public keys from ``given`` (a file named on the command line: it must exist), else
+    from the run's ledger/NAME or the one beside the record's audit directory; None if
+    there is none."""
     import json
     from pathlib import Path
 
-    cands = [Path(a.peers)] if a.peers else []
-    if not a.peers:
+    cands = [Path(given)] if given else []
+    if not given:
         if getattr(a, "run", None):
-            cands.append(Path(a.run) / "ledger" / "peers.json")
+            cands.append(Path(a.run) / "ledger" / name)
         if near is not None:
-            cands.append(near.resolve().parent.parent / "peers.json")
+            cands.append(near.resolve().parent.parent / name)
     for c in cands:
-        if c.is_file():
+        if c.is_file() or given:
             try:
                 return [bytes.fromhex(k) for k in json.loads(c.read_text())]
             except (OSError, ValueError, TypeError) as exc:
                 raise ConfigError(f"audit: {c} is not a JSON list of hex public keys ({exc})") from None
-    raise ConfigError("audit: no peer keys: give --peers FILE or --run DIR (with ledger/peers.json)")
+    return None
+
+
+def _audit_peers(a, near):
+    keys = _audit_keys(a.peers, "peers.json", a, near)
+    if keys is None:
+        raise ConfigError("audit: no peer keys: give --peers FILE or --run DIR (with ledger/peers.json)")
+    return keys
 
 
 def _audit_records(run: str) -> list:
@@ -311,11 +324,12 @@ def _cmd_audit(a) -> int:
     if a.audit == "list":
         files = _audit_records(a.run)
         keys = _audit_peers(a, None)
+        uavs = _audit_keys(a.uavs, "uavs.json", a, None)
         bad = 0
         print(f"{len(files)} audit record(s) in {Path(a.run) / 'ledger' / 'audit'}")
         for f in files:
             rec = load(f)
-            problems = verify(rec, keys)
+            problems = verify(rec, keys, uavs)
             bad += bool(problems)
             print(f"{f.stem[:16]}  uav {rec.uav:4d}  {rec.event:34s} leaf {rec.leaf_index:4d}/{rec.tree_size:<4d} "
                   f"co-signed {len(rec.cosignatures)}/{len(keys)}  {'REJECTED: ' + '; '.join(problems) if problems else 'OK'}")
@@ -334,11 +348,13 @@ def _cmd_audit(a) -> int:
         path = Path(a.record)
     rec = load(path)
     keys = _audit_peers(a, path)
-    problems = verify(rec, keys)
+    uavs = _audit_keys(a.uavs, "uavs.json", a, path)
+    problems = verify(rec, keys, uavs)
     if problems:
         print(f"REJECTED {path}: " + "; ".join(problems))
         return 1
-    print(f"OK {path}: UAV {rec.uav}, event {rec.event!r}, leaf {rec.leaf_index} of {rec.tree_size}, "
+    print(f"OK {path}: UAV {rec.uav} ({'its registered key' if uavs is not None else 'its key NOT checked: no uavs.json'}), "
+          f"event {rec.event!r}, leaf {rec.leaf_index} of {rec.tree_size}, "
           f"hash(proof) {rec.key.hex()[:16]}..., co-signed by {len(rec.cosignatures)} of {len(keys)} peers")
     return 0
 

@@ -31,6 +31,11 @@ def region_key(run_seed: int, region: int) -> Ed25519PrivateKey:
     return _derived(f"hfgat-region|{run_seed}|{region}")
 
 
+def uav_key(run_seed: int, uav: int) -> Ed25519PrivateKey:
+    """UAV ``uav``'s key in a local run (it signs its critical events' proofs)."""
+    return _derived(f"hfgat-uav|{run_seed}|{uav}")
+
+
 def public_bytes(key: Ed25519PrivateKey) -> bytes:
     return key.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw)
 

@@ -350,12 +350,18 @@ class Launcher:
     def _start_ledger_peers(self, endpoints: list[str]) -> set[tuple[str, str]]:
         tokens = set()
         (self.out / "ledger").mkdir(parents=True, exist_ok=True)
+        from .identity import public_bytes, uav_key
+
         pubs = self._ledger_keys()
         (self.out / "ledger" / "peers.json").write_text(json.dumps(pubs))
+        # the UAVs' keys: a peer takes a critical event only if signed by its UAV's key,
+        # and hfgat audit verify checks a record's key against them
+        uavs = self.out / "ledger" / "uavs.json"
+        uavs.write_text(json.dumps([public_bytes(uav_key(self.spec.seed, u)).hex() for u in range(self.spec.uavs)]))
         for i in range(self.opts.ledger_peers):
             path = self.out / f"ledger{i}.json"
             path.write_text(json.dumps({"run": self.run_id, "connect": endpoints[:1], "index": i,
-                                        "peers": self.opts.ledger_peers, "seed": self.spec.seed,
+                                        "peers": self.opts.ledger_peers, "seed": self.spec.seed, "uav_keys": str(uavs),
                                         "out": str(self.out / "ledger")}))
             self._popen("ledger", i, ["-m", "ledger", "--config", str(path)])
             tokens.add(("ledger", str(i)))

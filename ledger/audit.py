@@ -119,9 +119,12 @@ class AuditRecord:
             raise ValueError(f"not an audit record: {exc}") from None
 
 
-def verify(rec: AuditRecord, peer_keys: list[bytes]) -> list[str]:
-    """Problems found (empty: the record verifies)."""
+def verify(rec: AuditRecord, peer_keys: list[bytes], uav_keys: list[bytes] | None = None) -> list[str]:
+    """Problems found (empty: the record verifies). ``uav_keys``: the UAVs' registered
+    public keys, by UAV id (None: the record's own key is taken as the UAV's)."""
     problems = []
+    if uav_keys is not None and not (0 <= rec.uav < len(uav_keys) and uav_keys[rec.uav] == rec.uav_pub):
+        problems.append(f"the record's key is not UAV {rec.uav}'s registered key")
     if not ed25519.verify(rec.uav_pub, rec.signature, rec.signed_part()):
         problems.append("the UAV's signature does not verify")
     try:

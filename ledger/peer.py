@@ -130,6 +130,17 @@ STH_RETRY_S = 0.5
 """and asks again after this long while short of 2/3 (a request or answer was lost)"""
 
 
+def load_uav_keys(path: str) -> list[bytes]:
+    """The UAVs' public keys, by UAV id, from a JSON list of hex strings; ConfigError."""
+    try:
+        hexes = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"uav_keys: {path} is not a readable JSON list of hex public keys ({exc})") from None
+    if not isinstance(hexes, list):
+        raise ConfigError(f"uav_keys: {path} must hold a JSON list of hex public keys")
+    return ledger_public_keys(hexes, "uav_keys")
+
+
 def identity(cfg: "PeerConfig") -> tuple[Ed25519PrivateKey, list[bytes]]:
     """This peer's key and the members' public keys (index order): from ``key_file`` and
     ``members`` when given, else derived from the run seed. ConfigError if they disagree."""
@@ -204,6 +215,11 @@ class PeerConfig:
     and the second chains cost more than they saved (7 peers: p50 93-120 ms at 4,
     45-50 at 10, 50 at 20)"""
 
+    uav_keys: str = ""
+    """a JSON file of the UAVs' public keys (hex, by UAV id; ``hfgat run`` writes
+    ledger/uavs.json): a critical event is taken only if signed by its UAV's key. "" :
+    any key the submission carries (UAVs not known in advance; the record then proves
+    only that its key's holder signed it)"""
     key_file: str = ""
     """this peer's Ed25519 private key (PEM or 32 raw bytes); "" : derived from ``seed``"""
     members: tuple[str, ...] = ()
@@ -218,6 +234,7 @@ class LedgerPeer:
     def __init__(self, cfg: PeerConfig, session, keys: Keys) -> None:
         self.cfg, self.s, self.k = cfg, session, keys
         self.key, pubs = identity(cfg)
+        self.uav_pubs = load_uav_keys(cfg.uav_keys) if cfg.uav_keys else None
         self.hg = Hashgraph(pubs)
         self.lock = threading.Lock()
         # what each member is known to hold (from its last message) and what we have sent
@@ -1034,10 +1051,10 @@ class LedgerPeer:
             self.counts["proofs_rejected"] += 1
             self.reject_reasons[why] = self.reject_reasons.get(why, 0) + 1
 
-    @staticmethod
-    def _check_submission(raw: bytes) -> tuple[int, bytes, str, bytes, bytes]:
-        """(uav, pub, event, proof, sig) of a valid critical-event submission; ValueError
-        naming what is wrong otherwise."""
+    def _check_submission(self, raw: bytes) -> tuple[int, bytes, str, bytes, bytes]:
+        """(uav, pub, event, proof, sig) of a valid critical-event submission: signed by
+        its UAV's registered key (``uav_keys``) and its proofs valid; ValueError naming
+        what is wrong otherwise."""
         try:
             m = msgpack.unpackb(raw, raw=False)
             uav, pub, event, proof, sig = int(m["uav"]), m["pub"], str(m["event"]), m["proof"], m["sig"]
@@ -1045,6 +1062,8 @@ class LedgerPeer:
                 raise TypeError("pub, proof and sig must be bytes")
         except (ValueError, KeyError, TypeError, msgpack.UnpackException):
             raise ValueError("malformed") from None
+        if self.uav_pubs is not None and not (0 <= uav < len(self.uav_pubs) and pub == self.uav_pubs[uav]):
+            raise ValueError("not the UAV's registered key")
         if not ed25519.verify(pub, sig, entry_signed_part(uav, event, proof)):
             raise ValueError("bad signature")
         try:
@@ -1234,6 +1253,8 @@ def _validate(cfg: PeerConfig) -> None:
     if cfg.behaviour not in ("honest", "fork"):
         raise ConfigError(f"behaviour: expected honest or fork (got {cfg.behaviour!r})")
     identity(cfg)
+    if cfg.uav_keys:
+        load_uav_keys(cfg.uav_keys)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -68,3 +68,26 @@ def test_audit_verify_cli_accepts_a_record_and_rejects_a_tampered_copy(tmp_path)
     r = run_hfgat("audit", "verify", str(tmp_path / "nope.json"), "--peers", str(tmp_path / "peers.json"), timeout=60)
     assert r.returncode == 2
 
+
+
+def test_a_record_signed_in_a_uavs_name_with_another_key_is_refused_against_the_uav_registry(tmp_path):
+    recs, keys = make_log()               # UAV 3's events, signed with a key made for the log
+    own = recs[0].uav_pub
+    others = [public_bytes(Ed25519PrivateKey.generate()) for _ in range(5)]
+    # signature, proof, inclusion and co-signatures all hold: only the registry tells
+    assert verify(recs[0], keys) == []
+    assert verify(recs[0], keys, others[:3] + [own] + others[3:]) == []
+    assert verify(recs[0], keys, others) == ["the record's key is not UAV 3's registered key"]
+    assert verify(recs[0], keys, others[:2]) == ["the record's key is not UAV 3's registered key"]   # no UAV 3
+    (tmp_path / "peers.json").write_text(json.dumps([k.hex() for k in keys]))
+    (tmp_path / "uavs.json").write_text(json.dumps([k.hex() for k in others]))
+    rec = tmp_path / "record.json"
+    rec.write_text(recs[0].to_json())
+    r = run_hfgat("audit", "verify", str(rec), "--peers", str(tmp_path / "peers.json"), timeout=60)
+    assert r.returncode == 0 and "NOT checked" in r.stdout, r.stdout
+    r = run_hfgat("audit", "verify", str(rec), "--peers", str(tmp_path / "peers.json"), "--uavs",
+                  str(tmp_path / "uavs.json"), timeout=60)
+    assert r.returncode == 1 and "not UAV 3's registered key" in r.stdout, r.stdout
+    r = run_hfgat("audit", "verify", str(rec), "--peers", str(tmp_path / "peers.json"), "--uavs",
+                  str(tmp_path / "missing.json"), timeout=60)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -321,7 +321,8 @@ def _start_peers(tmp_path, run, n, extra=None):
 def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht(tmp_path):
     import zenoh
 
-    from agents.compliance import critical_event, uav_key
+    from agents.compliance import critical_event
+    from hfgat.identity import uav_key
     from hfgat.keys import Keys
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
@@ -330,7 +331,9 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
     from ledger.records import public_bytes
 
     n, run = 4, "prooftest"
-    ep, procs = _start_peers(tmp_path, run, n)
+    registry = tmp_path / "uavs.json"
+    registry.write_text(json.dumps([public_bytes(uav_key(7, u)).hex() for u in range(10)]))
+    ep, procs = _start_peers(tmp_path, run, n, {i: {"uav_keys": str(registry)} for i in range(n)})
     keys = Keys(run)
     try:
         with zenoh.open(client_config([ep])) as s:
@@ -346,7 +349,9 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
             bad_proof["proof"] = other["proof"][:-40] + bytes(40)
             from ledger.audit import entry_signed_part
             bad_proof["sig"] = uav_key(7, 6).sign(entry_signed_part(6, other["event"], bad_proof["proof"]))
-            for k, m in enumerate(good + [msgpack.packb(forged), msgpack.packb(bad_proof), b"\x93junk"]):
+            # UAV 5 signs a valid event in UAV 2's name with its own key
+            impostor = critical_event(uav_key(7, 5), 2, 3.0, "reflexive", 60.0, 8.0, 400.0, 15.0)
+            for k, m in enumerate(good + [msgpack.packb(forged), msgpack.packb(bad_proof), b"\x93junk", impostor]):
                 s.put(keys.ledger_store(k % n), m, congestion_control=zenoh.CongestionControl.BLOCK)
             wait_for(lambda: len(list((tmp_path / "audit").glob("*.json"))) >= 3 if (tmp_path / "audit").is_dir()
                      else False, 60, "three audit records")
@@ -356,18 +361,20 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
         stop_processes(procs)
     res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(n)]
     assert sum(r["audit"]["logged"] for r in res) == 3        # each in the log of the peer that took it
-    assert sum(r["audit"]["proofs_rejected"] for r in res) == 3
+    assert sum(r["audit"]["proofs_rejected"] for r in res) == 4
     reasons = {}
     for r in res:
         for k, v in r["audit"]["reject_reasons"].items():
             reasons[k] = reasons.get(k, 0) + v
-    assert reasons == {"bad signature": 1, "proof does not verify": 1, "malformed": 1}
+    assert reasons == {"bad signature": 1, "proof does not verify": 1, "malformed": 1, "not the UAV's registered key": 1}
     assert sum(r["audit"]["audit_records_stored"] for r in res) == 3
     pubs = [public_bytes(peer_key(7, i)) for i in range(n)]
     for f in (tmp_path / "audit").glob("*.json"):
         rec = AuditRecord.from_json(f.read_text())
-        assert verify(rec, pubs) == []
+        assert verify(rec, pubs, [public_bytes(uav_key(7, u)) for u in range(10)]) == []
         assert 3 * len(rec.cosignatures) >= 2 * n
+        # checked against another registry, the record's key is not its UAV's
+        assert "not UAV" in verify(rec, pubs, [public_bytes(uav_key(8, u)) for u in range(10)])[0]
     # every peer holds the stored records (k = 20 > n: every node is among the k closest)
     assert all(r["dht"]["records_held"] == 3 for r in res)
 

@@ -32,7 +32,7 @@ def test_run_with_ledger_peers_logs_and_stores_verifiable_proofs(tmp_path):
     lst = run_hfgat("audit", "list", str(out), timeout=60)
     assert lst.returncode == 0 and lst.stdout.count(" OK") == len(files)
     ok = run_hfgat("audit", "verify", "--key", files[0].stem[:12], "--run", str(out), timeout=60)
-    assert ok.returncode == 0 and ok.stdout.startswith("OK"), ok.stdout + ok.stderr
+    assert ok.returncode == 0 and ok.stdout.startswith("OK") and "its registered key" in ok.stdout, ok.stdout + ok.stderr
 
     tampered = tmp_path / "tampered.json"
     d = json.loads(files[0].read_text())

@@ -110,7 +110,8 @@ def test_range_proof_size_and_a_proof_for_another_commitment():
 def test_a_critical_event_proves_both_rules_with_as_many_bits_as_the_caps_need():
     import msgpack
 
-    from agents.compliance import NonCompliant, cap_bits, critical_event, uav_key
+    from agents.compliance import NonCompliant, cap_bits, critical_event
+    from hfgat.identity import uav_key
     from ledger.zk import unbundle, verify_bundle
 
     assert (cap_bits(4000), cap_bits(1500), cap_bits(4096), cap_bits(0)) == (12, 11, 13, 1)
