@@ -7,9 +7,10 @@ signed with its Ed25519 key (``ordered_message``).
 
 Who may decide: a decision names the region it concerns (``region=R``; none: region 0,
 which merges the global model) and ends in `` sig=<hex>``, the Ed25519 signature of that
-region's authority (its servers, ``sign_decision``); the ledger orders any transaction,
-but a process acts only on the decisions so signed (``authorize``), so a UAV or any other
-process that submits one has it ordered and ignored.
+region's authority (its servers, ``sign_decision``). Ledger peers configured with the
+authorities' keys refuse any other decision; one that a Byzantine peer puts into its
+events anyway is ordered, and a process acts only on the decisions so signed
+(``authorize``).
 
 No single peer's word makes a decision take effect: up to f = floor((n - 1) / 3) of the
 n peers may be Byzantine, and one of them (or any process on the network) could publish

@@ -362,6 +362,7 @@ class Launcher:
             path = self.out / f"ledger{i}.json"
             path.write_text(json.dumps({"run": self.run_id, "connect": endpoints[:1], "index": i,
                                         "peers": self.opts.ledger_peers, "seed": self.spec.seed, "uav_keys": str(uavs),
+                                        "authority_keys": self._authority_keys(),
                                         "out": str(self.out / "ledger")}))
             self._popen("ledger", i, ["-m", "ledger", "--config", str(path)])
             tokens.add(("ledger", str(i)))
@@ -384,6 +385,7 @@ class Launcher:
                 "ordered_events": [p["ordered_events"] for p in peers],
                 "ordered_decisions": [p["ordered_transactions"] for p in peers],
                 "ordered_by_kind": peers[0].get("ordered_by_kind", {}),
+                "submissions_unauthorized": total(audit, "submissions_unauthorized"),
                 "orders_agree": all(o[:k] == orders[0][:k] for o in orders),
                 "consensus_latency_ms": percentiles([x for p in peers for x in p["consensus_latency_ms"]]),
                 "critical_events": {

@@ -61,7 +61,7 @@ import zenoh
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.config import config_file_cli
-from hfgat.decisions import ledger_public_keys, ordered_message
+from hfgat.decisions import authorize, ledger_public_keys, ordered_message
 from hfgat.errors import ConfigError, WireError
 from hfgat.identity import load_key, peer_key
 from hfgat.keys import Keys
@@ -220,6 +220,11 @@ class PeerConfig:
     ledger/uavs.json): a critical event is taken only if signed by its UAV's key. "" :
     any key the submission carries (UAVs not known in advance; the record then proves
     only that its key's holder signed it)"""
+    authority_keys: tuple[str, ...] = ()
+    """per region, the public key its servers sign their decisions with (hex): a decision
+    is taken (submitted, or pooled by a member) only if the region it concerns signed it,
+    so non-members cannot fill the consensus with decisions nobody would act on; () :
+    every decision (benchmarks, and deployments whose decisions are not the swarm's)"""
     key_file: str = ""
     """this peer's Ed25519 private key (PEM or 32 raw bytes); "" : derived from ``seed``"""
     members: tuple[str, ...] = ()
@@ -235,6 +240,7 @@ class LedgerPeer:
         self.cfg, self.s, self.k = cfg, session, keys
         self.key, pubs = identity(cfg)
         self.uav_pubs = load_uav_keys(cfg.uav_keys) if cfg.uav_keys else None
+        self.authorities = ledger_public_keys(cfg.authority_keys, "authority_keys") if cfg.authority_keys else None
         self.hg = Hashgraph(pubs)
         self.lock = threading.Lock()
         # what each member is known to hold (from its last message) and what we have sent
@@ -332,7 +338,7 @@ class LedgerPeer:
         self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
                        "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
                        "sth_requests": 0, "sth_signed": 0, "sth_refused": 0, "sth_received": 0, "sth_rejected": 0,
-                       "sth_conflicts": 0, "chain_invalid": 0}
+                       "sth_conflicts": 0, "chain_invalid": 0, "submissions_unauthorized": 0}
         self.bytes_sent: dict[str, int] = {}
         self.chain_head = b"\x00" * 32
         self.chain_blocks = 0
@@ -541,7 +547,7 @@ class LedgerPeer:
                 self.last_named = (named, now)
             for t in pooled:
                 if t not in self.graph_txs and len(self.pool) < POOL_MAX \
-                        and hashlib.sha256(t).digest() not in self.seen_tx:
+                        and hashlib.sha256(t).digest() not in self.seen_tx and self._authorized(t, locked=True):
                     self.pool.setdefault(t, now)
             silent = msg.get("silent")
             if isinstance(silent, int) and 0 <= silent < self.cfg.peers and silent != self.cfg.index:
@@ -778,6 +784,8 @@ class LedgerPeer:
         named within a few hops; an event made now would only join the chain then, as that
         event's self-parent)."""
         tx = sample.payload.to_bytes()
+        if not self._authorized(tx):
+            return
         e = pool = None
         with self.lock:
             if not self.pending_tx:
@@ -797,6 +805,22 @@ class LedgerPeer:
         elif pool is not None:
             self._send(self.pub_events, pool, "gossip", copies=self.cfg.peers - 1)
         self.kick.set()
+
+    def _authorized(self, tx: bytes, locked: bool = False) -> bool:
+        """With ``authority_keys``: whether the region a decision concerns signed it (a
+        refused one is counted, never ordered); without, every decision is taken."""
+        if self.authorities is None:
+            return True
+        try:
+            authorize(tx, self.k.base, self.authorities)
+            return True
+        except WireError:
+            if locked:
+                self.counts["submissions_unauthorized"] += 1
+            else:
+                with self.lock:
+                    self.counts["submissions_unauthorized"] += 1
+            return False
 
     def busy(self) -> bool:
         """Gossip fast: transactions wait for their order, or a fork's evidence has not yet
@@ -1255,6 +1279,7 @@ def _validate(cfg: PeerConfig) -> None:
     identity(cfg)
     if cfg.uav_keys:
         load_uav_keys(cfg.uav_keys)
+    ledger_public_keys(cfg.authority_keys, "authority_keys")
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -66,7 +66,8 @@ def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_fo
 
     import zenoh
 
-    from hfgat.decisions import OrderedQuorum, ordered_message, submit
+    from hfgat.decisions import DecisionStream, OrderedQuorum, ordered_message, sign_decision, submit
+    from hfgat.identity import region_key
     from hfgat.errors import WireError
     from hfgat.keys import Keys
     from hfgat.proc import stop_processes
@@ -88,14 +89,18 @@ def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_fo
     try:
         keys = Keys(run)
         quorum = OrderedQuorum(keys.base, pubs)
+        # and what a regional server acts on: also signed by the region's authority
+        region = region_key(7, 0)
+        stream = DecisionStream(keys.base, pubs, [public_bytes(region)])
         lock = threading.Lock()
-        applied, refused, streams = [], [], {i: [] for i in range(n)}
+        applied, refused, streams, acted = [], [], {i: [] for i in range(n)}, []
 
         def on_order(sample):
             raw = sample.payload.to_bytes()
             with lock:
                 try:
                     applied.extend(quorum.offer(raw, time.monotonic()))
+                    acted.extend(text for _, text in stream.offer(raw, time.monotonic()))
                 except WireError as exc:
                     refused.append(str(exc))
                 m = msgpack.unpackb(raw, raw=False)
@@ -108,7 +113,9 @@ def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_fo
             # at the first place of the order; and an outsider signing as peer 1
             s.put(keys.ledger_ordered(0), ordered_message(byzantine, keys.base, 0, 0, forged))
             s.put(keys.ledger_ordered(1), ordered_message(peer_key(8, 1), keys.base, 1, 0, forged))
+            # peers configured without authority keys order any decision (these are unsigned)
             txs = [f"quarantine region=0 uav={k}".encode() for k in range(5)]
+            txs.append(sign_decision(region, keys.base, b"quarantine region=0 uav=5 by=region0.0"))
             for k, tx in enumerate(txs):
                 submit(s, keys, tx, [k % n])
                 time.sleep(0.02)
@@ -124,6 +131,7 @@ def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_fo
             # the forged copy came first: peer 0's own copy of index 0 conflicts with it, or
             # comes after the other three made the true one take effect
             assert quorum.counts["applied"] == len(txs) and quorum.counts["conflicting"] <= 1
+            assert acted == [b"quarantine region=0 uav=5 by=region0.0"] and stream.unauthorized == 5
     finally:
         stop_processes(procs)
 

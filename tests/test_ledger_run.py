@@ -61,7 +61,7 @@ def test_when_the_coordinator_dies_the_ordered_decision_moves_the_role(tmp_path)
     assert all(s["coordinator"] == 1 for s in servers)
 
 
-def test_a_decision_its_region_did_not_sign_is_ordered_and_ignored(tmp_path):
+def test_a_decision_its_region_did_not_sign_is_refused_by_the_peers_and_would_be_ignored(tmp_path):
     import os
     import signal
     import time
@@ -93,10 +93,12 @@ def test_a_decision_its_region_did_not_sign_is_ordered_and_ignored(tmp_path):
             os.killpg(p.pid, signal.SIGKILL)
     assert p.returncode == 0, stderr
     res = json.loads((out / "results.json").read_text())
+    # each went to two peers, and each peer refused it: never ordered (a Byzantine peer
+    # could still put one into its events: the processes' own check is the unit tests')
+    assert res["ledger"]["submissions_unauthorized"] == 4
     kinds = res["ledger"]["ordered_by_kind"]
-    assert kinds.get("quarantine") == 1 and kinds.get("coordinator") == 1     # the ledger orders any transaction
+    assert "quarantine" not in kinds and "coordinator" not in kinds, kinds
     servers = [json.loads(f.read_text()) for f in sorted((out / "regions").glob("region0.*.json"))]
     assert len(servers) == 2
     assert all(s["quarantine_effective"] == [] and s["coordinator"] == 0 for s in servers), servers
-    assert all(s["ordered_copies"]["unauthorized"] == 2 for s in servers)
     assert res["coordinator_changes"] == []
