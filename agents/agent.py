@@ -13,7 +13,7 @@ import numpy as np
 
 from hfgat import wire
 from hfgat.errors import WireError
-from hfgat.decisions import decision_stream, region_uav
+from hfgat.decisions import decision_stream
 from hfgat.keys import Keys
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
@@ -130,23 +130,18 @@ class Agent:
 
     def on_ordered(self, raw: bytes) -> None:
         """A peer's copy of an ordered ledger decision; once f + 1 peers signed it (and the
-        region's authority signed the decision), a new coordinator of this UAV's region takes effect (it becomes one of the sparse
-        layer's neighbours)."""
+        region's authority signed the decision), a new coordinator of this UAV's region
+        takes effect (it becomes one of the sparse layer's neighbours)."""
         if self.ordered is None:
             return
         try:
-            txs = self.ordered.offer(raw, time.monotonic())
+            changes = self.ordered.coordinators(raw, time.monotonic())
         except WireError:
             self.malformed += 1
             return
-        for _, text in txs:
-            try:
-                got = region_uav(text, "coordinator")
-            except WireError:
-                self.malformed += 1
-                continue
-            if got is not None and got[0] == self.region:
-                self.coordinators = (got[1],)
+        for _, region, uav in changes:
+            if region == self.region:
+                self.coordinators = (uav,)
 
     def perceive(self, obs: wire.Observation) -> None:
         sensed = np.asarray(obs.sensed).reshape(-1, wire.SENSED_WIDTH)

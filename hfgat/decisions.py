@@ -226,6 +226,8 @@ class DecisionStream:
         self.base, self.authorities = base, list(authority_keys)
         self.quorum = OrderedQuorum(base, ledger_keys)
         self.unauthorized = 0
+        self.malformed = 0
+        """decisions ordered and signed whose fields do not parse (``coordinators``)"""
 
     def offer(self, raw: bytes, now: float) -> list[tuple[bytes, bytes]]:
         """(transaction, text) of each decision that takes effect now; WireError (and
@@ -238,9 +240,23 @@ class DecisionStream:
                 self.unauthorized += 1      # ordered, and not ours to act on
         return out
 
+    def coordinators(self, raw: bytes, now: float) -> list[tuple[bytes, int, int]]:
+        """(transaction, region, uav) of each coordinator change that takes effect now
+        (``offer``); a malformed one is counted in ``malformed``."""
+        out = []
+        for tx, text in self.offer(raw, now):
+            try:
+                got = region_uav(text, "coordinator")
+            except WireError:
+                self.malformed += 1
+                continue
+            if got is not None:
+                out.append((tx, *got))
+        return out
+
     @property
     def counts(self) -> dict:
-        return {**self.quorum.counts, "unauthorized": self.unauthorized}
+        return {**self.quorum.counts, "unauthorized": self.unauthorized, "malformed": self.malformed}
 
 
 def decision_stream(base: str, ledger_hexes, authority_hexes) -> DecisionStream | None:

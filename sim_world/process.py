@@ -20,7 +20,7 @@ import zenoh
 from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.decisions import decision_stream, region_uav
+from hfgat.decisions import decision_stream
 from hfgat.keys import Keys
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall,
                            truth_labels)
@@ -151,19 +151,14 @@ class Link:
         peers signed it (applied by the run loop between ticks)."""
         with self.cond:
             try:
-                txs = self.ordered.offer(sample.payload.to_bytes(), time.monotonic())
+                changes = self.ordered.coordinators(sample.payload.to_bytes(), time.monotonic())
             except WireError:
                 self.malformed += 1
                 return
-            for tx, text in txs:
-                try:
-                    got = region_uav(text, "coordinator")
-                except WireError:
-                    self.malformed += 1
-                    continue
-                if got is not None and tx not in self.coord_seen:
+            for tx, region, uav in changes:
+                if tx not in self.coord_seen:
                     self.coord_seen.add(tx)
-                    self.pending_coord.append(got)
+                    self.pending_coord.append((region, uav))
 
     def _on_start(self, sample) -> None:
         try:

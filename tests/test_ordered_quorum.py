@@ -156,3 +156,18 @@ def test_only_a_decision_signed_by_the_region_it_concerns_takes_effect():
     assert stream.counts["unauthorized"] == 1 and stream.counts["applied"] == 2
     with pytest.raises(ValueError):
         sign_decision(regions[0], BASE, b"x sig=00")
+
+
+def test_coordinator_changes_come_out_of_the_stream_and_a_malformed_one_is_counted():
+    keys, pubs = _members(4)
+    region = region_key(5, 0)
+    stream = DecisionStream(BASE, pubs, [public_bytes(region)])
+    good = sign_decision(region, BASE, b"coordinator region=0 uav=4 was=0")
+    bad = sign_decision(region, BASE, b"coordinator region=0 uav=four was=0")
+    other = sign_decision(region, BASE, b"quarantine region=0 uav=2")
+    got = []
+    for i, tx in enumerate((bad, other, good)):
+        for j in (0, 1):
+            got += stream.coordinators(ordered_message(keys[j], BASE, j, i, tx), 0.0)
+    assert got == [(good, 0, 4)]
+    assert stream.counts["malformed"] == 1 and stream.counts["applied"] == 3
