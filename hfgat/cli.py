@@ -80,6 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
                                                    "derived from --seed, which lets whoever knows the seed sign as any peer")
     lp.add_argument("--members", default="", help="with --key-file: JSON list of every member's public key (hex, "
                                                   "index order), e.g. the members.json of hfgat ledger-keys")
+    lp.add_argument("--uav-keys", default="", help="JSON list of the UAVs' public keys (hex, by UAV id): a critical "
+                                                   "event is taken only if signed by its UAV's (hfgat run writes "
+                                                   "ledger/uavs.json); default: any key")
+    lp.add_argument("--authority-keys", default="", help="JSON list of the regions' public keys (hex): a decision is "
+                                                         "taken only if its region signed it; default: any decision")
     lk = sub.add_parser("ledger-keys", help="make the Ed25519 keys of a ledger membership (for peers on several hosts)")
     lk.add_argument("--peers", type=int, required=True, help="number of members (4-10)")
     lk.add_argument("--out", required=True, help="directory for peer<I>.pem (mode 600) and members.json")
@@ -226,19 +231,28 @@ def _cmd_ledger_peer(a) -> int:
     Keys(a.run)
     if a.gossip_ms <= 0 or a.busy_gossip_ms <= 0:
         raise ConfigError(f"--gossip-ms and --busy-gossip-ms: expected > 0 (got {a.gossip_ms}, {a.busy_gossip_ms})")
-    members: tuple[str, ...] = ()
-    if a.members:
-        import json
-        from pathlib import Path
-
-        try:
-            members = tuple(json.loads(Path(a.members).read_text()))
-        except (OSError, ValueError, TypeError) as exc:
-            raise ConfigError(f"--members: {a.members} is not a readable JSON list of hex public keys ({exc})") from None
     cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
-                     gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file, members=members)
+                     gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file,
+                     members=_hex_list_file(a.members, "--members"), uav_keys=a.uav_keys,
+                     authority_keys=_hex_list_file(a.authority_keys, "--authority-keys"))
     _validate(cfg)
     return peer_main(cfg)
+
+
+def _hex_list_file(path: str, opt: str) -> tuple[str, ...]:
+    """A JSON list of hex public keys from a file ("" : none); ConfigError naming ``opt``."""
+    import json
+    from pathlib import Path
+
+    if not path:
+        return ()
+    try:
+        keys = json.loads(Path(path).read_text())
+        if not isinstance(keys, list) or not all(isinstance(k, str) for k in keys):
+            raise ValueError("not a list of strings")
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{opt}: {path} is not a readable JSON list of hex public keys ({exc})") from None
+    return tuple(keys)
 
 
 def _cmd_ledger_keys(a) -> int:

@@ -264,7 +264,9 @@ def test_ledger_peer_command_line_errors_exit_2(tmp_path):
                          (["--key-file", str(tmp_path / "junk.pem"), "--members", str(keys / "members.json")],
                           "neither a PEM private key"),
                          (["--key-file", str(keys / "peer1.pem"), "--members", str(tmp_path / "nosuch.json")],
-                          "--members")):
+                          "--members"),
+                         (["--authority-keys", str(tmp_path / "junk.pem")], "--authority-keys"),
+                         (["--uav-keys", str(keys / "peer0.pem")], "uav_keys")):
         r = run_hfgat("ledger-peer", "--run", "x", "--connect", "tcp/127.0.0.1:1", "--index", "1", "--peers", "4",
                       *extra, timeout=60)
         assert r.returncode == 2 and match in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
