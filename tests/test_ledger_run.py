@@ -61,7 +61,7 @@ def test_when_the_coordinator_dies_the_ordered_decision_moves_the_role(tmp_path)
     assert all(s["coordinator"] == 1 for s in servers)
 
 
-def test_a_decision_its_region_did_not_sign_is_refused_by_the_peers_and_would_be_ignored(tmp_path):
+def test_a_decision_its_region_did_not_sign_or_one_peer_alone_ordered_takes_no_effect(tmp_path):
     import os
     import signal
     import time
@@ -69,8 +69,8 @@ def test_a_decision_its_region_did_not_sign_is_refused_by_the_peers_and_would_be
     import zenoh
 
     from conftest import start_background, wait_started
-    from hfgat.decisions import sign_decision, submit
-    from hfgat.identity import region_key
+    from hfgat.decisions import ordered_message, sign_decision, submit
+    from hfgat.identity import peer_key, region_key
     from hfgat.keys import Keys
     from hfgat.zconf import client_config
 
@@ -86,6 +86,10 @@ def test_a_decision_its_region_did_not_sign_is_refused_by_the_peers_and_would_be
             # one decision unsigned, one signed with a key that is not region 0's
             submit(s, keys, b"quarantine uav=3 region=0 by=region0.0", [0, 1])
             submit(s, keys, sign_decision(region_key(99, 0), keys.base, b"coordinator region=0 uav=7 was=0"), [2, 3])
+            # ledger peer 0 turned Byzantine (its key, and the region's, from the run seed):
+            # a decision signed by the region, in its ordered stream alone
+            move = sign_decision(region_key(2, 0), keys.base, b"coordinator region=0 uav=6 was=0")
+            s.put(keys.ledger_ordered(0), ordered_message(peer_key(2, 0), keys.base, 0, 0, move))
             time.sleep(1.0)
         _, stderr = p.communicate(timeout=180)
     finally:
@@ -101,4 +105,5 @@ def test_a_decision_its_region_did_not_sign_is_refused_by_the_peers_and_would_be
     servers = [json.loads(f.read_text()) for f in sorted((out / "regions").glob("region0.*.json"))]
     assert len(servers) == 2
     assert all(s["quarantine_effective"] == [] and s["coordinator"] == 0 for s in servers), servers
+    assert all(s["ordered_copies"]["copies"] >= 1 for s in servers)      # the forged copy came, and was outvoted
     assert res["coordinator_changes"] == []
