@@ -223,8 +223,33 @@ def realtime(sizes: list[int], duration: float, scenario: str, stacks: list[str]
     return _write_results(doc, out, "realtime", _realtime_figure)
 
 
+def _provenance() -> dict:
+    """When and from what code a result was written: the UTC time, the git commit of this
+    checkout (and whether it had uncommitted changes; None outside a git checkout), the
+    Python version and the host's CPU count."""
+    import datetime
+    import os
+    import platform
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    commit = dirty = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=10).stdout.strip() or None
+        if commit:
+            dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                        capture_output=True, text=True, timeout=10).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {"written_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "git_commit": commit, "uncommitted_changes": dirty, "python": platform.python_version(),
+            "cpus": os.cpu_count()}
+
+
 def _write_results(doc: dict, out: Path, name: str, figure) -> dict:
-    """NAME.json and NAME.png under ``out``; the targets on the terminal."""
+    """NAME.json and NAME.png under ``out`` (with ``provenance``); the targets on the terminal."""
+    doc = {**doc, "provenance": _provenance()}
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
     figure(doc, out / f"{name}.png")
@@ -295,6 +320,7 @@ def layers(out_dir: str, n_uavs: int = 100, ticks: int = 200, checkpoint: str = 
                        "layers_1_and_2_p95_at_most_5_ms": percentiles(l12)["p95"] <= 5.0}}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    doc["provenance"] = _provenance()
     (out / "layers.json").write_text(json.dumps(doc, indent=1))
     print(json.dumps(doc, indent=1))
     return doc
@@ -355,6 +381,7 @@ def avoidance(out_dir: str, n_urban: int = 100, seeds: tuple[int, ...] = (1, 2),
                    side[s]["hfgat"]["collision_rate"] <= side[s]["orca"]["collision_rate"]
                    and side[s]["hfgat"]["success_rate"] >= side[s]["orca"]["success_rate"] for s in side),
            }}
+    doc["provenance"] = _provenance()
     (out / "avoidance.json").write_text(json.dumps(doc, indent=1))
     _avoid_figure(doc, out / "avoidance.png")
     print(json.dumps({"planar_side_by_side": side, "urban": urban, "targets": doc["targets"]}, indent=1))
@@ -477,6 +504,7 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
            "trimmed_mean_50x100k_ms": speed["trimmed_mean_ms"]["compiled"], "trimmed_mean_speed": speed}
     doc["targets"] = _federated_targets(doc, "held_out_balanced_accuracy")
     doc["targets_in_run"] = _federated_targets(doc, "balanced_accuracy")
+    doc["provenance"] = _provenance()
     (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
     _federated_figure(doc, out / f"{name}.png")
     print(json.dumps({k: v for k, v in doc.items() if k not in ("attacks", "privacy")}, indent=1))
@@ -627,6 +655,7 @@ def aggregation_speed(n: int = 50, d: int = 100_000, reps: int = 50, out_dir: st
     if out_dir:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
+        doc["provenance"] = _provenance()
         (out / "aggregate.json").write_text(json.dumps(doc, indent=1))
         print(json.dumps(doc, indent=1))
         print(f"wrote {out / 'aggregate.json'}")

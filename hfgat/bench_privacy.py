@@ -184,6 +184,9 @@ def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2),
     doc["targets"] = _targets(rows)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    from .bench import _provenance
+
+    doc["provenance"] = _provenance()
     (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
     _figure(doc, out / f"{name}.png")
     for r in rows:

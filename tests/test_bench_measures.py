@@ -49,3 +49,15 @@ def test_host_cpu_shares_are_idle_and_steal_over_the_interval():
     assert _host_shares(b, a) == {} and _host_shares(None, b) == {} and _host_shares(a[:4], b[:4]) == {}
     now = _host_cpu()
     assert now is None or (len(now) >= 8 and all(x >= 0 for x in now))
+
+
+def test_results_say_when_and_from_what_code_they_were_written():
+    from conftest import ROOT
+    from hfgat.bench import _provenance
+
+    p = _provenance()
+    assert p["written_utc"].endswith("+00:00") and p["cpus"] >= 1 and p["python"].startswith("3.")
+    if (ROOT / ".git").exists():
+        assert len(p["git_commit"]) == 40 and isinstance(p["uncommitted_changes"], bool)
+    else:
+        assert p["git_commit"] is None
