@@ -50,6 +50,9 @@ def _run_args(p: argparse.ArgumentParser) -> None:
                    help=f"local steps on 32 windows drawn from a reservoir of N (32-4096, default {EXPERIENCE}) "
                         "sampled over the whole mission; 0: on the last 32")
     p.add_argument("--ledger-peers", type=int, default=0, help="ledger peer processes (4-10; 0: none)")
+    p.add_argument("--ledger-forkers", type=int, default=0,
+                   help="of them, this many Byzantine: each signs a second event on the same self-parent every "
+                        "fifth event and gives it to one peer (fewer than a third of the peers)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -194,7 +197,8 @@ def _cmd_run(a) -> int:
     opts = RunOptions(a.scenario, a.uavs, a.duration, a.seed, a.clock, not a.no_avoid, a.out, a.routers, a.quiet,
                       not a.no_figures, stack=a.stack, privacy_epsilon=a.privacy_epsilon, checkpoint=a.checkpoint,
                       fl=not a.no_fl, byzantine=a.byzantine, attack=a.attack, aggregation=a.aggregation, dp=a.dp,
-                      privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers, server_lr=a.server_lr,
+                      privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers,
+                      ledger_forkers=a.ledger_forkers, server_lr=a.server_lr,
                       fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
     launcher = Launcher(opts)
     res = launcher.run()

@@ -77,6 +77,8 @@ class RunOptions:
     reservoir of N windows sampled over the whole mission, 32 drawn from it per step"""
     ledger_peers: int = 0
     """ledger peer processes (0: none; else 4-10)"""
+    ledger_forkers: int = 0
+    """of them, Byzantine peers that fork (the last ones by index; fewer than a third)"""
 
 
 SPEED_LIMIT_FACTOR = 1.25
@@ -143,6 +145,9 @@ class Launcher:
             raise ConfigError(f"--server-lr: expected in (0, 10] (got {opts.server_lr})")
         if opts.ledger_peers and not 4 <= opts.ledger_peers <= 10:
             raise ConfigError(f"--ledger-peers: expected 0 or 4 to 10 (got {opts.ledger_peers})")
+        if opts.ledger_forkers and not (opts.ledger_peers and 0 < 3 * opts.ledger_forkers < opts.ledger_peers):
+            raise ConfigError(f"--ledger-forkers: expected fewer than a third of --ledger-peers "
+                              f"({opts.ledger_peers}), got {opts.ledger_forkers}")
         if opts.privacy_budget < 0:
             raise ConfigError(f"--privacy-budget: expected >= 0 (got {opts.privacy_budget})")
         if not 0 < opts.fl_pos_weight <= 1e4:
@@ -363,17 +368,24 @@ class Launcher:
             path.write_text(json.dumps({"run": self.run_id, "connect": endpoints[:1], "index": i,
                                         "peers": self.opts.ledger_peers, "seed": self.spec.seed, "uav_keys": str(uavs),
                                         "authority_keys": self._authority_keys(),
+                                        "behaviour": "fork" if i in self._forkers() else "honest",
                                         "out": str(self.out / "ledger")}))
             self._popen("ledger", i, ["-m", "ledger", "--config", str(path)])
             tokens.add(("ledger", str(i)))
         return tokens
+
+    def _forkers(self) -> set[int]:
+        """The Byzantine (forking) ledger peers: the last ``ledger_forkers`` by index."""
+        return set(range(self.opts.ledger_peers - self.opts.ledger_forkers, self.opts.ledger_peers))
 
     def _ledger_results(self) -> dict | None:
         files = sorted((self.out / "ledger").glob("ledger-*.json"))
         if not files:
             return None
         peers = [json.loads(f.read_text()) for f in files]
-        orders = [p["order"] for p in peers]
+        forkers = self._forkers()
+        honest = [p for p in peers if p["peer"] not in forkers]
+        orders = [p["order"] for p in honest]
         k = min(len(o) for o in orders)
         audit = [p.get("audit", {}) for p in peers]
         dht = [p.get("dht", {}) for p in peers]
@@ -387,6 +399,9 @@ class Launcher:
                 "ordered_by_kind": peers[0].get("ordered_by_kind", {}),
                 "submissions_unauthorized": total(audit, "submissions_unauthorized"),
                 "orders_agree": all(o[:k] == orders[0][:k] for o in orders),
+                "forking_peers": sorted(forkers),
+                "forkers_detected_by": {str(f): [p["peer"] for p in honest if f in p.get("forkers", [])]
+                                        for f in sorted(forkers)},
                 "consensus_latency_ms": percentiles([x for p in peers for x in p["consensus_latency_ms"]]),
                 "critical_events": {
                     "proofs_received": total(audit, "proofs_received"),

@@ -107,3 +107,15 @@ def test_a_decision_its_region_did_not_sign_or_one_peer_alone_ordered_takes_no_e
     assert all(s["quarantine_effective"] == [] and s["coordinator"] == 0 for s in servers), servers
     assert all(s["ordered_copies"]["copies"] >= 1 for s in servers)      # the forged copy came, and was outvoted
     assert res["coordinator_changes"] == []
+
+
+def test_a_run_with_a_forking_ledger_peer_detects_it_and_the_honest_orders_agree(tmp_path):
+    out = tmp_path / "fork"
+    r = run_hfgat("run", "--uavs", "20", "--ledger-peers", "4", "--ledger-forkers", "1", "--clock", "lockstep",
+                  "--duration", "14", "--seed", "3", "--quiet", "--no-figures", "--out", str(out), timeout=400)
+    assert r.returncode == 0, r.stderr
+    led = json.loads((out / "results.json").read_text())["ledger"]
+    assert led["forking_peers"] == [3]
+    assert led["forkers_detected_by"] == {"3": [0, 1, 2]}
+    assert led["orders_agree"] and min(led["ordered_events"][:3]) > 0
+    assert led["ordered_by_kind"].get("adopt", 0) >= 1       # a decision still went through

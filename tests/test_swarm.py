@@ -144,6 +144,7 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(tmp_path):
     (["--duration", "abc"], "invalid float"),
     (["--fl-pos-weight", "0"], "--fl-pos-weight"),
     (["--fl-experience", "8"], "--fl-experience"),
+    (["--ledger-peers", "4", "--ledger-forkers", "2"], "--ledger-forkers"),
 ])
 def test_bad_command_lines_exit_2_with_one_line(args, match):
     r = run_hfgat("run", *args, timeout=60)
