@@ -230,6 +230,8 @@ def _cmd_train(a) -> int:
 def _cmd_ledger_peer(a) -> int:
     from ledger.peer import PeerConfig, _validate, main as peer_main
 
+    from .identity import key_list_file
+
     from .keys import Keys
 
     Keys(a.run)
@@ -237,26 +239,10 @@ def _cmd_ledger_peer(a) -> int:
         raise ConfigError(f"--gossip-ms and --busy-gossip-ms: expected > 0 (got {a.gossip_ms}, {a.busy_gossip_ms})")
     cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
                      gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file,
-                     members=_hex_list_file(a.members, "--members"), uav_keys=a.uav_keys,
-                     authority_keys=_hex_list_file(a.authority_keys, "--authority-keys"))
+                     members=key_list_file(a.members, "--members") if a.members else (), uav_keys=a.uav_keys,
+                     authority_keys=key_list_file(a.authority_keys, "--authority-keys") if a.authority_keys else ())
     _validate(cfg)
     return peer_main(cfg)
-
-
-def _hex_list_file(path: str, opt: str) -> tuple[str, ...]:
-    """A JSON list of hex public keys from a file ("" : none); ConfigError naming ``opt``."""
-    import json
-    from pathlib import Path
-
-    if not path:
-        return ()
-    try:
-        keys = json.loads(Path(path).read_text())
-        if not isinstance(keys, list) or not all(isinstance(k, str) for k in keys):
-            raise ValueError("not a list of strings")
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"{opt}: {path} is not a readable JSON list of hex public keys ({exc})") from None
-    return tuple(keys)
 
 
 def _cmd_ledger_keys(a) -> int:
@@ -270,7 +256,7 @@ def _cmd_ledger_keys(a) -> int:
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
     from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat
 
-    from ledger.records import public_bytes
+    from .identity import public_bytes
 
     if not 4 <= a.peers <= 10:
         raise ConfigError(f"--peers: expected 4 to 10 (got {a.peers})")
@@ -294,8 +280,9 @@ def _audit_keys(given: str | None, name: str, a, near) -> list[bytes] | None:
     """Public keys from ``given`` (a file named on the command line: it must exist), else
     from the run's ledger/NAME or the one beside the record's audit directory; None if
     there is none."""
-    import json
     from pathlib import Path
+
+    from .identity import key_list_file, public_keys
 
     cands = [Path(given)] if given else []
     if not given:
@@ -305,10 +292,7 @@ def _audit_keys(given: str | None, name: str, a, near) -> list[bytes] | None:
             cands.append(near.resolve().parent.parent / name)
     for c in cands:
         if c.is_file() or given:
-            try:
-                return [bytes.fromhex(k) for k in json.loads(c.read_text())]
-            except (OSError, ValueError, TypeError) as exc:
-                raise ConfigError(f"audit: {c} is not a JSON list of hex public keys ({exc})") from None
+            return public_keys(key_list_file(c, "audit"), f"audit: {c}")
     return None
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import msgpack
 
 from .errors import ConfigError, WireError
+from .identity import public_keys
 
 SUBMIT_COPIES = 2
 """a decision goes to this many distinct ledger peers at once (the ledger orders it once,
@@ -172,17 +173,6 @@ class OrderedQuorum:
         self.next = to
 
 
-def ledger_public_keys(hexes, what: str = "ledger_keys") -> list[bytes]:
-    """Ed25519 public keys from a config's hex strings; ConfigError naming what is wrong."""
-    try:
-        keys = [bytes.fromhex(h) for h in hexes]
-    except (TypeError, ValueError):
-        raise ConfigError(f"{what}: expected Ed25519 public keys as 64-digit hex strings") from None
-    if any(len(k) != 32 for k in keys):
-        raise ConfigError(f"{what}: every key must be 32 bytes (64 hex digits)")
-    return keys
-
-
 DECISION_DOMAIN = b"hfgat-decision/1|"
 
 
@@ -264,7 +254,7 @@ def decision_stream(base: str, ledger_hexes, authority_hexes) -> DecisionStream 
     ``authority_keys`` (None: no ledger); ConfigError for bad or missing keys."""
     if not ledger_hexes:
         return None
-    peers = ledger_public_keys(ledger_hexes)
+    peers = public_keys(ledger_hexes)
     if not authority_hexes:
         raise ConfigError("authority_keys: the regions' public keys (hex), needed with ledger_keys")
-    return DecisionStream(base, peers, ledger_public_keys(authority_hexes, "authority_keys"))
+    return DecisionStream(base, peers, public_keys(authority_hexes, "authority_keys"))

@@ -7,6 +7,7 @@ hosts load real keys from files (``load_key``; ``hfgat ledger-keys`` makes them)
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
@@ -58,3 +59,27 @@ def load_key(path: str, what: str = "key_file") -> Ed25519PrivateKey:
     if not isinstance(key, Ed25519PrivateKey):
         raise ConfigError(f"{what}: {path} holds a {type(key).__name__}, not an Ed25519 key")
     return key
+
+
+def public_keys(hexes, what: str = "ledger_keys") -> list[bytes]:
+    """Ed25519 public keys from a config's hex strings; ConfigError naming ``what``."""
+    try:
+        keys = [bytes.fromhex(h) for h in hexes]
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what}: expected Ed25519 public keys as 64-digit hex strings") from None
+    if any(len(k) != 32 for k in keys):
+        raise ConfigError(f"{what}: every key must be 32 bytes (64 hex digits)")
+    return keys
+
+
+def key_list_file(path, what: str) -> tuple[str, ...]:
+    """The hex public keys of a JSON list file (members.json, peers.json, uavs.json),
+    each checked; ConfigError naming ``what`` and the file otherwise."""
+    try:
+        hexes = json.loads(Path(path).read_text())
+        if not isinstance(hexes, list) or not all(isinstance(k, str) for k in hexes):
+            raise ValueError("not a list of strings")
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{what}: {path} is not a readable JSON list of hex public keys ({exc})") from None
+    public_keys(hexes, what)
+    return tuple(hexes)

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+from functools import cached_property
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -320,7 +321,7 @@ class Launcher:
         theta0 = [float(v) for v in list(head.weight.detach().ravel()) + list(head.bias.detach().ravel())]
         rs = self.spec.world.region_size
         n = self.spec.uavs
-        regions = (n + rs - 1) // rs
+        regions = self._regions
         tokens = set()
         for r in range(regions):
             members = [u for u in range(n) if u // rs == r]
@@ -328,7 +329,7 @@ class Launcher:
                 cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k, "members": members,
                        "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
                        "dp": self.opts.dp, "eta": self.opts.server_lr, "regions": regions, "ledger_peers": self.opts.ledger_peers,
-                       "ledger_keys": self._ledger_keys(), "authority_keys": self._authority_keys(),
+                       "ledger_keys": self._ledger_keys, "authority_keys": self._authority_keys,
                        "seed": self.spec.seed}
                 path = self.out / f"region{r}.{k}.json"
                 path.write_text(json.dumps(cfg))
@@ -337,6 +338,11 @@ class Launcher:
                 tokens.add(("region", f"{r}.{k}"))
         return tokens
 
+    @property
+    def _regions(self) -> int:
+        return (self.spec.uavs + self.spec.world.region_size - 1) // self.spec.world.region_size
+
+    @cached_property
     def _ledger_keys(self) -> list[str]:
         """The ledger peers' public keys (hex), as every process that acts on their
         ordered decisions is configured with them (none without ledger peers)."""
@@ -344,20 +350,20 @@ class Launcher:
 
         return [public_bytes(peer_key(self.spec.seed, i)).hex() for i in range(self.opts.ledger_peers)]
 
+    @cached_property
     def _authority_keys(self) -> list[str]:
         """Per region, the public key its servers sign their decisions with (hex; none
         without ledger peers)."""
         from .identity import public_bytes, region_key
 
-        regions = (self.spec.uavs + self.spec.world.region_size - 1) // self.spec.world.region_size
-        return [public_bytes(region_key(self.spec.seed, r)).hex() for r in range(regions)] if self.opts.ledger_peers else []
+        return [public_bytes(region_key(self.spec.seed, r)).hex() for r in range(self._regions)] if self.opts.ledger_peers else []
 
     def _start_ledger_peers(self, endpoints: list[str]) -> set[tuple[str, str]]:
         tokens = set()
         (self.out / "ledger").mkdir(parents=True, exist_ok=True)
         from .identity import public_bytes, uav_key
 
-        pubs = self._ledger_keys()
+        pubs = self._ledger_keys
         (self.out / "ledger" / "peers.json").write_text(json.dumps(pubs))
         # the UAVs' keys: a peer takes a critical event only if signed by its UAV's key,
         # and hfgat audit verify checks a record's key against them
@@ -367,7 +373,7 @@ class Launcher:
             path = self.out / f"ledger{i}.json"
             path.write_text(json.dumps({"run": self.run_id, "connect": endpoints[:1], "index": i,
                                         "peers": self.opts.ledger_peers, "seed": self.spec.seed, "uav_keys": str(uavs),
-                                        "authority_keys": self._authority_keys(),
+                                        "authority_keys": self._authority_keys,
                                         "behaviour": "fork" if i in self._forkers() else "honest",
                                         "out": str(self.out / "ledger")}))
             self._popen("ledger", i, ["-m", "ledger", "--config", str(path)])
@@ -532,7 +538,7 @@ class Launcher:
             subs = [session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True),
                     session.declare_subscriber(self.keys.ctl_progress, self._on_ctl),
                     session.declare_subscriber(self.keys.ctl_done, self._on_ctl)]
-            ledger_keys, authority_keys = tuple(self._ledger_keys()), tuple(self._authority_keys())
+            ledger_keys, authority_keys = tuple(self._ledger_keys), tuple(self._authority_keys)
             world_cfg = {"run": self.run_id, "connect": endpoints[:1], "spec": spec.to_dict(), "out": str(self.out),
                          "clock": opts.clock, "ledger_keys": list(ledger_keys), "authority_keys": list(authority_keys)}
             (self.out / "world.json").write_text(json.dumps(world_cfg))

@@ -61,9 +61,9 @@ import zenoh
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.config import config_file_cli
-from hfgat.decisions import authorize, ledger_public_keys, ordered_message
+from hfgat.decisions import authorize, ordered_message
 from hfgat.errors import ConfigError, WireError
-from hfgat.identity import load_key, peer_key
+from hfgat.identity import key_list_file, load_key, peer_key, public_keys
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
@@ -130,17 +130,6 @@ STH_RETRY_S = 0.5
 """and asks again after this long while short of 2/3 (a request or answer was lost)"""
 
 
-def load_uav_keys(path: str) -> list[bytes]:
-    """The UAVs' public keys, by UAV id, from a JSON list of hex strings; ConfigError."""
-    try:
-        hexes = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"uav_keys: {path} is not a readable JSON list of hex public keys ({exc})") from None
-    if not isinstance(hexes, list):
-        raise ConfigError(f"uav_keys: {path} must hold a JSON list of hex public keys")
-    return ledger_public_keys(hexes, "uav_keys")
-
-
 def identity(cfg: "PeerConfig") -> tuple[Ed25519PrivateKey, list[bytes]]:
     """This peer's key and the members' public keys (index order): from ``key_file`` and
     ``members`` when given, else derived from the run seed. ConfigError if they disagree."""
@@ -148,7 +137,7 @@ def identity(cfg: "PeerConfig") -> tuple[Ed25519PrivateKey, list[bytes]]:
         return peer_key(cfg.seed, cfg.index), [public_bytes(peer_key(cfg.seed, i)) for i in range(cfg.peers)]
     if not (cfg.key_file and cfg.members):
         raise ConfigError("key_file and members: give both (this peer's private key and every member's public key)")
-    pubs = ledger_public_keys(cfg.members)
+    pubs = public_keys(cfg.members, "members")
     if len(pubs) != cfg.peers or len(set(pubs)) != len(pubs):
         raise ConfigError(f"members: {cfg.peers} distinct public keys, one per peer (got {len(pubs)}, "
                           f"{len(set(pubs))} distinct)")
@@ -239,8 +228,8 @@ class LedgerPeer:
     def __init__(self, cfg: PeerConfig, session, keys: Keys) -> None:
         self.cfg, self.s, self.k = cfg, session, keys
         self.key, pubs = identity(cfg)
-        self.uav_pubs = load_uav_keys(cfg.uav_keys) if cfg.uav_keys else None
-        self.authorities = ledger_public_keys(cfg.authority_keys, "authority_keys") if cfg.authority_keys else None
+        self.uav_pubs = public_keys(key_list_file(cfg.uav_keys, "uav_keys")) if cfg.uav_keys else None
+        self.authorities = public_keys(cfg.authority_keys, "authority_keys") if cfg.authority_keys else None
         self.hg = Hashgraph(pubs)
         self.lock = threading.Lock()
         # what each member is known to hold (from its last message) and what we have sent
@@ -546,9 +535,12 @@ class LedgerPeer:
                 self.named_at[named] = now
                 self.last_named = (named, now)
             for t in pooled:
-                if t not in self.graph_txs and len(self.pool) < POOL_MAX \
-                        and hashlib.sha256(t).digest() not in self.seen_tx and self._authorized(t, locked=True):
+                if t in self.graph_txs or len(self.pool) >= POOL_MAX or hashlib.sha256(t).digest() in self.seen_tx:
+                    continue
+                if self._authorized(t):
                     self.pool.setdefault(t, now)
+                else:
+                    self.counts["submissions_unauthorized"] += 1
             silent = msg.get("silent")
             if isinstance(silent, int) and 0 <= silent < self.cfg.peers and silent != self.cfg.index:
                 if now - self.heard_at[silent] > self.cfg.relay_stall_ms / 1000.0:
@@ -785,6 +777,8 @@ class LedgerPeer:
         event's self-parent)."""
         tx = sample.payload.to_bytes()
         if not self._authorized(tx):
+            with self.lock:
+                self.counts["submissions_unauthorized"] += 1
             return
         e = pool = None
         with self.lock:
@@ -806,20 +800,15 @@ class LedgerPeer:
             self._send(self.pub_events, pool, "gossip", copies=self.cfg.peers - 1)
         self.kick.set()
 
-    def _authorized(self, tx: bytes, locked: bool = False) -> bool:
-        """With ``authority_keys``: whether the region a decision concerns signed it (a
-        refused one is counted, never ordered); without, every decision is taken."""
+    def _authorized(self, tx: bytes) -> bool:
+        """With ``authority_keys``: whether the region a decision concerns signed it (the
+        callers count a refused one; it is never ordered); without, every decision is."""
         if self.authorities is None:
             return True
         try:
             authorize(tx, self.k.base, self.authorities)
             return True
         except WireError:
-            if locked:
-                self.counts["submissions_unauthorized"] += 1
-            else:
-                with self.lock:
-                    self.counts["submissions_unauthorized"] += 1
             return False
 
     def busy(self) -> bool:
@@ -1278,8 +1267,8 @@ def _validate(cfg: PeerConfig) -> None:
         raise ConfigError(f"behaviour: expected honest or fork (got {cfg.behaviour!r})")
     identity(cfg)
     if cfg.uav_keys:
-        load_uav_keys(cfg.uav_keys)
-    ledger_public_keys(cfg.authority_keys, "authority_keys")
+        key_list_file(cfg.uav_keys, "uav_keys")
+    public_keys(cfg.authority_keys, "authority_keys")
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -110,12 +110,39 @@ def test_a_decision_its_region_did_not_sign_or_one_peer_alone_ordered_takes_no_e
 
 
 def test_a_run_with_a_forking_ledger_peer_detects_it_and_the_honest_orders_agree(tmp_path):
+    import os
+    import signal
+    import time
+
+    import zenoh
+
+    from conftest import start_background, wait_started
+    from hfgat.decisions import sign_decision, submit
+    from hfgat.identity import region_key
+    from hfgat.keys import Keys
+    from hfgat.zconf import client_config
+
     out = tmp_path / "fork"
-    r = run_hfgat("run", "--uavs", "20", "--ledger-peers", "4", "--ledger-forkers", "1", "--clock", "lockstep",
-                  "--duration", "14", "--seed", "3", "--quiet", "--no-figures", "--out", str(out), timeout=400)
-    assert r.returncode == 0, r.stderr
+    p = start_background(out, "--uavs", "12", "--ledger-peers", "4", "--ledger-forkers", "1", "--clock", "realtime",
+                         "--duration", "10", "--seed", "3", "--quiet")
+    try:
+        wait_started(p, out)
+        state = json.loads((out / "run.json").read_text())
+        keys = Keys(state["run"])
+        with zenoh.open(client_config(state["routers"][:1])) as s:
+            # a decision of region 0 (its key from the run seed), as its server would
+            # propose one: the chain that orders it is where the forks show
+            for k in range(3):
+                submit(s, keys, sign_decision(region_key(3, 0), keys.base,
+                                              f"adopt model version={90 + k} sha256=ab by=test".encode()), [k, k + 1])
+                time.sleep(1.0)
+        _, stderr = p.communicate(timeout=180)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 0, stderr
     led = json.loads((out / "results.json").read_text())["ledger"]
     assert led["forking_peers"] == [3]
     assert led["forkers_detected_by"] == {"3": [0, 1, 2]}
     assert led["orders_agree"] and min(led["ordered_events"][:3]) > 0
-    assert led["ordered_by_kind"].get("adopt", 0) >= 1       # a decision still went through
+    assert led["ordered_by_kind"].get("adopt", 0) >= 3       # the decisions still went through

@@ -4,12 +4,14 @@ Byzantine peer, or any process on the network, cannot make a decision take effec
 reorder two. Real Ed25519 keys and signatures; the transport is left out (the
 coordinator-handover run test covers the processes)."""
 
+import json
+
 import msgpack
 import pytest
 
-from hfgat.decisions import (GAP_S, DecisionStream, OrderedQuorum, authorize, decision_stream, ledger_public_keys,
-                             ordered_message, sign_decision)
-from hfgat.identity import region_key
+from hfgat.decisions import (GAP_S, DecisionStream, OrderedQuorum, authorize, decision_stream, ordered_message,
+                             sign_decision)
+from hfgat.identity import key_list_file, public_keys as ledger_public_keys, region_key
 from hfgat.errors import ConfigError, WireError
 from ledger.peer import peer_key
 from ledger.records import public_bytes
@@ -101,6 +103,19 @@ def test_ledger_keys_in_a_config_are_checked():
     for bad in (["zz"], [pubs[0].hex()[:10]], [3]):
         with pytest.raises(ConfigError, match="ledger_keys"):
             ledger_public_keys(bad)
+
+
+def test_a_key_list_file_is_read_and_checked(tmp_path):
+    _, pubs = _members(4)
+    good = tmp_path / "members.json"
+    good.write_text(json.dumps([p.hex() for p in pubs]))
+    assert key_list_file(good, "--members") == tuple(p.hex() for p in pubs)
+    for text, why in (("{}", "not a list"), ('["ab"]', "32 bytes"), ("nope", "readable JSON")):
+        (tmp_path / "bad.json").write_text(text)
+        with pytest.raises(ConfigError, match=f"--members.*{why}|--members: every key"):
+            key_list_file(tmp_path / "bad.json", "--members")
+    with pytest.raises(ConfigError, match="--members: .*missing.json"):
+        key_list_file(tmp_path / "missing.json", "--members")
 
 
 @pytest.mark.parametrize("module,cfg,match", [
