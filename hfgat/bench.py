@@ -1366,26 +1366,67 @@ def _speed_yardstick() -> dict:
     return {"ed25519_verify_us": round(best_verify, 2), "python_loop_200k_ms": round(best_loop, 2)}
 
 
+class _OnCores:
+    """Run what is started inside on the first ``n`` CPUs this process may use (Linux
+    affinity, inherited by the processes it starts: the router and the peers), and give the
+    process its CPUs back after; ``n`` None: leave the affinity alone."""
+
+    def __init__(self, n: int | None) -> None:
+        self.n, self.saved = n, None
+
+    def __enter__(self) -> "_OnCores":
+        import os
+
+        if self.n is not None:
+            self.saved = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, sorted(self.saved)[:self.n])
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import os
+
+        if self.saved is not None:
+            os.sched_setaffinity(0, self.saved)
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity where the OS has one)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
 def ledger_consensus_repeats(out_dir: str, peers: int = 7, repeats: int = 10, transactions: int = 200,
-                             gap_s: float = 10.0, name: str = "ledger-consensus-repeats") -> dict:
+                             gap_s: float = 10.0, name: str = "ledger-consensus-repeats",
+                             cores: tuple[int, ...] | None = None) -> dict:
     """The clean consensus condition of ``bench ledger`` ``repeats`` times, ``gap_s``
     apart, each beside a speed yardstick of the machine: how often the latency targets
-    hold on this machine, and how the latency follows its speed."""
+    hold on this machine, and how the latency follows its speed. ``cores``: each repeat
+    runs once on each of these numbers of CPUs, interleaved (the router, the peers and
+    the submitting client pinned to them), to show how much of the latency is waiting
+    for a core."""
     import tempfile
 
     t0 = time.monotonic()
     rows = []
+    plan = [(i, c) for i in range(repeats) for c in (cores or (None,))]
     with tempfile.TemporaryDirectory(prefix="hfgat-ledger-", ignore_cleanup_errors=True) as d:
         tmp = Path(d)
-        for i in range(repeats):
-            if i:
+        for k, (i, c) in enumerate(plan):
+            if k:
                 time.sleep(gap_s)
             speed = _speed_yardstick()
-            print(f"bench consensus: run {i + 1}/{repeats} ({speed['ed25519_verify_us']} us per verify) ...",
+            on = "" if c is None else f", on {c} CPU{'s' if c > 1 else ''}"
+            print(f"bench consensus: run {k + 1}/{len(plan)}{on} ({speed['ed25519_verify_us']} us per verify) ...",
                   file=sys.stderr, flush=True)
-            r = _consensus(tmp, peers, transactions, 20.0, "clean")
+            with _OnCores(c):
+                r = _consensus(tmp, peers, transactions, 20.0, "clean")
             lat = r["consensus_latency_ms"]
-            rows.append({"run": i + 1, "at_s": round(time.monotonic() - t0, 1), **speed,
+            rows.append({"run": k + 1, "at_s": round(time.monotonic() - t0, 1), **speed,
+                         "cpus": usable_cpus() if c is None else c,
                          "p50_ms": lat["p50"], "p95_ms": lat["p95"], "events_per_peer": r["events_per_peer"],
                          "bridged": r["relay_counts"].get("made_bridging", 0),
                          "resent": r["relay_counts"].get("resent", 0), **r["host_cpu"],
@@ -1415,7 +1456,18 @@ def ledger_consensus_repeats(out_dir: str, peers: int = 7, repeats: int = 10, tr
            "wall_s": round(time.monotonic() - t0, 1),
            "targets": {"share_of_runs_with_p50_at_most_30_and_p95_at_most_50_ms":
                        round(len(met) / len(rows), 3) if rows else None}}
+    if cores:
+        doc["by_cpus"] = {str(c): _latency_summary([r for r in rows if r["cpus"] == c]) for c in cores}
     return _write_results(doc, Path(out_dir), name, _consensus_repeats_figure)
+
+
+def _latency_summary(rows: list[dict]) -> dict:
+    p50 = [r["p50_ms"] for r in rows if r["p50_ms"] is not None]
+    p95 = [r["p95_ms"] for r in rows if r["p95_ms"] is not None]
+    return {"runs": len(rows), "p50_ms_median": round(float(np.median(p50)), 2) if p50 else None,
+            "p95_ms_median": round(float(np.median(p95)), 2) if p95 else None,
+            "events_per_peer_median": round(float(np.median([r["events_per_peer"] for r in rows])), 1) if rows else None,
+            "runs_meeting_both_targets": sum(all(_consensus_met(r["p50_ms"], r["p95_ms"])) for r in rows)}
 
 
 def _consensus_repeats_figure(doc: dict, path: Path) -> None:
@@ -1424,14 +1476,19 @@ def _consensus_repeats_figure(doc: dict, path: Path) -> None:
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
     rows = doc["rows"]
-    n = [r["run"] for r in rows]
-    ax[0].plot(n, [r["p50_ms"] or 0 for r in rows], "o-", label="p50")
-    ax[0].plot(n, [r["p95_ms"] or 0 for r in rows], "s-", label="p95")
+    groups = sorted({r.get("cpus") for r in rows}, key=lambda c: c or 0) if "by_cpus" in doc else [None]
+    for c in groups:
+        mine = [r for r in rows if c is None or r.get("cpus") == c]
+        tag = "" if c is None else f", {c} CPU{'s' if c > 1 else ''}"
+        ax[0].plot([r["run"] for r in mine], [r["p50_ms"] or 0 for r in mine], "o-", label=f"p50{tag}")
+        ax[0].plot([r["run"] for r in mine], [r["p95_ms"] or 0 for r in mine], "s--", label=f"p95{tag}")
+        ax[1].scatter([r["events_per_peer"] for r in mine], [r["p50_ms"] or 0 for r in mine], label=tag[2:] or None)
     _latency_target_lines(ax[0])
     ax[0].set(xlabel=f"run ({doc['gap_s']:.0f} s apart)", ylabel="ms",
               title=f"clean consensus latency, {doc['peers']} peers")
     ax[0].legend(fontsize=8)
-    ax[1].scatter([r["events_per_peer"] for r in rows], [r["p50_ms"] or 0 for r in rows])
+    if len(groups) > 1:
+        ax[1].legend(fontsize=8)
     ax[1].set(xlabel="events per peer (the chain's speed)", ylabel="p50 ms",
               title=f"p50 against the chain's speed (r = {doc['correlation_p50_with_events_per_peer']})")
     st = [r for r in rows if "steal_percent" in r]

@@ -150,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     lc.add_argument("--repeats", type=int, default=10)
     lc.add_argument("--transactions", type=int, default=200, help="decisions per run")
     lc.add_argument("--gap", type=float, default=10.0, help="seconds between runs")
+    lc.add_argument("--cpus", default="",
+                    help="comma-separated CPU counts (e.g. 1,2): each repeat runs once pinned to each, interleaved")
     lc.add_argument("--name", default="ledger-consensus-repeats", help="results file name (NAME.json, NAME.png)")
     lc.add_argument("--out", default="bench/results")
     la = bs.add_parser("ledger-audit", help="audit overhead vs blockchain logging at several numbers of ledger peers")
@@ -387,7 +389,13 @@ def _cmd_bench(a) -> int:
         if not 4 <= a.peers <= 10 or a.repeats < 1 or a.transactions < 1 or a.gap < 0:
             raise ConfigError("bench consensus: expected 4 <= --peers <= 10, --repeats >= 1, --transactions >= 1, "
                               "--gap >= 0")
-        bench.ledger_consensus_repeats(a.out, a.peers, a.repeats, a.transactions, a.gap, a.name)
+        cpus = _int_list(a.cpus, "--cpus") if a.cpus.strip() else None
+        have = bench.usable_cpus()
+        if cpus is not None and not all(1 <= c <= have for c in cpus):
+            raise ConfigError(f"bench consensus: expected --cpus each 1-{have} (the CPUs this process may use), "
+                              f"got {a.cpus!r}")
+        bench.ledger_consensus_repeats(a.out, a.peers, a.repeats, a.transactions, a.gap, a.name,
+                                       cores=tuple(cpus) if cpus else None)
         return 0
     if a.bench == "ledger-audit":
         counts = _int_list(a.peers, "--peers")

@@ -61,3 +61,22 @@ def test_results_say_when_and_from_what_code_they_were_written():
         assert len(p["git_commit"]) == 40 and isinstance(p["uncommitted_changes"], bool)
     else:
         assert p["git_commit"] is None
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "sched_setaffinity"), reason="needs CPU affinity (Linux)")
+def test_pinning_reaches_the_processes_started_inside_and_is_undone():
+    import os
+    import subprocess
+    import sys
+
+    from hfgat.bench import _OnCores, usable_cpus
+
+    before = os.sched_getaffinity(0)
+    with _OnCores(1):
+        assert len(os.sched_getaffinity(0)) == 1
+        child = subprocess.run([sys.executable, "-c", "import os; print(len(os.sched_getaffinity(0)))"],
+                               capture_output=True, text=True, check=True)
+        assert child.stdout.strip() == "1"
+    assert os.sched_getaffinity(0) == before and usable_cpus() == len(before)
+    with _OnCores(None):
+        assert os.sched_getaffinity(0) == before

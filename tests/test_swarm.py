@@ -156,6 +156,8 @@ def test_bad_command_lines_exit_2_with_one_line(args, match):
 @pytest.mark.parametrize("args,match", [
     (["ledger-audit", "--peers", "3,7"], "--peers each 4-10"),
     (["consensus", "--repeats", "0"], "bench consensus: expected"),
+    (["consensus", "--cpus", "0"], "--cpus each 1-"),
+    (["consensus", "--cpus", "1,x"], "--cpus: expected comma-separated"),
     (["ledger-audit", "--peers", "4,x"], "--peers: expected comma-separated"),
     (["federated", "--privacy-seeds", "1..5"], "--privacy-seeds: expected comma-separated"),
     (["avoidance", "--seeds", "1,a"], "--seeds: expected comma-separated"),
