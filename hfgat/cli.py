@@ -53,6 +53,9 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ledger-forkers", type=int, default=0,
                    help="of them, this many Byzantine: each signs a second event on the same self-parent every "
                         "fifth event and gives it to one peer (fewer than a third of the peers)")
+    p.add_argument("--ledger-sth-interval", type=float, default=None,
+                   help="seconds between a ledger log's co-signed tree heads (default 1): how long a critical "
+                        "event waits at most for its audit record; longer shares each round among more events")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--gossip", default="relay", help="relay (default) or push (the baseline gossip)")
     lp.add_argument("--relay-stall-ms", type=float, default=10.0,
                     help="relay: a busy peer that hears no event this long (x 1-2) bridges the chain")
+    lp.add_argument("--sth-interval-s", type=float, default=None,
+                    help="seconds between this log's co-signed tree heads (default 1, as in runs)")
     lp.add_argument("--out", default="", help="directory for the peer's results at exit")
     lp.add_argument("--key-file", default="", help="this peer's Ed25519 private key (hfgat ledger-keys); default: "
                                                    "derived from --seed, which lets whoever knows the seed sign as any peer")
@@ -158,7 +163,12 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--peers", default="4,7,10", help="comma-separated peer counts, each 4-10")
     la.add_argument("--events", type=int, default=200, help="critical events per run")
     la.add_argument("--repeats", type=int, default=2, help="fresh networks per peer count")
-    la.add_argument("--name", default="ledger-audit-peers", help="results file name (NAME.json, NAME.png)")
+    la.add_argument("--sth-intervals", default="",
+                    help="comma-separated tree-head intervals in seconds (e.g. 0.5,1,2,5): instead of the peer "
+                         "counts, the audit path at each interval (one --peers count), beside its record delay")
+    la.add_argument("--name", default=None,
+                    help="results file name (NAME.json, NAME.png; default ledger-audit-peers, with "
+                         "--sth-intervals ledger-audit-sth)")
     la.add_argument("--out", default="bench/results")
     ag = bs.add_parser("aggregate", help="trimmed mean of 50 x 100 000: compiled kernel vs numpy sort")
     ag.add_argument("--reps", type=int, default=50)
@@ -200,7 +210,8 @@ def _cmd_run(a) -> int:
                       not a.no_figures, stack=a.stack, privacy_epsilon=a.privacy_epsilon, checkpoint=a.checkpoint,
                       fl=not a.no_fl, byzantine=a.byzantine, attack=a.attack, aggregation=a.aggregation, dp=a.dp,
                       privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers,
-                      ledger_forkers=a.ledger_forkers, server_lr=a.server_lr,
+                      ledger_forkers=a.ledger_forkers, ledger_sth_interval=a.ledger_sth_interval,
+                      server_lr=a.server_lr,
                       fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
     launcher = Launcher(opts)
     res = launcher.run()
@@ -241,6 +252,7 @@ def _cmd_ledger_peer(a) -> int:
         raise ConfigError(f"--gossip-ms and --busy-gossip-ms: expected > 0 (got {a.gossip_ms}, {a.busy_gossip_ms})")
     cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
                      gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file,
+                     **({} if a.sth_interval_s is None else {"sth_interval_s": a.sth_interval_s}),
                      members=key_list_file(a.members, "--members") if a.members else (), uav_keys=a.uav_keys,
                      authority_keys=key_list_file(a.authority_keys, "--authority-keys") if a.authority_keys else ())
     _validate(cfg)
@@ -371,6 +383,17 @@ def _int_list(text: str, opt: str) -> tuple[int, ...]:
     return tuple(int(x) for x in parts)
 
 
+def _float_list(text: str, opt: str) -> tuple[float, ...]:
+    """A comma-separated list of numbers, or a ConfigError naming ``opt``."""
+    try:
+        got = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        got = ()
+    if not got:
+        raise ConfigError(f"{opt}: expected comma-separated numbers (got {text!r})")
+    return got
+
+
 def _cmd_bench(a) -> int:
     from . import bench
 
@@ -402,7 +425,15 @@ def _cmd_bench(a) -> int:
         if not all(4 <= n <= 10 for n in counts) or a.events < 1 or a.repeats < 1:
             raise ConfigError(f"bench ledger-audit: expected --peers each 4-10 (got {a.peers!r}), --events >= 1, "
                               "--repeats >= 1")
-        bench.ledger_audit_sweep(a.out, counts, a.events, a.repeats, a.name)
+        if a.sth_intervals.strip():
+            intervals = _float_list(a.sth_intervals, "--sth-intervals")
+            if len(counts) != 1 or not all(0 < x <= 3600 for x in intervals):
+                raise ConfigError(f"bench ledger-audit: with --sth-intervals, expected one --peers count (got "
+                                  f"{a.peers!r}) and intervals each more than 0 and at most 3600 s")
+            bench.ledger_audit_sth_sweep(a.out, intervals, counts[0], a.events, a.repeats,
+                                         a.name or "ledger-audit-sth")
+            return 0
+        bench.ledger_audit_sweep(a.out, counts, a.events, a.repeats, a.name or "ledger-audit-peers")
         return 0
     if a.bench == "aggregate":
         if a.reps < 1:
@@ -412,11 +443,8 @@ def _cmd_bench(a) -> int:
     if a.bench == "privacy":
         from .bench_privacy import privacy
 
-        try:
-            etas = tuple(float(x) for x in a.etas.split(",") if x.strip())
-        except ValueError:
-            etas = ()
-        if not etas or not all(0 < e <= 10 for e in etas):
+        etas = _float_list(a.etas, "--etas")
+        if not all(0 < e <= 10 for e in etas):
             raise ConfigError(f"--etas: expected comma-separated learning rates in (0, 10] (got {a.etas!r})")
         if a.seeds < 1 or a.releases < 1:
             raise ConfigError(f"bench privacy: expected --seeds >= 1 and --releases >= 1 (got {a.seeds}, {a.releases})")

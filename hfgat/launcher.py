@@ -80,6 +80,8 @@ class RunOptions:
     """ledger peer processes (0: none; else 4-10)"""
     ledger_forkers: int = 0
     """of them, Byzantine peers that fork (the last ones by index; fewer than a third)"""
+    ledger_sth_interval: float | None = None
+    """seconds between a ledger log's co-signed tree heads (None: ``PeerConfig``'s default)"""
 
 
 SPEED_LIMIT_FACTOR = 1.25
@@ -149,6 +151,9 @@ class Launcher:
         if opts.ledger_forkers and not (opts.ledger_peers and 0 < 3 * opts.ledger_forkers < opts.ledger_peers):
             raise ConfigError(f"--ledger-forkers: expected fewer than a third of --ledger-peers "
                               f"({opts.ledger_peers}), got {opts.ledger_forkers}")
+        if opts.ledger_sth_interval is not None and not 0 < opts.ledger_sth_interval <= 3600:
+            raise ConfigError(f"--ledger-sth-interval: expected more than 0 and at most 3600 seconds "
+                              f"(got {opts.ledger_sth_interval})")
         if opts.privacy_budget < 0:
             raise ConfigError(f"--privacy-budget: expected >= 0 (got {opts.privacy_budget})")
         if not 0 < opts.fl_pos_weight <= 1e4:
@@ -375,6 +380,8 @@ class Launcher:
                                         "peers": self.opts.ledger_peers, "seed": self.spec.seed, "uav_keys": str(uavs),
                                         "authority_keys": self._authority_keys,
                                         "behaviour": "fork" if i in self._forkers() else "honest",
+                                        **({} if self.opts.ledger_sth_interval is None
+                                           else {"sth_interval_s": self.opts.ledger_sth_interval}),
                                         "out": str(self.out / "ledger")}))
             self._popen("ledger", i, ["-m", "ledger", "--config", str(path)])
             tokens.add(("ledger", str(i)))

@@ -50,9 +50,11 @@ import hashlib
 import json
 import queue
 import random
+import statistics
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -114,12 +116,16 @@ while any member still waits (the "want" budget of its messages): a quarter seco
 lingering there made ~170 events per peer for each decision submitted alone (7 peers,
 decisions 0.5 s apart: 5500-5900 events for 30 decisions, 820-870 without)"""
 STH_INTERVAL_S = 1.0
-"""a log asks its witnesses to co-sign its head at most this often: entries batch up, and
+"""default of ``PeerConfig.sth_interval_s``: a log asks its witnesses to co-sign its head
+at most this often: entries batch up, and
 a tree head's signatures are shared by every entry under it. 1 s rather than 50 ms: with
 a few critical events per second per peer, 50 ms gave every entry a co-signing round of
 its own (12 messages, 13 signatures checked), a fifth of the audit path's CPU per event
 (bench ledger, audit overhead); an audit record is written at most ~1 s after its event
-(Certificate Transparency allows a log 24 h)"""
+(Certificate Transparency allows a log 24 h). ``bench ledger-audit --sth-intervals``
+measures the trade between the two"""
+AUDIT_DELAYS_KEPT = 10_000
+"""the newest records' delays (intake to stored) a peer reports"""
 WORK_POLL_S = 0.05
 """the worker's wake-up period when no job comes"""
 DRAIN_S = 1.0
@@ -218,6 +224,12 @@ class PeerConfig:
     """this peer's Ed25519 private key (PEM or 32 raw bytes); "" : derived from ``seed``"""
     members: tuple[str, ...] = ()
     """every member's public key (hex, index order), with ``key_file``"""
+
+    sth_interval_s: float = STH_INTERVAL_S
+    """audit log: how often at most this peer's log asks for a co-signed tree head, so at
+    most how long a taken critical event waits for its audit record (plus one round of
+    co-signing and the DHT store); a longer interval shares each round among more entries
+    (less CPU and fewer bytes per entry)"""
 
     behaviour: str = "honest"
     """honest, or fork (Byzantine, for tests and benchmarks: every 5th event it signs a
@@ -323,6 +335,8 @@ class LedgerPeer:
         self.sth_requested = (0, 0.0)
         self.entries: dict[bytes, dict] = {}
         self.audited_upto = 0
+        self.audit_delays_ms: deque[float] = deque(maxlen=AUDIT_DELAYS_KEPT)
+        """per audit record stored, how long after its event was taken (ms)"""
         """entries of this log before this index have had their audit record written"""
         self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
                        "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
@@ -944,7 +958,7 @@ class LedgerPeer:
 
     def request_sth(self, now_please: bool = False) -> None:
         """Ask the witnesses to co-sign this log's current head: at most every
-        STH_INTERVAL_S (entries batch up; ``now_please``: at once, when stopping), again
+        ``sth_interval_s`` (entries batch up; ``now_please``: at once, when stopping), again
         after STH_RETRY_S while fewer than 2/3 have. Each witness that has not co-signed
         this head gets a request of its own with the consistency proof from the last head
         it co-signed (one request to all, carrying every witness's proof, cost each witness
@@ -952,7 +966,7 @@ class LedgerPeer:
         with self.lock:
             size, now = len(self.log), time.monotonic()
             last, when = self.sth_requested
-            wait = STH_RETRY_S if size == last else (0.0 if now_please else STH_INTERVAL_S)
+            wait = STH_RETRY_S if size == last else (0.0 if now_please else self.cfg.sth_interval_s)
             if not size or (self.cosigned is not None and self.cosigned[0] >= size) or now - when < wait:
                 return
             root, hashes = self._root(size), self.log[:size]
@@ -1098,7 +1112,8 @@ class LedgerPeer:
         with self.lock:
             if lh in self.entries:
                 return
-            self.entries[lh] = {"uav": uav, "pub": pub, "event": event, "proof": proof, "sig": sig}
+            self.entries[lh] = {"uav": uav, "pub": pub, "event": event, "proof": proof, "sig": sig,
+                                "taken_at": time.monotonic()}
             self.log.append(lh)
             self.counts["logged"] += 1
 
@@ -1125,11 +1140,13 @@ class LedgerPeer:
         except Exception as exc:  # a DHT failure must not stop the peer; it is counted
             print(f"ledger {self.cfg.index}: audit store failed: {exc}", file=sys.stderr)
             replicas = [0] * len(made)
+        stored_at = time.monotonic()
         with self.lock:
-            for n in replicas:
+            for n, (_, e) in zip(replicas, todo):
                 if n:
                     self.counts["audit_records_stored"] += 1
                     self.counts["audit_store_replicas"] += n
+                    self.audit_delays_ms.append(round((stored_at - e["taken_at"]) * 1000.0, 2))
                 else:
                     self.counts["audit_store_failed"] += 1
         if self.cfg.out:
@@ -1205,7 +1222,10 @@ class LedgerPeer:
                     "gossip": self.cfg.gossip, "relay": dict(self.relay_counts), "members_gone": sorted(self.gone),
                     "audit": {**self.counts, "reject_reasons": dict(self.reject_reasons), "log_size": len(self.log),
                               "cosigned_tree_size": self.cosigned[0] if self.cosigned else 0,
-                              "cosigners": len(self.cosigned[2]) if self.cosigned else 0},
+                              "cosigners": len(self.cosigned[2]) if self.cosigned else 0,
+                              "sth_interval_s": self.cfg.sth_interval_s,
+                              "record_delay_ms": _percentiles(list(self.audit_delays_ms)),
+                              "record_delays_ms": list(self.audit_delays_ms)},
                     "chain": {"blocks": self.chain_blocks, "stored_bytes": self.chain_bytes,
                               "head": self.chain_head.hex()},
                     "bytes_sent": dict(self.bytes_sent), "cpu_s": round(time.process_time(), 3),
@@ -1223,6 +1243,15 @@ class LedgerPeer:
         for p in self.pub_sth.values():
             p.undeclare()
         self.dht.close()
+
+
+def _percentiles(xs: list[float]) -> dict:
+    """``{p50, p95, p99, n}`` (linear interpolation, as numpy's default; numpy is not
+    loaded into a peer for this)."""
+    if not xs:
+        return {"p50": None, "p95": None, "p99": None, "n": 0}
+    q = statistics.quantiles(xs, n=100, method="inclusive") if len(xs) > 1 else [xs[0]] * 99
+    return {"p50": round(q[49], 2), "p95": round(q[94], 2), "p99": round(q[98], 2), "n": len(xs)}
 
 
 def main(cfg: PeerConfig) -> int:
@@ -1263,6 +1292,8 @@ def _validate(cfg: PeerConfig) -> None:
         raise ConfigError(f"gossip: expected relay or push (got {cfg.gossip!r})")
     if cfg.relay_stall_ms <= 0:
         raise ConfigError(f"relay_stall_ms: expected > 0 (got {cfg.relay_stall_ms})")
+    if not 0 < cfg.sth_interval_s <= 3600:
+        raise ConfigError(f"sth_interval_s: expected more than 0 and at most 3600 seconds (got {cfg.sth_interval_s})")
     if cfg.behaviour not in ("honest", "fork"):
         raise ConfigError(f"behaviour: expected honest or fork (got {cfg.behaviour!r})")
     identity(cfg)

@@ -80,3 +80,17 @@ def test_pinning_reaches_the_processes_started_inside_and_is_undone():
     assert os.sched_getaffinity(0) == before and usable_cpus() == len(before)
     with _OnCores(None):
         assert os.sched_getaffinity(0) == before
+
+
+def test_the_audit_bytes_floor_counts_whole_records_at_every_peer():
+    from hfgat.bench import _audit_bytes_floor, _audit_submissions
+
+    subs = _audit_submissions(8)
+    four, seven = _audit_bytes_floor(subs, 4), _audit_bytes_floor(subs, 7)
+    for n, f in ((4, four), (7, seven)):
+        # a stored record holds the submission's proofs and signature plus its place in the log
+        assert f["stored_record_bytes"] > f["submission_bytes"] > 1000
+        assert f["bytes_per_event"] == round(2 * f["submission_bytes"] + n * f["stored_record_bytes"], 1)
+        assert f["cosigners"] == {4: 3, 7: 5}[n]
+    # three more peers: three more copies of a record, a little bigger (two more co-signatures)
+    assert seven["bytes_per_event"] - four["bytes_per_event"] > 3 * four["stored_record_bytes"]

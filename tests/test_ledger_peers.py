@@ -278,6 +278,10 @@ def test_ledger_peer_command_line_errors_exit_2(tmp_path):
     r = run_hfgat("ledger-peer", "--run", "x", "--connect", "tcp/127.0.0.1:1", "--index", "0", "--peers", "4",
                   "--gossip", "flood", timeout=60)
     assert r.returncode == 2 and "relay or push" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_hfgat("ledger-peer", "--run", "x", "--connect", "tcp/127.0.0.1:1", "--index", "0", "--peers", "4",
+                  "--sth-interval-s", "0", timeout=60)
+    assert r.returncode == 2 and "sth_interval_s: expected more than 0" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
 
 
 def _watch_orders(session, run, n):
@@ -343,7 +347,7 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
     n, run = 4, "prooftest"
     registry = tmp_path / "uavs.json"
     registry.write_text(json.dumps([public_bytes(uav_key(7, u)).hex() for u in range(10)]))
-    ep, procs = _start_peers(tmp_path, run, n, {i: {"uav_keys": str(registry)} for i in range(n)})
+    ep, procs = _start_peers(tmp_path, run, n, {i: {"uav_keys": str(registry), "sth_interval_s": 0.5} for i in range(n)})
     keys = Keys(run)
     try:
         with zenoh.open(client_config([ep])) as s:
@@ -378,6 +382,11 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
             reasons[k] = reasons.get(k, 0) + v
     assert reasons == {"bad signature": 1, "proof does not verify": 1, "malformed": 1, "not the UAV's registered key": 1}
     assert sum(r["audit"]["audit_records_stored"] for r in res) == 3
+    # each stored record's delay from intake, in ms, under the configured tree-head interval
+    delays = [d for r in res for d in r["audit"]["record_delays_ms"]]
+    assert len(delays) == 3 and all(0 < d < 5000 for d in delays), delays
+    assert all(r["audit"]["sth_interval_s"] == 0.5 for r in res)
+    assert sum(r["audit"]["record_delay_ms"]["n"] for r in res) == 3
     pubs = [public_bytes(peer_key(7, i)) for i in range(n)]
     for f in (tmp_path / "audit").glob("*.json"):
         rec = AuditRecord.from_json(f.read_text())

@@ -145,6 +145,7 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted(tmp_path):
     (["--fl-pos-weight", "0"], "--fl-pos-weight"),
     (["--fl-experience", "8"], "--fl-experience"),
     (["--ledger-peers", "4", "--ledger-forkers", "2"], "--ledger-forkers"),
+    (["--ledger-peers", "4", "--ledger-sth-interval", "0"], "--ledger-sth-interval"),
 ])
 def test_bad_command_lines_exit_2_with_one_line(args, match):
     r = run_hfgat("run", *args, timeout=60)
@@ -159,6 +160,10 @@ def test_bad_command_lines_exit_2_with_one_line(args, match):
     (["consensus", "--cpus", "0"], "--cpus each 1-"),
     (["consensus", "--cpus", "1,x"], "--cpus: expected comma-separated"),
     (["ledger-audit", "--peers", "4,x"], "--peers: expected comma-separated"),
+    (["ledger-audit", "--sth-intervals", "1,x"], "--sth-intervals: expected comma-separated numbers"),
+    (["ledger-audit", "--sth-intervals", "0,1", "--peers", "7"], "intervals each more than 0"),
+    (["ledger-audit", "--sth-intervals", "1,2"], "expected one --peers count"),
+    (["privacy", "--etas", "0.2,y"], "--etas: expected comma-separated numbers"),
     (["federated", "--privacy-seeds", "1..5"], "--privacy-seeds: expected comma-separated"),
     (["avoidance", "--seeds", "1,a"], "--seeds: expected comma-separated"),
     (["privacy", "--objective", "accuracy"], "--objective"),
