@@ -3,11 +3,18 @@ range proof made of Fiat-Shamir Schnorr OR proofs, one per base-4 digit, chained
 Borromean ring signature (``RangeProof``), so a UAV proves "altitude under the cap" or
 "speed under the limit" about a committed value without revealing it.
 
-    C = v G + r H            H = hash-to-group("HF-GAT/pedersen/H"): nobody knows log_G H
+    C = v H + r G            G the group's base point, H = hash-to-group("HF-GAT/pedersen/H"):
+                             nobody knows log_G H
     v in [0, 2^n)  <=>  C = sum C_i,  C_i commits to d_i 4^i with d_i in {0, 1, 2, 3}
                         (an OR proof over the four; the top digit a bit if n is odd);
                         C_{m-1} is derived from C and the others, not sent
-    v <= cap       <=>  cap G - C commits to cap - v in [0, 2^n)  (blinding -r)
+    v <= cap       <=>  cap H - C commits to cap - v in [0, 2^n)  (blinding -r)
+
+The value is on H and the blinding on G (as in Confidential Transactions and
+Bulletproofs) because every Schnorr equation of the proofs is about a blinding: s G - e P
+then takes libsodium's fixed-base multiplication (23 us here) instead of a variable-base
+one (74 us), and the points j 4^i H the rings subtract are fixed (computed once): proving
+and verifying cost ~40 % less than with the roles the other way round.
 
 The group is libsodium's (through ``rbcl``). Scalars are 32-byte little-endian mod l.
 """
@@ -51,6 +58,22 @@ def sub(p: bytes, q: bytes) -> bytes:
 G = base(1)
 H = rbcl.crypto_core_ristretto255_from_hash(hashlib.sha512(b"HF-GAT/pedersen/H").digest())
 IDENTITY = base(0)
+_DIGITS: dict[int, tuple[bytes, bytes, bytes, bytes]] = {}
+"""digit position i -> (0, 1, 2, 3) x 4^i H"""
+
+
+def digit_points(i: int) -> tuple[bytes, bytes, bytes, bytes]:
+    """j 4^i H for j = 0..3 (computed once per position)."""
+    got = _DIGITS.get(i)
+    if got is None:
+        step = mul(4 ** i, H)
+        got = _DIGITS[i] = (IDENTITY, step, add(step, step), add(add(step, step), step))
+    return got
+
+
+def value_point(v: int) -> bytes:
+    """v H: the part of a commitment that the value makes (v public, e.g. a cap)."""
+    return mul(v, H)
 
 
 def rand_scalar() -> int:
@@ -58,7 +81,8 @@ def rand_scalar() -> int:
 
 
 def commit(v: int, r: int) -> bytes:
-    return add(base(v), mul(r, H))
+    """C = v H + r G."""
+    return add(value_point(v), base(r))
 
 
 def _challenge(*parts: bytes) -> int:
@@ -84,9 +108,9 @@ def _ring_sizes(bits: int) -> list[int]:
 class RangeProof:
     """A Borromean ring signature (Maxwell and Poelstra 2015, the range proofs of
     Confidential Transactions) over the digits of v in base 4: digit commitments
-    C_i = d_i 4^i G + r_i H with sum r_i = r, so sum C_i = C; for each digit an OR proof
-    over its ring of keys P_ij = C_i - j 4^i G (j = 0..3): a Schnorr proof for the one key
-    whose H-discrete log the prover knows (r_i, at j = d_i), simulated for the others. The
+    C_i = d_i 4^i H + r_i G with sum r_i = r, so sum C_i = C; for each digit an OR proof
+    over its ring of keys P_ij = C_i - j 4^i H (j = 0..3): a Schnorr proof for the one key
+    whose G-discrete log the prover knows (r_i, at j = d_i), simulated for the others. The
     rings' challenge chains are closed by one shared Fiat-Shamir hash e0, so a proof is e0
     and one response per ring member: 80 bytes per bit with the digit commitments, half
     the 160 of per-bit CDS OR proofs (four responses and three challenges per 2 bits in a
@@ -124,7 +148,7 @@ class RangeProof:
 def _ring_message(c: bytes, cs: list[bytes], bits: int, ctx: bytes) -> bytes:
     """What every challenge of a range proof binds: the context, the commitment, the
     number of bits and every digit commitment."""
-    h = hashlib.sha512(b"hfgat-range/borromean/1")
+    h = hashlib.sha512(b"hfgat-range/borromean/2")
     for part in (ctx, c, bytes([bits]), *cs):
         h.update(len(part).to_bytes(4, "big"))
         h.update(part)
@@ -132,15 +156,9 @@ def _ring_message(c: bytes, cs: list[bytes], bits: int, ctx: bytes) -> bytes:
 
 
 def _ring_keys(cs: list[bytes], sizes: list[int]) -> list[list[bytes]]:
-    """P_ij = C_i - j 4^i G."""
-    keys = []
-    for i, (ci, size) in enumerate(zip(cs, sizes)):
-        step = base(4 ** i)
-        ring = [ci]
-        for _ in range(size - 1):
-            ring.append(sub(ring[-1], step))
-        keys.append(ring)
-    return keys
+    """P_ij = C_i - j 4^i H."""
+    return [[ci] + [sub(ci, digit_points(i)[j]) for j in range(1, size)]
+            for i, (ci, size) in enumerate(zip(cs, sizes))]
 
 
 def _next_challenge(msg: bytes, r: bytes, i: int, j: int) -> int:
@@ -168,25 +186,25 @@ def _prove_digits(v: int, r: int, c: bytes, bits: int, ctx: bytes) -> RangeProof
     digits = [(v >> (2 * i)) & (size - 1) for i, size in enumerate(sizes)]
     rs = [rand_scalar() for _ in range(m - 1)]
     rs.append((r - sum(rs)) % L)
-    cs = [commit(d * 4 ** i, ri) for i, (d, ri) in enumerate(zip(digits, rs))]
+    cs = [add(digit_points(i)[d], base(ri)) for i, (d, ri) in enumerate(zip(digits, rs))]
     msg = _ring_message(c, cs[:-1], bits, ctx)
     keys = _ring_keys(cs, sizes)
     ks = [rand_scalar() for _ in range(m)]
     resp = [[0] * size for size in sizes]
     ends = []
     for i in range(m):      # from the known member to the ring's end
-        R = mul(ks[i], H)
+        R = base(ks[i])
         for j in range(digits[i] + 1, sizes[i]):
             e = _next_challenge(msg, R, i, j)
             resp[i][j] = rand_scalar()
-            R = sub(mul(resp[i][j], H), mul(e, keys[i][j]))
+            R = sub(base(resp[i][j]), mul(e, keys[i][j]))
         ends.append(R)
     e0 = _challenge(b"e0", msg, *ends)
     for i in range(m):      # from e0 round to the known member, which closes the ring
         e = _first_challenge(msg, e0, i)
         for j in range(digits[i]):
             resp[i][j] = rand_scalar()
-            R = sub(mul(resp[i][j], H), mul(e, keys[i][j]))
+            R = sub(base(resp[i][j]), mul(e, keys[i][j]))
             e = _next_challenge(msg, R, i, j + 1)
         resp[i][digits[i]] = (ks[i] + e * rs[i]) % L
     return RangeProof(bits, tuple(cs[:-1]), e0, tuple(tuple(x) for x in resp))
@@ -210,7 +228,7 @@ def verify_range(c: bytes, p: RangeProof, ctx: bytes) -> bool:
     for i, size in enumerate(sizes):
         e = _first_challenge(msg, p.e0, i)
         for j in range(size):
-            R = sub(mul(p.responses[i][j], H), mul(e, keys[i][j]))
+            R = sub(base(p.responses[i][j]), mul(e, keys[i][j]))
             if j + 1 < size:
                 e = _next_challenge(msg, R, i, j + 1)
         ends.append(R)
@@ -246,7 +264,7 @@ def prove_at_most(rule: str, value: int, cap: int, bits: int, ctx: bytes) -> tup
     proof and the blinding (kept by the prover)."""
     r = rand_scalar()
     c = commit(value, r)
-    derived = sub(base(cap), c)          # commits to cap - value with blinding -r
+    derived = sub(value_point(cap), c)   # commits to cap - value with blinding -r
     rp = prove_range(cap - value, (-r) % L, derived, bits, ctx + rule.encode())
     return ComplianceProof(rule, cap, c, rp), r
 
@@ -254,7 +272,7 @@ def prove_at_most(rule: str, value: int, cap: int, bits: int, ctx: bytes) -> tup
 def verify_at_most(p: ComplianceProof, ctx: bytes) -> bool:
     if not _valid_point(p.commitment):
         return False
-    derived = sub(base(p.cap), p.commitment)
+    derived = sub(value_point(p.cap), p.commitment)
     return verify_range(derived, p.range_proof, ctx + p.rule.encode())
 
 

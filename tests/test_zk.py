@@ -5,16 +5,20 @@ import dataclasses
 
 import pytest
 
-from ledger.zk import (ComplianceProof, H, G, L, RangeProof, commit, prove_at_most, prove_range, rand_scalar,
-                       verify_at_most, verify_range)
+from ledger.zk import (IDENTITY, ComplianceProof, H, G, L, RangeProof, add, base, commit, digit_points, mul,
+                       prove_at_most, prove_range, rand_scalar, sub, value_point, verify_at_most, verify_range)
 
 
 def test_commitments_are_homomorphic_and_hiding_keys_differ():
     r1, r2 = rand_scalar(), rand_scalar()
-    from ledger.zk import add
     assert add(commit(3, r1), commit(4, r2)) == commit(7, r1 + r2)
     assert commit(5, r1) != commit(5, r2)
     assert G != H
+    # the value on H, the blinding on G: with no blinding a commitment is v H
+    assert commit(5, 0) == value_point(5) == mul(5, H) and commit(0, r1) == base(r1)
+    # the fixed digit points are j 4^i H
+    for i in (0, 1, 7):
+        assert digit_points(i) == (IDENTITY, mul(4 ** i, H), mul(2 * 4 ** i, H), mul(3 * 4 ** i, H))
 
 
 @pytest.mark.parametrize("bits", [1, 2, 3, 11, 12])
@@ -79,8 +83,7 @@ def test_speed_rule_and_malformed_bytes():
     with pytest.raises(ValueError):
         ComplianceProof.from_bytes(p.to_bytes()[:-5])
     rp = p.range_proof
-    derived = __import__("ledger.zk", fromlist=["sub"]).sub(__import__("ledger.zk", fromlist=["base"]).base(1200),
-                                                            p.commitment)
+    derived = sub(value_point(1200), p.commitment)
     assert verify_range(derived, rp, b"espeed_cms")
     # the same values mod l, not canonical: a malleated proof is refused
     ring0 = (rp.responses[0][0] + L,) + rp.responses[0][1:]
