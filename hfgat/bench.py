@@ -1046,13 +1046,15 @@ def _audit_reduction(a: dict, b: dict) -> dict:
 
 
 def _audit_bytes_floor(subs: list[bytes], peers: int) -> dict:
-    """What any audit path that keeps whole records at every peer (as a DHT of k = 20
-    does with 4-10 peers) must put through the router per event, from the records this
-    code makes of ``subs``: the submission in and out (2 x its bytes) plus the stored
-    record in once and out to every other peer (``peers`` x its bytes), each record
-    co-signed by the fewest witnesses that make it valid (2/3) and wrapped as a signed
-    DHT record. No framing, no RPC envelopes or replies, no tree-head traffic: a floor,
-    not an estimate."""
+    """What an audit path that keeps whole records at every peer (as a DHT of k = 20 does
+    with 4-10 peers) must put through the router per event, from the records this code
+    makes of ``subs``. The floor: every peer must receive the UAV's proofs and signature
+    (the submission) at least once, and they enter the router at least once: (peers + 1)
+    x the submission, whatever the protocol. This design's own minimum: the submission in
+    and out (to its peer), then the stored record (the submission, its inclusion path, the
+    tree head co-signed by the fewest witnesses that make it valid, 2/3, as a signed DHT
+    record) in once and out to every other peer: 2 x submission + peers x record. Neither
+    counts framing, RPC envelopes, replies or tree-head traffic."""
     import math
 
     import msgpack
@@ -1078,9 +1080,12 @@ def _audit_bytes_floor(subs: list[bytes], peers: int) -> dict:
     rec_b = sum(stored) / len(stored)
     return {"submission_bytes": round(sub_b, 1), "stored_record_bytes": round(rec_b, 1),
             "cosigners": signers, "entries_per_log": per_log,
-            "bytes_per_event": round(2 * sub_b + peers * rec_b, 1),
-            "counted": "2 x submission (into and out of the router) + peers x stored record (in once, out "
-                       "to every other peer); no framing, envelopes, replies or tree heads"}
+            "bytes_per_event": round((peers + 1) * sub_b, 1),
+            "counted": "(peers + 1) x submission: every peer receives the proofs and signature once, and they "
+                       "enter the router once; no framing, envelopes, replies or tree heads",
+            "this_design_bytes_per_event": round(2 * sub_b + peers * rec_b, 1),
+            "this_design_counted": "2 x submission (into and out of the router) + peers x stored record (in "
+                                   "once, out to every other peer)"}
 
 
 def _audit_overhead(tmp: Path, peers: int, events: int, push: bool = True) -> dict:
@@ -1131,6 +1136,8 @@ def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int, push: bool
     floor = _audit_bytes_floor(_audit_submissions(events), peers)
     if "bytes" in what and pe["blockchain"]["bytes"] > 0:
         floor["reduction_at_most"] = round(1 - floor["bytes_per_event"] / pe["blockchain"]["bytes"], 4)
+        floor["this_design_reduction_at_most"] = round(1 - floor["this_design_bytes_per_event"]
+                                                       / pe["blockchain"]["bytes"], 4)
     return {"peers": peers, "events": events, "repeats": repeats, "runs": runs, "per_event": pe,
             "bytes_floor_whole_records_at_every_peer": floor,
             "baseline": "blockchain logging over the ledger's default (relay) gossip: the targets are judged on it",
@@ -1681,7 +1688,9 @@ def _audit_sweep_figure(doc: dict, path: Path) -> None:
         ax[0].plot(n, [r["per_event"][mode].get("bytes", 0) / 1000 for r in doc["rows"]], style, label=mode)
     if all("bytes_floor" in r for r in doc["rows"]):
         ax[0].plot(n, [r["bytes_floor"]["bytes_per_event"] / 1000 for r in doc["rows"]], ":", color="grey",
-                   label="floor: whole records at every peer")
+                   label="floor: every peer gets each submission")
+        ax[0].plot(n, [0.15 * r["per_event"]["blockchain"].get("bytes", 0) / 1000 for r in doc["rows"]], "-.",
+                   color="r", lw=0.8, label="target: 15 % of blockchain logging")
     ax[0].set(xlabel="ledger peers", ylabel="kB on the wire per logged event", yscale="log",
               title="bytes per logged event")
     ax[0].legend(fontsize=8)

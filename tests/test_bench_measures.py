@@ -90,7 +90,9 @@ def test_the_audit_bytes_floor_counts_whole_records_at_every_peer():
     for n, f in ((4, four), (7, seven)):
         # a stored record holds the submission's proofs and signature plus its place in the log
         assert f["stored_record_bytes"] > f["submission_bytes"] > 1000
-        assert f["bytes_per_event"] == round(2 * f["submission_bytes"] + n * f["stored_record_bytes"], 1)
+        assert f["bytes_per_event"] == round((n + 1) * f["submission_bytes"], 1)
+        assert f["this_design_bytes_per_event"] == round(2 * f["submission_bytes"] + n * f["stored_record_bytes"], 1)
+        assert f["this_design_bytes_per_event"] > f["bytes_per_event"]
         assert f["cosigners"] == {4: 3, 7: 5}[n]
     # three more peers: three more copies of a record, a little bigger (two more co-signatures)
-    assert seven["bytes_per_event"] - four["bytes_per_event"] > 3 * four["stored_record_bytes"]
+    assert seven["this_design_bytes_per_event"] - four["this_design_bytes_per_event"] > 3 * four["stored_record_bytes"]
