@@ -15,6 +15,7 @@ from agents.features import EXPERIENCE, POS_WEIGHT
 
 from .decisions import SUBMIT_COPIES, submit
 from .launcher import Launcher, RunOptions
+from .proc import child_env
 
 
 def _run(tmp: Path, scenario: str, n: int, duration: float, clock: str, seed: int = 1, stack: str = "hfgat") -> dict:
@@ -149,7 +150,8 @@ def messaging_floor(n: int = 600, rate_hz: float = 50.0, payload: int = 1500) ->
         so.bind(("127.0.0.1", 0))
         port = so.getsockname()[1]
     ep = f"tcp/127.0.0.1:{port}"
-    router = subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", "probe"])
+    router = subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", "probe"],
+                              env=child_env())
     echo = None
     try:
         time.sleep(1.0)
@@ -735,7 +737,7 @@ class _PeerNet:
         peer_ep = f"udp/127.0.0.1:{self.port}" if udp else tcp
         listen = ["--listen", tcp] + (["--listen", peer_ep] if udp else [])
         self.procs = [subprocess.Popen([sys.executable, "-m", "hfgat.router", *listen, "--run", run],
-                                       start_new_session=True)]
+                                       start_new_session=True, env=child_env())]
         self.peer_procs = {}
         try:
             wait_port("127.0.0.1", self.port, 20)
@@ -744,6 +746,7 @@ class _PeerNet:
                 cfg.write_text(json.dumps({"run": run, "connect": [peer_ep], "index": i, "peers": n, "seed": 1,
                                            "out": str(tmp / run), **((extra or {}).get(i, {}))}))
                 p = subprocess.Popen([sys.executable, "-m", "ledger", "--config", str(cfg)], start_new_session=True,
+                                     env=child_env(),
                                      stderr=open(tmp / f"{run}-peer{i}.log", "w"))
                 self.procs.append(p)
                 self.peer_procs[i] = p
@@ -1175,13 +1178,13 @@ def _dht(tmp: Path, nodes: int, gets: int, per_host: int = 16) -> dict:
     ep = tcp_endpoint("127.0.0.1", port)
     base = "hfgat/benchdht"
     procs = [subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", "benchdht"],
-                              start_new_session=True)]
+                              start_new_session=True, env=child_env())]
     try:
         wait_port("127.0.0.1", port, 20)
         for first in range(0, nodes, per_host):
             procs.append(subprocess.Popen([sys.executable, "-m", "ledger.dht_host", "--connect", ep, "--base", base,
                                            "--first", str(first), "--count", str(min(per_host, nodes - first)),
-                                           "--seed", "3"], start_new_session=True))
+                                           "--seed", "3"], start_new_session=True, env=child_env()))
         with zenoh.open(client_config([ep])) as s:
             up = set()
             ls = s.liveliness().declare_subscriber(f"{base}/alive/dht/*", lambda x: up.add(str(x.key_expr)), history=True)

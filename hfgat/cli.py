@@ -491,8 +491,22 @@ def _cmd_bench(a) -> int:
     return 0
 
 
+def _interrupted(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
+    import os
+    import signal
+
+    from .proc import PARENT_ENV
+
+    os.environ.pop(PARENT_ENV, None)     # ours to give our own children, not to inherit
     args = build_parser().parse_args(argv)
+    if args.cmd not in ("run", "ledger-peer"):
+        # a benchmark stopped with SIGTERM closes its networks as on Ctrl-C (its finally
+        # blocks run); run and ledger-peer handle both signals themselves
+        signal.signal(signal.SIGTERM, _interrupted)
     try:
         return {"run": _cmd_run, "scenarios": _cmd_scenarios, "train": _cmd_train, "audit": _cmd_audit,
                 "ledger-peer": _cmd_ledger_peer, "ledger-keys": _cmd_ledger_keys, "bench": _cmd_bench}[args.cmd](args)
@@ -502,6 +516,9 @@ def main(argv: list[str] | None = None) -> int:
     except RunError as exc:
         print(f"hfgat: run failed: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("hfgat: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:
         # the reader (e.g. `| head`) went away: stop quietly, as other CLI tools do
         import os

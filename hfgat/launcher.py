@@ -21,7 +21,7 @@ import numpy as np
 from . import wire
 from .errors import ConfigError, RunError, WireError
 from .keys import Keys
-from .proc import cpu_s, pss_mb, send_signal
+from .proc import child_env, cpu_s, pss_mb, send_signal
 from .stats import percentiles
 from .progress import ProgressBar
 from agents.features import EXPERIENCE, POS_WEIGHT
@@ -229,7 +229,7 @@ class Launcher:
 
     def _popen(self, role: str, ident: int, args: list[str]) -> Child:
         log = open(self.out / "logs" / f"{role}-{ident}.log", "ab")
-        env = dict(os.environ)
+        env = child_env()
         root = str(Path(__file__).resolve().parent.parent)
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         p = subprocess.Popen([sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, env=env,

@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import os
 import signal
 import threading
 
 _PR_SET_PDEATHSIG = 1
+PARENT_ENV = "HFGAT_PARENT_PID"
+"""set by a spawner (``child_env``) to its pid, read (and removed) by ``die_with_parent``"""
 
 
 def install_stop_handlers() -> threading.Event:
@@ -23,14 +26,27 @@ def install_stop_handlers() -> threading.Event:
     return stop
 
 
+def child_env(env: dict | None = None) -> dict:
+    """The environment for a child process that calls ``die_with_parent``: ``env`` (default
+    this process's) with this process's pid under PARENT_ENV."""
+    return {**(os.environ if env is None else env), PARENT_ENV: str(os.getpid())}
+
+
 def die_with_parent(sig: int = signal.SIGTERM) -> None:
     """Ask Linux to send ``sig`` to this process when its parent exits (no orphans even
-    if the launcher is killed with SIGKILL). A no-op where prctl is unavailable."""
+    if the launcher is killed with SIGKILL). A no-op where prctl is unavailable. A parent
+    that died before this call sends nothing (the process was already an orphan): where
+    the spawner gave its pid (``child_env``), a process whose parent is no longer that one
+    sends ``sig`` to itself. The variable is removed, so this process's own children do
+    not take it for their parent's."""
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
     except (OSError, AttributeError):
         pass
+    spawner = os.environ.pop(PARENT_ENV, "")
+    if spawner.isdigit() and os.getppid() != int(spawner):
+        os.kill(os.getpid(), sig)
 
 
 def derive_seed(root: int, role: str, ident: int | str = 0) -> int:

@@ -96,3 +96,61 @@ def test_the_audit_bytes_floor_counts_whole_records_at_every_peer():
         assert f["cosigners"] == {4: 3, 7: 5}[n]
     # three more peers: three more copies of a record, a little bigger (two more co-signatures)
     assert seven["this_design_bytes_per_event"] - four["this_design_bytes_per_event"] > 3 * four["stored_record_bytes"]
+
+
+def _children(pid: int) -> set[int]:
+    import os
+
+    out = set()
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.add(int(d))
+            except OSError:
+                pass
+    return out
+
+
+@pytest.mark.parametrize("parent_is_spawner", [True, False])
+def test_a_child_whose_spawner_died_before_it_asked_for_the_parent_death_signal_stops(parent_is_spawner):
+    import os
+    import subprocess
+    import sys
+
+    from hfgat.proc import PARENT_ENV, child_env
+
+    code = ("import os, time; from hfgat.proc import PARENT_ENV, die_with_parent; die_with_parent(); "
+            "print(PARENT_ENV in os.environ, flush=True); time.sleep(0.2)")
+    env = child_env() if parent_is_spawner else {**os.environ, PARENT_ENV: "1"}   # not its parent: gone
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=30)
+    if parent_is_spawner:
+        assert p.returncode == 0 and p.stdout.strip() == "False"    # running, and the variable not passed on
+    else:
+        assert p.returncode == -15 and p.stdout == ""               # SIGTERM to itself at once
+
+
+def test_a_benchmark_stopped_with_sigterm_leaves_no_process(tmp_path):
+    import signal
+    import subprocess
+
+    from conftest import ROOT, alive, hfgat_cmd, wait_for
+
+    p = subprocess.Popen(hfgat_cmd("bench", "consensus", "--repeats", "1", "--transactions", "5000", "--out",
+                                   str(tmp_path)), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True)
+    try:
+        kids = wait_for(lambda: (lambda k: k if len(k) >= 8 else None)(_children(p.pid)), 90,
+                        "the router and 7 ledger peers")
+        time.sleep(1.0)
+        kids |= _children(p.pid)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 130, err
+        wait_for(lambda: not any(alive(k) for k in kids), 20, "every child gone")
+        assert not any(tmp_path.iterdir())        # no result written for an interrupted run
+    finally:
+        if p.poll() is None:
+            import os
+            os.killpg(p.pid, signal.SIGKILL)
