@@ -21,7 +21,7 @@ import numpy as np
 from . import wire
 from .errors import ConfigError, RunError, WireError
 from .keys import Keys
-from .proc import child_env, cpu_s, pss_mb, send_signal
+from .proc import SignalRelay, child_env, cpu_s, pss_mb, send_signal
 from .stats import percentiles
 from .progress import ProgressBar
 from agents.features import EXPERIENCE, POS_WEIGHT
@@ -528,15 +528,13 @@ class Launcher:
         ctx = None
         session = None
         reason = "error"
-        prev = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
-        def _interrupt(signum, frame):  # noqa: ARG001
+        def _interrupt(signum):  # noqa: ARG001
             self.stop.set()
             with self.cond:
                 self.cond.notify_all()
 
-        for s in prev:
-            signal.signal(s, _interrupt)
+        signals = SignalRelay(_interrupt)
         try:
             self._say(f"hfgat run {self.run_id}: {spec.scenario}, {n} UAVs, {spec.duration:.0f} s, "
                       f"clock {opts.clock}, seed {spec.seed}, stack {opts.stack if opts.avoid else 'goal-seeking (no avoidance)'}")
@@ -632,8 +630,7 @@ class Launcher:
                 server.stop_server()
             if session is not None:
                 session.close()
-            for s, h in prev.items():
-                signal.signal(s, h)
+            signals.restore()
         if reason == "interrupted":
             return {"end_reason": "interrupted", "out": str(self.out)}
         res = self._results(reason, time.monotonic() - t_begin)

@@ -14,15 +14,49 @@ PARENT_ENV = "HFGAT_PARENT_PID"
 """set by a spawner (``child_env``) to its pid, read (and removed) by ``die_with_parent``"""
 
 
+class SignalRelay:
+    """SIGINT and SIGTERM call ``callback(signum)`` on a thread of their own. A Python
+    signal handler runs in the main thread between two bytecodes, possibly inside a lock
+    that thread holds: a handler that sets a ``threading.Event`` the main thread waits on
+    deadlocks when the signal comes while that thread is inside the event's (non-reentrant)
+    lock, or when a second signal comes while the first handler is in it (a ledger peer
+    sent SIGTERM twice in its first second hung so). The handler here only writes the
+    signal's number to a pipe (no lock, async-signal-safe); the relay thread reads it and
+    calls back. ``restore`` puts the previous handlers back and ends the thread."""
+
+    def __init__(self, callback, signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> None:
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._w, False)
+        self.prev = {s: signal.getsignal(s) for s in signals}
+        threading.Thread(target=self._relay, args=(callback,), name="signal-relay", daemon=True).start()
+        for s in signals:
+            signal.signal(s, self._handler)
+
+    def _handler(self, signum, frame) -> None:  # noqa: ARG002
+        try:
+            os.write(self._w, bytes([signum]))
+        except OSError:
+            pass        # the pipe is full (a flood of signals: one is enough) or closed
+
+    def _relay(self, callback) -> None:
+        try:
+            while chunk := os.read(self._r, 64):
+                for signum in chunk:
+                    callback(signum)
+        finally:
+            os.close(self._r)
+
+    def restore(self) -> None:
+        for s, h in self.prev.items():
+            signal.signal(s, h)
+        os.close(self._w)
+
+
 def install_stop_handlers() -> threading.Event:
-    """SIGINT and SIGTERM set the returned event; the main loop polls it and exits cleanly."""
+    """SIGINT and SIGTERM set the returned event (from ``SignalRelay``'s thread); the main
+    loop polls it and exits cleanly."""
     stop = threading.Event()
-
-    def _handler(signum, frame):  # noqa: ARG001
-        stop.set()
-
-    signal.signal(signal.SIGINT, _handler)
-    signal.signal(signal.SIGTERM, _handler)
+    SignalRelay(lambda signum: stop.set())
     return stop
 
 

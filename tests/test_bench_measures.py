@@ -154,3 +154,30 @@ def test_a_benchmark_stopped_with_sigterm_leaves_no_process(tmp_path):
         if p.poll() is None:
             import os
             os.killpg(p.pid, signal.SIGKILL)
+
+
+def test_stop_handlers_survive_a_flood_of_signals_and_the_process_ends_cleanly():
+    """A handler that set the stop event itself re-entered on every signal that came while
+    it ran (RecursionError, or a hang inside the event's lock); the relay's does not."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    code = ("import time\nfrom hfgat.proc import install_stop_handlers\nstop = install_stop_handlers()\n"
+            "print('ready', flush=True)\nend = None\n"
+            "while end is None or time.monotonic() < end:\n    stop.wait(0.0002)\n"
+            "    if end is None and stop.is_set():\n        end = time.monotonic() + 1.5\n"
+            "print('stopped', flush=True)\n")
+    for _ in range(3):
+        p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+        assert p.stdout.readline().strip() == "ready"
+        t = time.monotonic()
+        while time.monotonic() - t < 0.5 and p.poll() is None:     # over before the child ends
+            os.kill(p.pid, signal.SIGTERM)
+            time.sleep(0.00005)
+        out, err = p.communicate(timeout=20)
+        assert p.returncode == 0 and out.strip() == "stopped" and err == "", err[-2000:]
