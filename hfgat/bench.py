@@ -225,22 +225,25 @@ def realtime(sizes: list[int], duration: float, scenario: str, stacks: list[str]
     return _write_results(doc, out, "realtime", _realtime_figure)
 
 
-def _provenance() -> dict:
+def _provenance(root: Path | None = None) -> dict:
     """When and from what code a result was written: the UTC time, the git commit of this
-    checkout (and whether it had uncommitted changes; None outside a git checkout), the
+    checkout (and whether its code had uncommitted changes, result files aside; None
+    outside a git checkout), the
     Python version and the host's CPU count."""
     import datetime
     import os
     import platform
     import subprocess
 
-    root = Path(__file__).resolve().parent.parent
+    root = root or Path(__file__).resolve().parent.parent
     commit = dirty = None
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                                 timeout=10).stdout.strip() or None
         if commit:
-            dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+            # the code's changes: result files written by an earlier benchmark do not count
+            dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                         ":(exclude)bench/results"], cwd=root,
                                         capture_output=True, text=True, timeout=10).stdout.strip())
     except (OSError, subprocess.SubprocessError):
         pass

@@ -63,6 +63,30 @@ def test_results_say_when_and_from_what_code_they_were_written():
         assert p["git_commit"] is None
 
 
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+def test_a_checkout_counts_as_changed_for_its_code_and_not_for_result_files(tmp_path):
+    import subprocess
+
+    from hfgat.bench import _provenance
+
+    def git(*a):
+        subprocess.run(["git", "-c", "user.email=t@example.org", "-c", "user.name=t", *a], cwd=tmp_path,
+                       check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "bench" / "results").mkdir(parents=True)
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "bench" / "results" / "r.json").write_text("{}")
+    git("add", "-A")
+    git("commit", "-qm", "c")
+    assert _provenance(tmp_path)["uncommitted_changes"] is False
+    (tmp_path / "bench" / "results" / "r.json").write_text('{"new": 1}')     # a benchmark wrote its results
+    assert _provenance(tmp_path)["uncommitted_changes"] is False
+    (tmp_path / "code.py").write_text("x = 2\n")
+    p = _provenance(tmp_path)
+    assert p["uncommitted_changes"] is True and len(p["git_commit"]) == 40
+
+
 @pytest.mark.skipif(not hasattr(__import__("os"), "sched_setaffinity"), reason="needs CPU affinity (Linux)")
 def test_pinning_reaches_the_processes_started_inside_and_is_undone():
     import os
