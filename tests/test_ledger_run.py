@@ -11,6 +11,32 @@ from conftest import run_hfgat
 pytestmark = pytest.mark.slow
 
 
+def _run_beside(out, args, act) -> dict:
+    """``hfgat run --out OUT ARGS`` in the background; once it started, ``act(session,
+    keys)`` with a Zenoh session on its router; then the run's results (it must end with 0)."""
+    import os
+    import signal
+
+    import zenoh
+
+    from conftest import start_background, wait_started
+    from hfgat.keys import Keys
+    from hfgat.zconf import client_config
+
+    p = start_background(out, *args)
+    try:
+        wait_started(p, out)
+        state = json.loads((out / "run.json").read_text())
+        with zenoh.open(client_config(state["routers"][:1])) as s:
+            act(s, Keys(state["run"]))
+        _, stderr = p.communicate(timeout=180)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 0, stderr
+    return json.loads((out / "results.json").read_text())
+
+
 def test_run_with_ledger_peers_logs_and_stores_verifiable_proofs(tmp_path):
     out = tmp_path / "run"
     r = run_hfgat("run", "--uavs", "20", "--ledger-peers", "5", "--clock", "lockstep", "--duration", "14",
@@ -62,41 +88,25 @@ def test_when_the_coordinator_dies_the_ordered_decision_moves_the_role(tmp_path)
 
 
 def test_a_decision_its_region_did_not_sign_or_one_peer_alone_ordered_takes_no_effect(tmp_path):
-    import os
-    import signal
     import time
 
-    import zenoh
-
-    from conftest import start_background, wait_started
     from hfgat.decisions import ordered_message, sign_decision, submit
     from hfgat.identity import peer_key, region_key
-    from hfgat.keys import Keys
-    from hfgat.zconf import client_config
+
+    def rogue(s, keys):
+        # a rogue process wants UAV 3 quarantined and UAV 7 made region 0's coordinator:
+        # one decision unsigned, one signed with a key that is not region 0's
+        submit(s, keys, b"quarantine uav=3 region=0 by=region0.0", [0, 1])
+        submit(s, keys, sign_decision(region_key(99, 0), keys.base, b"coordinator region=0 uav=7 was=0"), [2, 3])
+        # ledger peer 0 turned Byzantine (its key, and the region's, from the run seed):
+        # a decision signed by the region, in its ordered stream alone
+        move = sign_decision(region_key(2, 0), keys.base, b"coordinator region=0 uav=6 was=0")
+        s.put(keys.ledger_ordered(0), ordered_message(peer_key(2, 0), keys.base, 0, 0, move))
+        time.sleep(1.0)
 
     out = tmp_path / "forged"
-    p = start_background(out, "--uavs", "12", "--duration", "10", "--clock", "realtime", "--ledger-peers", "4",
-                         "--seed", "2", "--quiet")
-    try:
-        wait_started(p, out)
-        state = json.loads((out / "run.json").read_text())
-        keys = Keys(state["run"])
-        with zenoh.open(client_config(state["routers"][:1])) as s:
-            # a rogue process wants UAV 3 quarantined and UAV 7 made region 0's coordinator:
-            # one decision unsigned, one signed with a key that is not region 0's
-            submit(s, keys, b"quarantine uav=3 region=0 by=region0.0", [0, 1])
-            submit(s, keys, sign_decision(region_key(99, 0), keys.base, b"coordinator region=0 uav=7 was=0"), [2, 3])
-            # ledger peer 0 turned Byzantine (its key, and the region's, from the run seed):
-            # a decision signed by the region, in its ordered stream alone
-            move = sign_decision(region_key(2, 0), keys.base, b"coordinator region=0 uav=6 was=0")
-            s.put(keys.ledger_ordered(0), ordered_message(peer_key(2, 0), keys.base, 0, 0, move))
-            time.sleep(1.0)
-        _, stderr = p.communicate(timeout=180)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-    assert p.returncode == 0, stderr
-    res = json.loads((out / "results.json").read_text())
+    res = _run_beside(out, ["--uavs", "12", "--duration", "10", "--clock", "realtime", "--ledger-peers", "4",
+                            "--seed", "2", "--quiet"], rogue)
     # each went to two peers, and each peer refused it: never ordered (a Byzantine peer
     # could still put one into its events: the processes' own check is the unit tests')
     assert res["ledger"]["submissions_unauthorized"] == 4
@@ -110,38 +120,21 @@ def test_a_decision_its_region_did_not_sign_or_one_peer_alone_ordered_takes_no_e
 
 
 def test_a_run_with_a_forking_ledger_peer_detects_it_and_the_honest_orders_agree(tmp_path):
-    import os
-    import signal
     import time
 
-    import zenoh
-
-    from conftest import start_background, wait_started
     from hfgat.decisions import sign_decision, submit
     from hfgat.identity import region_key
-    from hfgat.keys import Keys
-    from hfgat.zconf import client_config
 
-    out = tmp_path / "fork"
-    p = start_background(out, "--uavs", "12", "--ledger-peers", "4", "--ledger-forkers", "1", "--clock", "realtime",
-                         "--duration", "10", "--seed", "3", "--quiet")
-    try:
-        wait_started(p, out)
-        state = json.loads((out / "run.json").read_text())
-        keys = Keys(state["run"])
-        with zenoh.open(client_config(state["routers"][:1])) as s:
-            # a decision of region 0 (its key from the run seed), as its server would
-            # propose one: the chain that orders it is where the forks show
-            for k in range(3):
-                submit(s, keys, sign_decision(region_key(3, 0), keys.base,
-                                              f"adopt model version={90 + k} sha256=ab by=test".encode()), [k, k + 1])
-                time.sleep(1.0)
-        _, stderr = p.communicate(timeout=180)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-    assert p.returncode == 0, stderr
-    led = json.loads((out / "results.json").read_text())["ledger"]
+    def decide(s, keys):
+        # a decision of region 0 (its key from the run seed), as its server would
+        # propose one: the chain that orders it is where the forks show
+        for k in range(3):
+            submit(s, keys, sign_decision(region_key(3, 0), keys.base,
+                                          f"adopt model version={90 + k} sha256=ab by=test".encode()), [k, k + 1])
+            time.sleep(1.0)
+
+    led = _run_beside(tmp_path / "fork", ["--uavs", "12", "--ledger-peers", "4", "--ledger-forkers", "1", "--clock",
+                                          "realtime", "--duration", "10", "--seed", "3", "--quiet"], decide)["ledger"]
     assert led["forking_peers"] == [3]
     assert led["forkers_detected_by"] == {"3": [0, 1, 2]}
     assert led["orders_agree"] and min(led["ordered_events"][:3]) > 0
