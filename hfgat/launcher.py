@@ -425,6 +425,8 @@ class Launcher:
                     "audit_records_stored": total(audit, "audit_records_stored"),
                     "audit_store_failed": total(audit, "audit_store_failed"),
                     "mean_replicas": _rate(total(audit, "audit_store_replicas"), total(audit, "audit_records_stored")),
+                    "record_delay_ms": percentiles([x for a in audit for x in a.get("record_delays_ms", [])]),
+                    "sth_interval_s": audit[0].get("sth_interval_s") if audit else None,
                     "audit_records_dir": str(self.out / "ledger" / "audit"),
                 },
                 "dht": {"records_held": [d.get("records_held", 0) for d in dht],

@@ -51,6 +51,7 @@ def test_run_with_ledger_peers_logs_and_stores_verifiable_proofs(tmp_path):
     assert sum(ce["logged"]) == ce["proofs_received"]
     assert "log" not in led["ordered_by_kind"]
     assert ce["audit_records_stored"] == ce["proofs_received"]
+    assert ce["record_delay_ms"]["n"] == ce["audit_records_stored"] and ce["sth_interval_s"] == 1.0
     assert all(3 * c >= 2 * 5 for c, n in zip(ce["cosigners"], ce["logged"]) if n)
     files = sorted((out / "ledger" / "audit").glob("*.json"))
     assert len(files) == ce["audit_records_stored"]
