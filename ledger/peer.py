@@ -335,9 +335,9 @@ class LedgerPeer:
         self.sth_requested = (0, 0.0)
         self.entries: dict[bytes, dict] = {}
         self.audited_upto = 0
+        """entries of this log before this index have had their audit record written"""
         self.audit_delays_ms: deque[float] = deque(maxlen=AUDIT_DELAYS_KEPT)
         """per audit record stored, how long after its event was taken (ms)"""
-        """entries of this log before this index have had their audit record written"""
         self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
                        "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
                        "sth_requests": 0, "sth_signed": 0, "sth_refused": 0, "sth_received": 0, "sth_rejected": 0,
