@@ -1094,7 +1094,7 @@ def _audit_bytes_floor(subs: list[bytes], peers: int) -> dict:
                                    "once, out to every other peer)"}
 
 
-def _audit_overhead(tmp: Path, peers: int, events: int, push: bool = True) -> dict:
+def _audit_overhead(tmp: Path, peers: int, subs: list[bytes], push: bool = True) -> dict:
     """Bytes sent and CPU per logged critical event: HF-GAT (the record to one peer, into
     that peer's log, tree heads co-signed by the other peers as witnesses, the audit
     record in the DHT; no consensus) and
@@ -1102,7 +1102,7 @@ def _audit_overhead(tmp: Path, peers: int, events: int, push: bool = True) -> di
     peer), on fresh 7-peer networks, minus what an idle network of the same size spends
     in the same time. CPU is counted from the first submission on (start-up excluded).
     ``push``: also blockchain logging on push gossip (and its idle network)."""
-    subs = _audit_submissions(events)
+    events = len(subs)
     idle, hf, bc = (_audit_mode(tmp, peers, m, subs) for m in ("idle", "hfgat", "blockchain"))
     idle_push, bc_push = ((_audit_mode(tmp, peers, "idle_push", subs), _audit_mode(tmp, peers, "blockchain_push", subs))
                           if push else (None, None))
@@ -1125,7 +1125,8 @@ def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int, push: bool
     CPU figure is a difference against an idle network measured in its own run, which
     moves by a few tenths of a core between runs (1-2 ms per event): the targets are
     judged on the means over the runs, and every run is kept."""
-    runs = [_audit_overhead(tmp, peers, events, push) for _ in range(repeats)]
+    subs = _audit_submissions(events)
+    runs = [_audit_overhead(tmp, peers, subs, push) for _ in range(repeats)]
     modes = ("hfgat", "blockchain", "blockchain_push") if push else ("hfgat", "blockchain")
 
     def mean(mode: str, what: str) -> float:
@@ -1134,12 +1135,7 @@ def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int, push: bool
     what = [k for k in ("bytes", "cpu_ms", "bytes_sent", "cpu_ms_peers") if all(k in r["per_event"]["hfgat"] for r in runs)]
     pe = {m: {k: mean(m, k) for k in what} for m in modes}
 
-    def reduction(base: str) -> dict:
-        return {name: round(1 - pe["hfgat"][k] / pe[base][k], 4) if k in what and pe[base][k] > 0 else None
-                for name, k in (("bytes", "bytes"), ("cpu", "cpu_ms"), ("bytes_sent", "bytes_sent"),
-                                ("cpu_peers", "cpu_ms_peers"))}
-
-    floor = _audit_bytes_floor(_audit_submissions(events), peers)
+    floor = _audit_bytes_floor(subs, peers)
     if "bytes" in what and pe["blockchain"]["bytes"] > 0:
         floor["reduction_at_most"] = round(1 - floor["bytes_per_event"] / pe["blockchain"]["bytes"], 4)
         floor["this_design_reduction_at_most"] = round(1 - floor["this_design_bytes_per_event"]
@@ -1153,8 +1149,9 @@ def _audit_repeated(tmp: Path, peers: int, events: int, repeats: int, push: bool
                                        "peers counts once)",
                          "cpu_ms": "CPU of the peers and of the router they all talk through (the targets)",
                          "cpu_ms_peers": "CPU of the peers alone"},
-            "reduction": reduction("blockchain"),
-            **({"reduction_vs_push_gossip_blockchain": reduction("blockchain_push")} if push else {}),
+            "reduction": _audit_reduction(pe["hfgat"], pe["blockchain"]),
+            **({"reduction_vs_push_gossip_blockchain": _audit_reduction(pe["hfgat"], pe["blockchain_push"])}
+               if push else {}),
             "reduction_per_run": [r["reduction"] for r in runs],
             "complete": {m: all(r["complete"][m] for r in runs) for m in modes}}
 
@@ -1615,6 +1612,8 @@ def ledger_audit_sth_sweep(out_dir: str, intervals: tuple[float, ...] = (0.5, 1.
     what the interval trades."""
     import tempfile
 
+    from ledger.peer import STH_INTERVAL_S
+
     t0 = time.monotonic()
     subs = _audit_submissions(events)
     runs = []
@@ -1635,9 +1634,9 @@ def ledger_audit_sth_sweep(out_dir: str, intervals: tuple[float, ...] = (0.5, 1.
         mine = [r for r in runs if r["sth_interval_s"] == x]
         keys = [k for k in ("bytes", "cpu_ms") if all(k in r["hfgat"] and k in r["blockchain"] for r in mine)]
         pe = {m: {k: round(sum(r[m][k] for r in mine) / len(mine), 3) for k in keys} for m in ("hfgat", "blockchain")}
+        red = _audit_reduction(pe["hfgat"], pe["blockchain"])
         rows.append({"sth_interval_s": x, "per_event": pe,
-                     "reduction": {k if k == "bytes" else "cpu": round(1 - pe["hfgat"][k] / pe["blockchain"][k], 4)
-                                   for k in keys if pe["blockchain"][k] > 0},
+                     "reduction": {k: red[k] for k in ("bytes", "cpu") if red[k] is not None},
                      "record_delay_ms": {"p50_mean": _mean_of(r["record_delay_ms"]["p50"] for r in mine),
                                          "p95_max": max((r["record_delay_ms"]["p95"] or 0) for r in mine)},
                      "complete": all(r["complete"] for r in mine)})
@@ -1645,17 +1644,11 @@ def ledger_audit_sth_sweep(out_dir: str, intervals: tuple[float, ...] = (0.5, 1.
            "measures": "per logged event beyond an idle network (as bench ledger): bytes through the router, "
                        "CPU of the peers and the router; record delay: from a critical event's intake at its "
                        "peer to its audit record stored in the DHT (co-signed tree head and inclusion proof)",
-           "default_sth_interval_s": _default_sth_interval(), "rows": rows, "runs": runs,
+           "default_sth_interval_s": STH_INTERVAL_S, "rows": rows, "runs": runs,
            "wall_s": round(time.monotonic() - t0, 1),
            "targets": {f"audit_{what}_at_least_85_percent_below_blockchain_at_{r['sth_interval_s']:g}_s":
                        (r["reduction"].get(what) or 0) >= 0.85 for r in rows for what in ("bytes", "cpu")}}
     return _write_results(doc, Path(out_dir), name, _audit_sth_figure)
-
-
-def _default_sth_interval() -> float:
-    from ledger.peer import STH_INTERVAL_S
-
-    return STH_INTERVAL_S
 
 
 def _audit_sth_figure(doc: dict, path: Path) -> None:

@@ -418,7 +418,7 @@ def _cmd_bench(a) -> int:
             raise ConfigError(f"bench consensus: expected --cpus each 1-{have} (the CPUs this process may use), "
                               f"got {a.cpus!r}")
         bench.ledger_consensus_repeats(a.out, a.peers, a.repeats, a.transactions, a.gap, a.name,
-                                       cores=tuple(cpus) if cpus else None)
+                                       cores=cpus)
         return 0
     if a.bench == "ledger-audit":
         counts = _int_list(a.peers, "--peers")

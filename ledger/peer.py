@@ -50,7 +50,6 @@ import hashlib
 import json
 import queue
 import random
-import statistics
 import sys
 import threading
 import time
@@ -1224,7 +1223,6 @@ class LedgerPeer:
                               "cosigned_tree_size": self.cosigned[0] if self.cosigned else 0,
                               "cosigners": len(self.cosigned[2]) if self.cosigned else 0,
                               "sth_interval_s": self.cfg.sth_interval_s,
-                              "record_delay_ms": _percentiles(list(self.audit_delays_ms)),
                               "record_delays_ms": list(self.audit_delays_ms)},
                     "chain": {"blocks": self.chain_blocks, "stored_bytes": self.chain_bytes,
                               "head": self.chain_head.hex()},
@@ -1243,15 +1241,6 @@ class LedgerPeer:
         for p in self.pub_sth.values():
             p.undeclare()
         self.dht.close()
-
-
-def _percentiles(xs: list[float]) -> dict:
-    """``{p50, p95, p99, n}`` (linear interpolation, as numpy's default; numpy is not
-    loaded into a peer for this)."""
-    if not xs:
-        return {"p50": None, "p95": None, "p99": None, "n": 0}
-    q = statistics.quantiles(xs, n=100, method="inclusive") if len(xs) > 1 else [xs[0]] * 99
-    return {"p50": round(q[49], 2), "p95": round(q[94], 2), "p99": round(q[98], 2), "n": len(xs)}
 
 
 def main(cfg: PeerConfig) -> int:

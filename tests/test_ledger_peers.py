@@ -386,7 +386,6 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
     delays = [d for r in res for d in r["audit"]["record_delays_ms"]]
     assert len(delays) == 3 and all(0 < d < 5000 for d in delays), delays
     assert all(r["audit"]["sth_interval_s"] == 0.5 for r in res)
-    assert sum(r["audit"]["record_delay_ms"]["n"] for r in res) == 3
     pubs = [public_bytes(peer_key(7, i)) for i in range(n)]
     for f in (tmp_path / "audit").glob("*.json"):
         rec = AuditRecord.from_json(f.read_text())
