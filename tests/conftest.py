@@ -11,6 +11,52 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
+NO_SKIP = "HFGAT_NO_SKIP"
+"""set (to anything but "" or "0") where every test must run, as in CI (``.ci/run``): a
+skipped test then fails, naming itself and why it skipped. Unset, skips stay skips."""
+
+
+def _no_skip() -> bool:
+    return os.environ.get(NO_SKIP, "") not in ("", "0")
+
+
+def _skip_reason(report) -> str:
+    lr = report.longrepr
+    if isinstance(lr, tuple) and len(lr) == 3:      # (path, lineno, reason)
+        return f"{lr[2].removeprefix('Skipped: ')} ({lr[0]}:{lr[1]})"
+    return str(lr)
+
+
+def _fail_skip(report, what: str) -> None:
+    reason = _skip_reason(report)
+    report.outcome = "failed"
+    report.longrepr = f"{NO_SKIP}=1: {what} {report.nodeid} was skipped, and every test must run here: {reason}"
+    report.hfgat_no_skip = True
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    if _no_skip() and report.skipped and not hasattr(report, "wasxfail"):
+        _fail_skip(report, "test")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    outcome = yield
+    report = outcome.get_result()
+    if _no_skip() and report.skipped:     # a module-level pytest.skip / importorskip
+        _fail_skip(report, "module")
+
+
+def pytest_report_teststatus(report, config):
+    # a skip turned into a failure is a failed test, not an error in its setup
+    if getattr(report, "hfgat_no_skip", False) and report.when in ("setup", "call"):
+        return "failed", "F", "FAILED"
+    return None
+
+
 def pytest_sessionfinish(session, exitstatus):
     # no tests collected must fail, never pass silently
     if exitstatus == 5:

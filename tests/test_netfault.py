@@ -13,8 +13,10 @@ import pytest
 from conftest import ROOT, wait_for
 from hfgat import netfault
 
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(netfault.available() is not None, reason=str(netfault.available()))]
+pytestmark = pytest.mark.slow
+# skipped, saying why, without root, `ip` or `nft` (CI installs them and fails a skip:
+# tests/conftest.py, HFGAT_NO_SKIP)
+needs_netfault = pytest.mark.skipif(netfault.available() is not None, reason=str(netfault.available()))
 
 
 def _ours():
@@ -23,6 +25,7 @@ def _ours():
     return [x for x in (ns + nft).split() if x.startswith(netfault.PREFIX)]
 
 
+@needs_netfault
 def test_a_peer_behind_10_percent_ingress_loss_still_orders_with_the_rest(tmp_path):
     import zenoh
 
@@ -83,6 +86,7 @@ def test_a_peer_behind_10_percent_ingress_loss_still_orders_with_the_rest(tmp_pa
     assert _ours() == before   # namespace and rules gone
 
 
+@needs_netfault
 def test_cleanup_removes_what_a_killed_run_left_behind():
     subprocess.run(["ip", "netns", "add", f"{netfault.PREFIX}-stale1"], check=True)
     subprocess.run(["nft", "add", "table", "inet", f"{netfault.PREFIX}_stale1"], check=True)
