@@ -30,6 +30,47 @@ DISCREPANCY_M = 25.0
 DEFAULT_CHECKPOINT = Path(__file__).parent / "models" / "hfgat.pt"
 
 
+def tick_plausible(tick: int, last_tick: int, elapsed_s: float, decision_hz: float) -> bool:
+    """Could the world have reached ``tick`` ``elapsed_s`` after it sent ``last_tick``?
+    In realtime it ticks at ``decision_hz``; in lockstep it waits for this UAV's answer
+    (or a deadline of seconds) each tick. Twice the rate, plus two, covers both, so a
+    forged far-future tick cannot make the UAV ignore the world's real ones."""
+    return tick <= last_tick + 2 + math.ceil(2.0 * max(elapsed_s, 0.0) * decision_hz)
+
+
+class TickFilter:
+    """Which observation to answer: each tick once, never an older one, and none from
+    further ahead than the world could be (``tick_plausible``). An older tick that comes
+    a second time is the lockstep world re-sending what it still waits for: the tick this
+    UAV answered last did not come from the world, and the world's is followed again."""
+
+    def __init__(self, decision_hz: float, now: float) -> None:
+        self.hz = decision_hz
+        self.last_tick = -1
+        self.last_at = now
+        self.stale_seen: dict[int, int] = {}
+        self.refused = 0
+        """observations refused as too far ahead"""
+
+    def verdict(self, tick: int, now: float) -> str:
+        """"new" (decide), "repeat" (send the last answer again), "stale" (skip) or
+        "refused" (drop and count)."""
+        if tick == self.last_tick:
+            return "repeat"
+        if tick < self.last_tick:
+            seen = self.stale_seen[tick] = self.stale_seen.get(tick, 0) + 1
+            if len(self.stale_seen) > 64:
+                del self.stale_seen[min(self.stale_seen)]
+            if seen < 2:
+                return "stale"
+        elif not tick_plausible(tick, self.last_tick, now - self.last_at, self.hz):
+            self.refused += 1
+            return "refused"
+        self.last_tick, self.last_at = tick, now
+        self.stale_seen.clear()
+        return "new"
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     run: str
@@ -249,7 +290,8 @@ def main(cfg: AgentConfig) -> int:
             subs.append(session.declare_subscriber(keys.ledger_ordered("*"),
                                                       lambda s: ledger_inbox.put(s.payload.to_bytes())))
         last = None
-        last_tick, last_action = -1, None
+        last_action = None
+        ticks = TickFilter(1.0 / cfg.decision_dt, time.monotonic())
         try:
             while not stop.is_set():
                 try:
@@ -262,10 +304,12 @@ def main(cfg: AgentConfig) -> int:
                 last = time.monotonic()
                 # a controller acts on the newest observation: under load, older ones still
                 # queued are stale and are skipped (the world counts observations left
-                # unanswered), never answered late one by one
+                # unanswered), never answered late one by one; each is validated, so a
+                # malformed one queued last cannot hide the world's
+                batch = [data]
                 while True:
                     try:
-                        data = inbox.get_nowait()
+                        batch.append(inbox.get_nowait())
                     except queue.Empty:
                         break
                 while not ledger_inbox.empty():
@@ -277,21 +321,37 @@ def main(cfg: AgentConfig) -> int:
                     except WireError:
                         agent.malformed += 1
                         continue
-                    (agent.fed.on_model if kind is wire.ModelUpdate else agent.fed.on_threat)(m)
-                try:
-                    obs = wire.decode(data, wire.Observation)
-                    if obs.uav != cfg.uav:
-                        raise WireError(f"observation for UAV {obs.uav} on the key of UAV {cfg.uav}")
-                except WireError:
-                    agent.malformed += 1
-                    continue
-                if obs.tick <= last_tick:
+                    if kind is wire.ModelUpdate:
+                        agent.malformed += not agent.fed.on_model(m)
+                    else:
+                        agent.fed.on_threat(m)
+                obs, repeat = None, False
+                for raw in batch:
+                    try:
+                        o = wire.decode(raw, wire.Observation)
+                        o.check_member(cfg.uav, cfg.n_uavs)
+                    except WireError:
+                        agent.malformed += 1
+                        continue
+                    verdict = ticks.verdict(o.tick, time.monotonic())
+                    if verdict == "refused":
+                        agent.malformed += 1
+                    elif verdict == "new":
+                        obs, repeat = o, False
+                    elif verdict == "repeat":
+                        repeat = obs is None
+                if obs is None:
                     # lockstep re-sent an observation already answered (the answer was lost or
                     # late): send that answer again rather than decide twice on one tick
-                    if obs.tick == last_tick and last_action is not None:
+                    if repeat and last_action is not None:
                         pub.put(last_action)
                     continue
-                last_tick, last_action = obs.tick, wire.encode(agent.decide(obs))
+                try:
+                    last_action = wire.encode(agent.decide(obs))
+                except Exception as exc:  # a valid observation this UAV cannot decide on is dropped, not fatal
+                    agent.malformed += 1
+                    print(f"uav {cfg.uav}: no decision on tick {obs.tick}: {type(exc).__name__}: {exc}", file=sys.stderr)
+                    continue
                 pub.put(last_action)
                 if agent.critical is not None:
                     kind, t, alt, speed = agent.critical

@@ -107,10 +107,16 @@ class FederatedClient:
             w.copy_(torch.from_numpy(np.array(theta[: w.numel()], dtype=np.float32)).reshape(w.shape))
             self.head.bias.copy_(torch.from_numpy(np.array(theta[w.numel():], dtype=np.float32)))
 
-    def on_model(self, m: wire.ModelUpdate) -> None:
-        if m.region == self.region and m.version >= self.version and m.theta.size == self.params().size:
+    def on_model(self, m: wire.ModelUpdate) -> bool:
+        """Take a newer model of this UAV's region; False for one that cannot be the
+        region's (another region, another shape, or a version further ahead than
+        MAX_VERSION_AHEAD), which the caller counts. An older version is ignored."""
+        if m.region != self.region or m.theta.size != self.params().size or m.version > self.version + wire.MAX_VERSION_AHEAD:
+            return False
+        if m.version >= self.version:
             self.set_params(m.theta)
             self.version = m.version
+        return True
 
     def on_threat(self, t: wire.Threat) -> None:
         if t.region == self.region:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import wire
+from .control import ControlKey
 from .errors import ConfigError, RunError, WireError
 from .keys import Keys
 from .proc import SignalRelay, child_env, cpu_s, pss_mb, send_signal
@@ -183,7 +184,15 @@ class Launcher:
         self.children: list[Child] = []
         self.uav_children: dict[int, Child] = {}
         self.deaths: list[dict] = []
+        """every process that died during the run: role, id, pid, how, when"""
         self.server_deaths: list[dict] = []
+        self.failure: str | None = None
+        """why the run had to end early (its router or world died)"""
+        self.killed_at_stop: list[str] = []
+        """processes that did not stop on SIGTERM within the grace period"""
+        self.expected_tokens: set[tuple[str, str]] = set()
+        self.control = ControlKey.generate(self.keys.base)
+        """the run's control key: signs ctl/start; the world gets it to sign progress and done"""
         self.pss: dict[int, float] = {}
         self.other_pss: dict[str, float] = {}
         self.cpu: dict[str, float] = {}
@@ -192,6 +201,7 @@ class Launcher:
         self.progress: wire.Progress | None = None
         self.done: wire.Done | None = None
         self.malformed = 0
+        """control messages and liveliness tokens dropped here (bad, unsigned or unknown)"""
 
     # ------------------------------------------------------------ messages
     def _on_alive(self, sample) -> None:
@@ -200,8 +210,11 @@ class Launcher:
         try:
             role, ident = self.keys.parse_alive(str(sample.key_expr))
         except WireError:
-            return
+            role = ident = None
         with self.cond:
+            if (role, ident) not in self.expected_tokens:
+                self.malformed += 1    # a token no process of this run declares
+                return
             if sample.kind == zenoh.SampleKind.DELETE:
                 self.live.discard((role, ident))
             else:
@@ -210,7 +223,9 @@ class Launcher:
 
     def _on_ctl(self, sample) -> None:
         try:
-            msg = wire.decode(sample.payload.to_bytes())
+            msg = wire.decode(sample.payload.to_bytes(), verify=self.control)
+            if not isinstance(msg, (wire.Progress, wire.Done)):
+                raise WireError(f"a {msg.KIND} message on a control key of the world")
         except WireError:
             with self.cond:
                 self.malformed += 1
@@ -242,9 +257,11 @@ class Launcher:
     def _start_routers(self) -> list[str]:
         from .zconf import free_port, tcp_endpoint, wait_port
 
-        n = self.opts.routers or max(1, math.ceil(self.spec.uavs / UAVS_PER_ROUTER))
+        n = self._n_routers
         endpoints: list[str] = []
         for i in range(n):
+            if self.stop.is_set():
+                raise KeyboardInterrupt
             port = free_port()
             ep = tcp_endpoint("127.0.0.1", port)
             args = ["-m", "hfgat.router", "--listen", ep, "--run", self.run_id, "--id", str(i)]
@@ -276,23 +293,31 @@ class Launcher:
             print(file=sys.stderr)
 
     def _check_children(self, startup: bool = False) -> None:
+        """Record every child that died since the last look. A UAV, regional server or
+        ledger peer that dies is reported and the run goes on; a router or the world
+        ends it (``failure``)."""
         for c in self.children:
             code = c.exitcode()
             if code is None or c.died_reported:
                 continue
             c.died_reported = True
+            how = _describe_exit(code)
+            t = self.progress.t if self.progress else 0.0
+            death = {"role": c.role, "id": c.label or c.ident, "pid": c.pid, "exit": how, "sim_t": t}
             if c.role == "uav":
-                t = self.progress.t if self.progress else 0.0
-                self.deaths.append({"uav": c.ident, "pid": c.pid, "exit": _describe_exit(code), "sim_t": t})
-                self._say(f"\n! UAV {c.ident} (pid {c.pid}) died: {_describe_exit(code)}; the run goes on")
+                death["uav"] = c.ident
+                self._say(f"\n! UAV {c.ident} (pid {c.pid}) died: {how}; the run goes on")
             elif c.role == "ledger":
-                self._say(f"\n! ledger peer {c.ident} (pid {c.pid}) died: {_describe_exit(code)}; the others go on")
+                self._say(f"\n! ledger peer {c.ident} (pid {c.pid}) died: {how}; the others go on")
             elif c.role == "region":
-                self.server_deaths.append({"server": c.label, "pid": c.pid, "exit": _describe_exit(code)})
-                self._say(f"\n! regional server {c.label} (pid {c.pid}) died: {_describe_exit(code)}; its standby takes over")
-            else:
-                raise RunError(f"{c.role} {c.ident} (pid {c.pid}) exited unexpectedly: {_describe_exit(code)}; "
-                               f"see {self.out / 'logs'}")
+                self.server_deaths.append({"server": c.label, "pid": c.pid, "exit": how})
+                self._say(f"\n! regional server {c.label} (pid {c.pid}) died: {how}; its standby takes over")
+            elif self.failure is None:
+                self.failure = f"{c.role} {c.ident} (pid {c.pid}) exited unexpectedly: {how}"
+                self._say(f"\n! {self.failure}: ending the run")
+            self.deaths.append(death)
+        if startup and self.failure:
+            raise RunError(f"{self.failure}; see {self.out / 'logs'}")
 
     def _sample_pss(self) -> None:
         for uav, c in self.uav_children.items():
@@ -335,13 +360,17 @@ class Launcher:
                        "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
                        "dp": self.opts.dp, "eta": self.opts.server_lr, "regions": regions, "ledger_peers": self.opts.ledger_peers,
                        "ledger_keys": self._ledger_keys, "authority_keys": self._authority_keys,
-                       "seed": self.spec.seed}
+                       "seed": self.spec.seed, "control_pub": self.control.public_hex}
                 path = self.out / f"region{r}.{k}.json"
                 path.write_text(json.dumps(cfg))
                 c = self._popen("region", r * 10 + k, ["-m", "regional_server", "--config", str(path)])
                 c.label = f"{r}.{k}"
                 tokens.add(("region", f"{r}.{k}"))
         return tokens
+
+    @property
+    def _n_routers(self) -> int:
+        return self.opts.routers or max(1, math.ceil(self.spec.uavs / UAVS_PER_ROUTER))
 
     @property
     def _regions(self) -> int:
@@ -397,21 +426,23 @@ class Launcher:
             return None
         peers = [json.loads(f.read_text()) for f in files]
         forkers = self._forkers()
+        dead = sorted({d["id"] for d in self.deaths if d["role"] == "ledger"})
         honest = [p for p in peers if p["peer"] not in forkers]
-        orders = [p["order"] for p in honest]
-        k = min(len(o) for o in orders)
+        live_honest = [p for p in honest if p["peer"] not in dead]
+        agreement = order_agreement({p["peer"]: p["order"] for p in live_honest})
         audit = [p.get("audit", {}) for p in peers]
         dht = [p.get("dht", {}) for p in peers]
 
         def total(rows, key):
             return sum(int(r.get(key, 0)) for r in rows)
 
-        return {"peers": len(peers), "events": [p["events"] for p in peers],
+        return {"peers": self.opts.ledger_peers, "peers_reporting": [p["peer"] for p in peers], "dead_peers": dead,
+                "events": [p["events"] for p in peers],
                 "ordered_events": [p["ordered_events"] for p in peers],
                 "ordered_decisions": [p["ordered_transactions"] for p in peers],
                 "ordered_by_kind": peers[0].get("ordered_by_kind", {}),
                 "submissions_unauthorized": total(audit, "submissions_unauthorized"),
-                "orders_agree": all(o[:k] == orders[0][:k] for o in orders),
+                **agreement,
                 "forking_peers": sorted(forkers),
                 "forkers_detected_by": {str(f): [p["peer"] for p in honest if f in p.get("forkers", [])]
                                         for f in sorted(forkers)},
@@ -448,6 +479,7 @@ class Launcher:
                     time.sleep(0.02)
                 if c.exitcode() is None:
                     send_signal(c.pid, signal.SIGKILL)
+                    self.killed_at_stop.append(f"{c.role} {c.label or c.ident} (pid {c.pid})")
             for c in group:
                 if isinstance(c.proc, subprocess.Popen):
                     try:
@@ -537,6 +569,11 @@ class Launcher:
                 self.cond.notify_all()
 
         signals = SignalRelay(_interrupt)
+        rs = spec.world.region_size
+        self.expected_tokens = ({("world", "0")} | {("uav", str(i)) for i in range(n)}
+                                | {("router", str(i)) for i in range(self._n_routers)}
+                                | {("ledger", str(i)) for i in range(opts.ledger_peers)}
+                                | ({("region", f"{r}.{k}") for r in range(self._regions) for k in range(2)} if self.fl else set()))
         try:
             self._say(f"hfgat run {self.run_id}: {spec.scenario}, {n} UAVs, {spec.duration:.0f} s, "
                       f"clock {opts.clock}, seed {spec.seed}, stack {opts.stack if opts.avoid else 'goal-seeking (no avoidance)'}")
@@ -547,8 +584,9 @@ class Launcher:
                     session.declare_subscriber(self.keys.ctl_done, self._on_ctl)]
             ledger_keys, authority_keys = tuple(self._ledger_keys), tuple(self._authority_keys)
             world_cfg = {"run": self.run_id, "connect": endpoints[:1], "spec": spec.to_dict(), "out": str(self.out),
-                         "clock": opts.clock, "ledger_keys": list(ledger_keys), "authority_keys": list(authority_keys)}
-            (self.out / "world.json").write_text(json.dumps(world_cfg))
+                         "clock": opts.clock, "ledger_keys": list(ledger_keys), "authority_keys": list(authority_keys),
+                         "control_key": self.control.private_hex, "control_pub": self.control.public_hex}
+            _write_private(self.out / "world.json", json.dumps(world_cfg))
             self._write_state("starting", endpoints)
             self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
             region_tokens = self._start_regional_servers(endpoints) if self.fl else set()
@@ -564,7 +602,6 @@ class Launcher:
             for i in range(n):
                 if self.stop.is_set():
                     raise KeyboardInterrupt
-                rs = spec.world.region_size
                 members = [u for u in range(n) if u // rs == i // rs]
                 cfg = AgentConfig(self.run_id, i, (endpoints[i % len(endpoints)],), spec.seed, boxes, cparams, opts.avoid,
                                   opts.stack, n, rs, opts.privacy_epsilon, opts.checkpoint,
@@ -593,13 +630,13 @@ class Launcher:
             self._sample_pss()
             cpu0 = self._cpu_by_role()
             ready = sorted(int(i) for r, i in self.live if r == "uav")
-            session.put(self.keys.ctl_start, wire.encode(wire.Start("launcher", tuple(ready))),
+            session.put(self.keys.ctl_start, wire.encode(wire.Start("launcher", tuple(ready)), self.control),
                         congestion_control=zenoh.CongestionControl.BLOCK)
             self._write_state("running", endpoints)
             bar = ProgressBar(spec.duration, quiet=opts.quiet)
             last_pss = time.monotonic()
             with self.cond:
-                while self.done is None and not self.stop.is_set():
+                while self.done is None and not self.stop.is_set() and self.failure is None:
                     self._check_children()
                     if self.progress is not None:
                         p = self.progress
@@ -612,20 +649,27 @@ class Launcher:
                             self.cond.acquire()
                         last_pss = time.monotonic()
                     self.cond.wait(0.2)
+            self._check_children()
             self._sample_pss()
             cpu1 = self._cpu_by_role()
             self.cpu = {r: round(cpu1[r] - cpu0.get(r, 0.0), 3) for r in cpu1}
             bar.close()
-            if self.done is None:
+            if self.done is not None:
+                reason = self.done.reason
+            elif self.failure is not None:
+                reason = "failed"
+            else:
                 reason = "interrupted"
                 self._say("\ninterrupted: stopping every process")
-            else:
-                reason = self.done.reason
             for s in subs:
                 s.undeclare()
         except KeyboardInterrupt:
             reason = "interrupted"
             self._say("\ninterrupted: stopping every process")
+        except RunError:
+            reason = "failed"
+            if self.failure is None:
+                raise
         finally:
             self._terminate_all()
             if ctx is not None:
@@ -637,6 +681,9 @@ class Launcher:
             return {"end_reason": "interrupted", "out": str(self.out)}
         res = self._results(reason, time.monotonic() - t_begin)
         (self.out / "results.json").write_text(json.dumps(res, indent=1))
+        if self.failure is not None:
+            raise RunError(f"{self.failure}; what the run had until then is in {self.out / 'results.json'}, "
+                           f"the processes' output in {self.out / 'logs'}")
         if opts.figures:
             from .figures import federated_figure, trajectory_figure
 
@@ -644,18 +691,55 @@ class Launcher:
             federated_figure(res, self.out / "federated.png")
         return res
 
+    def _partial_world(self, reason: str) -> dict:
+        """What the launcher knows of the mission when the world wrote nothing (it or a
+        router died): the last progress report and the UAVs."""
+        p = self.progress
+        return {"end_reason": reason, "complete": False, "clock": self.opts.clock,
+                "last_progress": None if p is None else {"tick": p.tick, "t": p.t, "alive": p.alive,
+                                                         "reached": p.reached, "collided": p.collided},
+                "sim_time_s": p.t if p else 0.0, "ticks": p.tick if p else 0,
+                "uavs": [{"id": i} for i in range(self.spec.uavs)]}
+
+    def _malformed(self, world: dict) -> dict:
+        """Messages dropped as malformed, by the kind of process that dropped them: the
+        world (and, from their last actions, the UAVs), the regional servers, the ledger
+        peers (with their DHT nodes) and the launcher."""
+        def files(pattern):
+            out = []
+            for f in sorted(self.out.glob(pattern)):
+                try:
+                    out.append(json.loads(f.read_text()))
+                except (OSError, ValueError):
+                    pass
+            return out
+
+        servers = sum(int(d.get("malformed", 0)) for d in files("regions/region*.json"))
+        peers = sum(int(d.get("malformed", 0)) for d in files("ledger/ledger-*.json"))
+        out = {"world": world.get("world"), "agents": world.get("agents"), "regional_servers": servers,
+               "ledger_peers": peers, "launcher": self.malformed}
+        out["total"] = sum(v for v in out.values() if v)
+        out["basis"] = ("agents: each UAV's count as of its last action; ledger_peers: the peers that wrote "
+                        "results (a killed one could not)")
+        return out
+
     def _results(self, reason: str, wall: float) -> dict:
         path = self.out / "world_results.json"
-        if not path.exists():
+        if path.exists():
+            world = json.loads(path.read_text())
+        elif self.failure is None:
             raise RunError(f"the world wrote no results ({path} missing); see {self.out / 'logs'}")
-        world = json.loads(path.read_text())
-        died = {d["uav"]: d for d in self.deaths}
+        else:
+            world = self._partial_world(reason)
+        died = {d["uav"]: d for d in self.deaths if d["role"] == "uav"}
         for u in world["uavs"]:
             c = self.uav_children.get(u["id"])
             u["pid"] = c.pid if c else None
             u["pss_mb"] = round(self.pss[u["id"]], 2) if u["id"] in self.pss else None
             u["process_died"] = died.get(u["id"])
         pss = np.array([v for v in self.pss.values()]) if self.pss else np.zeros(0)
+        fl = self._fl_results() if self.fl else None
+        ledger = self._ledger_results() if self.opts.ledger_peers else None
         res = {
             "run": self.run_id,
             "scenario": self.spec.scenario,
@@ -667,7 +751,10 @@ class Launcher:
             "privacy_epsilon_per_m": self.opts.privacy_epsilon or None,
             **{k: v for k, v in world.items() if k not in ("uavs", "world_cpu_s")},
             "launcher_wall_s": round(wall, 2),
+            "failure": self.failure,
             "process_deaths": self.deaths,
+            "processes_killed_at_stop": self.killed_at_stop,
+            "malformed_messages": self._malformed(world.get("malformed_messages", {})),
             "memory": {"uav_pss_mb": {"mean": round(float(pss.mean()), 2) if pss.size else None,
                                       "max": round(float(pss.max()), 2) if pss.size else None},
                        "uav_pss_total_mb": round(float(pss.sum()), 1),
@@ -679,12 +766,38 @@ class Launcher:
             "uav_cpu_ms_per_decision": (round(1000.0 * self.cpu.get("uav", 0.0) / world["observations_answered"], 3)
                                         if world.get("observations_answered") else None),
             "distinct_uav_pids": len({u["pid"] for u in world["uavs"] if u["pid"]}),
-            "federated": self._fl_results() if self.fl else None,
-            "ledger": self._ledger_results() if self.opts.ledger_peers else None,
+            "federated": fl,
+            "ledger": ledger,
             "spec": self.spec.to_dict(),
             "uavs": world["uavs"],
         }
         return res
+
+
+ORDER_LAG_EVENTS = 50
+"""an honest peer's order may trail the longest by this many events (or a tenth of it)
+when the peers are stopped: the events of the last rounds, still being decided"""
+
+
+def order_agreement(orders: dict[int, list[str]]) -> dict:
+    """Do the live honest peers agree on one order? Each order must be a prefix of the
+    longest (safety), and none may trail it by more than ORDER_LAG_EVENTS or a tenth of
+    its length (a peer that ordered nothing, or stopped ordering, is lagging: liveness).
+    With no live honest peer nothing agrees."""
+    longest = max(orders.values(), key=len, default=[])
+    consistent = all(o == longest[:len(o)] for o in orders.values())
+    allowed = max(ORDER_LAG_EVENTS, len(longest) // 10)
+    lagging = sorted(p for p, o in orders.items() if len(longest) - len(o) > allowed)
+    return {"orders_agree": bool(orders) and consistent and not lagging, "orders_consistent": consistent,
+            "orders_judged_among": sorted(orders), "lagging_peers": lagging,
+            "ordered_lengths": {str(p): len(o) for p, o in sorted(orders.items())}}
+
+
+def _write_private(path: Path, text: str) -> None:
+    """A file only this user may read (it holds a key)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
 
 
 def _rate(num: int, den: int):

@@ -23,6 +23,23 @@ from .errors import WireError
 SCHEMA_VERSION = 1
 SENSED_WIDTH = 7
 MAX_MESSAGE_BYTES = 1 << 20
+MAX_INT = 1 << 53
+"""the largest integer any field may hold (exact as a float; ids, ticks, versions and
+counts of a real run stay far below it, so a huge value is a forgery)"""
+MAX_ID = 1 << 20
+"""the largest UAV id (or track id) a message may name, whatever the run's size"""
+MAX_ABS = 1e9
+"""the largest magnitude of a float field (metres, seconds, m/s, ms): far beyond any
+mission, and small enough that squares and sums stay finite"""
+MAX_WEIGHT = 1e6
+"""the largest magnitude of a model weight or delta"""
+MAX_ROWS = 1 << 14
+"""at most this many detections or radio reports in one observation"""
+MAX_VERSION_AHEAD = 64
+"""a model broadcast this many versions ahead of the receiver's own is refused: a
+region's version moves once per aggregated buffer of its UAVs' updates and every
+broadcast reaches its receivers, so an honest one is never that far behind"""
+"""at most this many detections or radio reports in one observation"""
 
 
 # ---------------------------------------------------------------- field checks
@@ -32,32 +49,39 @@ def _get(d: dict, name: str, kind: str) -> Any:
     return d[name]
 
 
-def _int(d: dict, name: str, kind: str, lo: int = 0) -> int:
+def _is_int(x: Any, lo: int, hi: int) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and lo <= x <= hi
+
+
+def _int(d: dict, name: str, kind: str, lo: int = 0, hi: int = MAX_INT) -> int:
     x = _get(d, name, kind)
-    if not isinstance(x, int) or isinstance(x, bool) or x < lo:
-        raise WireError(f"{kind}.{name}: expected an integer >= {lo} (got {x!r:.40})")
+    if not _is_int(x, lo, hi):
+        raise WireError(f"{kind}.{name}: expected an integer in [{lo}, {hi}] (got {x!r:.40})")
     return x
 
 
-def _float(d: dict, name: str, kind: str) -> float:
+def _float(d: dict, name: str, kind: str, bound: float = MAX_ABS) -> float:
     x = _get(d, name, kind)
-    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-        raise WireError(f"{kind}.{name}: expected a finite number (got {x!r:.40})")
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not abs(x) <= bound:
+        raise WireError(f"{kind}.{name}: expected a finite number of magnitude at most {bound:g} (got {x!r:.40})")
     return float(x)
 
 
-def _float_array(x: Any, what: str) -> np.ndarray:
-    """A list of finite numbers (or of equal-length lists of them) as float64; one vectorized check."""
+def _float_array(x: Any, what: str, max_len: int = SENSED_WIDTH * MAX_ROWS) -> np.ndarray:
+    """A list of bounded finite numbers (or of equal-length lists of them) as float64;
+    one vectorized check."""
     if not isinstance(x, (list, tuple)):
         raise WireError(f"{what}: expected a list of numbers (got {type(x).__name__})")
+    if len(x) > max_len:
+        raise WireError(f"{what}: expected at most {max_len} entries (got {len(x)})")
     if any(isinstance(v, bool) for v in x):
         raise WireError(f"{what}: expected numbers (got a boolean)")
     try:
         a = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise WireError(f"{what}: expected finite numbers") from None
-    if not np.isfinite(a).all():
-        raise WireError(f"{what}: expected finite numbers (got NaN or infinity)")
+    if not (np.abs(a) <= MAX_ABS).all():
+        raise WireError(f"{what}: expected finite numbers of magnitude at most {MAX_ABS:g}")
     return a
 
 
@@ -72,11 +96,17 @@ def _floats(d: dict, name: str, kind: str, n: int | None = None, multiple: int =
     return tuple(a.tolist())
 
 
-def _ints(d: dict, name: str, kind: str) -> tuple[int, ...]:
+def _ints(d: dict, name: str, kind: str, hi: int = MAX_ID, max_len: int = MAX_ROWS) -> tuple[int, ...]:
     x = _get(d, name, kind)
-    if not isinstance(x, (list, tuple)) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in x):
-        raise WireError(f"{kind}.{name}: expected a list of non-negative integers")
+    if not isinstance(x, (list, tuple)) or len(x) > max_len or not all(_is_int(v, 0, hi) for v in x):
+        raise WireError(f"{kind}.{name}: expected a list of at most {max_len} integers in [0, {hi}]")
     return tuple(x)
+
+
+def _ids(a: np.ndarray, what: str, n: int = MAX_ID) -> None:
+    """Every value of ``a`` is a whole number in [0, n): a UAV or track id."""
+    if a.size and not ((a == np.floor(a)) & (a >= 0) & (a < n)).all():
+        raise WireError(f"{what}: expected whole-number ids in [0, {n})")
 
 
 def _str(d: dict, name: str, kind: str, maxlen: int = 256) -> str:
@@ -117,8 +147,10 @@ class RadioReport:
             return ()
         if not all(isinstance(r, (list, tuple)) and len(r) == 8 for r in rows):
             raise WireError("RadioReport: expected [sender, t, 3 pos, 3 vel] per report")
-        if not all(isinstance(r[0], int) and not isinstance(r[0], bool) and r[0] >= 0 for r in rows):
-            raise WireError("RadioReport.sender: expected a non-negative integer")
+        if len(rows) > MAX_ROWS:
+            raise WireError(f"RadioReport: expected at most {MAX_ROWS} reports (got {len(rows)})")
+        if not all(_is_int(r[0], 0, MAX_ID - 1) for r in rows):
+            raise WireError(f"RadioReport.sender: expected an integer in [0, {MAX_ID})")
         a = _float_array(rows, "RadioReport")
         return tuple(cls(int(r[0]), v[1], (v[2], v[3], v[4]), (v[5], v[6], v[7])) for r, v in zip(rows, a.tolist()))
 
@@ -148,9 +180,19 @@ class Observation:
     @classmethod
     def from_body(cls, src: str, d: dict) -> "Observation":
         k = "Observation"
-        return cls(src, _int(d, "tick", k), _float(d, "t", k), _int(d, "uav", k),
+        sensed = _floats(d, "sensed", k, multiple=SENSED_WIDTH)
+        _ids(np.asarray(sensed[::SENSED_WIDTH]), "Observation.sensed track id")
+        return cls(src, _int(d, "tick", k), _float(d, "t", k), _int(d, "uav", k, hi=MAX_ID - 1),
                    _floats(d, "pos", k, 3), _floats(d, "vel", k, 3), _floats(d, "goal", k, 3),
-                   _floats(d, "sensed", k, multiple=SENSED_WIDTH), RadioReport.many(_get(d, "radio", k)))
+                   sensed, RadioReport.many(_get(d, "radio", k)))
+
+    def check_member(self, uav: int, n_uavs: int) -> None:
+        """The run's membership: an observation on UAV ``uav``'s key is for that UAV and
+        names only UAVs of the run (``n_uavs``); WireError otherwise."""
+        if self.uav != uav:
+            raise WireError(f"Observation: for UAV {self.uav} on the key of UAV {uav}")
+        _ids(np.asarray(self.sensed[::SENSED_WIDTH]), "Observation.sensed track id", n_uavs)
+        _ids(np.asarray([r.sender for r in self.radio]), "Observation.radio sender", n_uavs)
 
 
 @dataclass(frozen=True)
@@ -189,12 +231,26 @@ class Action:
         refl = d.get("reflexive", False)
         if not isinstance(refl, bool):
             raise WireError("Action.reflexive: expected true or false")
-        return cls(src, _int(d, "tick", k), _int(d, "uav", k), _floats(d, "vcmd", k, 3),
+        return cls(src, _int(d, "tick", k), _int(d, "uav", k, hi=MAX_ID - 1), _floats(d, "vcmd", k, 3),
                    _float(d, "compute_ms", k), _int(d, "malformed", k),
                    None if rep is None else RadioReport.from_list(rep),
                    _float(d, "l1_ms", k) if "l1_ms" in d else -1.0, _float(d, "l2_ms", k) if "l2_ms" in d else -1.0,
                    refl, _floats(d, "risks", k, multiple=2) if "risks" in d else (),
                    _floats(d, "rrisks", k, multiple=2) if "rrisks" in d else ())
+
+    def check_member(self, uav: int, n_uavs: int) -> None:
+        """The run's membership: an action on UAV ``uav``'s key is that UAV's, broadcasts
+        a report in its own name only, and rates UAVs of the run (``n_uavs``) with
+        probabilities; WireError otherwise."""
+        if self.uav != uav or not 0 <= uav < n_uavs:
+            raise WireError(f"Action: of UAV {self.uav} on the key of UAV {uav} (a run of {n_uavs})")
+        if self.report is not None and self.report.sender != uav:
+            raise WireError(f"Action: UAV {uav} broadcasts a report in the name of {self.report.sender}")
+        for name, flat in (("risks", self.risks), ("rrisks", self.regional_risks)):
+            r = np.asarray(flat).reshape(-1, 2)
+            _ids(r[:, 0], f"Action.{name} id", n_uavs)
+            if not ((r[:, 1] >= 0) & (r[:, 1] <= 1)).all():
+                raise WireError(f"Action.{name}: expected probabilities in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -260,8 +316,8 @@ def _array(d: dict, name: str, kind: str, max_len: int = 1 << 20) -> np.ndarray:
     if not isinstance(x, (bytes, bytearray)) or len(x) % 4 or len(x) > 4 * max_len:
         raise WireError(f"{kind}.{name}: expected float32 bytes (got {type(x).__name__})")
     a = np.frombuffer(bytes(x), dtype="<f4")
-    if not np.isfinite(a).all():
-        raise WireError(f"{kind}.{name}: expected finite values")
+    if not (np.abs(a) <= MAX_WEIGHT).all():
+        raise WireError(f"{kind}.{name}: expected finite values of magnitude at most {MAX_WEIGHT:g}")
     return a
 
 
@@ -298,7 +354,8 @@ class GradUpdate:
     @classmethod
     def from_body(cls, src: str, d: dict) -> "GradUpdate":
         k = "GradUpdate"
-        return cls(src, _int(d, "uav", k), _int(d, "region", k), _int(d, "base_version", k), _array(d, "delta", k),
+        return cls(src, _int(d, "uav", k, hi=MAX_ID - 1), _int(d, "region", k, hi=MAX_ID - 1), _int(d, "base_version", k),
+                   _array(d, "delta", k),
                    _int(d, "samples", k), _float(d, "epsilon", k), _ints(d, "discrepancies", k),
                    _float(d, "release_epsilon", k), _int(d, "seq", k))
 
@@ -321,8 +378,8 @@ class ModelUpdate:
     def from_body(cls, src: str, d: dict) -> "ModelUpdate":
         k = "ModelUpdate"
         region = _get(d, "region", k)
-        if not isinstance(region, int) or isinstance(region, bool) or region < -1:
-            raise WireError("ModelUpdate.region: expected an integer >= -1")
+        if not _is_int(region, -1, MAX_ID - 1):
+            raise WireError(f"ModelUpdate.region: expected an integer in [-1, {MAX_ID})")
         return cls(src, region, _int(d, "version", k), _array(d, "theta", k), _str(d, "server", k))
 
 
@@ -348,29 +405,42 @@ class Threat:
         vals = [_float(d, n, k) for n in ("theta", "r_reject", "d_anomaly", "c_comm")]
         if not all(0.0 <= v <= 1.0 for v in vals):
             raise WireError("Threat: expected values in [0, 1]")
-        return cls(src, _int(d, "region", k), *vals)
+        return cls(src, _int(d, "region", k, hi=MAX_ID - 1), *vals)
 
 
 MESSAGES: dict[str, type] = {c.KIND: c for c in (Observation, Action, Start, Progress, Done, GradUpdate, ModelUpdate,
                                                  Threat)}
 
 
-def encode(msg: Any) -> bytes:
-    """Message -> msgpack bytes with the envelope (version, kind, sender)."""
-    return msgpack.packb({"v": SCHEMA_VERSION, "k": msg.KIND, "src": msg.src, "b": msg.body()},
-                         use_bin_type=True)
+def encode(msg: Any, signer: Any = None) -> bytes:
+    """Message -> msgpack bytes with the envelope (version, kind, sender). With a
+    ``signer`` (:class:`hfgat.control.ControlKey`) the body travels packed, as ``sb``,
+    beside its signature ``sig``."""
+    env = {"v": SCHEMA_VERSION, "k": msg.KIND, "src": msg.src}
+    if signer is None:
+        env["b"] = msg.body()
+    else:
+        env["sb"] = msgpack.packb(msg.body(), use_bin_type=True)
+        env["sig"] = signer.sign(msg.KIND, msg.src, env["sb"])
+    return msgpack.packb(env, use_bin_type=True)
 
 
-def decode(data: bytes, expect: type | None = None) -> Any:
-    """msgpack bytes -> message; WireError on anything malformed, foreign or unexpected."""
+def _unpack(data: Any, what: str) -> Any:
     if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise WireError(f"expected bytes (got {type(data).__name__})")
+        raise WireError(f"{what}: expected bytes (got {type(data).__name__})")
     if len(data) > MAX_MESSAGE_BYTES:
-        raise WireError(f"message of {len(data)} bytes exceeds the {MAX_MESSAGE_BYTES} limit")
+        raise WireError(f"{what}: {len(data)} bytes exceed the {MAX_MESSAGE_BYTES} limit")
     try:
-        env = msgpack.unpackb(data, raw=False, strict_map_key=True)
+        return msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types
-        raise WireError(f"not msgpack: {type(exc).__name__}") from None
+        raise WireError(f"{what}: not msgpack: {type(exc).__name__}") from None
+
+
+def decode(data: bytes, expect: type | None = None, verify: Any = None) -> Any:
+    """msgpack bytes -> message; WireError on anything malformed, foreign or unexpected.
+    With ``verify`` (:class:`hfgat.control.ControlKey`) only a message signed with that
+    key is accepted."""
+    env = _unpack(data, "message")
     if not isinstance(env, dict):
         raise WireError(f"expected a msgpack map envelope (got {type(env).__name__})")
     if env.get("v") != SCHEMA_VERSION:
@@ -381,7 +451,20 @@ def decode(data: bytes, expect: type | None = None) -> Any:
         raise WireError(f"unknown message kind {kind!r:.30}; accepted: {sorted(MESSAGES)}")
     if expect is not None and cls is not expect:
         raise WireError(f"expected a {expect.KIND} message (got {kind})")
-    src, body = env.get("src"), env.get("b")
-    if not isinstance(src, str) or not isinstance(body, dict):
-        raise WireError("envelope: expected a string 'src' and a map 'b'")
+    src = env.get("src")
+    if not isinstance(src, str) or len(src) > 256:
+        raise WireError("envelope: expected a string 'src' of at most 256 characters")
+    if "sb" in env:
+        sb, sig = env.get("sb"), env.get("sig")
+        if not isinstance(sb, bytes) or not isinstance(sig, bytes):
+            raise WireError("envelope: expected bytes 'sb' and 'sig'")
+        if verify is not None and not verify.verify(kind, src, sb, sig):
+            raise WireError(f"{kind}: bad signature (not the run's control key)")
+        body = _unpack(sb, "envelope.sb")
+    else:
+        if verify is not None:
+            raise WireError(f"{kind}: unsigned, and this receiver takes only messages signed with the run's control key")
+        body = env.get("b")
+    if not isinstance(body, dict):
+        raise WireError("envelope: expected a map body")
     return cls.from_body(src, body)

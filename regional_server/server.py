@@ -28,6 +28,7 @@ import zenoh
 
 from hfgat import wire
 from hfgat.config import config_file_cli
+from hfgat.control import ControlKey
 from hfgat.errors import ConfigError, WireError
 from hfgat.decisions import decision_stream, region_uav, sign_decision, submit, submit_peers
 from hfgat.identity import load_key, public_bytes, region_key
@@ -90,6 +91,11 @@ class ServerConfig:
     """run seed: this region's authority key is derived from it (local runs)"""
     authority_key_file: str = ""
     """instead, this region's authority key from a file (PEM or 32 raw bytes)"""
+    control_pub: str = ""
+    """the run's control key (public, hex; hfgat.control): only a ctl/done signed with it
+    ends the mission here ("": none, a server started by hand)"""
+    servers_per_region: int = 2
+    """server indices of a region are 0 .. this - 1 (liveliness tokens of others are ignored)"""
     quarantine_after: int = 5
     """rejections as anomalous (or persistently biased, or malformed) after which a UAV is
     quarantined: proposed to the ledger, or at once in a run without ledger peers. 5: an
@@ -132,11 +138,13 @@ class RegionalServer:
             # the threat scores the UAVs hear (whichever server leads): the epsilons they may use
             session.declare_subscriber(keys.threat(cfg.region), self._on_threat),
         ]
+        self.mission_over = threading.Event()
         self.coordinator = min(self.members) if self.members else 0
         self.live_uavs: set[int] = set()
         self.coordinator_changes: list[int] = []
         self.ordered = decision_stream(keys.base, cfg.ledger_keys, cfg.authority_keys)
         self.authority = _authority(cfg)
+        self.control = ControlKey(keys.base, cfg.control_pub) if cfg.control_pub else None
         if cfg.ledger_peers:
             # a critical decision takes effect when the ledger orders it: once f + 1 of its
             # peers signed it at the same place of the order
@@ -145,8 +153,7 @@ class RegionalServer:
             self.subs.append(session.liveliness().declare_subscriber(keys.alive("uav", "*"), self._on_uav_alive,
                                                                      history=True))
             # once the mission is over the UAV processes are stopped: that is no failure
-            self.subs.append(session.declare_subscriber(keys.ctl_done, lambda _s: self.mission_over.set()))
-        self.mission_over = threading.Event()
+            self.subs.append(session.declare_subscriber(keys.ctl_done, self._on_done))
         self.ordered_seen: set[bytes] = set()
         self.unordered: dict[bytes, float] = {}
         """decisions submitted and not yet seen ordered: submitted again every 2 s (the
@@ -259,11 +266,25 @@ class RegionalServer:
         if changed:
             self._publish_model()    # the quarantine let the buffer aggregate
 
+    def _on_done(self, sample) -> None:
+        try:
+            wire.decode(sample.payload.to_bytes(), wire.Done, verify=self.control)
+        except WireError:
+            with self.lock:
+                self.malformed += 1
+            return
+        self.mission_over.set()
+
     def _on_alive(self, sample) -> None:
         try:
             _, ident = self.k.parse_alive(str(sample.key_expr))
-            region, idx = (int(x) for x in ident.split("."))
-        except (WireError, ValueError):
+            parts = ident.split(".")
+            if len(parts) != 2 or not all(p.isdigit() for p in parts) or int(parts[1]) >= self.cfg.servers_per_region:
+                raise WireError(f"liveliness token of server {ident!r:.20}: not <region>.<0..{self.cfg.servers_per_region - 1}>")
+            region, idx = int(parts[0]), int(parts[1])
+        except WireError:
+            with self.lock:
+                self.malformed += 1
             return
         if region != self.cfg.region:
             return
@@ -276,11 +297,15 @@ class RegionalServer:
     def _on_uav_alive(self, sample) -> None:
         try:
             _, ident = self.k.parse_alive(str(sample.key_expr))
+            if not ident.isdigit() or len(ident) > 9:
+                raise WireError(f"liveliness token of UAV {ident!r:.20}: not a UAV id")
             uav = int(ident)
-        except (WireError, ValueError):
+        except WireError:
+            with self.lock:
+                self.malformed += 1
             return
         if uav not in self.members:
-            return
+            return   # another region's UAV (every server hears every UAV's token)
         propose = None
         leader = self.leader   # (takes the lock itself)
         with self.lock:
@@ -302,7 +327,12 @@ class RegionalServer:
             with self.lock:
                 self.malformed += 1
             return
-        if m.region != GLOBAL_REGION or m.theta.shape != self.agg.theta.shape or m.version <= self.global_version:
+        if (m.region != GLOBAL_REGION or m.theta.shape != self.agg.theta.shape
+                or m.version > self.global_version + wire.MAX_VERSION_AHEAD):
+            with self.lock:
+                self.malformed += 1
+            return
+        if m.version <= self.global_version:
             return
         with self.lock:
             self.global_version = m.version
@@ -314,9 +344,13 @@ class RegionalServer:
     def _on_regional_model(self, sample) -> None:
         try:
             m = wire.decode(sample.payload.to_bytes(), wire.ModelUpdate)
+            if m.region >= self.cfg.regions or m.theta.shape != self.agg.theta.shape:
+                raise WireError(f"model of region {m.region}: not one of the run's {self.cfg.regions}, or another shape")
         except WireError:
+            with self.lock:
+                self.malformed += 1
             return
-        if m.region >= 0 and m.theta.shape == self.agg.theta.shape:
+        if m.region >= 0:
             with self.lock:
                 self.regional_models[m.region] = m.theta.astype(np.float64)
 

@@ -19,6 +19,7 @@ import zenoh
 
 from hfgat import wire
 from hfgat.config import config_file_cli
+from hfgat.control import ControlKey
 from hfgat.errors import ConfigError, WireError
 from hfgat.decisions import decision_stream
 from hfgat.keys import Keys
@@ -50,14 +51,21 @@ class WorldConfig:
     (a region's new coordinator) takes effect once f + 1 of them signed it"""
     authority_keys: tuple[str, ...] = ()
     """per region, the public key its servers sign their decisions with (hex)"""
+    control_key: str = ""
+    """the run's control key (private, hex; hfgat.control): the world takes only a start
+    signed with it and signs its progress and done ("": a world started by hand, which
+    takes unsigned starts and signs nothing)"""
+    control_pub: str = ""
+    """its public half (hex)"""
 
 
 class Link:
     """The world's Zenoh side: actions in, observations out, liveliness of the UAVs."""
 
     def __init__(self, session, keys: Keys, world: World, ledger_keys: tuple[str, ...] = (),
-                 authority_keys: tuple[str, ...] = ()) -> None:
+                 authority_keys: tuple[str, ...] = (), control: ControlKey | None = None) -> None:
         self.s, self.k, self.world = session, keys, world
+        self.control = control
         self.ordered = decision_stream(keys.base, ledger_keys, authority_keys)
         self.cond = threading.Condition()
         self.pending: dict[int, wire.Action] = {}
@@ -67,6 +75,10 @@ class Link:
         late action is still measured, not left out of the latency)"""
         self.measured: dict[int, int] = {}
         self.late = 0
+        self.stale_actions = 0
+        """actions for an observation older than the last 64 sent to that UAV"""
+        self.missed_deadlines = 0
+        self.overruns = 0
         self.published = 0
         self.e2e_ms: list[float] = []
         self.compute_ms: list[float] = []
@@ -108,24 +120,29 @@ class Link:
         try:
             uav = self.k.parse_uav(str(sample.key_expr), "act")
             a = wire.decode(data, wire.Action)
-            if a.uav != uav or uav >= self.world.n:
-                raise WireError(f"action for UAV {a.uav} on the key of UAV {uav}")
+            a.check_member(uav, self.world.n)
         except WireError:
             with self.cond:
                 self.malformed += 1
             return
         with self.cond:
+            sent = self.t_pub.get(uav, {})
+            t_sent = sent.get(a.tick)
+            if t_sent is None and a.tick > max(sent, default=-1):
+                self.malformed += 1  # it answers an observation never sent: a forgery
+                return
             self.msgs[uav] += 1
             self.bytes[uav] += len(data)
+            if t_sent is None:
+                self.stale_actions += 1  # it answers one older than the window: too late to apply
+                return
             self.agent_malformed[uav] = a.malformed
             prev = self.pending.get(uav)
             if prev is None or a.tick >= prev.tick:
                 self.pending[uav] = a
-            sent = self.t_pub.get(uav, {})
-            t_sent = sent.get(a.tick)
             if a.tick == max(sent, default=-1):
                 self.answered.add(uav)
-            if t_sent is not None and a.tick > self.measured.get(uav, -1):
+            if a.tick > self.measured.get(uav, -1):
                 self.measured[uav] = a.tick
                 if a.tick != max(sent):
                     self.late += 1  # a newer observation had gone out before this answer came
@@ -162,7 +179,9 @@ class Link:
 
     def _on_start(self, sample) -> None:
         try:
-            msg = wire.decode(sample.payload.to_bytes(), wire.Start)
+            msg = wire.decode(sample.payload.to_bytes(), wire.Start, verify=self.control)
+            if self.start is not None or any(u >= self.world.n for u in msg.uavs):
+                raise WireError("a second start, or one naming UAVs the run does not have")
         except WireError:
             with self.cond:
                 self.malformed += 1
@@ -174,8 +193,10 @@ class Link:
     def _on_alive(self, sample) -> None:
         try:
             _, ident = self.k.parse_alive(str(sample.key_expr))
+            if not ident.isdigit() or int(ident) >= self.world.n:
+                raise WireError(f"liveliness token of UAV {ident!r:.20}: not one of the run's {self.world.n}")
             uav = int(ident)
-        except (WireError, ValueError):
+        except WireError:
             with self.cond:
                 self.malformed += 1
             return
@@ -238,14 +259,13 @@ class Link:
 def _progress(link: Link, keys: Keys, session, world: World) -> None:
     msg = wire.Progress("world", world.tick, round(world.t, 3), world.spec.duration, int(world.alive.sum()),
                         int(world.reached.sum()), int(world.monitor.collided.sum()))
-    session.put(keys.ctl_progress, wire.encode(msg))
+    session.put(keys.ctl_progress, wire.encode(msg, link.control))
 
 
 def run_lockstep(link: Link, world: World, stop: threading.Event, keys: Keys, session) -> str:
     deadline_s = world.wp.lockstep_deadline_s
     resend_s = deadline_s / 3
     last_progress = 0.0
-    missed = 0
     while not stop.is_set():
         reason = world.done()
         if reason:
@@ -263,7 +283,7 @@ def run_lockstep(link: Link, world: World, stop: threading.Event, keys: Keys, se
                     break
                 now = time.monotonic()
                 if now >= end:
-                    missed += len(waiting)
+                    link.missed_deadlines += len(waiting)
                     break
                 if now >= resend_at:
                     link.cond.release()
@@ -283,7 +303,6 @@ def run_lockstep(link: Link, world: World, stop: threading.Event, keys: Keys, se
         if time.monotonic() - last_progress > 0.5:
             last_progress = time.monotonic()
             _progress(link, keys, session, world)
-    link.missed_deadlines = missed
     return "stopped"
 
 
@@ -302,7 +321,6 @@ def run_realtime(link: Link, world: World, stop: threading.Event, keys: Keys, se
     period = world.dt / m
     t0 = time.monotonic()
     last_progress = 0.0
-    overruns = 0
     k = 0
     reason = None
     while not stop.is_set():
@@ -321,11 +339,10 @@ def run_realtime(link: Link, world: World, stop: threading.Event, keys: Keys, se
         if slack > 0:
             stop.wait(slack)
         else:
-            overruns += 1
+            link.overruns += 1
         if time.monotonic() - last_progress > 0.5:
             last_progress = time.monotonic()
             _progress(link, keys, session, world)
-    link.overruns = overruns
     return reason or "stopped"
 
 
@@ -340,7 +357,8 @@ def main(cfg: WorldConfig) -> int:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     with zenoh.open(client_config(list(cfg.connect))) as session:
-        link = Link(session, keys, world, cfg.ledger_keys, cfg.authority_keys)
+        control = ControlKey(keys.base, cfg.control_pub, cfg.control_key) if cfg.control_pub else None
+        link = Link(session, keys, world, cfg.ledger_keys, cfg.authority_keys, control)
         token = session.liveliness().declare_token(keys.alive("world", 0))
         try:
             give_up = time.monotonic() + cfg.start_timeout_s
@@ -365,7 +383,7 @@ def main(cfg: WorldConfig) -> int:
             np.savez_compressed(out / "trajectory.npz", positions=np.asarray(world.trajectory, dtype=np.float64),
                                 goals=world.sc.goals, starts=world.sc.starts, boxes=world.sc.boxes,
                                 dt_decision=1.0 / world.wp.decision_hz)
-            session.put(keys.ctl_done, wire.encode(wire.Done("world", reason, str(path))),
+            session.put(keys.ctl_done, wire.encode(wire.Done("world", reason, str(path)), control),
                         congestion_control=zenoh.CongestionControl.BLOCK)
             time.sleep(0.05)
         finally:
@@ -394,7 +412,8 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
         "rates_basis": "per simulated second; counts every message to and from each UAV process",
         "malformed_messages": {"world": link.malformed, "agents": int(sum(link.agent_malformed.values())),
                                "total": link.malformed + int(sum(link.agent_malformed.values()))},
-        "missed_deadlines": getattr(link, "missed_deadlines", 0),
+        "missed_deadlines": link.missed_deadlines,
+        "stale_actions": link.stale_actions,
         "observations_resent": link.resent,
         "coordinator_changes": link.coordinator_changes,
         "ordered_copies": link.ordered.counts if link.ordered else None,
@@ -404,7 +423,7 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
         "late_actions_basis": "answers that reached the world after the UAV's next observation had been published "
                               "(realtime: a missed decision period); they are in end_to_end",
         "world_tick_phases_ms": {k: percentiles(v) for k, v in link.phase_ms.items()},
-        "realtime_overruns": getattr(link, "overruns", 0),
+        "realtime_overruns": link.overruns,
         "realtime_overruns_basis": f"world loop iterations ({REALTIME_PHASES_PER_STEP} per physics step) that started late",
     })
     uavs = world.uav_results()
@@ -448,6 +467,10 @@ def _validate(cfg: WorldConfig) -> None:
     if cfg.clock not in ("lockstep", "realtime"):
         raise ConfigError(f"clock: expected lockstep or realtime (got {cfg.clock!r})")
     decision_stream("check", cfg.ledger_keys, cfg.authority_keys)
+    if cfg.control_key and not cfg.control_pub:
+        raise ConfigError("control_pub: expected the public half of control_key")
+    if cfg.control_pub:
+        ControlKey("check", cfg.control_pub, cfg.control_key)
 
 
 def cli(argv: list[str] | None = None) -> int:

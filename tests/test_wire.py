@@ -17,12 +17,17 @@ def rand_report(rng):
     return wire.RadioReport(int(rng.integers(0, 500)), float(rng.uniform(0, 100)), rand_vec(rng), rand_vec(rng))
 
 
+def rand_sensed(rng, k):
+    """k detections: a whole-number track id, then position and velocity."""
+    return tuple(v for _ in range(k) for v in (float(rng.integers(0, 500)), *rand_vec(rng, 6)))
+
+
 def random_messages(seed):
     rng = np.random.default_rng(seed)
     k = int(rng.integers(0, 5))
     return [
         wire.Observation("world", int(rng.integers(0, 10**6)), float(rng.uniform(0, 1000)), int(rng.integers(0, 500)),
-                         rand_vec(rng), rand_vec(rng), rand_vec(rng), rand_vec(rng, 7 * k),
+                         rand_vec(rng), rand_vec(rng), rand_vec(rng), rand_sensed(rng, k),
                          tuple(rand_report(rng) for _ in range(int(rng.integers(0, 4))))),
         wire.Action(f"uav/{seed}", int(rng.integers(0, 10**6)), int(rng.integers(0, 500)), rand_vec(rng),
                     float(rng.uniform(0, 10)), int(rng.integers(0, 9)), rand_report(rng) if seed % 2 else None,
