@@ -46,6 +46,7 @@ whose parents have not arrived waits in a buffer.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import queue
@@ -73,7 +74,7 @@ from .audit import AuditRecord, audit_salt, entry_signed_part, sth_message
 from .dht import DHTNode, DHTParams
 from .hashgraph import Event, Hashgraph, HashgraphError, make_event
 from .kademlia import node_id
-from .records import public_bytes, sign
+from .records import MAX_INDEX, byte_string, field, int_in, list_of, public_bytes, sign, text, unpack_map
 from .zk import verify_bundle
 
 MAX_BATCH = 300
@@ -156,14 +157,147 @@ def encode_event(e: Event) -> list:
     return [e.creator, e.seq, e.self_parent, e.other_parent, e.timestamp, list(e.transactions), e.signature]
 
 
-def decode_event(x) -> Event:
-    if not isinstance(x, list) or len(x) != 7:
-        raise ValueError("an event is [creator, seq, self_parent, other_parent, timestamp, transactions, signature]")
-    c, s, sp, op, ts, txs, sig = x
-    if not (isinstance(c, int) and isinstance(s, int) and isinstance(ts, int) and all(isinstance(b, bytes) for b in (sp, op, sig))
-            and isinstance(txs, list) and all(isinstance(t, bytes) for t in txs)):
-        raise ValueError("event fields have the wrong types")
-    return Event(c, s, sp, op, ts, tuple(txs), sig)
+# ------------------------------------------------------------ message schemas
+# Every message a peer receives, on every key, is checked here against its schema and the
+# run's membership (``peers``) before any of it is used: types, integers in their ranges
+# (member indices below ``peers``; sequence numbers, sizes and indices below MAX_INDEX),
+# byte strings and lists of bounded lengths, messages of bounded size. A message that
+# fails raises WireError; the callback drops it and counts it (``LedgerPeer.malformed``,
+# by key in ``malformed_by_key``). What the checks cannot judge (signatures, parents,
+# whether a head extends the last one) is left to the hashgraph and the audit log, which
+# refuse and count it too. Any other exception in a callback or the worker is a bug: it
+# is caught, counted in ``callback_errors`` and printed, and the peer goes on.
+
+MAX_TX_BYTES = 64 * 1024
+"""a decision (transaction) is at most this long (the blockchain-logging baseline's whole
+records are ~2 kB)"""
+MAX_EVENT_TXS = 50
+"""transactions in one event"""
+MAX_WIRE_EVENTS = MAX_BATCH + MAX_WANT * 32
+"""events in one push-sync (a batch and fork evidence, or what was asked for: MAX_WANT
+events with 32 self-ancestors each)"""
+MAX_SYNC_BYTES = 16 << 20
+MAX_STH_BYTES = 64 * 1024
+MAX_STORE_BYTES = 256 * 1024
+MAX_PROOF_BYTES = 32 * 1024
+"""a critical event's compliance proofs (two rules: ~2 kB; its audit record must fit a
+DHT value, ledger.records.MAX_VALUE)"""
+MAX_EVENT_TEXT = 1024
+MAX_TIMESTAMP = 2 ** 63
+"""an event's timestamp (ns since the epoch) is signed as 8 signed bytes"""
+MAX_PROOF_HASHES = 128
+"""hashes in one consistency proof (about 2 log2 of the tree size)"""
+HASH_OR_NONE = (0, 32)
+
+
+def decode_event(x, peers: int) -> Event:
+    """A wire event [creator, seq, self_parent, other_parent, timestamp, transactions,
+    signature]; WireError unless every field has its type and range."""
+    c, s, sp, op, ts, txs, sig = list_of(x, "event", 7, 7)
+    txs = list_of(txs, "event transactions", MAX_EVENT_TXS)
+    for t in txs:
+        byte_string(t, "event transaction", MAX_TX_BYTES)
+    return Event(int_in(c, "event creator", 0, peers), int_in(s, "event seq", 0, MAX_INDEX),
+                 byte_string(sp, "event self-parent", sizes=HASH_OR_NONE),
+                 byte_string(op, "event other-parent", sizes=HASH_OR_NONE),
+                 int_in(ts, "event timestamp", 0, MAX_TIMESTAMP), tuple(txs), byte_string(sig, "event signature", sizes=(64,)))
+
+
+def _vector(m: dict, what: str, peers: int) -> list[int]:
+    """A member's ancestry vector: per member, the last position it holds (-1: none)."""
+    v = list_of(field(m, "last", what), f"{what}.last", peers, peers)
+    for x in v:
+        int_in(x, f"{what}.last", -1, MAX_INDEX)
+    return list(v)
+
+
+def parse_sync(raw: bytes, peers: int) -> tuple[int, list[int], bytes | None, list, list[bytes]]:
+    """A push-sync on ``ledger/sync/<i>``: (sender, its vector, its head, the wire events,
+    the hashes it asks for)."""
+    m = unpack_map(raw, "sync", MAX_SYNC_BYTES)
+    sender = int_in(field(m, "from", "sync"), "sync.from", 0, peers)
+    head = field(m, "head", "sync")
+    if head is not None:
+        byte_string(head, "sync.head", sizes=(32,))
+    events = list_of(field(m, "events", "sync"), "sync.events", MAX_WIRE_EVENTS)
+    want = list_of(m.get("want", []), "sync.want", MAX_WANT)
+    for h in want:
+        byte_string(h, "sync.want", sizes=(32,))
+    return sender, _vector(m, "sync", peers), head, events, want
+
+
+def parse_relay(raw: bytes, peers: int) -> tuple[int, list[int], int, list, int, list[bytes], int | None]:
+    """A relay message on ``ledger/events``: (sender, its vector, the member it names or
+    -1, the wire events (the named one last), the want budget, pooled decisions, the
+    member it says went silent or None)."""
+    m = unpack_map(raw, "relay", MAX_SYNC_BYTES)
+    sender = int_in(field(m, "from", "relay"), "relay.from", 0, peers)
+    named = int_in(field(m, "next", "relay"), "relay.next", -1, peers)
+    events = list_of(field(m, "events", "relay"), "relay.events", MAX_WANT)
+    want = int_in(m.get("want", 0), "relay.want", 0, peers + 1)
+    pooled = list_of(m.get("txs", []), "relay.txs", MAX_EVENT_TXS)
+    for t in pooled:
+        byte_string(t, "relay.txs", POOL_TX_BYTES)
+    silent = m.get("silent")
+    if silent is not None:
+        int_in(silent, "relay.silent", 0, peers)
+    return sender, _vector(m, "relay", peers), named, events, want, pooled, silent
+
+
+def parse_sth(raw: bytes, peers: int) -> tuple[str, int, int, int, bytes, bytes, list | None]:
+    """Tree-head traffic on ``ledger/sth/<i>``: (kind, log, peer, size, root, signature,
+    the request's proofs: [witness, size it proves from, hashes] each)."""
+    m = unpack_map(raw, "sth", MAX_STH_BYTES)
+    t = field(m, "t", "sth")
+    if t not in ("req", "cos", "nack"):
+        raise WireError(f"sth.t: expected req, cos or nack (got {t!r:.40})")
+    log = int_in(field(m, "log", "sth"), "sth.log", 0, peers)
+    peer = int_in(field(m, "peer", "sth"), "sth.peer", 0, peers)
+    size = int_in(field(m, "size", "sth"), "sth.size", 0, MAX_INDEX)
+    root = byte_string(field(m, "root", "sth"), "sth.root", sizes=HASH_OR_NONE)
+    sig = byte_string(field(m, "sig", "sth"), "sth.sig", sizes=(0,) if t == "nack" else (64,))
+    proofs = None
+    if t == "req":
+        proofs = list_of(field(m, "proofs", "sth"), "sth.proofs", peers)
+        for p in proofs:
+            w, frm, hashes = list_of(p, "sth.proofs item", 3, 3)
+            int_in(w, "sth.proofs witness", 0, peers)
+            int_in(frm, "sth.proofs size", 0, MAX_INDEX)
+            for h in list_of(hashes, "sth.proofs hashes", MAX_PROOF_HASHES):
+                byte_string(h, "sth.proofs hash", sizes=(32,))
+    return t, log, peer, size, root, sig, proofs
+
+
+def parse_submission(raw: bytes) -> tuple[int, bytes, str, bytes, bytes]:
+    """A critical event on ``ledger/store/<i>``: (uav, its public key, the event, the
+    compliance proofs, the UAV's signature)."""
+    m = unpack_map(raw, "critical event", MAX_STORE_BYTES)
+    return (int_in(field(m, "uav", "critical event"), "critical event.uav", 0, 2 ** 32),
+            byte_string(field(m, "pub", "critical event"), "critical event.pub", sizes=(32,)),
+            text(field(m, "event", "critical event"), "critical event.event", MAX_EVENT_TEXT),
+            byte_string(field(m, "proof", "critical event"), "critical event.proof", MAX_PROOF_BYTES),
+            byte_string(field(m, "sig", "critical event"), "critical event.sig", sizes=(64,)))
+
+
+def check_decision(raw: bytes) -> bytes:
+    """A decision to order on ``ledger/submit/<i>``: 1 to MAX_TX_BYTES bytes."""
+    if not 0 < len(raw) <= MAX_TX_BYTES:
+        raise WireError(f"decision: expected 1 to {MAX_TX_BYTES} bytes (got {len(raw)})")
+    return raw
+
+
+def _guarded(where: str):
+    """A receive path (Zenoh callback, worker job, run-loop step) that never raises: an
+    unexpected exception is counted (``callback_errors``), printed, and the peer goes on."""
+    def wrap(f):
+        @functools.wraps(f)
+        def run(self, *args, **kwargs):
+            try:
+                return f(self, *args, **kwargs)
+            except Exception as exc:    # a bug, not bad input (that is WireError, counted as malformed)
+                self._unexpected(where, exc)
+        return run
+    return wrap
 
 
 @dataclass(frozen=True)
@@ -259,6 +393,13 @@ class LedgerPeer:
         self.order_published = 0
         """positions of the consensus order published so far"""
         self.malformed = 0
+        """messages dropped for failing their schema, and events the hashgraph refused (bad
+        signature, wrong position): by key in malformed_by_key (results() adds the DHT's)"""
+        self.malformed_by_key = {"events": 0, "sync": 0, "sth": 0, "store": 0, "submit": 0, "alive": 0,
+                                 "events_refused": 0}
+        self.callback_errors: dict[str, int] = {}
+        """unexpected exceptions caught on a receive path, by where and kind (a bug: each is
+        printed); none should ever occur"""
         self.rng = random.Random(f"{cfg.seed}/{cfg.index}")
         self.pubs = {j: session.declare_publisher(keys.ledger_sync(j)) for j in range(cfg.peers) if j != cfg.index}
         self.pub_order = session.declare_publisher(f"{keys.base}/ledger/ordered/{cfg.index}",
@@ -340,7 +481,8 @@ class LedgerPeer:
         self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
                        "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
                        "sth_requests": 0, "sth_signed": 0, "sth_refused": 0, "sth_received": 0, "sth_rejected": 0,
-                       "sth_conflicts": 0, "chain_invalid": 0, "submissions_unauthorized": 0}
+                       "sth_conflicts": 0, "chain_invalid": 0, "submissions_unauthorized": 0,
+                       "submissions_ordered_already": 0, "submissions_dropped": 0}
         self.bytes_sent: dict[str, int] = {}
         self.chain_head = b"\x00" * 32
         self.chain_blocks = 0
@@ -374,11 +516,11 @@ class LedgerPeer:
         seq = self.hg.nodes[head].ev.seq + 1 if head else 0
         if exclude:
             self.pending_tx = [t for t in self.pending_tx if t not in exclude]
-        txs = self.pending_tx[:50]
-        self.pending_tx = self.pending_tx[50:]
+        txs = self.pending_tx[:MAX_EVENT_TXS]
+        self.pending_tx = self.pending_tx[MAX_EVENT_TXS:]
         self._expire_pool()
         for t in list(self.pool):
-            if len(txs) >= 50:
+            if len(txs) >= MAX_EVENT_TXS:
                 break
             del self.pool[t]
             if t not in exclude and t not in txs:
@@ -460,69 +602,52 @@ class LedgerPeer:
                     if "unknown parent" in str(exc):
                         rest.append(e)
                     else:
-                        self.malformed += 1
+                        self._count_malformed("events_refused")
             queue = rest
         self.waiting = queue[-2000:]
 
+    @_guarded("sync")
     def _on_sync(self, sample) -> None:
         try:
-            msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-            sender, last, head = int(msg["from"]), list(msg["last"]), msg["head"]
-            events = [decode_event(x) for x in msg["events"] if not self._held(x)]
-            if not 0 <= sender < self.cfg.peers or len(last) != self.cfg.peers:
-                raise ValueError("bad sender or vector")
-        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
-            with self.lock:
-                self.malformed += 1
-            return
-        want = msg.get("want") if isinstance(msg.get("want"), list) else []
+            sender, last, head, raw, want = parse_sync(sample.payload.to_bytes(), self.cfg.peers)
+            events = [decode_event(x, self.cfg.peers) for x in raw if not self._held(x)]
+        except WireError:
+            return self._malformed("sync")
         with self.lock:
             self._insert_all(events)
             self.sent[sender] = list(last)
             e = None
-            if not self.relay and isinstance(head, bytes) and self.hg.has(head):
+            if not self.relay and head is not None and self.hg.has(head):
                 self._create(head)      # push-sync: the receiver makes the next event
             elif self.named_by is not None and self.hg.has(self.named_by):
                 if self._should_answer(self.hg.nodes[self.named_by].ev, self.named_want):
                     e = self._create(self.named_by)
             self._publish_order()
-            fill = self._fill(want[:MAX_WANT])
+            fill = self._fill(want)
         if fill and sender != self.cfg.index:
             self._send(self.pubs[sender], self._sync_payload(fill), "gossip")
         if e is not None:
             self._relay(e)
 
     # ------------------------------------------------------------ relay gossip
+    @_guarded("events")
     def _on_relay(self, sample) -> None:
         """A relayed event (or fork evidence) from another member; if it names this
         peer and a decision waits, the next event of the chain. The next event goes out
         before the named one is inserted: inserting (rounds, fame, order) is off the
         chain's critical path once the named event's signature and parents are checked."""
         try:
-            msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-            sender, last, named = int(msg["from"]), list(msg["last"]), int(msg["next"])
-            if not 0 <= sender < self.cfg.peers or len(last) != self.cfg.peers or not -1 <= named < self.cfg.peers:
-                raise ValueError("bad sender, vector or name")
-            if sender == self.cfg.index:
-                return                  # our own put, delivered to our own subscriber
-            raw = msg["events"]
-            fresh = [(x, decode_event(x)) for x in raw if not self._held(x)]
+            sender, last, named, raw, want, pooled, silent = parse_relay(sample.payload.to_bytes(), self.cfg.peers)
+            fresh = [(x, decode_event(x, self.cfg.peers)) for x in raw if not self._held(x)]
             events = [e for _, e in fresh]
             if fresh and fresh[-1][0] is raw[-1]:
                 top = fresh[-1][1]      # the named event, last: decoded (and hashed) once
             else:
-                top = decode_event(raw[-1]) if raw else None
-            want = msg.get("want", 0)
-            if not (isinstance(want, int) and 0 <= want <= self.cfg.peers):
-                raise ValueError(f"want: an integer in [0, {self.cfg.peers}]")
-            pooled = msg.get("txs", [])
-            if not (isinstance(pooled, list) and len(pooled) <= 50
-                    and all(isinstance(t, bytes) and len(t) <= POOL_TX_BYTES for t in pooled)):
-                raise ValueError("pooled decisions: a list of at most 50 byte strings of at most 512 bytes")
-        except (ValueError, KeyError, TypeError, IndexError, msgpack.UnpackException):
-            with self.lock:
-                self.malformed += 1
-            return
+                top = decode_event(raw[-1], self.cfg.peers) if raw else None
+        except WireError:
+            return self._malformed("events")
+        if sender == self.cfg.index:
+            return                      # our own put, delivered to our own subscriber
         ask = None
         with self.lock:
             now = time.monotonic()
@@ -554,8 +679,7 @@ class LedgerPeer:
                     self.pool.setdefault(t, now)
                 else:
                     self.counts["submissions_unauthorized"] += 1
-            silent = msg.get("silent")
-            if isinstance(silent, int) and 0 <= silent < self.cfg.peers and silent != self.cfg.index:
+            if silent is not None and silent != self.cfg.index:
                 if now - self.heard_at[silent] > self.cfg.relay_stall_ms / 1000.0:
                     self.silent_until[silent] = now + RELAY_SILENT_S
                 else:
@@ -614,20 +738,23 @@ class LedgerPeer:
             return True
         return False
 
+    @_guarded("alive")
     def _on_alive(self, sample) -> None:
         """A member's liveliness token came or went (a crashed peer's goes within ms
-        through the router): a gone member is not named."""
+        through the router): a gone member is not named. A token that names no member of
+        the run is ignored and counted."""
         try:
             role, ident = self.k.parse_alive(str(sample.key_expr))
-            j = int(ident)
-        except (WireError, ValueError):
-            return
-        if role == "ledger" and 0 <= j < self.cfg.peers:
-            with self.lock:
-                if sample.kind == zenoh.SampleKind.DELETE:
-                    self.gone.add(j)
-                else:
-                    self.gone.discard(j)
+            if role != "ledger" or not ident.isdigit() or len(ident) > 6:
+                raise WireError(f"not a ledger member's token: {ident[:20]!r}")
+            j = int_in(int(ident), "ledger token", 0, self.cfg.peers)
+        except WireError:
+            return self._malformed("alive")
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.gone.add(j)
+            else:
+                self.gone.discard(j)
 
     def _name_next(self) -> int:
         """A member to make the next event: at random among the half of the others least
@@ -752,12 +879,10 @@ class LedgerPeer:
                     out.append(p)
         return out[:MAX_WANT]
 
-    def _fill(self, want: list) -> list[Event]:
+    def _fill(self, want: list[bytes]) -> list[Event]:
         """Events a peer asked for, each with up to 32 of its self-ancestors, parents first."""
         got: dict[bytes, Event] = {}
         for h in want:
-            if not isinstance(h, bytes):
-                continue
             for _ in range(32):
                 node = self.hg.nodes.get(h)
                 if node is None or h in got:
@@ -781,20 +906,31 @@ class LedgerPeer:
         return msgpack.packb({"from": self.cfg.index, "last": list(last), "head": head,
                               "events": [encode_event(e) for e in events], "want": self._missing()})
 
+    @_guarded("submit")
     def _on_submit(self, sample) -> None:
         """A decision to order: into an event of this peer at once (its other-parent the
         newest event of another member this peer holds), which the fast gossip then
         carries; waiting for the next sync to arrive would cost up to the others' idle
         period. Relay, while a chain runs: into this peer's next event of the chain (it is
         named within a few hops; an event made now would only join the chain then, as that
-        event's self-parent)."""
-        tx = sample.payload.to_bytes()
+        event's self-parent). A decision already ordered is not taken again (it would take
+        effect once anyway), nor one beyond MAX_JOBS waiting here."""
+        try:
+            tx = check_decision(sample.payload.to_bytes())
+        except WireError:
+            return self._malformed("submit")
         if not self._authorized(tx):
             with self.lock:
                 self.counts["submissions_unauthorized"] += 1
             return
         e = pool = None
         with self.lock:
+            if hashlib.sha256(tx).digest() in self.seen_tx:
+                self.counts["submissions_ordered_already"] += 1
+                return
+            if len(self.pending_tx) >= MAX_JOBS:
+                self.counts["submissions_dropped"] += 1
+                return
             if not self.pending_tx:
                 self.pending_since = time.monotonic()
             self.pending_tx.append(tx)
@@ -850,55 +986,66 @@ class LedgerPeer:
         submitted. relay: the chain runs on the callbacks; here, fork evidence, the stall
         timer while busy, and anti-entropy push-syncs every ``gossip_ms`` when idle."""
         if self.relay:
-            return self._run_relay(stop)
+            last_sync = [time.monotonic()]
+            while not stop.is_set():
+                if self._relay_step(stop, last_sync) is None:
+                    stop.wait(0.01)             # it raised (counted): do not spin
+            return
         while not stop.is_set():
             period = self.cfg.busy_gossip_ms if self.busy() else self.cfg.gossip_ms
             self.kick.wait(period / 1000.0)
             self.kick.clear()
             if not stop.is_set():
-                self.gossip_once()
+                self._gossip_step()
 
-    def _run_relay(self, stop: threading.Event) -> None:
-        last_sync = time.monotonic()
-        while not stop.is_set():
-            busy = self.busy()
-            # anti-entropy: a push-sync to a random member every gossip_ms when idle, every
-            # RELAY_SYNC_S while busy (repairs what loss took, at a small cost: the member
-            # skips the events it holds without decoding them)
-            sync_at = last_sync + (RELAY_SYNC_S if busy else self.cfg.gossip_ms / 1000.0)
-            if not busy:
-                self.kick.wait(max(0.0, sync_at - time.monotonic()))
-                self.kick.clear()
-            else:
-                self._relay_evidence()
-                # the stall timer, at least 3 answer times too (a loaded machine answers late)
-                stall = max(self.cfg.relay_stall_ms / 1000.0, 3.0 * self.answer_s) * (1.0 + self.rng.random())
-                aw = self.awaiting
-                wait = max(RELAY_RETRY_S, 3.0 * self.answer_s)
-                retry_at = aw[2] + wait if aw is not None and aw[3] < RELAY_RETRIES else float("inf")
-                own_at = self.pending_since + stall if self.pending_tx else float("inf")
-                self.kick.wait(max(0.0, min(sync_at, self.last_event_at + stall, retry_at, own_at) - time.monotonic()))
-                self.kick.clear()
-                if not stop.is_set() and self.pending_tx and time.monotonic() >= self.pending_since + stall:
-                    # a decision waited a stall period for the chain to name this peer (it
-                    # passes this peer over while it seems silent): into an event now
-                    e = self._bridge(count="made_waiting")
-                    if e is not None:
-                        self._relay(e)
-                if not stop.is_set() and time.monotonic() >= retry_at:
-                    with self.lock:
-                        aw = self.awaiting
-                        if aw is not None and aw[3] < RELAY_RETRIES and time.monotonic() >= aw[2] + wait:
-                            self._send(self.pub_events, aw[1], "gossip", copies=self.cfg.peers - 1)
-                            self.awaiting = (aw[0], aw[1], time.monotonic(), aw[3] + 1, aw[4])
-                            self.relay_counts["resent"] += 1
-                if not stop.is_set() and time.monotonic() - self.last_event_at >= stall and self.busy():
-                    e = self._bridge()
-                    if e is not None:
-                        self._relay(e)
-            if not stop.is_set() and time.monotonic() >= sync_at:
-                last_sync = time.monotonic()
-                self.gossip_once()
+    @_guarded("loop")
+    def _gossip_step(self) -> None:
+        self.gossip_once()
+
+    @_guarded("loop")
+    def _relay_step(self, stop: threading.Event, last: list[float]) -> bool:
+        """One turn of the relay run loop (``last``: when the last anti-entropy push-sync
+        went out, updated here); True (None if it raised)."""
+        last_sync = last[0]
+        busy = self.busy()
+        # anti-entropy: a push-sync to a random member every gossip_ms when idle, every
+        # RELAY_SYNC_S while busy (repairs what loss took, at a small cost: the member
+        # skips the events it holds without decoding them)
+        sync_at = last_sync + (RELAY_SYNC_S if busy else self.cfg.gossip_ms / 1000.0)
+        if not busy:
+            self.kick.wait(max(0.0, sync_at - time.monotonic()))
+            self.kick.clear()
+        else:
+            self._relay_evidence()
+            # the stall timer, at least 3 answer times too (a loaded machine answers late)
+            stall = max(self.cfg.relay_stall_ms / 1000.0, 3.0 * self.answer_s) * (1.0 + self.rng.random())
+            aw = self.awaiting
+            wait = max(RELAY_RETRY_S, 3.0 * self.answer_s)
+            retry_at = aw[2] + wait if aw is not None and aw[3] < RELAY_RETRIES else float("inf")
+            own_at = self.pending_since + stall if self.pending_tx else float("inf")
+            self.kick.wait(max(0.0, min(sync_at, self.last_event_at + stall, retry_at, own_at) - time.monotonic()))
+            self.kick.clear()
+            if not stop.is_set() and self.pending_tx and time.monotonic() >= self.pending_since + stall:
+                # a decision waited a stall period for the chain to name this peer (it
+                # passes this peer over while it seems silent): into an event now
+                e = self._bridge(count="made_waiting")
+                if e is not None:
+                    self._relay(e)
+            if not stop.is_set() and time.monotonic() >= retry_at:
+                with self.lock:
+                    aw = self.awaiting
+                    if aw is not None and aw[3] < RELAY_RETRIES and time.monotonic() >= aw[2] + wait:
+                        self._send(self.pub_events, aw[1], "gossip", copies=self.cfg.peers - 1)
+                        self.awaiting = (aw[0], aw[1], time.monotonic(), aw[3] + 1, aw[4])
+                        self.relay_counts["resent"] += 1
+            if not stop.is_set() and time.monotonic() - self.last_event_at >= stall and self.busy():
+                e = self._bridge()
+                if e is not None:
+                    self._relay(e)
+        if not stop.is_set() and time.monotonic() >= sync_at:
+            last[0] = time.monotonic()
+            self.gossip_once()
+        return True
 
     def _publish_order(self) -> None:
         """Publish the events ordered since the last call (an event of this peer's own can
@@ -1008,7 +1155,7 @@ class LedgerPeer:
         """Another log's request: co-sign its head if it extends the last one this peer
         co-signed of it; otherwise say which that was (the log sends a proof from it)."""
         last, last_root = self.witnessed.get(log, (0, b""))
-        mine = next((p for p in proofs if isinstance(p, list) and len(p) == 3 and p[0] == self.cfg.index), None)
+        mine = next((p for p in proofs if p[0] == self.cfg.index), None)
         if mine is None or size < last:
             ok = False
         elif size == last:
@@ -1030,26 +1177,23 @@ class LedgerPeer:
             msg = {"t": "nack", "log": log, "peer": self.cfg.index, "size": last, "root": last_root, "sig": b""}
         self._send(self.pub_sth[log], msgpack.packb(msg), "sth")
 
+    @_guarded("sth")
     def _on_sth(self, sample) -> None:
         """Tree-head traffic: a log's request ("req", signed by the log's peer), a
         witness's co-signature ("cos") or its refusal ("nack": the last head it co-signed,
         unsigned: a forged one only makes the log send another proof)."""
         try:
-            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-            t, log, peer, size, root, sig = m["t"], int(m["log"]), int(m["peer"]), int(m["size"]), m["root"], m["sig"]
-            if not (t in ("req", "cos", "nack") and 0 <= peer < self.cfg.peers and 0 <= log < self.cfg.peers
-                    and size >= 0 and isinstance(root, bytes) and isinstance(sig, bytes)):
-                raise ValueError("bad tree head message")
-            if peer == self.cfg.index or (t == "req" and log == self.cfg.index) or (t != "req" and log != self.cfg.index):
-                return
-            if t != "nack" and not ed25519.verify(self.peer_pubs[peer], sig, sth_message(log, size, root)):
-                raise ValueError("bad tree head signature")
-            proofs = m["proofs"] if t == "req" else None
-            if t == "req" and (peer != log or not isinstance(proofs, list)):
-                raise ValueError("bad tree head request")
-        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            t, log, peer, size, root, sig, proofs = parse_sth(sample.payload.to_bytes(), self.cfg.peers)
+        except WireError:
             with self.lock:
                 self.counts["sth_rejected"] += 1
+            return self._malformed("sth")
+        if peer == self.cfg.index or (t == "req" and log == self.cfg.index) or (t != "req" and log != self.cfg.index):
+            return
+        if (t != "nack" and not ed25519.verify(self.peer_pubs[peer], sig, sth_message(log, size, root))) \
+                or (t == "req" and peer != log):
+            with self.lock:
+                self.counts["sth_rejected"] += 1     # a forged or misdirected head
             return
         with self.lock:
             self.counts["sth_received"] += 1
@@ -1063,14 +1207,40 @@ class LedgerPeer:
             else:
                 self.counts["sth_conflicts"] += 1
 
+    @_guarded("store")
     def _on_store(self, sample) -> None:
-        self._job(("store", sample.payload.to_bytes()))
+        raw = sample.payload.to_bytes()
+        if len(raw) > MAX_STORE_BYTES:      # not even queued
+            with self.lock:
+                self.counts["proofs_received"] += 1
+            self._reject("malformed")
+            return self._malformed("store")
+        self._job(("store", raw))
 
     def _job(self, job) -> None:
         try:
             self.jobs.put_nowait(job)
         except queue.Full:
             self.counts["jobs_dropped"] += 1
+
+    def _malformed(self, key: str) -> None:
+        """A message on ``key`` that failed its schema: dropped, and counted here."""
+        with self.lock:
+            self._count_malformed(key)
+
+    def _count_malformed(self, key: str) -> None:
+        """(under the lock)"""
+        self.malformed += 1
+        self.malformed_by_key[key] += 1
+
+    def _unexpected(self, where: str, exc: Exception) -> None:
+        """An exception a receive path did not expect (a bug): counted and printed (the
+        first few of each kind), and the peer goes on."""
+        what = f"{where}: {type(exc).__name__}"
+        with self.lock:
+            n = self.callback_errors[what] = self.callback_errors.get(what, 0) + 1
+        if n <= 3:
+            print(f"ledger {self.cfg.index}: unexpected {what}: {str(exc)[:200]}", file=sys.stderr)
 
     def _reject(self, why: str) -> None:
         with self.lock:
@@ -1082,11 +1252,8 @@ class LedgerPeer:
         its UAV's registered key (``uav_keys``) and its proofs valid; ValueError naming
         what is wrong otherwise."""
         try:
-            m = msgpack.unpackb(raw, raw=False)
-            uav, pub, event, proof, sig = int(m["uav"]), m["pub"], str(m["event"]), m["proof"], m["sig"]
-            if not all(isinstance(b, bytes) for b in (pub, proof, sig)):
-                raise TypeError("pub, proof and sig must be bytes")
-        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            uav, pub, event, proof, sig = parse_submission(raw)
+        except WireError:
             raise ValueError("malformed") from None
         if self.uav_pubs is not None and not (0 <= uav < len(self.uav_pubs) and pub == self.uav_pubs[uav]):
             raise ValueError("not the UAV's registered key")
@@ -1106,6 +1273,8 @@ class LedgerPeer:
         try:
             uav, pub, event, proof, sig = self._check_submission(raw)
         except ValueError as exc:
+            if str(exc) == "malformed":
+                self._malformed("store")
             return self._reject(str(exc))
         lh = merkle.leaf_hash(entry_signed_part(uav, event, proof) + sig)
         with self.lock:
@@ -1157,17 +1326,26 @@ class LedgerPeer:
     def work(self, stop: threading.Event) -> None:
         """The worker thread: DHT bootstrap, proofs, audit records, republishing (all the
         blocking network calls, kept off Zenoh's callback threads)."""
-        while not stop.is_set() and not self.dht.bootstrap(self.dht_peers):
+        while not stop.is_set() and not self._bootstrap():
             stop.wait(0.2)
         while not stop.is_set():
             self._work_once()
-            self.dht.republish()
+            self._republish()
         # stopping: the last entries' tree head and audit records (the process serves its
         # callbacks meanwhile; see DRAIN_S)
         end = time.monotonic() + DRAIN_S
         while time.monotonic() < end:
             self._work_once(now_please=True)
 
+    @_guarded("worker")
+    def _bootstrap(self) -> bool:
+        return self.dht.bootstrap(self.dht_peers) > 0
+
+    @_guarded("worker")
+    def _republish(self) -> None:
+        self.dht.republish()
+
+    @_guarded("worker")
     def _work_once(self, now_please: bool = False) -> None:
         try:
             kind, arg = self.jobs.get(timeout=WORK_POLL_S)
@@ -1217,7 +1395,15 @@ class LedgerPeer:
                     "ordered_events": len(self.hg.order), "ordered_transactions": self.published,
                     "ordered_by_kind": dict(self.kinds), "ordered_at": dict(self.ordered_at),
                     "order": [h.hex() for h in self.hg.order], "consensus_latency_ms": self.latency_ms,
-                    "forkers": sorted(self.hg.forkers), "malformed": self.malformed,
+                    "forkers": sorted(self.hg.forkers),
+                    # every message dropped for failing its schema, on any key, the DHT's
+                    # RPCs included (a launcher sums these over every process kind)
+                    "malformed": self.malformed + self.dht.stats["malformed"],
+                    "malformed_by_key": {**self.malformed_by_key, "dht": self.dht.stats["malformed"]},
+                    "callback_errors": sum(self.callback_errors.values()) + self.dht.stats.get("callback_errors", 0),
+                    "callback_errors_by_where": {**self.callback_errors,
+                                                 **({"dht": self.dht.stats.get("callback_errors", 0)}
+                                                    if self.dht.stats.get("callback_errors", 0) else {})},
                     "gossip": self.cfg.gossip, "relay": dict(self.relay_counts), "members_gone": sorted(self.gone),
                     "audit": {**self.counts, "reject_reasons": dict(self.reject_reasons), "log_size": len(self.log),
                               "cosigned_tree_size": self.cosigned[0] if self.cosigned else 0,

@@ -596,3 +596,127 @@ def test_a_log_asks_each_witness_alone_with_its_own_proof_and_not_again_once_it_
             log.close()
     finally:
         stop_processes(procs)
+
+
+def _put(session, key, obj):
+    """One message on a ledger key, as any process on the bus could put it (msgpack,
+    or raw bytes as they are)."""
+    import zenoh
+
+    session.put(key, obj if isinstance(obj, bytes) else msgpack.packb(obj),
+                congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def _order_and_check(session, keys, got, procs, n, txs, timeout=60):
+    """Submit ``txs`` (one through each peer in turn) and wait until every peer ordered
+    them all; every peer process must still be alive, and all publish one order."""
+    for k, tx in enumerate(txs):
+        _put(session, keys.ledger_submit(k % n), tx)
+        time.sleep(0.02)
+    wait_for(lambda: all(set(txs) <= set(got[i]) for i in range(n)) or any(p.poll() is not None for p in procs),
+             timeout, "every peer to order every decision")
+    assert [p.poll() for p in procs] == [None] * len(procs), "a process died"
+    orders = [[t for t in got[i] if t in txs] for i in range(n)]
+    assert all(o == orders[0] for o in orders) and sorted(orders[0]) == sorted(txs)
+
+
+def test_a_list_where_an_integer_belongs_on_the_relay_key_kills_no_peer(tmp_path):
+    """Issue 18, item 3: one relay message whose vector holds floats (the schema wants
+    integers) was taken as the sender's vector, and the next push-sync to that member
+    raised TypeError in the run loop of every other peer (3 of 4 died). It is dropped and
+    counted; every peer stays up and goes on ordering. (Idle push-syncs every 100 ms, so
+    that each peer picks member 1 within the idle second after the message: a valid
+    message of member 1 would otherwise replace its vector first.)"""
+    import zenoh
+
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+
+    n, run = 4, "listint"
+    ep, procs = _start_peers(tmp_path, run, n, {i: {"gossip_ms": 100.0} for i in range(n)})
+    try:
+        with zenoh.open(client_config([ep])) as s:
+            keys, got, ls, sub = _watch_orders(s, run, n)
+            _put(s, keys.ledger_events, {"from": 1, "last": [0.5, 0.5, 0.5, 0.5], "next": -1, "events": [],
+                                         "want": 0, "txs": []})
+            time.sleep(1.5)
+            _order_and_check(s, keys, got, procs, n, [f"quarantine uav {k}".encode() for k in range(12)])
+            sub.undeclare()
+            ls.undeclare()
+    finally:
+        stop_processes(procs)
+    res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(n)]
+    assert [r["malformed"] for r in res if r["peer"] != 1] == [1] * (n - 1), [r["malformed"] for r in res]
+    assert all(r["malformed_by_key"]["events"] == r["malformed"] for r in res if r["peer"] != 1)
+    assert all(r["callback_errors"] == 0 for r in res), [r["callback_errors_by_where"] for r in res]
+
+
+def test_extreme_numbers_and_wrong_types_on_store_sth_sync_and_events_are_dropped_and_counted(tmp_path):
+    """Issue 18, item 4: an infinite or huge number where an integer belongs on
+    ``ledger/store/<i>`` killed that peer's worker thread (OverflowError: it stored no
+    proof afterwards); on ``sth``, ``sync`` or ``events`` it raised out of the Zenoh
+    callback, counted nowhere. Each such message is dropped and counted as malformed by
+    the peer it reaches; every worker goes on logging and storing proofs, and consensus
+    goes on."""
+    import zenoh
+
+    from agents.compliance import critical_event
+    from hfgat.identity import uav_key
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+    from ledger.records import public_bytes
+
+    n, run = 4, "extremes"
+    registry = tmp_path / "uavs.json"
+    registry.write_text(json.dumps([public_bytes(uav_key(7, u)).hex() for u in range(8)]))
+    ep, procs = _start_peers(tmp_path, run, n, {i: {"uav_keys": str(registry), "sth_interval_s": 0.5} for i in range(n)})
+    inf, huge = float("inf"), 2 ** 64 - 1
+    good = msgpack.unpackb(critical_event(uav_key(7, 0), 0, 1.0, "reflexive", 50.0, 8.0, 400.0, 15.0), raw=False)
+    ev = [1, 0, b"", b"", 1, [], bytes(64)]             # an event of member 1 (its fields replaced below)
+
+    def event_with(pos, value):
+        e = list(ev)
+        e[pos] = value
+        return e
+
+    store = [{**good, "uav": v} for v in (inf, 1e300, huge, "0", [0])]
+    sth = [{"t": "req", "log": 1, "peer": 1, "size": 1, "root": bytes(32), "sig": bytes(64), "proofs": [], **bad}
+           for bad in ({"log": inf}, {"size": 1e300}, {"peer": float("nan")}, {"size": huge}, {"root": 5})]
+    sync = [{"from": 1, "last": [-1] * n, "head": None, "events": [], "want": [], **bad}
+            for bad in ({"from": inf}, {"last": [huge] * n}, {"events": [event_with(4, 2 ** 63)]},
+                        {"events": [event_with(1, inf)]}, {"want": [inf]})]
+    events = [{"from": 2, "last": [-1] * n, "next": -1, "events": [], "want": 0, **bad}
+              for bad in ({"from": inf}, {"next": 1e300}, {"events": [event_with(4, 2 ** 63)]},
+                          {"want": huge}, {"last": [-1, -1, -1, inf]})]
+    try:
+        with zenoh.open(client_config([ep])) as s:
+            keys, got, ls, sub = _watch_orders(s, run, n)
+            for i in range(n):
+                for m in store:
+                    _put(s, keys.ledger_store(i), m)
+                for m in sth:
+                    _put(s, keys.ledger_sth(i), m)
+                for m in sync:
+                    _put(s, keys.ledger_sync(i), m)
+            for m in events:
+                _put(s, keys.ledger_events, m)
+            time.sleep(0.5)
+            # every worker still takes proofs in: one valid critical event through each peer
+            for i in range(n):
+                _put(s, keys.ledger_store(i), critical_event(uav_key(7, 1 + i), 1 + i, 2.0, "reflexive", 50.0, 8.0,
+                                                             400.0, 15.0))
+            _order_and_check(s, keys, got, procs, n, [f"quarantine uav {k}".encode() for k in range(8)])
+            wait_for(lambda: (tmp_path / "audit").is_dir() and len(list((tmp_path / "audit").glob("*.json"))) >= n,
+                     60, "an audit record of each peer's critical event")
+            assert [p.poll() for p in procs] == [None] * len(procs)
+            sub.undeclare()
+            ls.undeclare()
+    finally:
+        stop_processes(procs)
+    res = [json.loads((tmp_path / f"ledger-{i}.json").read_text()) for i in range(n)]
+    for r in res:
+        by = r["malformed_by_key"]
+        assert (by["store"], by["sth"], by["sync"], by["events"]) == (5, 5, 5, 5), (r["peer"], by)
+        assert r["malformed"] == 20 and r["callback_errors"] == 0, (r["peer"], r["callback_errors_by_where"])
+        assert r["audit"]["logged"] == 1 and r["audit"]["audit_records_stored"] == 1, r["audit"]
+        assert r["audit"]["reject_reasons"] == {"malformed": 5} and r["audit"]["sth_rejected"] == 5
