@@ -143,3 +143,116 @@ def test_a_decision_goes_to_submit_copies_distinct_peers():
     assert submit_peers(7, 5, 1) == [2]
     assert submit_peers(0, 1) == [0]            # one peer: one copy, not the same one twice
     assert all(len(set(submit_peers(f, n))) == min(2, n) for n in range(1, 11) for f in range(12))
+
+
+# ---------------------------------------------------------------- bounds and membership (issue 18)
+def _obs(**over):
+    body = {"tick": 5, "t": 0.5, "uav": 1, "pos": [0.0, 0.0, 10.0], "vel": [1.0, 0.0, 0.0], "goal": [50.0, 0.0, 10.0],
+            "sensed": [2.0, 5.0, 0.0, 10.0, 0.0, 0.0, 0.0], "radio": [[3, 0.4, 9.0, 1.0, 10.0, 0.0, 0.0, 0.0]]}
+    body.update(over)
+    return msgpack.packb({"v": 1, "k": "obs", "src": "world", "b": body})
+
+
+def _act(**over):
+    body = {"tick": 5, "uav": 3, "vcmd": [1.0, 0.0, 0.0], "compute_ms": 1.0, "malformed": 0,
+            "report": [3, 0.5, 1.0, 2.0, 10.0, 0.0, 0.0, 0.0], "risks": [2.0, 0.3], "rrisks": []}
+    body.update(over)
+    return msgpack.packb({"v": 1, "k": "act", "src": "uav/3", "b": body})
+
+
+@pytest.mark.parametrize("over", [
+    {"sensed": [1e300, 5.0, 0.0, 10.0, 0.0, 0.0, 0.0]},       # item 1: a track id that overflowed an int
+    {"sensed": [2.5, 5.0, 0.0, 10.0, 0.0, 0.0, 0.0]},         # not a whole number
+    {"sensed": [-1.0, 5.0, 0.0, 10.0, 0.0, 0.0, 0.0]},
+    {"radio": [[2 ** 63, 0.4, 9.0, 1.0, 10.0, 0.0, 0.0, 0.0]]},  # item 2: a sender beyond any id
+    {"tick": 2 ** 62}, {"tick": 2 ** 64 - 1}, {"uav": 2 ** 63}, {"tick": -1}, {"tick": 5.0}, {"tick": True},
+    {"pos": [1e300, 0.0, 0.0]}, {"t": 1e12}, {"goal": [2 ** 64 - 1, 0, 0]}, {"vel": [float("nan"), 0, 0]},
+    {"sensed": [2.0, 5.0, 0.0, 10.0, 0.0, 0.0, 0.0] * (wire.MAX_ROWS + 1)},
+])
+def test_observations_with_extreme_values_are_malformed(over):
+    wire.decode(_obs())                       # the base message is valid
+    with pytest.raises(WireError):
+        wire.decode(_obs(**over), wire.Observation)
+
+
+def test_an_observation_names_only_the_runs_uavs():
+    o = wire.decode(_obs())
+    o.check_member(1, 4)
+    for uav, n in ((2, 4), (1, 3), (1, 2)):   # another UAV's key; the run has no UAV 3 (radio) or 2 (sensed)
+        with pytest.raises(WireError):
+            o.check_member(uav, n)
+
+
+@pytest.mark.parametrize("over", [
+    {"report": [2, 0.5, 1.0, 2.0, 10.0, 0.0, 0.0, 0.0]},      # a broadcast in another UAV's name
+    {"report": [2 ** 63, 0.5, 1.0, 2.0, 10.0, 0.0, 0.0, 0.0]},
+    {"risks": [99.0, 0.3]}, {"risks": [2.0, 1.5]}, {"rrisks": [2.0, -0.1]}, {"uav": 7},
+])
+def test_an_action_is_its_uavs_own_and_rates_the_runs_uavs(over):
+    wire.decode(_act()).check_member(3, 10)
+    with pytest.raises(WireError):
+        wire.decode(_act(**over)).check_member(3, 10)
+
+
+def test_model_weights_are_bounded():
+    m = wire.ModelUpdate("r", 0, 1, np.array([1.0, float(wire.MAX_WEIGHT) * 2], np.float32), "s")
+    with pytest.raises(WireError, match="magnitude"):
+        wire.decode(wire.encode(m))
+
+
+def test_control_messages_verify_only_under_the_runs_control_key():
+    from hfgat.control import ControlKey
+
+    key = ControlKey.generate("hfgat/run1")
+    public = ControlKey("hfgat/run1", key.public_hex)
+    done = wire.Done("world", "duration", "/x")
+    assert wire.decode(wire.encode(done, key), wire.Done, verify=public) == done
+    with pytest.raises(WireError, match="unsigned"):
+        wire.decode(wire.encode(done), wire.Done, verify=public)            # item 10: a plain forged done
+    with pytest.raises(WireError, match="signature"):
+        wire.decode(wire.encode(done, ControlKey.generate("hfgat/run1")), wire.Done, verify=public)
+    with pytest.raises(WireError, match="signature"):                      # signed for another run
+        wire.decode(wire.encode(done, ControlKey("hfgat/run2", key.public_hex, key.private_hex)), wire.Done,
+                    verify=public)
+    env = msgpack.unpackb(wire.encode(done, key))
+    env["sb"] = msgpack.packb({"reason": "collision", "results_path": "/x"})  # the body changed, the signature kept
+    with pytest.raises(WireError, match="signature"):
+        wire.decode(msgpack.packb(env), wire.Done, verify=public)
+    with pytest.raises(ValueError):
+        public.sign("done", "world", b"")                                   # the public half cannot sign
+
+
+def test_a_uav_answers_no_tick_further_ahead_than_the_world_could_be():
+    from agents.agent import TickFilter
+
+    f = TickFilter(10.0, now=0.0)
+    assert f.verdict(0, 0.1) == "new"
+    assert f.verdict(2 ** 62, 0.2) == "refused"          # item 7: a forged far-future tick
+    assert f.verdict(1, 0.2) == "new" and f.verdict(1, 0.3) == "repeat"
+    assert f.verdict(40, 0.4) == "refused"               # 0.2 s later the world can be a few ticks on, not 39
+    assert f.verdict(30, 3.0) == "new"                   # after 2.7 s (realtime) it can
+    assert f.verdict(29, 3.1) == "stale"                 # an older one is skipped ...
+
+
+def test_a_uav_follows_the_world_again_when_it_re_sends_a_tick_older_than_a_forged_one():
+    from agents.agent import TickFilter
+
+    f = TickFilter(10.0, now=0.0)
+    assert f.verdict(0, 0.0) == "new"
+    assert f.verdict(2, 0.0) == "new"                    # forged, but plausible
+    assert f.verdict(1, 0.1) == "stale"                  # the world's tick 1 ...
+    assert f.verdict(1, 3.4) == "new"                    # ... re-sent: the world waits for it, follow it
+    assert f.verdict(2, 3.5) == "new"
+
+
+def test_orders_agree_only_among_live_honest_peers_that_all_ordered():
+    from hfgat.launcher import ORDER_LAG_EVENTS, order_agreement
+
+    full = [f"e{i}" for i in range(200)]
+    ok = order_agreement({0: full, 1: full[:-5], 2: full})
+    assert ok["orders_agree"] and ok["orders_judged_among"] == [0, 1, 2] and ok["lagging_peers"] == []
+    empty = order_agreement({0: full, 1: [], 2: full})             # item 25: a peer that ordered nothing
+    assert not empty["orders_agree"] and empty["orders_consistent"] and empty["lagging_peers"] == [1]
+    assert not order_agreement({0: full, 1: full[:-(ORDER_LAG_EVENTS + 1)]})["orders_agree"]
+    assert not order_agreement({0: full, 1: full[:10] + ["x"]})["orders_agree"]   # a conflicting order
+    assert not order_agreement({})["orders_agree"]                 # no live honest peer: nothing agrees
