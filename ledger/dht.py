@@ -18,6 +18,15 @@ as one query on every node's key, which the router fans out (the record crosses 
 storing node's link once, not once per replica; replies come back from each node's own
 key).
 
+Every request and reply is checked against its schema (``parse_request``, ``parse_body``,
+``parse_reply``; records ``record_from_wire``: types, 32-byte keys and targets, bounded
+sizes, sequence numbers below 2**63) before any of it is used: a request that fails is
+dropped without a reply and counted (``stats["malformed"]``), a reply that fails counts
+as no answer (and in ``malformed`` too); a well-formed record whose signature does not
+verify is refused by the replica and counted (``records_forged``, besides
+``puts_rejected``). Nothing raises out of the queryable's callback (an unexpected
+exception is counted in ``callback_errors``).
+
 Reads are quorum reads: the ``read_quorum`` closest replicas that hold or should hold the
 key are asked together; the newest valid record wins, and replicas that returned
 nothing or an older one are sent the newest (read-repair). Every node republishes what
@@ -26,6 +35,7 @@ it holds to the current k closest every ``republish_s`` (records survive churn).
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -33,9 +43,12 @@ from dataclasses import dataclass
 import msgpack
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
+from hfgat.errors import WireError
+
 from . import ed25519
 from .kademlia import ALPHA, K, RoutingTable, node_id
-from .records import Record, RecordError, accept_put, public_bytes, validate_get
+from .records import (MAX_SALT, MAX_SEQ, MAX_VALUE, ForgedRecord, Record, RecordError, accept_put, byte_string,
+                      field, int_in, list_of, public_bytes, text, unpack_map, validate_get)
 
 REQ_TAG = b"hfgat-dht-rpc/1|"
 
@@ -46,6 +59,12 @@ class DHTError(Exception):
 
 MAX_STORE_BATCH = 32
 """records in one store_many RPC"""
+MAX_REQUEST_BYTES = 4 << 20
+"""a request (a full store_many batch of the largest records is ~2.1 MB)"""
+MAX_REPLY_BYTES = 1 << 20
+MAX_NODES = 4 * K
+"""node ids in one reply (an honest node sends at most k)"""
+OPS = ("ping", "find_node", "find_value", "store", "store_many")
 
 
 def id_hex(nid: int) -> str:
@@ -56,11 +75,73 @@ def record_to_wire(r: Record) -> list:
     return [r.pub, r.salt, r.seq, r.value, r.sig]
 
 
+# ------------------------------------------------------------ message schemas
+def _record(x) -> Record:
+    """A wire record [public key, salt, seq, value, signature]; WireError unless each
+    field has its type and size (its signature is checked on put and on get)."""
+    pub, salt, seq, value, sig = list_of(x, "record", 5, 5)
+    return Record(byte_string(pub, "record.pub", sizes=(32,)), byte_string(salt, "record.salt", MAX_SALT),
+                  int_in(seq, "record.seq", 0, MAX_SEQ), byte_string(value, "record.value", MAX_VALUE),
+                  byte_string(sig, "record.sig", sizes=(64,)))
+
+
 def record_from_wire(x) -> Record:
-    if not (isinstance(x, list) and len(x) == 5 and isinstance(x[2], int)
-            and all(isinstance(b, bytes) for b in (x[0], x[1], x[3], x[4]))):
-        raise RecordError("a record is [public key, salt, seq, value, signature]")
-    return Record(x[0], x[1], x[2], x[3], x[4])
+    """A record a replica returned; RecordError if it is not one."""
+    try:
+        return _record(x)
+    except WireError as exc:
+        raise RecordError(f"a record is [public key, salt, seq, value, signature] ({exc})") from None
+
+
+def parse_request(raw: bytes) -> tuple[bytes, bytes, bytes]:
+    """An RPC's envelope: (body, the caller's public key, its signature of the body)."""
+    m = unpack_map(raw, "dht request", MAX_REQUEST_BYTES)
+    return (byte_string(field(m, "body", "dht request"), "dht request.body", MAX_REQUEST_BYTES),
+            byte_string(field(m, "pub", "dht request"), "dht request.pub", sizes=(32,)),
+            byte_string(field(m, "sig", "dht request"), "dht request.sig", sizes=(64,)))
+
+
+def _cas(x) -> int | None:
+    return None if x is None else int_in(x, "dht cas", 0, MAX_SEQ)
+
+
+def parse_body(body: bytes) -> tuple[str, dict]:
+    """A signed request's body: (op, its checked arguments: target (32 bytes) for the
+    lookups and store, record and cas for store, items [(target, record, cas)] for
+    store_many)."""
+    m = unpack_map(body, "dht body", MAX_REQUEST_BYTES)
+    op = field(m, "op", "dht body")
+    if op not in OPS:
+        raise WireError(f"dht body.op: expected one of {', '.join(OPS)} (got {op!r:.40})")
+    args: dict = {}
+    if op in ("find_node", "find_value", "store"):
+        args["target"] = byte_string(field(m, "target", "dht body"), "dht body.target", sizes=(32,))
+    if op == "store":
+        args["record"], args["cas"] = _record(field(m, "record", "dht body")), _cas(m.get("cas"))
+    if op == "store_many":
+        items = list_of(field(m, "items", "dht body"), "dht body.items", MAX_STORE_BATCH, 1)
+        args["items"] = []
+        for i in items:
+            tgt, rec, cas = list_of(i, "dht body.items item", 3, 3)
+            args["items"].append((byte_string(tgt, "dht item target", sizes=(32,)), _record(rec), _cas(cas)))
+    return op, args
+
+
+def parse_reply(raw: bytes) -> dict:
+    """A node's reply: a map with ``ok`` (a boolean) and, as its op has them, ``nodes``
+    (32-byte ids), ``record`` (checked by the reader: a bad one is refused and counted in
+    gets_rejected), ``results`` (maps), ``error`` (text)."""
+    m = unpack_map(raw, "dht reply", MAX_REPLY_BYTES)
+    if not isinstance(field(m, "ok", "dht reply"), bool):
+        raise WireError("dht reply.ok: expected a boolean")
+    for b in list_of(m.get("nodes", []), "dht reply.nodes", MAX_NODES):
+        byte_string(b, "dht reply.nodes", sizes=(32,))
+    for r in list_of(m.get("results", []), "dht reply.results", MAX_STORE_BATCH):
+        if not isinstance(r, dict):
+            raise WireError("dht reply.results: expected maps")
+    if "error" in m:
+        text(m["error"], "dht reply.error", 1000)
+    return m
 
 
 @dataclass(frozen=True)
@@ -94,7 +175,8 @@ class DHTNode:
         self.lock = threading.Lock()
         self.stats = {"rpc_in": 0, "rpc_out": 0, "rpc_timeouts": 0, "malformed": 0, "forged": 0,
                       "puts_rejected": 0, "gets_rejected": 0, "read_repairs": 0, "republished": 0,
-                      "bytes_out": 0, "puts_without_lookup": 0, "stores_to_all": 0}
+                      "bytes_out": 0, "puts_without_lookup": 0, "stores_to_all": 0,
+                      "records_forged": 0, "malformed_replies": 0, "callback_errors": 0}
         self.lookup_rounds: list[int] = []
         self.known: set[int] = set()
         """every node id ever heard from (sizes the read quorum in a small network)"""
@@ -107,18 +189,24 @@ class DHTNode:
     # ------------------------------------------------------------ server side
     def _on_query(self, query) -> None:
         try:
+            self._answer(query)
+        except Exception as exc:    # a bug, not bad input (that is counted as malformed)
+            with self.lock:
+                self.stats["callback_errors"] += 1
+                n = self.stats["callback_errors"]
+            if n <= 3:
+                print(f"dht {id_hex(self.id)[:8]}: unexpected {type(exc).__name__}: {str(exc)[:200]}", file=sys.stderr)
+
+    def _answer(self, query) -> None:
+        try:
             raw = query.payload.to_bytes() if query.payload is not None else b""
-            req = msgpack.unpackb(raw, raw=False)
-            body, pub, sig = req["body"], req["pub"], req["sig"]
-            if not (isinstance(body, bytes) and isinstance(pub, bytes) and isinstance(sig, bytes)):
-                raise ValueError("body, pub and sig must be bytes")
+            body, pub, sig = parse_request(raw)
             if not ed25519.verify(pub, sig, REQ_TAG + body):
                 with self.lock:
                     self.stats["forged"] += 1
                 return
-            msg = msgpack.unpackb(body, raw=False)
-            op = msg["op"]
-        except (ValueError, KeyError, TypeError, msgpack.UnpackException):
+            op, args = parse_body(body)
+        except WireError:
             with self.lock:
                 self.stats["malformed"] += 1
             return
@@ -126,44 +214,37 @@ class DHTNode:
         with self.lock:
             self.stats["rpc_in"] += 1
             self._met(caller)
-            reply = self._serve(op, msg, caller)
+            reply = self._serve(op, args, caller)
         data = msgpack.packb(reply)
         query.reply(self.key_expr, data)    # its own key: a query to every node tells replies apart by it
         with self.lock:
             self.stats["bytes_out"] += len(data)
 
-    def _serve(self, op: str, msg: dict, caller: int) -> dict:
+    def _serve(self, op: str, args: dict, caller: int) -> dict:
+        """The reply to a checked request (``parse_body``; under the lock)."""
         if op == "ping":
             return {"ok": True}
         if op == "store_many":
-            items = msg.get("items")
-            if not (isinstance(items, list) and 1 <= len(items) <= MAX_STORE_BATCH
-                    and all(isinstance(i, list) and len(i) == 3 for i in items)):
-                return {"ok": False, "error": f"items: 1 to {MAX_STORE_BATCH} [target, record, cas] lists"}
-            return {"ok": True, "results": [self._store_one(*i) for i in items]}
-        tgt = msg.get("target")
-        if not (isinstance(tgt, bytes) and len(tgt) == 32):
-            return {"ok": False, "error": "target must be 32 bytes"}
+            return {"ok": True, "results": [self._store_one(*i) for i in args["items"]]}
+        tgt = args["target"]
+        if op == "store":
+            return self._store_one(tgt, args["record"], args["cas"])
         t = int.from_bytes(tgt, "big")
         nodes = [n.to_bytes(32, "big") for n in self.table.closest(t, self.p.k) if n != caller]
         if op == "find_node":
             return {"ok": True, "nodes": nodes}
-        if op == "find_value":
-            rec = self.store.get(tgt)
-            return {"ok": True, "nodes": nodes, "record": record_to_wire(rec) if rec else None}
-        if op == "store":
-            return self._store_one(tgt, msg.get("record"), msg.get("cas"))
-        return {"ok": False, "error": f"unknown op {op!r} (ping, find_node, find_value, store, store_many)"}
+        rec = self.store.get(tgt)
+        return {"ok": True, "nodes": nodes, "record": record_to_wire(rec) if rec else None}
 
-    def _store_one(self, tgt, wire, cas) -> dict:
+    def _store_one(self, tgt: bytes, rec: Record, cas: int | None) -> dict:
         """A replica's side of one store from the wire (under the lock)."""
         try:
-            if not (isinstance(tgt, bytes) and len(tgt) == 32):
-                raise RecordError("target must be 32 bytes")
-            self._keep(tgt, record_from_wire(wire), cas if isinstance(cas, int) else None)
+            self._keep(tgt, rec, cas)
             return {"ok": True}
         except RecordError as exc:
             self.stats["puts_rejected"] += 1
+            if isinstance(exc, ForgedRecord):
+                self.stats["records_forged"] += 1
             return {"ok": False, "error": str(exc)}
 
     def _keep(self, tgt: bytes, new: Record, cas: int | None) -> None:
@@ -189,13 +270,8 @@ class DHTNode:
         for n, handler in pending:
             rep = None
             for r in handler:
-                try:
-                    if r.ok is not None:
-                        got = msgpack.unpackb(r.ok.payload.to_bytes(), raw=False)
-                        if isinstance(got, dict):
-                            rep = got
-                except (ValueError, TypeError, msgpack.UnpackException):
-                    pass
+                if r.ok is not None:
+                    rep = self._reply(r.ok.payload.to_bytes()) or rep
             out[n] = rep
         self._account(out, len(payload) * len(nodes))
         return out
@@ -215,17 +291,26 @@ class DHTNode:
         for r in self.s.get(f"{prefix}*", payload=payload, timeout=self.p.rpc_timeout_ms / 1000.0,
                             target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
                             allowed_destination=zenoh.Locality.REMOTE):
-            try:
-                if r.ok is None:
-                    continue
-                n = int(str(r.ok.key_expr)[len(prefix):], 16)
-                got = msgpack.unpackb(r.ok.payload.to_bytes(), raw=False)
-                if n in want and isinstance(got, dict):
+            if r.ok is None:
+                continue
+            ident = str(r.ok.key_expr)[len(prefix):]
+            n = int(ident, 16) if len(ident) == 64 and all(c in "0123456789abcdef" for c in ident) else None
+            if n in want:
+                got = self._reply(r.ok.payload.to_bytes())
+                if got is not None:
                     out[n] = got
-            except (ValueError, TypeError, msgpack.UnpackException):
-                pass
         self._account(out, len(payload))
         return out
+
+    def _reply(self, raw: bytes) -> dict | None:
+        """A reply that passes its schema; None (counted as malformed) otherwise."""
+        try:
+            return parse_reply(raw)
+        except WireError:
+            with self.lock:
+                self.stats["malformed"] += 1
+                self.stats["malformed_replies"] += 1
+            return None
 
     def _account(self, out: dict[int, dict | None], sent: int) -> None:
         """Counts and routing-table upkeep after RPCs whose replies are ``out``."""

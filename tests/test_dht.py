@@ -257,3 +257,93 @@ def test_put_many_stores_each_record_on_its_own_k_closest_with_one_rpc_per_node(
     counts = writer.put_many([recs[0], newer[1], newer[2]])
     assert counts == [0, PARAMS.k, PARAMS.k]
     assert swarm[2].get(newer[0].key) == newer[0] and swarm[2].get(newer[1].key) == newer[1]
+
+
+def _signed_request(key, msg):
+    """An RPC as any process could send it: its own key signs the envelope (a node takes
+    every caller's key: the id is derived from it)."""
+    from ledger.dht import REQ_TAG
+    from ledger.records import public_bytes
+
+    body = msgpack.packb(msg)
+    return msgpack.packb({"body": body, "pub": public_bytes(key), "sig": key.sign(REQ_TAG + body)})
+
+
+def _ask(session, node, key, msg):
+    """One RPC straight to ``node``'s key; its decoded replies."""
+    got = session.get(f"hfgat/dhttest/dht/{id_hex(node.id)}", payload=_signed_request(key, msg), timeout=0.5)
+    return [msgpack.unpackb(r.ok.payload.to_bytes(), raw=False) for r in got if r.ok is not None]
+
+
+def test_a_forged_record_sent_straight_to_a_replica_is_refused_counted_and_not_stored(swarm, router):
+    """Issue 18, item 24: a writer checks its own record before it puts it (the test
+    above), so no replica ever saw a forged one there. Here a Byzantine caller sends store
+    and store_many RPCs straight to a replica's key: a record whose signature does not
+    cover its value, one that would replace a stored record, and a stale copy are refused
+    (counted: records_forged for the forgeries, puts_rejected for all) and not stored,
+    while the honest record beside them in a batch is; a record whose seq does not fit its
+    8 signed bytes is malformed: dropped without a reply and counted."""
+    import zenoh
+
+    from hfgat.zconf import client_config
+    from ledger.dht import record_to_wire
+
+    caller, owner = Ed25519PrivateKey.generate(), Ed25519PrivateKey.generate()
+    true = sign(owner, b"true value", 3, b"direct")
+    assert swarm[1].put(true) == PARAMS.k
+    replica = next(nd for nd in _holders(swarm, true.key) if nd is not swarm[1])
+    fresh = sign(owner, b"fresh value", 1, b"other")
+    forged_new = dataclasses.replace(sign(owner, b"v", 1, b"forged-new"), value=b"not what was signed")
+    forged_over = dataclasses.replace(true, value=b"forged value", seq=9)        # would replace the true one
+    before = dict(replica.stats)
+    with zenoh.open(client_config([router])) as s:
+        rep = _ask(s, replica, caller, {"op": "store", "target": forged_new.key, "record": record_to_wire(forged_new)})
+        assert rep == [{"ok": False, "error": "bad signature"}]
+        rep = _ask(s, replica, caller, {"op": "store_many", "items": [
+            [forged_over.key, record_to_wire(forged_over), None], [fresh.key, record_to_wire(fresh), None],
+            [true.key, record_to_wire(sign(owner, b"older", 2, b"direct")), None]]})
+        assert [[r["ok"] for r in x["results"]] for x in rep] == [[False, True, False]]
+        huge = record_to_wire(true)
+        huge[2] = 2 ** 64 - 1
+        assert _ask(s, replica, caller, {"op": "store", "target": true.key, "record": huge}) == []
+    assert forged_new.key not in replica.store and replica.store[true.key] == true
+    assert replica.store[fresh.key] == fresh
+    d = {k: replica.stats[k] - before.get(k, 0) for k in ("records_forged", "puts_rejected", "malformed",
+                                                          "callback_errors")}
+    assert d == {"records_forged": 2, "puts_rejected": 3, "malformed": 1, "callback_errors": 0}, d
+    assert swarm[9].get(true.key) == true
+
+
+def test_a_byzantine_nodes_malformed_replies_count_as_no_answer(swarm, router):
+    """A node on the bus that answers RPCs with replies of the wrong shape (node ids that
+    are not a list of 32-byte ids, a reply that is not a map, huge numbers): the caller
+    counts each as malformed and as no answer, and its lookups and reads go on."""
+    import itertools
+
+    import zenoh
+
+    from hfgat.zconf import client_config
+    from ledger.kademlia import node_id
+    from ledger.records import public_bytes
+
+    liar_key = Ed25519PrivateKey.generate()
+    liar = node_id(public_bytes(liar_key))
+    junk = itertools.cycle([msgpack.packb({"ok": True, "nodes": 7}), msgpack.packb([1, 2]),
+                            msgpack.packb({"ok": 2 ** 64 - 1}), msgpack.packb({"ok": True, "nodes": [b"x" * 5]}),
+                            b"\xc1", msgpack.packb({"ok": True, "results": [1]})])
+    with zenoh.open(client_config([router])) as s:
+        q = s.declare_queryable(f"hfgat/dhttest/dht/{id_hex(liar)}", lambda query: query.reply(query.key_expr, next(junk)))
+        try:
+            reader = swarm[6]
+            rec = sign(Ed25519PrivateKey.generate(), b"v", 1, b"liar")
+            assert swarm[0].put(rec) == PARAMS.k
+            before = reader.stats["malformed"]
+            for _ in range(6):
+                assert reader.rpc_many([liar], {"op": "ping"}) == {liar: None}
+                reader.table.seen(liar, 0.0)
+            assert reader.stats["malformed"] - before == 6 and reader.stats["malformed_replies"] >= 6
+            reader.table.seen(liar, 0.0)
+            assert liar not in reader.lookup(int.from_bytes(rec.key, "big"))[0]
+            assert reader.get(rec.key) == rec
+        finally:
+            q.undeclare()
