@@ -18,7 +18,16 @@ a decision that was never ordered. A process acts on index i of the order once f
 peers of the run's membership have signed the same transaction at i, and on the indices
 in order (``OrderedQuorum``): f + 1 signers hold at least one honest peer, and taking
 the order as it comes instead would let f Byzantine peers make a later decision take
-effect before an earlier one (say, two coordinator changes of one region)."""
+effect before an earlier one (say, two coordinator changes of one region).
+
+Every copy is checked before it is used (``OrderedQuorum.offer``): a msgpack map of at
+most MAX_ORDERED_BYTES, ``peer`` an integer (not a boolean) naming a member, ``index``
+an integer from the next index to take effect up to MAX_AHEAD beyond it, ``tx`` 1 to
+MAX_TX_BYTES bytes, ``sig`` 64 bytes, then the signature; and a member holds at most
+MAX_HELD_BYTES of copies waiting for their quorum at a process. Anything else raises
+WireError, which the process counts as malformed. A decision's own fields are checked
+when it is acted on (``authorize``, ``region_uav``: decimal integers of at most 9
+digits)."""
 
 from __future__ import annotations
 
@@ -55,19 +64,37 @@ def parse_decision(tx: bytes) -> tuple[str, dict[str, str]]:
     return kind, dict(w.split("=", 1) for w in words if "=" in w)
 
 
+def _small_int(v: str | None) -> int:
+    """A decision's integer field: decimal digits only, at most MAX_FIELD_DIGITS
+    (``int`` would take '+3', ' 3', '3_0' and thousands of digits); ValueError otherwise."""
+    if v is None or not (v.isascii() and v.isdigit() and len(v) <= MAX_FIELD_DIGITS):
+        raise ValueError(f"not a small non-negative integer: {str(v)[:20]!r}")
+    return int(v)
+
+
 def region_uav(tx: bytes, kind: str) -> tuple[int, int] | None:
     """(region, uav) of a decision of this kind, None if it is another kind; WireError
-    if it is this kind but its fields are not integers."""
+    if it is this kind but its fields are not non-negative integers of at most
+    MAX_FIELD_DIGITS digits (whether they name a region and a UAV of the run is the
+    caller's to check)."""
     k, f = parse_decision(tx)
     if k != kind:
         return None
     try:
-        return int(f["region"]), int(f["uav"])
-    except (KeyError, ValueError):
+        return _small_int(f.get("region")), _small_int(f.get("uav"))
+    except ValueError:
         raise WireError(f"{kind} decision needs integer region= and uav= (got {tx[:80]!r})") from None
 
 
 ORDERED_DOMAIN = b"hfgat-ordered/1|"
+MAX_TX_BYTES = 64 * 1024
+"""a decision (transaction) is at most this long, here and at the ledger peers (the
+blockchain-logging baseline's whole records are ~2 kB)"""
+MAX_ORDERED_BYTES = MAX_TX_BYTES + 1024
+MAX_HELD_BYTES = 4 << 20
+"""per member, the copies a process holds for indices still waiting for their quorum
+(a Byzantine member could otherwise make it hold MAX_AHEAD copies of MAX_TX_BYTES)"""
+MAX_FIELD_DIGITS = 9
 GAP_S = 2.0
 """a process that missed an index of the order (it subscribed late, or every copy of it
 was lost) goes on past it once a later index has had its quorum this long"""
@@ -109,32 +136,44 @@ class OrderedQuorum:
         """index -> peer -> the transaction it signed there (its first; a second is a conflict)"""
         self.ready_at: dict[int, float] = {}
         """indices past ``next`` that have a quorum, and since when"""
-        self.counts = {"copies": 0, "applied": 0, "skipped": 0, "conflicting": 0, "late": 0}
+        self.counts = {"copies": 0, "applied": 0, "skipped": 0, "conflicting": 0, "late": 0, "over_budget": 0}
+        self.held = [0] * len(self.keys)
+        """per member, the bytes of its copies in ``votes`` (at most MAX_HELD_BYTES)"""
 
     def offer(self, raw: bytes, now: float) -> list[bytes]:
+        if not isinstance(raw, (bytes, bytearray)) or len(raw) > MAX_ORDERED_BYTES:
+            raise WireError(f"not an ordered-decision message (more than {MAX_ORDERED_BYTES} bytes)")
         try:
             m = msgpack.unpackb(raw, raw=False)
             peer, index, tx, sig = m["peer"], m["index"], m["tx"], m["sig"]
-        except (ValueError, KeyError, TypeError, msgpack.UnpackException) as exc:
-            raise WireError(f"not an ordered-decision message ({exc})") from None
-        if not (isinstance(peer, int) and 0 <= peer < len(self.keys)):
-            raise WireError(f"ordered decision from peer {peer!r}: the members are 0..{len(self.keys) - 1}")
-        if not (isinstance(index, int) and 0 <= index and isinstance(tx, bytes) and isinstance(sig, bytes)):
-            raise WireError("an ordered decision needs an integer index >= 0, and bytes tx and sig")
+        except Exception as exc:    # msgpack's own kinds, and KeyError or TypeError for a map that is not one
+            raise WireError(f"not an ordered-decision message ({type(exc).__name__})") from None
+        if not (isinstance(peer, int) and not isinstance(peer, bool) and 0 <= peer < len(self.keys)):
+            raise WireError(f"ordered decision from peer {str(peer)[:20]!r}: the members are 0..{len(self.keys) - 1}")
+        if not (isinstance(index, int) and not isinstance(index, bool) and 0 <= index):
+            raise WireError("an ordered decision needs an integer index >= 0")
         if index >= self.next + MAX_AHEAD:
             raise WireError(f"ordered decision at index {index}, more than {MAX_AHEAD} beyond the next ({self.next})")
+        if not (isinstance(tx, bytes) and 0 < len(tx) <= MAX_TX_BYTES and isinstance(sig, bytes) and len(sig) == 64):
+            raise WireError(f"an ordered decision needs tx of 1 to {MAX_TX_BYTES} bytes and a 64-byte sig")
         if not self._verify(self.keys[peer], sig, ordered_signed_part(self.base, peer, index, tx)):
             raise WireError(f"ordered decision with a bad signature of peer {peer}")
         self.counts["copies"] += 1
         if index < self.next:
             self.counts["late"] += 1      # taken effect (or gone past) already
             return self.poll(now)
-        got = self.votes.setdefault(index, {})
+        got = self.votes.get(index, {})
         if peer in got:
             if got[peer] != tx:
                 self.counts["conflicting"] += 1     # a Byzantine peer: its first copy stands
             return self.poll(now)
+        if self.held[peer] + len(tx) > MAX_HELD_BYTES:
+            self.counts["over_budget"] += 1
+            raise WireError(f"peer {peer} holds {self.held[peer]} bytes of copies waiting for their quorum here "
+                            f"(at most {MAX_HELD_BYTES})")
+        got = self.votes.setdefault(index, got)
         got[peer] = tx
+        self.held[peer] += len(tx)
         if index not in self.ready_at and self._quorum(index) is not None:
             self.ready_at[index] = now
         return self.poll(now)
@@ -167,7 +206,8 @@ class OrderedQuorum:
 
     def _advance(self, to: int) -> None:
         for i in [i for i in self.votes if i < to]:
-            del self.votes[i]
+            for peer, tx in self.votes.pop(i).items():
+                self.held[peer] -= len(tx)
         for i in [i for i in self.ready_at if i < to]:
             del self.ready_at[i]
         self.next = to
@@ -197,7 +237,7 @@ def authorize(tx: bytes, base: str, authorities: list[bytes]) -> bytes:
     if not sep:
         raise WireError(f"unsigned decision {tx[:60]!r}")
     try:
-        region = int(parse_decision(text)[1].get("region", 0))
+        region = _small_int(parse_decision(text)[1].get("region", "0"))
         sig_b = bytes.fromhex(sig.decode())
     except (ValueError, UnicodeDecodeError):
         raise WireError(f"decision with a bad region or signature field {tx[:60]!r}") from None

@@ -63,7 +63,7 @@ import zenoh
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.config import config_file_cli
-from hfgat.decisions import authorize, ordered_message
+from hfgat.decisions import MAX_TX_BYTES, authorize, ordered_message
 from hfgat.errors import ConfigError, WireError
 from hfgat.identity import key_list_file, load_key, peer_key, public_keys
 from hfgat.keys import Keys
@@ -168,9 +168,6 @@ def encode_event(e: Event) -> list:
 # refuse and count it too. Any other exception in a callback or the worker is a bug: it
 # is caught, counted in ``callback_errors`` and printed, and the peer goes on.
 
-MAX_TX_BYTES = 64 * 1024
-"""a decision (transaction) is at most this long (the blockchain-logging baseline's whole
-records are ~2 kB)"""
 MAX_EVENT_TXS = 50
 """transactions in one event"""
 MAX_WIRE_EVENTS = MAX_BATCH + MAX_WANT * 32
@@ -280,7 +277,8 @@ def parse_submission(raw: bytes) -> tuple[int, bytes, str, bytes, bytes]:
 
 
 def check_decision(raw: bytes) -> bytes:
-    """A decision to order on ``ledger/submit/<i>``: 1 to MAX_TX_BYTES bytes."""
+    """A decision to order on ``ledger/submit/<i>``: 1 to MAX_TX_BYTES bytes (the bound
+    of the processes that read the order, ``hfgat.decisions``)."""
     if not 0 < len(raw) <= MAX_TX_BYTES:
         raise WireError(f"decision: expected 1 to {MAX_TX_BYTES} bytes (got {len(raw)})")
     return raw

@@ -186,3 +186,79 @@ def test_coordinator_changes_come_out_of_the_stream_and_a_malformed_one_is_count
             got += stream.coordinators(ordered_message(keys[j], BASE, j, i, tx), 0.0)
     assert got == [(good, 0, 4)]
     assert stream.counts["malformed"] == 1 and stream.counts["applied"] == 3
+
+
+def test_extreme_and_mistyped_copies_raise_wire_error_only_and_change_nothing():
+    """Issue 18: every copy on ``ledger/ordered/<i>`` is checked against its schema
+    before use. A boolean where a peer or index belongs (True packs as a boolean, and was
+    taken for 1: a member's signature at peer 1 made it count), huge, infinite or
+    negative numbers, a decision over MAX_TX_BYTES signed by a member (it was taken: a
+    process then held it), a short signature, a message over MAX_ORDERED_BYTES, other
+    types and non-msgpack bytes: each raises WireError, never another exception, and the
+    quorum holds nothing."""
+    import random
+
+    from hfgat.decisions import MAX_ORDERED_BYTES, MAX_TX_BYTES, ordered_signed_part
+
+    keys, pubs = _members(4)
+    q = OrderedQuorum(BASE, pubs)
+    tx = b"quarantine region=0 uav=1"
+    sig1 = keys[1].sign(ordered_signed_part(BASE, 1, 0, tx))
+    big = b"x" * (MAX_TX_BYTES + 1)
+    bad = [msgpack.packb({"peer": True, "index": 0, "tx": tx, "sig": sig1}),
+           msgpack.packb({"peer": 1, "index": False, "tx": tx, "sig": sig1}),
+           ordered_message(keys[1], BASE, 1, 0, big),
+           msgpack.packb({"peer": 1, "index": 0, "tx": tx, "sig": sig1[:63]}),
+           msgpack.packb({"peer": 1, "index": 0, "tx": b"", "sig": sig1}),
+           msgpack.packb({"peer": 1, "index": 0, "tx": tx, "sig": sig1, "pad": b"x" * MAX_ORDERED_BYTES})]
+    for v in (float("inf"), float("nan"), 1e300, 2 ** 64 - 1, -2 ** 63, "1", [1], {"a": 1}, None, b"\x00" * 40):
+        for f in ("peer", "index", "tx", "sig"):
+            bad.append(msgpack.packb({"peer": 1, "index": 0, "tx": tx, "sig": sig1, f: v}))
+    rng = random.Random(18)
+    bad += [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200))) for _ in range(300)]
+    bad += [msgpack.packb(x) for x in ([1, 2], 7, "peer", None, {"peer": {"x": 1}}, [[[[]]]])]
+    bad += [b"\x91" * 100_000, b"\xdf\xff\xff\xff\xff"]           # deep nesting; a map claiming 4 billion entries
+    for raw in bad:
+        with pytest.raises(WireError):
+            q.offer(raw, 0.0)
+    assert q.votes == {} and q.counts["copies"] == 0 and q.held == [0] * 4
+    # the true copy at peer 1 still counts (nothing above was taken for it)
+    assert q.offer(ordered_message(keys[1], BASE, 1, 0, tx), 0.0) == []
+    assert q.offer(ordered_message(keys[2], BASE, 2, 0, tx), 0.0) == [tx]
+
+
+def test_a_byzantine_member_cannot_make_a_process_hold_more_than_its_budget_of_copies():
+    """A member may sign copies at up to MAX_AHEAD indices ahead: with decisions of
+    MAX_TX_BYTES that was 640 MB held at every process. Past MAX_HELD_BYTES of its copies
+    waiting for their quorum, its next ones raise WireError (counted over_budget); the
+    other members' copies still count, and the budget frees as the order goes past."""
+    from hfgat.decisions import MAX_HELD_BYTES, MAX_TX_BYTES
+
+    keys, pubs = _members(4)
+    q = OrderedQuorum(BASE, pubs)
+    fill = b"quarantine region=0 uav=2 " + b"x" * (MAX_TX_BYTES - 40)
+    fits = MAX_HELD_BYTES // len(fill)
+    for i in range(fits):
+        assert q.offer(ordered_message(keys[3], BASE, 3, 1 + i, fill), 0.0) == []
+    with pytest.raises(WireError, match="holds"):
+        q.offer(ordered_message(keys[3], BASE, 3, 1 + fits, fill), 0.0)
+    assert q.counts["over_budget"] == 1 and q.held[3] <= MAX_HELD_BYTES
+    tx = b"quarantine region=0 uav=1"
+    assert q.offer(ordered_message(keys[0], BASE, 0, 0, tx), 0.0) == []
+    assert q.offer(ordered_message(keys[1], BASE, 1, 0, tx), 0.0) == [tx]
+    # the order goes past peer 3's copies (the others ordered something else there)
+    for i in range(1, fits + 1):
+        for j in (0, 1):
+            q.offer(ordered_message(keys[j], BASE, j, i, b"adopt model version=%d" % i), 0.0)
+    assert q.next == fits + 1 and q.held[3] == 0
+    assert q.offer(ordered_message(keys[3], BASE, 3, fits + 1, fill), 0.0) == []
+
+
+@pytest.mark.parametrize("text", [b"coordinator region=0 uav=+3", b"coordinator region=0 uav=",
+                                  b"coordinator region=0 uav=1_0", b"coordinator region=0 uav=" + b"9" * 5000,
+                                  b"coordinator region=-1 uav=3", b"coordinator region=0 uav=\xc2\xb2"])
+def test_a_decisions_integer_fields_are_plain_small_decimals(text):
+    from hfgat.decisions import region_uav
+
+    with pytest.raises(WireError, match="integer region= and uav="):
+        region_uav(text, "coordinator")
