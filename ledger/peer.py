@@ -81,6 +81,8 @@ MAX_BATCH = 300
 MAX_WANT = 64
 MAX_ORDERED_AT = 100_000
 MAX_JOBS = 2000
+MAX_WAITING = 2000
+"""events whose parents have not arrived, buffered (``LedgerPeer._insert_all``)"""
 CHAIN_TX = b"chain "
 """the blockchain-logging baseline: the whole critical-event record goes through
 consensus, and every peer checks it and appends it to its hash chain"""
@@ -565,7 +567,15 @@ class LedgerPeer:
 
     def _insert_all(self, events: list[Event], checked: bytes | None = None) -> None:
         """Insert what can be (parents first, whatever order they came in), buffer the
-        rest; ``checked``: the hash of an event whose signature was verified already."""
+        rest; ``checked``: the hash of an event whose signature was verified already.
+        An event goes into the buffer only once its signature verifies (it is not checked
+        again when inserted): forged events with made-up parents would otherwise fill it,
+        pushing out the true ones, and fill this peer's requests for missing parents with
+        hashes nobody holds. No member holds more than MAX_WAITING / peers of it when it
+        is full."""
+        verified = {e.hash for e in self.waiting}      # everything buffered was verified
+        if checked is not None:
+            verified.add(checked)
         queue = self.waiting + events
         self.waiting = []
         progress = True
@@ -576,7 +586,7 @@ class LedgerPeer:
                 if self.hg.has(e.hash):
                     continue
                 try:
-                    self.hg.insert(e, own=e.hash == checked)
+                    self.hg.insert(e, own=e.hash in verified)
                     self._took(e)
                     progress = True
                     self.last_event_at = self.heard_at[e.creator] = time.monotonic()
@@ -597,12 +607,22 @@ class LedgerPeer:
                         self.evidence.append(e)     # the second twin of a fork
                         self.kick.set()
                 except HashgraphError as exc:
-                    if "unknown parent" in str(exc):
+                    if "unknown parent" not in str(exc):
+                        self._count_malformed("events_refused")
+                    elif e.hash in verified or ed25519.verify(self.hg.keys[e.creator], e.signature, e.content()):
+                        verified.add(e.hash)
                         rest.append(e)
                     else:
-                        self._count_malformed("events_refused")
+                        self._count_malformed("events_refused")     # forged: never buffered
             queue = rest
-        self.waiting = queue[-2000:]
+        if len(queue) > MAX_WAITING:
+            cap, kept, per = MAX_WAITING // self.cfg.peers, [], [0] * self.cfg.peers
+            for e in reversed(queue):        # the newest of each member
+                if per[e.creator] < cap:
+                    per[e.creator] += 1
+                    kept.append(e)
+            queue = kept[::-1]
+        self.waiting = queue
 
     @_guarded("sync")
     def _on_sync(self, sample) -> None:

@@ -720,3 +720,49 @@ def test_extreme_numbers_and_wrong_types_on_store_sth_sync_and_events_are_droppe
         assert r["malformed"] == 20 and r["callback_errors"] == 0, (r["peer"], r["callback_errors_by_where"])
         assert r["audit"]["logged"] == 1 and r["audit"]["audit_records_stored"] == 1, r["audit"]
         assert r["audit"]["reject_reasons"] == {"malformed": 5} and r["audit"]["sth_rejected"] == 5
+
+
+def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fills_the_buffer(tmp_path):
+    """An event whose parents have not arrived waits in a buffer, and the peer asks for
+    its parents. Before, it went in unchecked: forged events (any creator, made-up
+    parents) pushed the true ones out of it and filled the requests with hashes nobody
+    holds. Now its signature is checked first (a forged one is refused and counted), and
+    once the buffer is full no member keeps more than its share."""
+    import os
+
+    import zenoh
+
+    from hfgat.keys import Keys
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import client_config
+    from ledger.hashgraph import make_event
+    from ledger.peer import MAX_WAITING, LedgerPeer, PeerConfig, encode_event, peer_key
+
+    class Sample:
+        def __init__(self, msg):
+            self.payload = type("P", (), {"to_bytes": lambda _, b=msgpack.packb(msg): b})()
+
+    def sync(events):
+        return Sample({"from": 2, "last": [-1] * 4, "head": None, "want": [], "events": [encode_event(e) for e in events]})
+
+    def orphans(key, creator, k):
+        return [make_event(key, creator, 1 + i, os.urandom(32), os.urandom(32), time.time_ns(), ()) for i in range(k)]
+
+    ep, procs = _start_peers(tmp_path, "buf", 0)
+    try:
+        with zenoh.open(client_config([ep])) as s:
+            p = LedgerPeer(PeerConfig("buf", (ep,), 0, 4), s, Keys("buf"))
+            p._on_sync(sync(orphans(peer_key(99, 1), 1, 300)))          # signed with a key not member 1's
+            assert p.waiting == [] and p.malformed_by_key["events_refused"] == 300
+            assert p._missing() == []
+            mine = orphans(peer_key(0, 2), 2, 10)                         # member 2's, parents lost
+            p._on_sync(sync(mine))
+            assert [e.hash for e in p.waiting] == [e.hash for e in mine]
+            p._on_sync(sync(orphans(peer_key(0, 1), 1, 2300)))            # member 1 floods the buffer
+            assert len(p.waiting) <= MAX_WAITING
+            assert set(e.hash for e in mine) <= {e.hash for e in p.waiting}
+            assert sum(e.creator == 1 for e in p.waiting) == MAX_WAITING // 4
+            assert p.malformed_by_key["events_refused"] == 300 and p.callback_errors == {}
+            p.close()
+    finally:
+        stop_processes(procs)
