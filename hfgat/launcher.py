@@ -122,14 +122,16 @@ class Launcher:
 
         if opts.clock not in ("lockstep", "realtime"):
             raise ConfigError(f"--clock: expected lockstep or realtime (got {opts.clock!r})")
-        if opts.routers < 0:
-            raise ConfigError(f"--routers: expected a non-negative integer (got {opts.routers})")
+        from .options import MAX_ROUTERS, check_checkpoint, check_out_dir
+
+        if not 0 <= opts.routers <= MAX_ROUTERS:
+            raise ConfigError(f"--routers: expected 0 (one per 250 UAVs) to {MAX_ROUTERS} (got {opts.routers})")
         from agents.agent import DEFAULT_CHECKPOINT, STACKS
 
         if opts.stack not in STACKS:
             raise ConfigError(f"--stack: expected one of {', '.join(STACKS)} (got {opts.stack!r})")
-        if opts.privacy_epsilon < 0:
-            raise ConfigError(f"--privacy-epsilon: expected >= 0 (got {opts.privacy_epsilon})")
+        if not 0 <= opts.privacy_epsilon < math.inf:
+            raise ConfigError(f"--privacy-epsilon: expected a finite number >= 0, 0 for off (got {opts.privacy_epsilon})")
         ck = Path(opts.checkpoint) if opts.checkpoint else DEFAULT_CHECKPOINT
         if opts.stack in ("hfgat", "monolithic") and opts.avoid and not ck.is_file():
             raise ConfigError(f"--checkpoint: no model checkpoint at {ck} (train one with hfgat train)")
@@ -155,8 +157,8 @@ class Launcher:
         if opts.ledger_sth_interval is not None and not 0 < opts.ledger_sth_interval <= 3600:
             raise ConfigError(f"--ledger-sth-interval: expected more than 0 and at most 3600 seconds "
                               f"(got {opts.ledger_sth_interval})")
-        if opts.privacy_budget < 0:
-            raise ConfigError(f"--privacy-budget: expected >= 0 (got {opts.privacy_budget})")
+        if not 0 <= opts.privacy_budget < math.inf:
+            raise ConfigError(f"--privacy-budget: expected a finite number >= 0, 0 for no limit (got {opts.privacy_budget})")
         if not 0 < opts.fl_pos_weight <= 1e4:
             raise ConfigError(f"--fl-pos-weight: expected a weight in (0, 10000] (got {opts.fl_pos_weight})")
         if opts.fl_experience != 0 and not 32 <= opts.fl_experience <= 4096:
@@ -172,6 +174,9 @@ class Launcher:
         self.scenario = self.spec.build()
         if opts.byzantine >= self.spec.uavs:
             raise ConfigError(f"--byzantine: expected 0 <= F < {self.spec.uavs} UAVs (got {opts.byzantine})")
+        if opts.stack in ("hfgat", "monolithic") and opts.avoid:
+            check_checkpoint(ck)         # as the UAVs and regional servers will load it, before any starts
+        check_out_dir(opts.out or "runs")   # the default runs/<time>-<scenario>-<run> is made under runs/
         self.fl = opts.fl and opts.stack == "hfgat" and opts.avoid
         rng = np.random.default_rng([self.spec.seed, 0xB42])
         self.byzantine = sorted(int(i) for i in rng.choice(self.spec.uavs, opts.byzantine, replace=False)) \
@@ -751,6 +756,7 @@ class Launcher:
             "privacy_epsilon_per_m": self.opts.privacy_epsilon or None,
             **{k: v for k, v in world.items() if k not in ("uavs", "world_cpu_s")},
             "launcher_wall_s": round(wall, 2),
+            **({"end_reason": "failed", "world_end_reason": world.get("end_reason")} if self.failure else {}),
             "failure": self.failure,
             "process_deaths": self.deaths,
             "processes_killed_at_stop": self.killed_at_stop,
