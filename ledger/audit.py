@@ -6,7 +6,11 @@ ledger peer runs one, of the events it took in), leaf index, inclusion path, and
 signed tree head (log, size, root) co-signed by ledger peers acting as witnesses.
 ``verify`` checks everything offline given the peers' public keys: the signature, the
 proof, the inclusion of the record's leaf in the tree head, and that at least 2/3 of the
-peers signed that tree head.
+peers signed that tree head. A record read back (``from_bytes``, ``from_json``) is
+checked against its schema first (types, 32-byte keys and hashes, 64-byte signatures,
+bounded sizes, a UAV id that fits 4 bytes and a log index 2, sizes and indices below
+2**53), so that ``verify`` only ever judges a well-formed record; anything else is
+ValueError("not an audit record: ...").
 """
 
 from __future__ import annotations
@@ -20,9 +24,16 @@ import msgpack
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
+from hfgat.errors import WireError
+
 from . import ed25519, merkle
-from .records import public_bytes
+from .records import MAX_INDEX, MAX_VALUE, byte_string, int_in, list_of, public_bytes, text
 from .zk import verify_bundle
+
+MAX_EVENT_TEXT = 1024
+MAX_PATH = 64
+"""hashes in an inclusion path (log2 of the tree size, below 2**53)"""
+MAX_COSIGNERS = 1024
 
 
 def _b64(b: bytes) -> str:
@@ -30,6 +41,8 @@ def _b64(b: bytes) -> str:
 
 
 def _unb64(s: str) -> bytes:
+    if not isinstance(s, str) or len(s) > 2 * MAX_VALUE:
+        raise ValueError("expected a base64 string")
     return base64.b64decode(s.encode(), validate=True)
 
 
@@ -95,27 +108,44 @@ class AuditRecord:
                               [list(c) for c in self.cosignatures]])
 
     @classmethod
+    def checked(cls, u, pub, ev, proof, sig, log, i, n, path, root, cos) -> "AuditRecord":
+        """A record from its fields, each checked against the schema (WireError naming the
+        first that fails)."""
+        path = list_of(path, "audit record path", MAX_PATH)
+        cos = list_of(cos, "audit record cosignatures", MAX_COSIGNERS)
+        return cls(int_in(u, "audit record uav", 0, 2 ** 32), byte_string(pub, "audit record uav_pub", sizes=(32,)),
+                   text(ev, "audit record event", MAX_EVENT_TEXT), byte_string(proof, "audit record proof", MAX_VALUE),
+                   byte_string(sig, "audit record signature", sizes=(64,)), int_in(log, "audit record log", 0, 2 ** 16),
+                   int_in(i, "audit record leaf_index", 0, MAX_INDEX), int_in(n, "audit record tree_size", 0, MAX_INDEX),
+                   tuple(byte_string(p, "audit record path", sizes=(32,)) for p in path),
+                   byte_string(root, "audit record root", sizes=(32,)),
+                   tuple((int_in(j, "audit record cosigner", 0, 2 ** 16), byte_string(c, "audit record cosignature",
+                                                                                       sizes=(64,)))
+                         for j, c in (list_of(x, "audit record cosignature", 2, 2) for x in cos)))
+
+    @classmethod
     def from_bytes(cls, raw: bytes) -> "AuditRecord":
         try:
-            u, pub, ev, proof, sig, log, i, n, path, root, cos = msgpack.unpackb(raw, raw=False)
-            rec = cls(int(u), pub, str(ev), proof, sig, int(log), int(i), int(n), tuple(path), root,
-                      tuple((int(j), c) for j, c in cos))
-            if not all(isinstance(b, bytes) for b in (rec.uav_pub, rec.proof, rec.signature, rec.root, *rec.path,
-                                                       *(c for _, c in rec.cosignatures))):
-                raise TypeError("byte fields must be bytes")
-            return rec
-        except (ValueError, TypeError, msgpack.UnpackException) as exc:
+            if len(raw) > MAX_VALUE:
+                raise ValueError(f"more than {MAX_VALUE} bytes")
+            fields = msgpack.unpackb(raw, raw=False)
+            return cls.checked(*list_of(fields, "audit record", 11, 11))
+        except Exception as exc:    # msgpack's own kinds, WireError, ValueError
             raise ValueError(f"not an audit record: {exc}") from None
 
     @classmethod
     def from_json(cls, text: str) -> "AuditRecord":
         try:
             d = json.loads(text)
-            return cls(int(d["uav"]), _unb64(d["uav_pub"]), str(d["event"]), _unb64(d["proof"]),
-                       _unb64(d["signature"]), int(d["log"]), int(d["leaf_index"]), int(d["tree_size"]),
-                       tuple(_unb64(p) for p in d["path"]), _unb64(d["root"]),
-                       tuple((int(i), _unb64(s)) for i, s in d["cosignatures"]))
-        except (KeyError, TypeError, ValueError) as exc:
+            if not isinstance(d, dict):
+                raise ValueError("expected a JSON object")
+            cos = list_of(d["cosignatures"], "audit record cosignatures", MAX_COSIGNERS)
+            return cls.checked(d["uav"], _unb64(d["uav_pub"]), d["event"], _unb64(d["proof"]), _unb64(d["signature"]),
+                               d["log"], d["leaf_index"], d["tree_size"],
+                               [_unb64(p) for p in list_of(d["path"], "audit record path", MAX_PATH)],
+                               _unb64(d["root"]),
+                               [[i, _unb64(s)] for i, s in (list_of(x, "audit record cosignature", 2, 2) for x in cos)])
+        except (KeyError, TypeError, ValueError, WireError, RecursionError) as exc:
             raise ValueError(f"not an audit record: {exc}") from None
 
 
