@@ -71,6 +71,10 @@ def id_hex(nid: int) -> str:
     return f"{nid:064x}"
 
 
+def _size(r: Record) -> int:
+    return len(r.value) + len(r.salt) + 128
+
+
 def record_to_wire(r: Record) -> list:
     return [r.pub, r.salt, r.seq, r.value, r.sig]
 
@@ -160,6 +164,11 @@ class DHTParams:
     """how long a lookup that found fewer than k live nodes counts: the whole network is
     then one replica set (every node is among any key's k closest), and a put goes to
     the live nodes the table holds without a lookup of its own (0: always look up)"""
+    max_stored_bytes: int = 256 << 20
+    """a node keeps records of at most this many bytes in all: past it, a record under a
+    new key is refused (``store_full``; a newer record under a held key still replaces
+    it). Anyone may store a record under their own key, so without a bound a flood of
+    valid records would exhaust the node's memory"""
 
 
 class DHTNode:
@@ -176,7 +185,9 @@ class DHTNode:
         self.stats = {"rpc_in": 0, "rpc_out": 0, "rpc_timeouts": 0, "malformed": 0, "forged": 0,
                       "puts_rejected": 0, "gets_rejected": 0, "read_repairs": 0, "republished": 0,
                       "bytes_out": 0, "puts_without_lookup": 0, "stores_to_all": 0,
-                      "records_forged": 0, "malformed_replies": 0, "callback_errors": 0}
+                      "records_forged": 0, "malformed_replies": 0, "callback_errors": 0, "store_full": 0}
+        self.stored_bytes = 0
+        """the bytes of the records in ``store`` (values and salts)"""
         self.lookup_rounds: list[int] = []
         self.known: set[int] = set()
         """every node id ever heard from (sizes the read quorum in a small network)"""
@@ -252,7 +263,16 @@ class DHTNode:
         record again is a replica refresh, not a stale put."""
         old = self.store.get(tgt)
         if old != new:
-            self.store[tgt] = accept_put(old, new, tgt, cas)
+            if old is None and self.stored_bytes + _size(new) > self.p.max_stored_bytes:
+                self.stats["store_full"] += 1
+                raise RecordError(f"store full ({self.stored_bytes} bytes held)")
+            self._hold(tgt, accept_put(old, new, tgt, cas))
+
+    def _hold(self, key: bytes, rec: Record) -> None:
+        """Keep ``rec`` under ``key`` (under the lock), counting the bytes held."""
+        old = self.store.get(key)
+        self.stored_bytes += _size(rec) - (_size(old) if old is not None else 0)
+        self.store[key] = rec
 
     # ------------------------------------------------------------ client side
     def _request(self, msg: dict) -> bytes:
@@ -527,7 +547,7 @@ class DHTNode:
                 self.stats["read_repairs"] += len(stale)
         if here and (mine is None or mine.seq < newest.seq):
             with self.lock:
-                self.store[key] = newest
+                self._hold(key, newest)
         return newest
 
     def republish(self, force: bool = False) -> int:

@@ -347,3 +347,30 @@ def test_a_byzantine_nodes_malformed_replies_count_as_no_answer(swarm, router):
             assert reader.get(rec.key) == rec
         finally:
             q.undeclare()
+
+
+def test_a_flood_of_valid_records_under_new_keys_is_refused_past_the_nodes_byte_budget(router):
+    """Anyone may store a record under their own key: without a bound, a flood of valid
+    records (64 kB each at most) grew a node's memory without end. Past
+    ``max_stored_bytes`` a record under a new key is refused and counted (store_full);
+    a newer record under a key the node holds still replaces it."""
+    import zenoh
+
+    from hfgat.zconf import client_config
+    from ledger.dht import record_to_wire
+
+    with zenoh.open(client_config([router])) as s, zenoh.open(client_config([router])) as s2:
+        node = DHTNode(s, "hfgat/dhttest", _key(300), dataclasses.replace(PARAMS, max_stored_bytes=20_000))
+        try:
+            flooder = Ed25519PrivateKey.generate()
+            recs = [sign(flooder, b"v" * 1000, 1, b"flood-%d" % i) for i in range(40)]
+            got = [_ask(s2, node, flooder, {"op": "store", "target": r.key, "record": record_to_wire(r)}) for r in recs]
+            taken = [g == [{"ok": True}] for g in got]
+            assert taken == [True] * sum(taken) + [False] * (40 - sum(taken)) and 10 <= sum(taken) < 20
+            assert node.stats["store_full"] == 40 - sum(taken) and node.stored_bytes <= 20_000
+            newer = sign(flooder, b"w" * 1000, 2, b"flood-0")
+            assert _ask(s2, node, flooder, {"op": "store", "target": newer.key, "record": record_to_wire(newer)}) \
+                == [{"ok": True}]
+            assert node.store[newer.key] == newer and node.stored_bytes <= 20_000
+        finally:
+            node.close()
