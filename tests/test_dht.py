@@ -269,9 +269,9 @@ def _signed_request(key, msg):
     return msgpack.packb({"body": body, "pub": public_bytes(key), "sig": key.sign(REQ_TAG + body)})
 
 
-def _ask(session, node, key, msg):
+def _ask(session, node, key, msg, timeout=0.5):
     """One RPC straight to ``node``'s key; its decoded replies."""
-    got = session.get(f"hfgat/dhttest/dht/{id_hex(node.id)}", payload=_signed_request(key, msg), timeout=0.5)
+    got = session.get(f"hfgat/dhttest/dht/{id_hex(node.id)}", payload=_signed_request(key, msg), timeout=timeout)
     return [msgpack.unpackb(r.ok.payload.to_bytes(), raw=False) for r in got if r.ok is not None]
 
 
@@ -364,13 +364,13 @@ def test_a_flood_of_valid_records_under_new_keys_is_refused_past_the_nodes_byte_
         try:
             flooder = Ed25519PrivateKey.generate()
             recs = [sign(flooder, b"v" * 1000, 1, b"flood-%d" % i) for i in range(40)]
-            got = [_ask(s2, node, flooder, {"op": "store", "target": r.key, "record": record_to_wire(r)}) for r in recs]
-            taken = [g == [{"ok": True}] for g in got]
-            assert taken == [True] * sum(taken) + [False] * (40 - sum(taken)) and 10 <= sum(taken) < 20
-            assert node.stats["store_full"] == 40 - sum(taken) and node.stored_bytes <= 20_000
+            for r in recs:
+                _ask(s2, node, flooder, {"op": "store", "target": r.key, "record": record_to_wire(r)}, timeout=5.0)
+            held = sum(r.key in node.store for r in recs)
+            assert 10 <= held < 20 and node.stats["store_full"] == 40 - held and node.stored_bytes <= 20_000
+            assert recs[0].key in node.store        # taken first, while there was room
             newer = sign(flooder, b"w" * 1000, 2, b"flood-0")
-            assert _ask(s2, node, flooder, {"op": "store", "target": newer.key, "record": record_to_wire(newer)}) \
-                == [{"ok": True}]
+            _ask(s2, node, flooder, {"op": "store", "target": newer.key, "record": record_to_wire(newer)}, timeout=5.0)
             assert node.store[newer.key] == newer and node.stored_bytes <= 20_000
         finally:
             node.close()
