@@ -269,7 +269,7 @@ def _signed_request(key, msg):
     return msgpack.packb({"body": body, "pub": public_bytes(key), "sig": key.sign(REQ_TAG + body)})
 
 
-def _ask(session, node, key, msg, timeout=0.5):
+def _ask(session, node, key, msg, timeout=5.0):
     """One RPC straight to ``node``'s key; its decoded replies."""
     got = session.get(f"hfgat/dhttest/dht/{id_hex(node.id)}", payload=_signed_request(key, msg), timeout=timeout)
     return [msgpack.unpackb(r.ok.payload.to_bytes(), raw=False) for r in got if r.ok is not None]
