@@ -321,10 +321,8 @@ def main(cfg: AgentConfig) -> int:
                     except WireError:
                         agent.malformed += 1
                         continue
-                    if kind is wire.ModelUpdate:
-                        agent.malformed += not agent.fed.on_model(m)
-                    else:
-                        agent.fed.on_threat(m)
+                    taken = (agent.fed.on_model if kind is wire.ModelUpdate else agent.fed.on_threat)(m)
+                    agent.malformed += not taken
                 obs, repeat = None, False
                 for raw in batch:
                     try:

@@ -118,9 +118,12 @@ class FederatedClient:
             self.version = m.version
         return True
 
-    def on_threat(self, t: wire.Threat) -> None:
-        if t.region == self.region:
-            self.threat = t.theta
+    def on_threat(self, t: wire.Threat) -> bool:
+        """Hear this region's threat score; False for another region's (the caller counts it)."""
+        if t.region != self.region:
+            return False
+        self.threat = t.theta
+        return True
 
     # ------------------------------------------------------------ experience
     def record(self, t: float, ids: np.ndarray, feats: np.ndarray, own: np.ndarray, all_ids: np.ndarray,

@@ -789,12 +789,12 @@ def order_agreement(orders: dict[int, list[str]]) -> dict:
     """Do the live honest peers agree on one order? Each order must be a prefix of the
     longest (safety), and none may trail it by more than ORDER_LAG_EVENTS or a tenth of
     its length (a peer that ordered nothing, or stopped ordering, is lagging: liveness).
-    With no live honest peer nothing agrees."""
+    None when nothing was ordered (no live honest peer, or no event): no order to agree on."""
     longest = max(orders.values(), key=len, default=[])
     consistent = all(o == longest[:len(o)] for o in orders.values())
     allowed = max(ORDER_LAG_EVENTS, len(longest) // 10)
     lagging = sorted(p for p, o in orders.items() if len(longest) - len(o) > allowed)
-    return {"orders_agree": bool(orders) and consistent and not lagging, "orders_consistent": consistent,
+    return {"orders_agree": (consistent and not lagging) if longest else None, "orders_consistent": consistent,
             "orders_judged_among": sorted(orders), "lagging_peers": lagging,
             "ordered_lengths": {str(p): len(o) for p, o in sorted(orders.items())}}
 

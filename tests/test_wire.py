@@ -255,4 +255,5 @@ def test_orders_agree_only_among_live_honest_peers_that_all_ordered():
     assert not empty["orders_agree"] and empty["orders_consistent"] and empty["lagging_peers"] == [1]
     assert not order_agreement({0: full, 1: full[:-(ORDER_LAG_EVENTS + 1)]})["orders_agree"]
     assert not order_agreement({0: full, 1: full[:10] + ["x"]})["orders_agree"]   # a conflicting order
-    assert not order_agreement({})["orders_agree"]                 # no live honest peer: nothing agrees
+    assert order_agreement({})["orders_agree"] is None             # no live honest peer: no order to agree on
+    assert order_agreement({0: [], 1: []})["orders_agree"] is None
