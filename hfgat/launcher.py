@@ -447,6 +447,7 @@ class Launcher:
                 "ordered_decisions": [p["ordered_transactions"] for p in peers],
                 "ordered_by_kind": peers[0].get("ordered_by_kind", {}),
                 "submissions_unauthorized": total(audit, "submissions_unauthorized"),
+                "callback_errors": total(peers, "callback_errors"),
                 **agreement,
                 "forking_peers": sorted(forkers),
                 "forkers_detected_by": {str(f): [p["peer"] for p in honest if f in p.get("forkers", [])]
