@@ -21,6 +21,7 @@ import numpy as np
 from . import wire
 from .control import ControlKey
 from .errors import ConfigError, RunError, WireError
+from .guard import CallbackErrors
 from .keys import Keys
 from .proc import SignalRelay, child_env, cpu_s, pss_mb, send_signal
 from .stats import percentiles
@@ -207,6 +208,7 @@ class Launcher:
         self.done: wire.Done | None = None
         self.malformed = 0
         """control messages and liveliness tokens dropped here (bad, unsigned or unknown)"""
+        self.errors = CallbackErrors("launcher")
 
     # ------------------------------------------------------------ messages
     def _on_alive(self, sample) -> None:
@@ -585,9 +587,10 @@ class Launcher:
                       f"clock {opts.clock}, seed {spec.seed}, stack {opts.stack if opts.avoid else 'goal-seeking (no avoidance)'}")
             endpoints = self._start_routers()
             session = zenoh.open(client_config(endpoints[:1]))
-            subs = [session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True),
-                    session.declare_subscriber(self.keys.ctl_progress, self._on_ctl),
-                    session.declare_subscriber(self.keys.ctl_done, self._on_ctl)]
+            g = self.errors.guard
+            subs = [session.liveliness().declare_subscriber(self.keys.alive_all, g("alive", self._on_alive), history=True),
+                    session.declare_subscriber(self.keys.ctl_progress, g("progress", self._on_ctl)),
+                    session.declare_subscriber(self.keys.ctl_done, g("done", self._on_ctl))]
             ledger_keys, authority_keys = tuple(self._ledger_keys), tuple(self._authority_keys)
             world_cfg = {"run": self.run_id, "connect": endpoints[:1], "spec": spec.to_dict(), "out": str(self.out),
                          "clock": opts.clock, "ledger_keys": list(ledger_keys), "authority_keys": list(authority_keys),
@@ -729,6 +732,22 @@ class Launcher:
                         "results (a killed one could not)")
         return out
 
+    def _callback_errors(self, world: dict) -> dict:
+        """Messages dropped because a receive path raised on them (a bug or an input no
+        check foresaw), by process kind: 0 everywhere in a healthy run."""
+        def total(pattern):
+            n = 0
+            for f in self.out.glob(pattern):
+                try:
+                    v = json.loads(f.read_text()).get("callback_errors", 0)
+                except (OSError, ValueError):
+                    continue
+                n += sum(v.values()) if isinstance(v, dict) else int(v)
+            return n
+
+        return {"world": sum(world.get("callback_errors", {}).values()), "regional_servers": total("regions/region*.json"),
+                "ledger_peers": total("ledger/ledger-*.json"), "launcher": self.errors.total}
+
     def _results(self, reason: str, wall: float) -> dict:
         path = self.out / "world_results.json"
         if path.exists():
@@ -762,6 +781,7 @@ class Launcher:
             "process_deaths": self.deaths,
             "processes_killed_at_stop": self.killed_at_stop,
             "malformed_messages": self._malformed(world.get("malformed_messages", {})),
+            "callback_errors": self._callback_errors(world),
             "memory": {"uav_pss_mb": {"mean": round(float(pss.mean()), 2) if pss.size else None,
                                       "max": round(float(pss.max()), 2) if pss.size else None},
                        "uav_pss_total_mb": round(float(pss.sum()), 1),

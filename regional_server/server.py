@@ -30,6 +30,7 @@ from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.control import ControlKey
 from hfgat.errors import ConfigError, WireError
+from hfgat.guard import CallbackErrors
 from hfgat.decisions import decision_stream, region_uav, sign_decision, submit, submit_peers
 from hfgat.identity import load_key, public_bytes, region_key
 from hfgat.keys import Keys
@@ -131,12 +132,14 @@ class RegionalServer:
         self.t0 = time.monotonic()
         self.pub_model = session.declare_publisher(keys.model(cfg.region), congestion_control=zenoh.CongestionControl.BLOCK)
         self.pub_threat = session.declare_publisher(keys.threat(cfg.region))
+        self.errors = CallbackErrors(self.name)
+        g = self.errors.guard
         self.subs = [
-            session.declare_subscriber(keys.grad_all(cfg.region), self._on_grad),
-            session.liveliness().declare_subscriber(keys.alive("region", "*"), self._on_alive, history=True),
-            session.declare_subscriber(keys.model(GLOBAL_REGION), self._on_global),
+            session.declare_subscriber(keys.grad_all(cfg.region), g("grad", self._on_grad)),
+            session.liveliness().declare_subscriber(keys.alive("region", "*"), g("alive", self._on_alive), history=True),
+            session.declare_subscriber(keys.model(GLOBAL_REGION), g("global", self._on_global)),
             # the threat scores the UAVs hear (whichever server leads): the epsilons they may use
-            session.declare_subscriber(keys.threat(cfg.region), self._on_threat),
+            session.declare_subscriber(keys.threat(cfg.region), g("threat", self._on_threat)),
         ]
         self.mission_over = threading.Event()
         self.coordinator = min(self.members) if self.members else 0
@@ -148,12 +151,12 @@ class RegionalServer:
         if cfg.ledger_peers:
             # a critical decision takes effect when the ledger orders it: once f + 1 of its
             # peers signed it at the same place of the order
-            self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), self._on_ordered))
+            self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), g("ordered", self._on_ordered)))
             # the region's coordinator: when its process goes, propose the next live member
-            self.subs.append(session.liveliness().declare_subscriber(keys.alive("uav", "*"), self._on_uav_alive,
-                                                                     history=True))
+            self.subs.append(session.liveliness().declare_subscriber(keys.alive("uav", "*"),
+                                                                     g("uav_alive", self._on_uav_alive), history=True))
             # once the mission is over the UAV processes are stopped: that is no failure
-            self.subs.append(session.declare_subscriber(keys.ctl_done, self._on_done))
+            self.subs.append(session.declare_subscriber(keys.ctl_done, g("done", self._on_done)))
         self.ordered_seen: set[bytes] = set()
         self.unordered: dict[bytes, float] = {}
         """decisions submitted and not yet seen ordered: submitted again every 2 s (the
@@ -164,7 +167,7 @@ class RegionalServer:
         """model checkpoints (by hash) the ledger ordered"""
         self.quarantine_effective: list[int] = []
         if cfg.region == 0 and cfg.regions > 1:
-            self.subs.append(session.declare_subscriber(f"{keys.base}/fl/*/model", self._on_regional_model))
+            self.subs.append(session.declare_subscriber(f"{keys.base}/fl/*/model", g("regional_model", self._on_regional_model)))
 
     # ------------------------------------------------------------ inputs
     def _on_grad(self, sample) -> None:
@@ -439,6 +442,7 @@ class RegionalServer:
                     "epsilon_spent": {str(k): round(v, 4) for k, v in self.epsilon.items()},
                     "threat": self.threat_log, "models": self.model_log, "published": self.published,
                     "leader_since_s": self.leader_since, "malformed": self.malformed,
+                    "callback_errors": dict(self.errors.counts),
                     "ordered_copies": self.ordered.counts if self.ordered else None,
                     "policy_refused": sum(self.agg.rejected_as(POLICY_REFUSED).values()),
                     "quarantine_proposed": self.proposed,

@@ -21,6 +21,7 @@ from hfgat import wire
 from hfgat.config import config_file_cli
 from hfgat.control import ControlKey
 from hfgat.errors import ConfigError, WireError
+from hfgat.guard import CallbackErrors
 from hfgat.decisions import decision_stream
 from hfgat.keys import Keys
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall,
@@ -105,14 +106,16 @@ class Link:
         self.coord_seen: set[bytes] = set()
         self.coordinator_changes: list[dict] = []
         self.resent = 0
+        self.errors = CallbackErrors("world")
+        g = self.errors.guard
         self.subs = [
-            session.declare_subscriber(keys.act_all, self._on_act),
-            session.declare_subscriber(keys.ctl_start, self._on_start),
-            session.liveliness().declare_subscriber(keys.alive("uav", "*"), self._on_alive, history=True),
+            session.declare_subscriber(keys.act_all, g("act", self._on_act)),
+            session.declare_subscriber(keys.ctl_start, g("start", self._on_start)),
+            session.liveliness().declare_subscriber(keys.alive("uav", "*"), g("alive", self._on_alive), history=True),
         ]
         if self.ordered is not None:
             # ordered ledger decisions that change the radio: a region's new coordinator
-            self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), self._on_ordered))
+            self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), g("ordered", self._on_ordered)))
 
     def _on_act(self, sample) -> None:
         now = time.monotonic()
@@ -412,6 +415,7 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
         "rates_basis": "per simulated second; counts every message to and from each UAV process",
         "malformed_messages": {"world": link.malformed, "agents": int(sum(link.agent_malformed.values())),
                                "total": link.malformed + int(sum(link.agent_malformed.values()))},
+        "callback_errors": dict(link.errors.counts),
         "missed_deadlines": link.missed_deadlines,
         "stale_actions": link.stale_actions,
         "observations_resent": link.resent,

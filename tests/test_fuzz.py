@@ -175,6 +175,7 @@ def test_a_fuzzed_run_without_learning_flies_exactly_as_a_clean_one(tmp_path):
     plan = fuzzed_run(tmp_path / "fuzzed", "--no-fl", "--ledger-peers", "4", ledger_peers=4)
     res = results(tmp_path / "fuzzed")
     assert res["process_deaths"] == [] and res["processes_killed_at_stop"] == []
+    assert set(res["callback_errors"].values()) == {0}          # every drop was by a check, none by a crash
     a = np.load(tmp_path / "clean" / "trajectory.npz")["positions"]
     b = np.load(tmp_path / "fuzzed" / "trajectory.npz")["positions"]
     assert a.shape == b.shape and np.array_equal(a, b)
@@ -196,7 +197,7 @@ def test_a_fuzzed_run_with_federated_learning_ends_as_a_clean_one(tmp_path):
     clean = clean_run(tmp_path / "clean")
     plan = fuzzed_run(tmp_path / "fuzzed")
     res = results(tmp_path / "fuzzed")
-    assert res["process_deaths"] == []
+    assert res["process_deaths"] == [] and set(res["callback_errors"].values()) == {0}
     assert (res["collision_rate"], res["success_rate"]) == (clean["collision_rate"], clean["success_rate"])
     m = res["malformed_messages"]
     fl = _sent(plan, "/fl/0/model", "/fl/0/threat")
