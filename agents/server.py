@@ -21,7 +21,32 @@ def context() -> mp.context.BaseContext:
     return ctx
 
 
+def _release_forkserver() -> None:
+    """In a UAV just forked by the forkserver: close the write end of the server's "alive"
+    pipe that CPython hands every child (so that the server lives on while any process that
+    could ask it for a fork does). A UAV never asks, and holding it keeps the server, the
+    UAV's parent, alive after the launcher is killed with SIGKILL: the server ends only at
+    EOF on that pipe, and a UAV's parent-death signal (``die_with_parent``) only when the
+    server ends, so each waited on the other and every UAV, the server and the resource
+    tracker outlived the launcher. Closed here, the launcher holds the last write end: its
+    death ends the server, and the server's death each UAV. The server's pid goes in
+    PARENT_ENV, so a UAV whose server ended before it asked for the signal stops as well."""
+    from multiprocessing import forkserver
+
+    from hfgat.proc import PARENT_ENV
+
+    os.environ[PARENT_ENV] = str(os.getppid())
+    fd = getattr(forkserver._forkserver, "_forkserver_alive_fd", None)
+    if fd is not None:
+        forkserver._forkserver._forkserver_alive_fd = None
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
 def _child(cfg: AgentConfig, log_path: str | None) -> None:
+    _release_forkserver()
     if log_path:
         fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         os.dup2(fd, 2)
