@@ -1,4 +1,5 @@
-"""Integration: real `hfgat run` processes (routers, world, one process per UAV) over Zenoh."""
+"""Integration: real `hfgat run` processes (routers, world, one process per UAV) over Zenoh.
+(Stopping a run with SIGINT or SIGTERM, and killing its launcher: tests/test_shutdown.py.)"""
 
 import json
 import os
@@ -19,7 +20,7 @@ def results(out):
 
 def all_pids(out):
     p = json.loads((out / "pids.json").read_text())
-    return [p["launcher"], p["forkserver"], *p["routers"], *p["world"], *p["uavs"].values()]
+    return [p["launcher"], p["forkserver"], *p["routers"], *p["world"], *p["regions"].values(), *p["uavs"].values()]
 
 
 def test_swap_with_avoidance_has_no_collision_and_every_uav_arrives(tmp_path):
@@ -77,24 +78,6 @@ def test_a_killed_uav_is_reported_and_the_run_completes(tmp_path):
     assert u3["process_died"] and not u3["process_alive_at_end"]
     assert sum(u["process_alive_at_end"] for u in res["uavs"]) == 7
     assert not any(alive(pid) for pid in all_pids(out))
-
-
-def test_sigint_stops_every_process_and_leaves_nothing(tmp_path, shm_before):
-    out = tmp_path / "sigint"
-    p = start_background(out, "--scenario", "swap", "--uavs", "10", "--duration", "60", "--clock", "realtime")
-    try:
-        wait_started(p, out)
-        time.sleep(1.0)
-        pids = all_pids(out)
-        assert all(alive(pid) for pid in pids if pid)
-        p.send_signal(signal.SIGINT)
-        p.communicate(timeout=60)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-    assert p.returncode == 130
-    wait_for(lambda: not any(alive(pid) for pid in pids if pid), 10, "every process of the run to exit")
-    assert set(os.listdir("/dev/shm")) - shm_before == set()
 
 
 def test_malformed_and_foreign_messages_are_dropped_and_counted(tmp_path):
