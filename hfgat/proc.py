@@ -52,11 +52,25 @@ class SignalRelay:
         os.close(self._w)
 
 
-def install_stop_handlers() -> threading.Event:
+STOP_GRACE_S = 30.0
+"""after a stop signal, a process still running this much later exits at once: a main
+thread stuck in one long computation never polls the stop event, and nobody SIGKILLs a
+child whose parent died (its parent-death signal is a SIGTERM)"""
+
+
+def install_stop_handlers(grace_s: float = STOP_GRACE_S) -> threading.Event:
     """SIGINT and SIGTERM set the returned event (from ``SignalRelay``'s thread); the main
-    loop polls it and exits cleanly."""
+    loop polls it and exits cleanly, or is ended ``grace_s`` later (exit code 143)."""
     stop = threading.Event()
-    SignalRelay(lambda signum: stop.set())
+
+    def _stop(signum):  # noqa: ARG001
+        if not stop.is_set():
+            stop.set()
+            t = threading.Timer(grace_s, os._exit, args=(143,))
+            t.daemon = True
+            t.start()
+
+    SignalRelay(_stop)
     return stop
 
 

@@ -205,3 +205,28 @@ def test_stop_handlers_survive_a_flood_of_signals_and_the_process_ends_cleanly()
             time.sleep(0.00005)
         out, err = p.communicate(timeout=20)
         assert p.returncode == 0 and out.strip() == "stopped" and err == "", err[-2000:]
+
+
+def test_a_process_whose_main_thread_never_polls_the_stop_event_ends_after_the_grace_period():
+    """A world stuck in one long computation (a scenario of a million physics steps per
+    decision, say) never looked at its stop event: orphaned when its launcher died, it
+    ran on for good. The stop handler now ends it ``grace_s`` after the signal."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    code = ("from hfgat.proc import install_stop_handlers\nstop = install_stop_handlers(grace_s=1.0)\n"
+            "print('ready', flush=True)\nx = 0\nwhile True:\n    x += 1\n")
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "ready"
+        t = time.monotonic()
+        os.kill(p.pid, signal.SIGTERM)
+        p.wait(timeout=15)
+        assert p.returncode == 143 and 0.9 < time.monotonic() - t < 10
+    finally:
+        if p.poll() is None:
+            p.kill()
