@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from agents.features import EXPERIENCE, POS_WEIGHT
 
 from .errors import ConfigError, RunError
+from .options import check_checkpoint, check_int, check_number, check_out_dir, finite_float
 
 
 class _Parser(argparse.ArgumentParser):
@@ -21,7 +23,7 @@ class _Parser(argparse.ArgumentParser):
 def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="scenario name (hfgat scenarios) or a .toml file; default: swap")
     p.add_argument("--uavs", type=int, help="number of UAV processes")
-    p.add_argument("--duration", type=float, help="mission time limit, simulated seconds")
+    p.add_argument("--duration", type=finite_float, help="mission time limit, simulated seconds")
     p.add_argument("--seed", type=int, help="root seed")
     p.add_argument("--clock", default="lockstep", choices=["realtime", "lockstep"], help="default: lockstep")
     p.add_argument("--no-avoid", action="store_true", help="goal seeking only (comparison mode)")
@@ -33,17 +35,17 @@ def _run_args(p: argparse.ArgumentParser) -> None:
                    help="hfgat: Algorithm 2 with the learned layers (default); geometric: the avoidance controller "
                         "alone; monolithic: dense attention over every UAV heard; orca: RVO2 (exact in planar scenarios, "
                         "per-altitude slices in 3-D ones)")
-    p.add_argument("--privacy-epsilon", type=float, default=0.5,
+    p.add_argument("--privacy-epsilon", type=finite_float, default=0.5,
                    help="Laplace position privacy of broadcasts, per metre (default 0.5; 0 turns it off)")
     p.add_argument("--checkpoint", default="", help="model checkpoint (default: the shipped one)")
     p.add_argument("--no-fl", action="store_true", help="no regional servers / federated learning")
     p.add_argument("--byzantine", type=int, default=0, help="number of Byzantine UAVs")
     p.add_argument("--attack", default="", help="signflip, scale, gaussian, labelflip, alie, ipm, false-position")
     p.add_argument("--aggregation", default="trimmed-mean", choices=["trimmed-mean", "fedavg"])
-    p.add_argument("--server-lr", type=float, default=0.2, help="eta of Algorithm 1 (default 0.2)")
+    p.add_argument("--server-lr", type=finite_float, default=0.2, help="eta of Algorithm 1 (default 0.2)")
     p.add_argument("--dp", default="adaptive", help="adaptive (eq. 5), static:<epsilon> or off")
-    p.add_argument("--privacy-budget", type=float, default=0.0, help="total epsilon per UAV (0: no limit)")
-    p.add_argument("--fl-pos-weight", type=float, default=POS_WEIGHT,
+    p.add_argument("--privacy-budget", type=finite_float, default=0.0, help="total epsilon per UAV (0: no limit)")
+    p.add_argument("--fl-pos-weight", type=finite_float, default=POS_WEIGHT,
                    help=f"weight of the positives in the federated loss (default {POS_WEIGHT:g}: balanced for the "
                         "shipped head's 1.6 %% near misses; 1: plain BCE)")
     p.add_argument("--fl-experience", type=int, default=EXPERIENCE,
@@ -53,7 +55,7 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ledger-forkers", type=int, default=0,
                    help="of them, this many Byzantine: each signs a second event on the same self-parent every "
                         "fifth event and gives it to one peer (fewer than a third of the peers)")
-    p.add_argument("--ledger-sth-interval", type=float, default=None,
+    p.add_argument("--ledger-sth-interval", type=finite_float, default=None,
                    help="seconds between a ledger log's co-signed tree heads (default 1): how long a critical "
                         "event waits at most for its audit record; longer shares each round among more events")
 
@@ -74,14 +76,14 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--index", type=int, required=True, help="this peer's index in the membership")
     lp.add_argument("--peers", type=int, required=True, help="number of members (4-10)")
     lp.add_argument("--seed", type=int, default=0, help="run seed (the members' identities)")
-    lp.add_argument("--gossip-ms", type=float, default=1000.0,
+    lp.add_argument("--gossip-ms", type=finite_float, default=1000.0,
                     help="gossip period while idle (default 1000, as in runs)")
-    lp.add_argument("--busy-gossip-ms", type=float, default=5.0,
+    lp.add_argument("--busy-gossip-ms", type=finite_float, default=5.0,
                     help="gossip period while a decision waits for its order (default 5, as in runs)")
     lp.add_argument("--gossip", default="relay", help="relay (default) or push (the baseline gossip)")
-    lp.add_argument("--relay-stall-ms", type=float, default=10.0,
+    lp.add_argument("--relay-stall-ms", type=finite_float, default=10.0,
                     help="relay: a busy peer that hears no event this long (x 1-2) bridges the chain")
-    lp.add_argument("--sth-interval-s", type=float, default=None,
+    lp.add_argument("--sth-interval-s", type=finite_float, default=None,
                     help="seconds between this log's co-signed tree heads (default 1, as in runs)")
     lp.add_argument("--out", default="", help="directory for the peer's results at exit")
     lp.add_argument("--key-file", default="", help="this peer's Ed25519 private key (hfgat ledger-keys); default: "
@@ -115,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     bs = b.add_subparsers(dest="bench", required=True, parser_class=_Parser)
     sc = bs.add_parser("scale", help="10..500 UAV processes in lockstep")
     sc.add_argument("--sizes", default="10,50,100,200,500", help="comma-separated UAV counts")
-    sc.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
+    sc.add_argument("--duration", type=finite_float, default=10.0, help="simulated seconds per run")
     sc.add_argument("--scenario", default="urban")
     sc.add_argument("--out", default="bench/results", help="directory of scale.json and scale.png")
     sc.add_argument("--stack", default="hfgat", choices=["hfgat", "geometric", "monolithic", "orca"],
@@ -123,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     rt = bs.add_parser("realtime", help="end-to-end latency and CPU per role against swarm size, realtime clock")
     rt.add_argument("--sizes", default="10,20,30,40,50,100", help="comma-separated UAV counts")
     rt.add_argument("--stacks", default="geometric,hfgat", help="comma-separated decision stacks")
-    rt.add_argument("--duration", type=float, default=10.0, help="simulated (= wall) seconds per run")
+    rt.add_argument("--duration", type=finite_float, default=10.0, help="simulated (= wall) seconds per run")
     rt.add_argument("--scenario", default="urban")
     rt.add_argument("--out", default="bench/results", help="directory of realtime.json and realtime.png")
     la = bs.add_parser("layers", help="agent compute per decision, layer 1 and layers 1+2, one process")
@@ -135,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     av.add_argument("--uavs", type=int, default=100, help="UAVs of the urban runs")
     av.add_argument("--planar-uavs", type=int, default=30)
     av.add_argument("--seeds", default="1,2")
-    av.add_argument("--urban-duration", type=float, default=120.0)
+    av.add_argument("--urban-duration", type=finite_float, default=120.0)
     av.add_argument("--out", default="bench/results")
     lg = bs.add_parser("ledger", help="consensus latency (clean, crashed, forking, 10 %% loss), DHT of 64 nodes, "
                                       "audit overhead vs blockchain logging, ZK proof timing")
@@ -154,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     lc.add_argument("--peers", type=int, default=7)
     lc.add_argument("--repeats", type=int, default=10)
     lc.add_argument("--transactions", type=int, default=200, help="decisions per run")
-    lc.add_argument("--gap", type=float, default=10.0, help="seconds between runs")
+    lc.add_argument("--gap", type=finite_float, default=10.0, help="seconds between runs")
     lc.add_argument("--cpus", default="",
                     help="comma-separated CPU counts (e.g. 1,2): each repeat runs once pinned to each, interleaved")
     lc.add_argument("--name", default="ledger-consensus-repeats", help="results file name (NAME.json, NAME.png)")
@@ -186,12 +188,12 @@ def build_parser() -> argparse.ArgumentParser:
     fe = bs.add_parser("federated", help="attacks x aggregation, static vs adaptive DP, trimmed-mean speed")
     fe.add_argument("--uavs", type=int, default=50)
     fe.add_argument("--byzantine", type=int, default=15)
-    fe.add_argument("--duration", type=float, default=40.0)
+    fe.add_argument("--duration", type=finite_float, default=40.0)
     fe.add_argument("--scenario", default="crossing", help="default: crossing (flows that last the mission)")
     fe.add_argument("--attacks", default="signflip,scale,gaussian,labelflip,alie,ipm")
     fe.add_argument("--name", default="federated-crossing", help="results file name (NAME.json)")
-    fe.add_argument("--server-lr", type=float, default=0.2, help="eta of Algorithm 1")
-    fe.add_argument("--fl-pos-weight", type=float, default=POS_WEIGHT, help="the runs' --fl-pos-weight (1: plain BCE)")
+    fe.add_argument("--server-lr", type=finite_float, default=0.2, help="eta of Algorithm 1")
+    fe.add_argument("--fl-pos-weight", type=finite_float, default=POS_WEIGHT, help="the runs' --fl-pos-weight (1: plain BCE)")
     fe.add_argument("--fl-experience", type=int, default=EXPERIENCE, help="the runs' --fl-experience (0: the last 32 windows)")
     fe.add_argument("--privacy-seeds", default="1,2,3,4,5", help="missions of adaptive vs static epsilon")
     fe.add_argument("--attack-seeds", default="1,2,3,4,5", help="missions of each attack with the trimmed mean")
@@ -234,8 +236,19 @@ def _cmd_scenarios(a) -> int:  # noqa: ARG001
 def _cmd_train(a) -> int:
     from agents.training import train
 
-    if a.seed < 0:
-        raise ConfigError(f"--seed: expected a non-negative integer (got {a.seed})")
+    from pathlib import Path
+
+    # the missions' seeds are 90 000 + seed + 1000 r + s, and must stay 64-bit
+    check_int(a.seed, "--seed", 0, 2**62, "a seed")
+    check_out_dir(a.out)
+    if a.checkpoint:
+        ck = Path(a.checkpoint)
+        if ck.exists() and not ck.is_file():
+            raise ConfigError(f"--checkpoint: {ck} exists and is not a file; expected the path of the file to write")
+        if ck.parent != Path(a.out) and not ck.parent.is_dir():
+            raise ConfigError(f"--checkpoint: {ck.parent} is not a directory; expected the checkpoint's path in an "
+                              "existing directory (or in --out)")
+        check_out_dir(ck.parent, "--checkpoint")
     train(a.out, a.budget, a.seed, a.checkpoint or None)
     return 0
 
@@ -247,9 +260,17 @@ def _cmd_ledger_peer(a) -> int:
 
     from .keys import Keys
 
+    from sim_world.spec import MAX_SEED
+
     Keys(a.run)
     if a.gossip_ms <= 0 or a.busy_gossip_ms <= 0:
         raise ConfigError(f"--gossip-ms and --busy-gossip-ms: expected > 0 (got {a.gossip_ms}, {a.busy_gossip_ms})")
+    for opt in ("gossip_ms", "busy_gossip_ms", "relay_stall_ms"):
+        # a period beyond an hour is no gossip at all (and sleeps of 1e300 s overflow)
+        check_number(getattr(a, opt), "--" + opt.replace("_", "-"), 0, 3_600_000, lo_open=True, what="milliseconds")
+    check_int(a.seed, "--seed", 0, MAX_SEED, "a seed")
+    if a.out:
+        check_out_dir(a.out)
     cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
                      gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file,
                      **({} if a.sth_interval_s is None else {"sth_interval_s": a.sth_interval_s}),
@@ -275,6 +296,7 @@ def _cmd_ledger_keys(a) -> int:
     if not 4 <= a.peers <= 10:
         raise ConfigError(f"--peers: expected 4 to 10 (got {a.peers})")
     out = Path(a.out)
+    check_out_dir(out)
     if any((out / f"peer{i}.pem").exists() for i in range(a.peers)):
         raise ConfigError(f"--out: {out} already holds peer keys; not overwritten")
     out.mkdir(parents=True, exist_ok=True)
@@ -332,10 +354,13 @@ def _cmd_audit(a) -> int:
     from ledger.audit import AuditRecord, verify
 
     def load(path: Path) -> AuditRecord:
+        accepted = "expected an audit record (a JSON file, as a run writes under ledger/audit)"
         try:
+            if not path.is_file() or path.stat().st_size > 16 << 20:
+                raise ValueError("not a regular file of at most 16 MiB")
             return AuditRecord.from_json(path.read_text())
         except (OSError, ValueError) as exc:
-            raise ConfigError(f"audit: {path}: {exc}") from None
+            raise ConfigError(f"audit: {path}: {' '.join(str(exc).split())[:160]}; {accepted}") from None
 
     if a.audit == "list":
         files = _audit_records(a.run)
@@ -375,29 +400,49 @@ def _cmd_audit(a) -> int:
     return 0
 
 
-def _int_list(text: str, opt: str) -> tuple[int, ...]:
-    """A comma-separated list of non-negative integers, or a ConfigError naming ``opt``."""
+def _int_list(text: str, opt: str, lo: int = 0, hi: int = 2**63 - 1) -> tuple[int, ...]:
+    """A comma-separated list of integers in [lo, hi], or a ConfigError naming ``opt``."""
     parts = [x.strip() for x in text.split(",") if x.strip()]
-    if not parts or not all(x.isdigit() for x in parts):
-        raise ConfigError(f"{opt}: expected comma-separated non-negative integers (got {text!r})")
-    return tuple(int(x) for x in parts)
+    try:
+        got = tuple(int(x) for x in parts if x.isdecimal())
+    except ValueError:          # more than 4300 digits
+        got = ()
+    if not parts or len(got) != len(parts) or not all(lo <= x <= hi for x in got):
+        raise ConfigError(f"{opt}: expected comma-separated integers from {lo} to {hi} (got {text[:80]!r})")
+    return got
 
 
 def _float_list(text: str, opt: str) -> tuple[float, ...]:
-    """A comma-separated list of numbers, or a ConfigError naming ``opt``."""
+    """A comma-separated list of finite numbers, or a ConfigError naming ``opt``."""
     try:
         got = tuple(float(x) for x in text.split(",") if x.strip())
     except ValueError:
         got = ()
-    if not got:
-        raise ConfigError(f"{opt}: expected comma-separated numbers (got {text!r})")
+    if not got or not all(math.isfinite(x) for x in got):
+        raise ConfigError(f"{opt}: expected comma-separated numbers, each finite (got {text[:80]!r})")
     return got
 
 
+def _bench_runs(scenario: str, uavs: int, duration: float | None) -> None:
+    """That a benchmark's missions are valid runs (scenario, swarm size, duration), before
+    it makes its output folder and starts the first: ConfigError otherwise."""
+    from sim_world import spec as world_spec
+
+    world_spec.load(scenario, {"uavs": uavs, "duration": duration})
+
+
 def _cmd_bench(a) -> int:
+    from sim_world.spec import MAX_UAVS
+
     from . import bench
 
+    check_out_dir(a.out)
     if a.bench == "layers":
+        from agents.agent import DEFAULT_CHECKPOINT
+
+        check_int(a.uavs, "--uavs", 1, MAX_UAVS)
+        check_int(a.ticks, "--ticks", 1, 1_000_000)
+        check_checkpoint(a.checkpoint or DEFAULT_CHECKPOINT)
         bench.layers(a.out, a.uavs, a.ticks, a.checkpoint)
         return 0
     if a.bench == "ledger":
@@ -409,9 +454,9 @@ def _cmd_bench(a) -> int:
                      gossip_sweep=a.gossip_sweep, audit_repeats=a.audit_repeats)
         return 0
     if a.bench == "consensus":
-        if not 4 <= a.peers <= 10 or a.repeats < 1 or a.transactions < 1 or a.gap < 0:
+        if not 4 <= a.peers <= 10 or a.repeats < 1 or a.transactions < 1 or not 0 <= a.gap <= 3600:
             raise ConfigError("bench consensus: expected 4 <= --peers <= 10, --repeats >= 1, --transactions >= 1, "
-                              "--gap >= 0")
+                              "0 <= --gap <= 3600 s")
         cpus = _int_list(a.cpus, "--cpus") if a.cpus.strip() else None
         have = bench.usable_cpus()
         if cpus is not None and not all(1 <= c <= have for c in cpus):
@@ -463,6 +508,13 @@ def _cmd_bench(a) -> int:
             raise ConfigError(f"--attacks: unknown {bad[0]!r}; accepted: {', '.join(GRADIENT_ATTACKS)}")
         if not 0 < a.server_lr <= 10:
             raise ConfigError(f"--server-lr: expected in (0, 10] (got {a.server_lr})")
+        if not 0 < a.fl_pos_weight <= 1e4:
+            raise ConfigError(f"--fl-pos-weight: expected a weight in (0, 10000] (got {a.fl_pos_weight})")
+        if a.fl_experience != 0 and not 32 <= a.fl_experience <= 4096:
+            raise ConfigError(f"--fl-experience: expected 0 (the last 32 windows) or 32 to 4096 (got {a.fl_experience})")
+        _bench_runs(a.scenario, a.uavs, a.duration)
+        if not 0 <= a.byzantine < a.uavs:
+            raise ConfigError(f"--byzantine: expected 0 <= F < {a.uavs} UAVs (got {a.byzantine})")
         seeds = {opt: _int_list(getattr(a, opt), "--" + opt.replace("_", "-"))
                  for opt in ("privacy_seeds", "attack_seeds")}
         bench.federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name,
@@ -472,14 +524,13 @@ def _cmd_bench(a) -> int:
         return 0
     if a.bench == "avoidance":
         seeds = _int_list(a.seeds, "--seeds")
+        _bench_runs("urban", a.uavs, a.urban_duration)
+        check_int(a.planar_uavs, "--planar-uavs", 1, MAX_UAVS)
         bench.avoidance(a.out, a.uavs, seeds, a.planar_uavs, a.urban_duration)
         return 0
 
-    sizes = []
-    for s in a.sizes.split(","):
-        if not s.strip().isdigit() or int(s) < 1:
-            raise ConfigError(f"--sizes: expected comma-separated positive integers (got {a.sizes!r})")
-        sizes.append(int(s))
+    sizes = list(_int_list(a.sizes, "--sizes", 1, MAX_UAVS))
+    _bench_runs(a.scenario, max(sizes), a.duration)
     if a.bench == "realtime":
         stacks = [x for x in a.stacks.split(",") if x]
         bad = [x for x in stacks if x not in ("hfgat", "geometric", "monolithic", "orca")]

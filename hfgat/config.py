@@ -12,29 +12,48 @@ from .errors import ConfigError
 
 T = TypeVar("T")
 
+MAX_INT = 2**63 - 1
+"""integers of a config are 64-bit signed, as TOML's are; a longer one is an error (before
+any message formats it: Python refuses to print integers of more than 4300 digits)"""
+
+
+def _show(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` for a message, on one line and shortened."""
+    if isinstance(value, int) and value.bit_length() > 256:
+        return f"an integer of {value.bit_length()} bits"     # (Python prints none of more than 4300 digits)
+    text = repr(value)
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
 
 def _check(value: Any, tp: Any, where: str) -> Any:
     origin = typing.get_origin(tp)
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(f"{where}: expected a number (got {value!r})")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number (got {_show(value)})")
+        if isinstance(value, int) and abs(value) > MAX_INT:
+            raise ConfigError(f"{where}: expected a finite number of magnitude below 2**63 (got {_show(value)})")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number (got {value!r})")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer (got {value!r})")
+            raise ConfigError(f"{where}: expected an integer (got {_show(value)})")
+        if abs(value) > MAX_INT:
+            raise ConfigError(f"{where}: expected an integer of magnitude below 2**63 (got {_show(value)})")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false (got {value!r})")
+            raise ConfigError(f"{where}: expected true or false (got {_show(value)})")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string (got {value!r})")
+            raise ConfigError(f"{where}: expected a string (got {_show(value)})")
         return value
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list (got {value!r})")
+            raise ConfigError(f"{where}: expected a list (got {_show(value)})")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_check(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
@@ -48,19 +67,19 @@ def _check(value: Any, tp: Any, where: str) -> Any:
 def from_dict(cls: type[T], data: Any, where: str = "config") -> T:
     """Build dataclass ``cls`` from ``data``; missing keys take their defaults."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a table (got {data!r})")
+        raise ConfigError(f"{where}: expected a table (got {_show(data)})")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"{where}: unknown key {unknown[0]!r}; accepted: {', '.join(sorted(fields))}")
+        raise ConfigError(f"{where}: unknown key {_show(unknown[0])}; accepted: {', '.join(sorted(fields))}")
     kwargs = {name: _check(value, hints[name], f"{where}.{name}") for name, value in data.items()}
     try:
         obj = cls(**kwargs)
     except ConfigError:
         raise
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+    except (TypeError, ValueError, ArithmeticError) as exc:
+        raise ConfigError(f"{where}: {' '.join(str(exc).split())}") from None
     return obj
 
 

@@ -7,6 +7,8 @@ value out of range is a :class:`hfgat.errors.ConfigError` that names it.
 
 from __future__ import annotations
 
+import dataclasses
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +23,27 @@ from . import scenarios
 from .dynamics import MultirotorParams, WindParams
 from .radio import Fault, RadioParams
 from .sensing import SensorParams
+
+MAX_UAVS = 2000
+"""largest swarm a run accepts: the README measures 500 UAV processes on this 2-core,
+23 GB machine at 8-15 MB each (and 6-29 wall s per simulated s), so 2000 (8 routers at 250
+UAVs each) is about what its memory can hold; beyond that a run cannot fit, let alone end"""
+
+MAX_SEED = 2**63 - 1
+"""seeds are non-negative 64-bit signed integers (numpy, msgpack and JSON all carry them)"""
+
+MAX_DURATION_S = 86400.0
+"""a mission is at most a day of simulated time (the scenarios' defaults are 25-180 s)"""
+
+MAX_MAGNITUDE = 1e6
+"""every number of a scenario (a distance in m, a speed, a rate, a time) is at most this
+in magnitude: 1000 km, far beyond any scenario, and well inside what the wire carries"""
+
+MAX_PARAM_INT = 10_000
+"""an integer among a scenario's own parameters (buildings, flows, lanes) is at most this"""
+
+MAX_TOML_BYTES = 1 << 20
+"""a scenario file is a few hundred bytes; a larger one is not read"""
 
 
 @dataclass(frozen=True)
@@ -49,12 +72,17 @@ class WorldParams:
     def __post_init__(self) -> None:
         require(self.decision_hz > 0 and self.physics_hz >= self.decision_hz, "world",
                 f"need physics_hz >= decision_hz > 0 (got {self.physics_hz}, {self.decision_hz})")
+        require(0.1 <= self.decision_hz and self.physics_hz <= 1000, "world",
+                f"need 0.1 <= decision_hz and physics_hz <= 1000 Hz (got {self.decision_hz}, {self.physics_hz})")
         ratio = self.physics_hz / self.decision_hz
         require(abs(ratio - round(ratio)) < 1e-9, "world", f"physics_hz must be a multiple of decision_hz (got ratio {ratio})")
         require(self.uav_radius > 0 and 0 <= self.collision_tolerance < 2 * self.uav_radius, "world",
                 "need uav_radius > 0 and 0 <= collision_tolerance < 2 * uav_radius")
         require(self.goal_radius > 0 and self.lockstep_deadline_s > 0, "world", "goal_radius and lockstep_deadline_s must be > 0")
-        require(self.region_size >= 1, "world.region_size", f"expected >= 1 (got {self.region_size})")
+        require(self.lockstep_deadline_s <= 3600, "world.lockstep_deadline_s",
+                f"expected at most 3600 s (got {self.lockstep_deadline_s})")
+        require(1 <= self.region_size <= MAX_UAVS, "world.region_size",
+                f"expected 1 to {MAX_UAVS} (got {self.region_size})")
         require(self.altitude_cap_m > 0 and self.geofence_margin_m >= 0, "world",
                 "need altitude_cap_m > 0 and geofence_margin_m >= 0")
 
@@ -84,12 +112,29 @@ class RunSpec:
 
     def __post_init__(self) -> None:
         require(self.uavs >= 1, "uavs", f"expected a positive integer (got {self.uavs})")
+        require(self.uavs <= MAX_UAVS, "uavs", f"expected at most {MAX_UAVS} UAVs, what this machine and its "
+                                               f"routers can hold (got {self.uavs})")
         require(self.duration > 0, "duration", f"expected a positive number of seconds (got {self.duration})")
+        require(self.duration <= MAX_DURATION_S, "duration",
+                f"expected at most {MAX_DURATION_S:g} s of simulated time (got {self.duration})")
         require(self.seed >= 0, "seed", f"expected a non-negative integer (got {self.seed})")
+        require(self.seed <= MAX_SEED, "seed", f"expected an integer from 0 to 2**63 - 1 (got {self.seed})")
+        _check_magnitudes(self, "scenario")
+        d, w = self.dynamics, self.wind
+        require(0 < d.max_tilt_deg < 90, "dynamics.max_tilt_deg", f"expected in (0, 90) degrees (got {d.max_tilt_deg})")
+        require(d.descent_accel > 0, "dynamics.descent_accel", f"expected > 0 (got {d.descent_accel})")
+        require(w.gust_sigma >= 0, "wind.gust_sigma", f"expected >= 0 m/s (got {w.gust_sigma})")
+        require(w.gust_length > 0, "wind.gust_length", f"expected > 0 m (got {w.gust_length})")
+        for i, f in enumerate(self.faults):
+            for name in ("latency_ms", "jitter_ms"):
+                v = getattr(f, name)
+                require(v == -1.0 or v >= 0, f"faults[{i}].{name}", f"expected >= 0 or -1 (unchanged) (got {v})")
 
     @property
     def scenario_params(self):
-        return from_dict(scenarios.module(self.scenario).Params, self.params, "params")
+        p = from_dict(scenarios.module(self.scenario).Params, self.params, "params")
+        _check_magnitudes(p, "params", MAX_PARAM_INT)
+        return p
 
     def build(self) -> scenarios.Scenario:
         """The scenario's start/goal/obstacle layout, reproducible from the seed."""
@@ -103,6 +148,24 @@ class RunSpec:
         return to_dict(self)
 
 
+def _check_magnitudes(obj: Any, where: str, max_int: int | None = None) -> None:
+    """Every float of dataclass ``obj`` (nested dataclasses and tuples included) is at most
+    MAX_MAGNITUDE in magnitude, and with ``max_int`` every integer at most that."""
+    def walk(v: Any, at: str) -> None:
+        if dataclasses.is_dataclass(v):
+            for f in dataclasses.fields(v):
+                walk(getattr(v, f.name), f"{at}.{f.name}")
+        elif isinstance(v, (list, tuple)):
+            for i, x in enumerate(v):
+                walk(x, f"{at}[{i}]")
+        elif isinstance(v, float):
+            require(abs(v) <= MAX_MAGNITUDE, at, f"expected a number of magnitude at most {MAX_MAGNITUDE:g} (got {v})")
+        elif isinstance(v, int) and not isinstance(v, bool) and max_int is not None:
+            require(abs(v) <= max_int, at, f"expected an integer of magnitude at most {max_int} (got {v})")
+
+    walk(obj, where)
+
+
 def _merge(base: dict, over: dict) -> dict:
     out = dict(base)
     for k, v in over.items():
@@ -111,13 +174,28 @@ def _merge(base: dict, over: dict) -> dict:
 
 
 def _read_toml(path: Path) -> dict:
+    accepted = "expected a TOML text file of a scenario (hfgat scenarios lists the built-in ones)"
     try:
+        st = path.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"scenario file {str(path)!r} is not a regular file; {accepted}")
+        if st.st_size > MAX_TOML_BYTES:
+            raise ConfigError(f"scenario file {str(path)!r} is {st.st_size} bytes, more than {MAX_TOML_BYTES}; {accepted}")
         with open(path, "rb") as f:
             return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"scenario file {str(path)!r} not found") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"invalid TOML in {path.name}: {exc}") from None
+        raise ConfigError(f"invalid TOML in {path.name}: {' '.join(str(exc).split())}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"scenario file {str(path)!r} is not UTF-8 text; {accepted}") from None
+    except RecursionError:
+        raise ConfigError(f"scenario file {str(path)!r} nests too deeply; {accepted}") from None
+    except ValueError as exc:       # e.g. an integer of more than 4300 digits
+        raise ConfigError(f"scenario file {str(path)!r} does not parse ({' '.join(str(exc).split())[:120]}); "
+                          f"{accepted}") from None
+    except OSError as exc:
+        raise ConfigError(f"scenario file {str(path)!r} cannot be read ({exc.strerror or exc}); {accepted}") from None
 
 
 def load(scenario: str | None = None, overrides: dict[str, Any] | None = None) -> RunSpec:
