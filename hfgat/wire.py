@@ -11,7 +11,6 @@ Vectors travel as flat lists of floats; a list of neighbour rows travels flat to
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 

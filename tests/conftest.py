@@ -118,20 +118,31 @@ def wait_started(p, out, timeout=90):
     assert p.poll() is None, p.communicate()
 
 
-def run_killing_uav(out, uav: int, after_s: float, *extra, timeout: float = 120.0):
-    """`hfgat run` in the background; SIGKILL UAV ``uav``'s process ``after_s`` seconds
-    into the mission; wait for the run to end. (process, its pid, stdout, stderr)."""
-    p = start_background(out, *extra)
+def run_acting(out, args, act, timeout: float = 180.0):
+    """`hfgat run --out OUT ARGS` in the background; once the mission runs, ``act(out)``;
+    then wait for the run to end (its process group is killed if anything fails).
+    (process, what ``act`` returned, stdout, stderr)."""
+    p = start_background(out, *args)
     try:
         wait_started(p, out)
-        victim = json.loads((out / "pids.json").read_text())["uavs"][str(uav)]
-        time.sleep(after_s)
-        os.kill(victim, signal.SIGKILL)
+        acted = act(out)
         stdout, stderr = p.communicate(timeout=timeout)
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
-    return p, victim, stdout, stderr
+    return p, acted, stdout, stderr
+
+
+def run_killing_uav(out, uav: int, after_s: float, *extra, timeout: float = 120.0):
+    """`hfgat run` in the background; SIGKILL UAV ``uav``'s process ``after_s`` seconds
+    into the mission; wait for the run to end. (process, its pid, stdout, stderr)."""
+    def kill(out):
+        victim = json.loads((out / "pids.json").read_text())["uavs"][str(uav)]
+        time.sleep(after_s)
+        os.kill(victim, signal.SIGKILL)
+        return victim
+
+    return run_acting(out, extra, kill, timeout)
 
 
 @pytest.fixture

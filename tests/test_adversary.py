@@ -16,7 +16,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from conftest import alive, start_background, wait_for, wait_started
+from conftest import alive, run_acting, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -64,14 +64,6 @@ def act(uav, tick, report_sender=None, vcmd=(0.0, 0.0, -20.0)):
                                      [report_sender, 0.0, 0.0, 0.0, 30.0, 0.0, 0.0, 0.0]})
 
 
-def finish(p, timeout=180):
-    try:
-        return p.communicate(timeout=timeout)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-
-
 def _attacks(s, k, out):
     """One crafted message (or token) per defect of issue 18, by item number."""
     from hfgat import wire
@@ -108,24 +100,22 @@ def attacked(tmp_path_factory):
     ``_attacks`` (HFGAT_TEST_ATTACKS=1,6 makes only those, to see one defect alone)."""
     out = tmp_path_factory.mktemp("attacked") / "run"
     chosen = os.environ.get("HFGAT_TEST_ATTACKS")
-    p = start_background(out, "--scenario", "swap", "--uavs", "12", "--duration", "30", "--clock", "lockstep",
-                         "--seed", "5")
-    try:
-        wait_started(p, out)
+
+    def attack(out):
         world = json.loads((out / "pids.json").read_text())["world"][0]
         # the mission waits while the attack is made (it would otherwise be over first)
         os.kill(world, signal.SIGSTOP)
-        with adversary(out) as (s, k):
-            kept = []
-            for item, attack in _attacks(s, k, out).items():
-                if chosen is None or str(item) in chosen.split(","):
-                    kept.append(attack())
-            time.sleep(0.5)
+        try:
+            with adversary(out) as (s, k):
+                for item, make in _attacks(s, k, out).items():
+                    if chosen is None or str(item) in chosen.split(","):
+                        make()
+                time.sleep(0.5)
+        finally:
             os.kill(world, signal.SIGCONT)
-            stdout, stderr = finish(p)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+
+    p, _, _, stderr = run_acting(out, ("--scenario", "swap", "--uavs", "12", "--duration", "30", "--clock", "lockstep",
+                                       "--seed", "5"), attack)
     return p.returncode, results(out), stderr
 
 
@@ -184,20 +174,17 @@ def test_missed_deadlines_are_counted_when_the_mission_ends_normally(tmp_path):
     """Item 12: a UAV stopped (SIGSTOP) for 3 s makes the lockstep world wait out its
     deadline (0.5 s here) on every tick meanwhile; the count was taken too late (0)."""
     (tmp_path / "short.toml").write_text('scenario = "swap"\n[world]\nlockstep_deadline_s = 0.5\n')
-    out = tmp_path / "run"
-    p = start_background(out, "--scenario", str(tmp_path / "short.toml"), "--uavs", "6", "--duration", "12",
-                         "--clock", "lockstep", "--no-fl")
-    try:
-        wait_started(p, out)
+
+    def stop_a_uav(out):
         victim = json.loads((out / "pids.json").read_text())["uavs"]["2"]
         time.sleep(1.0)
         os.kill(victim, signal.SIGSTOP)
         time.sleep(3.0)
         os.kill(victim, signal.SIGCONT)
-        _, stderr = finish(p)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+
+    out = tmp_path / "run"
+    p, _, _, stderr = run_acting(out, ("--scenario", str(tmp_path / "short.toml"), "--uavs", "6", "--duration", "12",
+                                       "--clock", "lockstep", "--no-fl"), stop_a_uav)
     assert p.returncode == 0, stderr
     res = results(out)
     assert res["end_reason"] in ("duration", "all-done")
@@ -207,18 +194,16 @@ def test_missed_deadlines_are_counted_when_the_mission_ends_normally(tmp_path):
 @pytest.mark.parametrize("role", ["world", "routers"])
 def test_a_run_whose_world_or_router_died_still_writes_its_results(tmp_path, role):
     """Item 13: the run ends (exit 1, one line) and results.json says what it had and why."""
-    out = tmp_path / "run"
-    p = start_background(out, "--scenario", "swap", "--uavs", "6", "--duration", "60", "--clock", "realtime")
-    try:
-        wait_started(p, out)
+    def kill(out):
         time.sleep(2.0)
         pids = json.loads((out / "pids.json").read_text())
-        victim = pids[role][0]
-        os.kill(victim, signal.SIGKILL)
-        _, stderr = finish(p, timeout=90)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+        os.kill(pids[role][0], signal.SIGKILL)
+        return pids
+
+    out = tmp_path / "run"
+    p, pids, _, stderr = run_acting(out, ("--scenario", "swap", "--uavs", "6", "--duration", "60", "--clock", "realtime"),
+                                    kill, timeout=90)
+    victim = pids[role][0]
     assert p.returncode == 1
     assert "results.json" in stderr.strip().splitlines()[-1]
     res = results(out)
@@ -232,18 +217,15 @@ def test_a_run_whose_world_or_router_died_still_writes_its_results(tmp_path, rol
 def test_a_dead_ledger_peer_is_in_the_results_and_outside_the_order_judgement(tmp_path):
     """Item 11: a peer killed with SIGKILL (it writes nothing) is among the deaths and the
     ledger's dead peers, and order agreement is judged among the live honest peers."""
-    out = tmp_path / "run"
-    p = start_background(out, "--scenario", "swap", "--uavs", "8", "--duration", "20", "--clock", "realtime",
-                         "--ledger-peers", "4")
-    try:
-        wait_started(p, out)
+    def kill_peer_3(out):
         time.sleep(4.0)
         victim = next(int(ln.split()[0]) for ln in os.popen(f"pgrep -af 'ledger.*{out}/ledger3.json'").read().splitlines())
         os.kill(victim, signal.SIGKILL)
-        _, stderr = finish(p)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+        return victim
+
+    out = tmp_path / "run"
+    p, victim, _, stderr = run_acting(out, ("--scenario", "swap", "--uavs", "8", "--duration", "20", "--clock",
+                                            "realtime", "--ledger-peers", "4"), kill_peer_3)
     assert p.returncode == 0, stderr
     res = results(out)
     assert any(d["role"] == "ledger" and d["id"] == 3 and d["pid"] == victim for d in res["process_deaths"])

@@ -19,8 +19,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from conftest import start_background, wait_started
-from test_adversary import adversary, finish, put_when_heard, results
+from conftest import run_acting
+from test_adversary import adversary, put_when_heard, results
 from test_ledger_fuzz import EXTREMES, _mutations, _peer_messages, _random_bytes
 
 pytestmark = pytest.mark.slow
@@ -51,7 +51,7 @@ def _refused(raw, check) -> bool:
         return True
 
 
-def swarm_fuzz(rng, k, theta_size, keys, control):
+def swarm_fuzz(rng, k, theta_size, keys):
     """(key, payloads) pairs for the swarm's keys, each payload refused by its receivers."""
     from hfgat import wire
 
@@ -127,41 +127,37 @@ def fuzzed_run(out, *extra, ledger_peers=0, seed=7, k=60):
     """The run of ARGS + extra, fuzzed while its world is paused (the mission waits, so
     every message arrives while it runs). The plan it sent, and the run's exit code."""
     rng = random.Random(seed)
-    p = start_background(out, *ARGS, *extra)
-    plan = []
-    try:
-        wait_started(p, out)
+
+    def fuzz(out):
         world = json.loads((out / "pids.json").read_text())["world"][0]
         os.kill(world, signal.SIGSTOP)
         try:
-            with adversary(out) as (s, k_):
+            with adversary(out) as (s, keys):
                 region = out / "region0.0.json"
                 theta_size = len(json.loads(region.read_text())["theta0"]) if region.exists() else 6
-                plan = swarm_fuzz(rng, k, theta_size, k_, None)
+                plan = swarm_fuzz(rng, k, theta_size, keys)
                 if ledger_peers:
-                    plan += ledger_fuzz(rng, k, k_, ledger_peers)
+                    plan += ledger_fuzz(rng, k, keys, ledger_peers)
                 for key, payloads in plan:
                     if "/fl/" in key and not region.exists():
                         continue            # no federated learning: nobody listens there
                     put_when_heard(s, key, payloads)
-                tokens = [s.liveliness().declare_token(f"{k_.base}/alive/{t}") for t in BAD_TOKENS]
+                tokens = [s.liveliness().declare_token(f"{keys.base}/alive/{t}") for t in BAD_TOKENS]
                 time.sleep(0.5)
                 for t in tokens:
                     t.undeclare()
                 time.sleep(0.5)
         finally:
             os.kill(world, signal.SIGCONT)
-        _, stderr = finish(p)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+        return plan
+
+    p, plan, _, stderr = run_acting(out, (*ARGS, *extra), fuzz)
     assert p.returncode == 0, stderr
     return {key: len(v) for key, v in plan}
 
 
 def clean_run(out, *extra):
-    p = start_background(out, *ARGS, *extra)
-    _, stderr = finish(p)
+    p, _, _, stderr = run_acting(out, (*ARGS, *extra), lambda out: None)
     assert p.returncode == 0, stderr
     return results(out)
 

@@ -14,25 +14,18 @@ pytestmark = pytest.mark.slow
 def _run_beside(out, args, act) -> dict:
     """``hfgat run --out OUT ARGS`` in the background; once it started, ``act(session,
     keys)`` with a Zenoh session on its router; then the run's results (it must end with 0)."""
-    import os
-    import signal
-
     import zenoh
 
-    from conftest import start_background, wait_started
+    from conftest import run_acting
     from hfgat.keys import Keys
     from hfgat.zconf import client_config
 
-    p = start_background(out, *args)
-    try:
-        wait_started(p, out)
+    def on_router(out):
         state = json.loads((out / "run.json").read_text())
         with zenoh.open(client_config(state["routers"][:1])) as s:
             act(s, Keys(state["run"]))
-        _, stderr = p.communicate(timeout=180)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+
+    p, _, _, stderr = run_acting(out, args, on_router)
     assert p.returncode == 0, stderr
     return json.loads((out / "results.json").read_text())
 
