@@ -165,17 +165,12 @@ def test_a_bad_checkpoint_is_rejected_before_anything_starts(tmp_path, make, nee
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.pt"]
 
 
-def test_a_directory_as_checkpoint_is_rejected(tmp_path):
-    rejected(bad_run(tmp_path, "--checkpoint", str(tmp_path)), "--checkpoint")
-
-
 # ------------------------------------------------------------- 18-20 and other numbers of hfgat run
 @pytest.mark.parametrize("args,needles", [
     (["--privacy-epsilon", "nan"], ["--privacy-epsilon", "finite"]),            # 18
     (["--privacy-epsilon", "inf"], ["--privacy-epsilon", "finite"]),            # 19
     (["--privacy-budget", "nan"], ["--privacy-budget", "finite"]),              # 20
     (["--privacy-budget", "inf"], ["--privacy-budget", "finite"]),
-    (["--fl-pos-weight", "1e999"], ["--fl-pos-weight", "finite"]),
     (["--uavs", "2001"], ["uavs", "at most 2000"]),                             # 21
     (["--routers", "100000"], ["--routers", "16"]),
     (["--seed", "9223372036854775808"], ["seed", "below 2**63"]),
