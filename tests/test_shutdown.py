@@ -182,3 +182,30 @@ def test_a_killed_launcher_leaves_no_process(tmp_path, shm_before):
     assert p.returncode == -signal.SIGKILL
     assert not left, f"still running 15 s after the launcher was killed:\n{_show(left)}"
     assert set(os.listdir("/dev/shm")) - shm_before == set()
+
+
+@pytest.mark.parametrize("after_s", [0.3, 1.5, 3.0])
+def test_sigint_during_start_up_stops_the_run_at_once_and_leaves_nothing(tmp_path, shm_before, after_s):
+    """SIGINT while routers, the world, the servers and the UAVs are still starting: the
+    run ends within seconds, with 130, and nothing of it is left (issue 18: a swarm of
+    100000 once ignored SIGINT for 90 s while it started its routers)."""
+    out = tmp_path / "run"
+    before = set(descendants(os.getpid()))
+    with subreaper():
+        p = start_background(out, *SWARM, "--clock", "lockstep", *LEDGER)
+        try:
+            time.sleep(after_s)
+            tree = descendants(p.pid)
+            t = time.monotonic()
+            p.send_signal(signal.SIGINT)
+            _, stderr = p.communicate(timeout=60)
+            took = time.monotonic() - t
+            left = _wait_gone(tree, before, 5.0)
+        finally:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+            _reap(tree)
+    assert p.returncode == 130, stderr
+    assert took < 30, took
+    assert not left, f"still running 5 s after hfgat run exited on SIGINT at {after_s} s:\n{_show(left)}"
+    assert set(os.listdir("/dev/shm")) - shm_before == set()
