@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import stat
 from pathlib import Path
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
@@ -41,15 +43,31 @@ def public_bytes(key: Ed25519PrivateKey) -> bytes:
     return key.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw)
 
 
+MAX_KEY_FILE_BYTES = 4 << 20
+"""a key or key-list file larger than this is not one ``hfgat ledger-keys`` or a run
+writes (a list of 2000 UAV keys is about 136 KB), and is not read"""
+
+
+def _read_small(path, what: str) -> bytes:
+    """A regular file's bytes, at most MAX_KEY_FILE_BYTES (a FIFO or device would block or
+    never end); ConfigError naming ``what`` otherwise."""
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"{what}: {path} is not a regular file")
+        if st.st_size > MAX_KEY_FILE_BYTES:
+            raise ConfigError(f"{what}: {path} has {st.st_size} bytes, more than a key file's {MAX_KEY_FILE_BYTES}")
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{what}: cannot read {path} ({exc.strerror})") from None
+
+
 def load_key(path: str, what: str = "key_file") -> Ed25519PrivateKey:
     """An Ed25519 private key from a file: PEM (PKCS #8, unencrypted, as ``hfgat
     ledger-keys`` writes) or the raw 32-byte seed. ConfigError naming what is wrong."""
     from cryptography.hazmat.primitives.serialization import load_pem_private_key
 
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"{what}: cannot read {path} ({exc.strerror})") from None
+    data = _read_small(path, what)
     if len(data) == 32:
         return Ed25519PrivateKey.from_private_bytes(data)
     try:
@@ -75,11 +93,12 @@ def public_keys(hexes, what: str = "ledger_keys") -> list[bytes]:
 def key_list_file(path, what: str) -> tuple[str, ...]:
     """The hex public keys of a JSON list file (members.json, peers.json, uavs.json),
     each checked; ConfigError naming ``what`` and the file otherwise."""
+    data = _read_small(path, what)
     try:
-        hexes = json.loads(Path(path).read_text())
+        hexes = json.loads(data.decode())
         if not isinstance(hexes, list) or not all(isinstance(k, str) for k in hexes):
             raise ValueError("not a list of strings")
-    except (OSError, ValueError) as exc:
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise ConfigError(f"{what}: {path} is not a readable JSON list of hex public keys ({exc})") from None
     public_keys(hexes, what)
     return tuple(hexes)

@@ -253,3 +253,18 @@ def test_audit_does_not_read_a_fifo(tmp_path):
     keys = tmp_path / "peers.json"
     keys.write_text("[]")
     rejected(run_hfgat("audit", "verify", str(f), "--peers", str(keys), timeout=60), "not a regular file")
+
+
+@pytest.mark.parametrize("opts", [["--members"], ["--uav-keys"], ["--authority-keys"], ["--key-file", "--members"]])
+def test_ledger_peer_key_files_that_are_fifos_or_huge_are_rejected(tmp_path, opts):
+    """A key file named on the command line is read only if it is a regular file of at
+    most a few MiB (a FIFO blocked the peer for ever; a huge file was read whole)."""
+    fifo = tmp_path / "keys.fifo"
+    os.mkfifo(fifo)
+    huge = tmp_path / "keys.json"
+    huge.write_bytes(b" " * (5 << 20))
+    base = ("ledger-peer", "--run", "abcd", "--connect", "tcp/127.0.0.1:9", "--index", "0", "--peers", "4")
+    t0 = time.monotonic()
+    for path, needle in ((fifo, "not a regular file"), (huge, "more than a key file's")):
+        rejected(run_hfgat(*base, *(x for o in opts for x in (o, str(path))), timeout=60), needle)
+    assert time.monotonic() - t0 < 2 * QUICK_S
