@@ -308,6 +308,8 @@ class Launcher:
             if code is None or c.died_reported:
                 continue
             c.died_reported = True
+            if c.role == "world" and code == 0 and self.done is not None:
+                continue        # it ends by itself once it has sent its results
             how = _describe_exit(code)
             t = self.progress.t if self.progress else 0.0
             death = {"role": c.role, "id": c.label or c.ident, "pid": c.pid, "exit": how, "sim_t": t}

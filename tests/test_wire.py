@@ -257,3 +257,22 @@ def test_orders_agree_only_among_live_honest_peers_that_all_ordered():
     assert not order_agreement({0: full, 1: full[:10] + ["x"]})["orders_agree"]   # a conflicting order
     assert order_agreement({})["orders_agree"] is None             # no live honest peer: no order to agree on
     assert order_agreement({0: [], 1: []})["orders_agree"] is None
+
+
+def test_a_world_that_ends_by_itself_after_its_done_is_no_death(tmp_path):
+    """The world exits 0 once it has sent ctl/done; the launcher's last look at its
+    children came after that (a race) and took it for a dead world, failing the run."""
+    from types import SimpleNamespace
+
+    from hfgat import wire
+    from hfgat.launcher import Child, Launcher, RunOptions
+
+    la = Launcher(RunOptions(uavs=2, duration=5.0, stack="geometric", out=str(tmp_path / "run"), quiet=True))
+    la.children = [Child("world", 0, SimpleNamespace(pid=1, exitcode=0))]
+    la.done = wire.Done("world", "duration", "")
+    la._check_children()
+    assert la.deaths == [] and la.failure is None
+    la.children = [Child("world", 0, SimpleNamespace(pid=1, exitcode=0))]
+    la.done = None                                 # before its done it is a death, and ends the run
+    la._check_children()
+    assert la.deaths[0]["role"] == "world" and "exit code 0" in la.failure
