@@ -117,6 +117,11 @@ def _wait_gone(tree, before, timeout: float) -> dict[int, str]:
 def _start(out, *extra):
     """A started run (mission running for a second) and its process tree just then."""
     p = start_background(out, *SWARM, *extra)
+    return p, _tree_of_started(p, out, extra)
+
+
+def _tree_of_started(p, out, extra):
+    """Once the mission runs (for a second), the run's process tree, every role in it."""
     wait_started(p, out)
     time.sleep(1.0)
     tree = descendants(p.pid)
@@ -130,7 +135,25 @@ def _start(out, *extra):
     named = {pids["launcher"], pids["forkserver"], *pids["routers"], *pids["world"], *pids["regions"].values(),
              *pids["uavs"].values()}
     assert named - {p.pid} <= set(tree), (named, tree)
-    return p, tree
+    return tree
+
+
+def _stop(p, sig, start, before):
+    """``start()`` -> the run's process tree; then ``sig`` to the launcher and wait for it.
+    (its stderr, seconds from the signal to its exit, what of the run was left 5 s later)."""
+    tree = {}
+    try:
+        tree = start()
+        t = time.monotonic()
+        p.send_signal(sig)
+        _, stderr = p.communicate(timeout=60)
+        took = time.monotonic() - t
+        left = _wait_gone(tree, before, 5.0)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        _reap(tree)
+    return stderr, took, left
 
 
 def _show(left: dict[int, str]) -> str:
@@ -145,15 +168,8 @@ def test_a_stop_signal_stops_every_process_and_leaves_nothing(tmp_path, shm_befo
     out = tmp_path / "run"
     before = set(descendants(os.getpid()))
     with subreaper():
-        p, tree = _start(out, *extra)
-        try:
-            p.send_signal(sig)
-            _, stderr = p.communicate(timeout=60)
-            left = _wait_gone(tree, before, 5.0)
-        finally:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-            _reap(tree)
+        p = start_background(out, *SWARM, *extra)
+        stderr, _, left = _stop(p, sig, lambda: _tree_of_started(p, out, extra), before)
     assert p.returncode == 130, stderr
     assert "interrupted" in stderr
     assert not left, f"still running {5.0} s after hfgat run exited on {signal.Signals(sig).name}:\n{_show(left)}"
@@ -193,18 +209,7 @@ def test_sigint_during_start_up_stops_the_run_at_once_and_leaves_nothing(tmp_pat
     before = set(descendants(os.getpid()))
     with subreaper():
         p = start_background(out, *SWARM, "--clock", "lockstep", *LEDGER)
-        try:
-            time.sleep(after_s)
-            tree = descendants(p.pid)
-            t = time.monotonic()
-            p.send_signal(signal.SIGINT)
-            _, stderr = p.communicate(timeout=60)
-            took = time.monotonic() - t
-            left = _wait_gone(tree, before, 5.0)
-        finally:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-            _reap(tree)
+        stderr, took, left = _stop(p, signal.SIGINT, lambda: time.sleep(after_s) or descendants(p.pid), before)
     assert p.returncode == 130, stderr
     assert took < 30, took
     assert not left, f"still running 5 s after hfgat run exited on SIGINT at {after_s} s:\n{_show(left)}"
