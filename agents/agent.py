@@ -265,7 +265,7 @@ def main(cfg: AgentConfig) -> int:
     agent = Agent(cfg)
     from hfgat.identity import uav_key
 
-    from .compliance import NonCompliant, critical_event
+    from compliance.entry import NonCompliant, critical_event
 
     ukey = uav_key(cfg.seed, cfg.uav)
     inbox: queue.SimpleQueue = queue.SimpleQueue()

@@ -23,8 +23,8 @@ import torch
 
 from hfgat import wire
 from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M
-from regional_server.aggregate import byzantine_bound, epsilon_adaptive
-from regional_server.privacy import (RELEASE_CLIP, RELEASE_DELTA, Accountant, clip as clip_norm, gaussian_sigma, parse_dp,
+from fedmath.aggregate import byzantine_bound, epsilon_adaptive
+from fedmath.privacy import (RELEASE_CLIP, RELEASE_DELTA, Accountant, clip as clip_norm, gaussian_sigma, parse_dp,
                                      privatize_update)
 
 from . import attacks

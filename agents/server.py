@@ -12,7 +12,7 @@ import sys
 from .agent import AgentConfig
 
 PRELOAD = ["numpy", "scipy.spatial", "scipy.stats", "msgpack", "zenoh", "torch", "agents.agent", "agents.federated",
-           "agents.compliance", "agents.warm"]
+           "compliance.entry", "agents.warm"]
 
 
 def context() -> mp.context.BaseContext:

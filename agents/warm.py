@@ -29,7 +29,7 @@ def _warm() -> None:
         # one compliance proof: the curve library's lazy state is made once, shared too
         from hfgat.identity import uav_key
 
-        from .compliance import critical_event
+        from compliance.entry import critical_event
 
         critical_event(uav_key(0, 0), 0, 0.0, "warm", 10.0, 1.0, 400.0, 15.0)
     except Exception:  # never stop the server from starting: warming is an optimisation

@@ -90,9 +90,9 @@ def scale(sizes: list[int], duration: float, scenario: str, out_dir: str, stack:
 
 
 def _figure(doc: dict, path: Path) -> None:
-    from .figures import _plt
+    from .figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     rows = doc["lockstep"]
     n = [r["uavs"] for r in rows]
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
@@ -264,9 +264,9 @@ def _write_results(doc: dict, out: Path, name: str, figure) -> dict:
 
 
 def _realtime_figure(doc: dict, path: Path) -> None:
-    from .figures import _plt
+    from .figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     for stack in sorted({r["stack"] for r in doc["runs"]}):
         rows = [r for r in doc["runs"] if r["stack"] == stack]
@@ -394,9 +394,9 @@ def avoidance(out_dir: str, n_urban: int = 100, seeds: tuple[int, ...] = (1, 2),
 
 
 def _avoid_figure(doc: dict, path: Path) -> None:
-    from .figures import _plt
+    from .figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     side = doc["planar_side_by_side"]
     stacks = ("hfgat", "orca", "geometric")
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -639,13 +639,13 @@ def aggregation_speed(n: int = 50, d: int = 100_000, reps: int = 50, out_dir: st
     machine is shared), FedAvg's plain mean as the floor, the kernel's one-off compile."""
     import numba
 
-    from regional_server import _trim_kernel
-    from regional_server.aggregate import byzantine_bound, trimmed_mean
+    from fedmath import trim_kernel
+    from fedmath.aggregate import byzantine_bound, trimmed_mean
 
     f = byzantine_bound(n)
     g = np.random.default_rng(0).normal(size=(n, d)).astype(np.float32)
     t0 = time.perf_counter()
-    _trim_kernel.trimmed_mean_compiled(g, f)
+    trim_kernel.trimmed_mean_compiled(g, f)
     compile_s = time.perf_counter() - t0
     err = float(np.abs(trimmed_mean(g, f, finite=True) - trimmed_mean(g.astype(np.float64), f)).max())
     doc = {"benchmark": "aggregate", "n": n, "d": d, "f": f, "dtype": "float32", "reps": reps,
@@ -671,9 +671,9 @@ def _federated_figure(doc: dict, path: Path) -> None:
     """Held-out balanced accuracy and Byzantine / honest rejection per attack, trimmed
     mean beside FedAvg, with the clean run as a line; adaptive against static epsilon
     over the privacy seeds."""
-    from .figures import _plt
+    from .figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     rows = doc["attacks"]
     attacks = sorted({r["attack"] for r in rows}, key=[r["attack"] for r in rows].index)
     fig, ax = plt.subplots(1, 3, figsize=(15, 3.8), gridspec_kw={"width_ratios": [3, 3, 1.6]})
@@ -952,7 +952,7 @@ def _tcp_bytes_at_port(port: int) -> tuple[int, int] | None:
 
 def _audit_submissions(events: int) -> list[bytes]:
     """The critical-event submissions every audit run replays (signed, with their proofs)."""
-    from agents.compliance import critical_event
+    from compliance.entry import critical_event
     from hfgat.identity import uav_key
 
     return [critical_event(uav_key(1, u), u, 1.0 + u, "reflexive", 40.0 + u % 50, 7.5, 400.0, 15.0)
@@ -1227,7 +1227,7 @@ def _verify_us(reps: int = 2000) -> dict:
     through cryptography (what it used before), same key, message and signature."""
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-    from ledger.ed25519 import verify
+    from hfgat.ed25519 import verify
     from ledger.records import public_bytes
 
     key = Ed25519PrivateKey.generate()
@@ -1340,7 +1340,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
     import shutil
     import tempfile
 
-    from ledger.zk import prove_at_most, verify_at_most
+    from compliance.zk import prove_at_most, verify_at_most
 
     from .stats import percentiles
 
@@ -1540,9 +1540,9 @@ def _latency_summary(rows: list[dict]) -> dict:
 
 
 def _consensus_repeats_figure(doc: dict, path: Path) -> None:
-    from .figures import _plt
+    from .figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
     rows = doc["rows"]
     groups = sorted({r.get("cpus") for r in rows}, key=lambda c: c or 0) if "by_cpus" in doc else [None]
@@ -1652,9 +1652,9 @@ def ledger_audit_sth_sweep(out_dir: str, intervals: tuple[float, ...] = (0.5, 1.
 
 
 def _audit_sth_figure(doc: dict, path: Path) -> None:
-    from .figures import _plt
+    from .figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     x = [r["sth_interval_s"] for r in doc["rows"]]
     for what, style in (("bytes", "o-"), ("cpu", "s-")):
@@ -1678,9 +1678,9 @@ def _audit_sth_figure(doc: dict, path: Path) -> None:
 
 
 def _audit_sweep_figure(doc: dict, path: Path) -> None:
-    from .figures import _plt
+    from .figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     n = [r["peers"] for r in doc["rows"]]
     for mode, style in (("hfgat", "o-"), ("blockchain", "s--")):
@@ -1717,9 +1717,9 @@ def _seed_list(seeds) -> str:
 
 
 def _ledger_figure(doc: dict, path: Path) -> None:
-    from .figures import _plt
+    from .figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
     rows = [c for c in doc["consensus"] if "consensus_latency_ms" in c]
     names = [c["condition"].replace("_", " ") for c in rows]

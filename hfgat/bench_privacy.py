@@ -43,7 +43,7 @@ def _features(scenario: str, uavs: int, duration: float, seed: int, model) -> di
     """z (m, h), labels (m,) and the owning UAV (m,) of every layer-1 window of one mission."""
     import torch
 
-    from agents.training import _batches, generate
+    from hfgat.training import batches, generate
 
     samples, labels = generate(scenario, uavs, duration, {}, seed, 1)["l1"]
     offsets = np.cumsum([0] + [len(s[2]) for s in samples])
@@ -53,7 +53,7 @@ def _features(scenario: str, uavs: int, duration: float, seed: int, model) -> di
             idx = range(b0, min(b0 + 512, len(samples)))
             sub = [samples[q] for q in idx]
             lab = np.concatenate([labels[offsets[q]:offsets[q + 1]] for q in idx])
-            for feats, own, mask, y in _batches(sub, lab, 512, None):
+            for feats, own, mask, y in batches(sub, lab, 512, None):
                 z, _, _ = model.local.penultimate(feats, own, mask)
                 zs.append(z[mask].numpy().astype(np.float64))
                 ys.append(y[mask].numpy().astype(np.float64))
@@ -78,7 +78,7 @@ def simulate(theta0: np.ndarray, train: dict, eps: float | None, eta: float, see
     noised updates to its region's Algorithm 1; the regions' final heads."""
     from agents.federated import head_gradient
     from regional_server.algorithm1 import RegionalAggregator
-    from regional_server.privacy import Accountant, clip as clip_norm, privatize_update, release_sigma
+    from fedmath.privacy import Accountant, clip as clip_norm, privatize_update, release_sigma
 
     rng = np.random.default_rng(seed)
     uavs = np.unique(train["uav"])
@@ -131,7 +131,7 @@ def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2),
             objective: str = "bce") -> dict:
     from agents.agent import DEFAULT_CHECKPOINT
     from agents.tgat import HFGATModel
-    from regional_server.aggregate import epsilon_adaptive
+    from fedmath.aggregate import epsilon_adaptive
 
     t0 = time.monotonic()
     model, _ = HFGATModel.load(DEFAULT_CHECKPOINT)
@@ -212,9 +212,9 @@ def _targets(rows: list[dict]) -> dict:
 
 
 def _figure(doc: dict, path: Path) -> None:
-    from .figures import _plt
+    from .figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     for k, (start, eta) in enumerate(sorted({(r["start"], r["eta"]) for r in doc["rows"]})):
         rows = [r for r in doc["rows"] if r["start"] == start and r["eta"] == eta and r["epsilon_per_release"]]

@@ -234,7 +234,7 @@ def _cmd_scenarios(a) -> int:  # noqa: ARG001
 
 
 def _cmd_train(a) -> int:
-    from agents.training import train
+    from hfgat.training import train
 
     from pathlib import Path
 
@@ -254,7 +254,7 @@ def _cmd_train(a) -> int:
 
 
 def _cmd_ledger_peer(a) -> int:
-    from ledger.peer import PeerConfig, _validate, main as peer_main
+    from ledger.peer import PeerConfig, main as peer_main, validate_config
 
     from .identity import key_list_file
 
@@ -276,7 +276,7 @@ def _cmd_ledger_peer(a) -> int:
                      **({} if a.sth_interval_s is None else {"sth_interval_s": a.sth_interval_s}),
                      members=key_list_file(a.members, "--members") if a.members else (), uav_keys=a.uav_keys,
                      authority_keys=key_list_file(a.authority_keys, "--authority-keys") if a.authority_keys else ())
-    _validate(cfg)
+    validate_config(cfg)
     return peer_main(cfg)
 
 

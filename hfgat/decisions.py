@@ -123,7 +123,7 @@ class OrderedQuorum:
     validly signed copy from a member raises WireError and changes nothing."""
 
     def __init__(self, base: str, peer_keys: list[bytes], gap_s: float = GAP_S) -> None:
-        from ledger.ed25519 import verify
+        from hfgat.ed25519 import verify
 
         if len(peer_keys) < 1 or not all(isinstance(k, bytes) and len(k) == 32 for k in peer_keys):
             raise ValueError("peer_keys: the members' 32-byte Ed25519 public keys")
@@ -231,7 +231,7 @@ def sign_decision(key, base: str, text: bytes) -> bytes:
 def authorize(tx: bytes, base: str, authorities: list[bytes]) -> bytes:
     """The text of decision ``tx`` if the authority of the region it concerns signed it
     in this run; WireError naming what is wrong otherwise."""
-    from ledger.ed25519 import verify
+    from hfgat.ed25519 import verify
 
     text, sep, sig = tx.rpartition(b" sig=")
     if not sep:

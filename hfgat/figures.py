@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -20,7 +20,7 @@ def trajectory_figure(npz: Path, res: dict, out: Path) -> None:
     """Top view of every UAV's path: start (circle), goal (cross), collisions (red)."""
     if not Path(npz).exists():
         return
-    plt = _plt()
+    plt = pyplot()
     d = np.load(npz)
     pos = d["positions"]
     fig, ax = plt.subplots(figsize=(7, 7))
@@ -52,7 +52,7 @@ def federated_figure(res: dict, out: Path) -> None:
     fl = res.get("federated")
     if not fl:
         return
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
     acc = (res.get("risk_accuracy") or {}).get("over_time") or []
     if acc:

@@ -137,7 +137,7 @@ class Launcher:
         if opts.stack in ("hfgat", "monolithic") and opts.avoid and not ck.is_file():
             raise ConfigError(f"--checkpoint: no model checkpoint at {ck} (train one with hfgat train)")
         from agents.attacks import ATTACKS
-        from regional_server.privacy import parse_dp
+        from fedmath.privacy import parse_dp
 
         if opts.byzantine < 0 or (opts.uavs is not None and opts.byzantine >= max(opts.uavs, 1)):
             raise ConfigError(f"--byzantine: expected 0 <= F < the number of UAVs (got {opts.byzantine})")

@@ -2,5 +2,5 @@
 (``ledger.hashgraph``) over Zenoh gossip for the swarm's critical decisions, a Kademlia
 DHT of BEP 44-style signed records (``ledger.dht``, ``ledger.kademlia``,
 ``ledger.records``), witnessed per-peer RFC 9162 audit logs (``ledger.merkle``,
-``ledger.audit``) and zero-knowledge compliance proofs on ristretto255 (``ledger.zk``).
+``ledger.audit``) and zero-knowledge compliance proofs on ristretto255 (``compliance.zk``).
 """

@@ -1,6 +1,6 @@
 """Audit records of critical events and their offline verification.
 
-A record carries the UAV's compliance proof (``ledger.zk``) for one critical event, the
+A record carries the UAV's compliance proof (``compliance.zk``) for one critical event, the
 UAV's Ed25519 signature over it, and its place in an RFC 9162 audit log: which log (each
 ledger peer runs one, of the events it took in), leaf index, inclusion path, and the
 signed tree head (log, size, root) co-signed by ledger peers acting as witnesses.
@@ -26,9 +26,12 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.errors import WireError
 
-from . import ed25519, merkle
+from hfgat import ed25519
+
+from . import merkle
 from .records import MAX_INDEX, MAX_VALUE, byte_string, int_in, list_of, public_bytes, text
-from .zk import verify_bundle
+from compliance.entry import entry_signed_part
+from compliance.zk import verify_bundle
 
 MAX_EVENT_TEXT = 1024
 MAX_PATH = 64
@@ -51,11 +54,6 @@ def sth_message(log: int, size: int, root: bytes) -> bytes:
     index of the peer that runs it), so that a signature cannot be replayed for another
     peer's log."""
     return b"hfgat-sth/2|" + log.to_bytes(2, "big") + size.to_bytes(8, "big") + root
-
-
-def entry_signed_part(uav: int, event: str, proof: bytes) -> bytes:
-    """What a UAV signs for one critical event."""
-    return b"hfgat-audit/1|" + uav.to_bytes(4, "big") + event.encode() + b"|" + proof
 
 
 def audit_salt(proof: bytes) -> bytes:

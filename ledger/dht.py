@@ -45,7 +45,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.errors import WireError
 
-from . import ed25519
+from hfgat import ed25519
 from .kademlia import ALPHA, K, RoutingTable, node_id
 from .records import (MAX_SALT, MAX_SEQ, MAX_VALUE, ForgedRecord, Record, RecordError, accept_put, byte_string,
                       field, int_in, list_of, public_bytes, text, unpack_map, validate_get)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from . import ed25519
+from hfgat import ed25519
 
 COIN_PERIOD = 10
 FORK = b"fork"

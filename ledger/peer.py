@@ -69,13 +69,16 @@ from hfgat.identity import key_list_file, load_key, peer_key, public_keys
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
-from . import ed25519, merkle
-from .audit import AuditRecord, audit_salt, entry_signed_part, sth_message
+from hfgat import ed25519
+
+from . import merkle
+from .audit import AuditRecord, audit_salt, sth_message
 from .dht import DHTNode, DHTParams
 from .hashgraph import Event, Hashgraph, HashgraphError, make_event
 from .kademlia import node_id
 from .records import MAX_INDEX, byte_string, field, int_in, list_of, public_bytes, sign, text, unpack_map
-from .zk import verify_bundle
+from compliance.entry import entry_signed_part
+from compliance.zk import verify_bundle
 
 MAX_BATCH = 300
 MAX_WANT = 64
@@ -1476,7 +1479,7 @@ def main(cfg: PeerConfig) -> int:
     return 0
 
 
-def _validate(cfg: PeerConfig) -> None:
+def validate_config(cfg: PeerConfig) -> None:
     if not 0 <= cfg.index < cfg.peers or cfg.peers < 4:
         raise ConfigError(f"need 4 or more peers and 0 <= index < peers (got index {cfg.index} of {cfg.peers})")
     if not 1 <= cfg.fanout < cfg.peers:
@@ -1496,7 +1499,7 @@ def _validate(cfg: PeerConfig) -> None:
 
 
 def cli(argv: list[str] | None = None) -> int:
-    cfg = config_file_cli("ledger", "HF-GAT ledger peer", PeerConfig, argv, _validate)
+    cfg = config_file_cli("ledger", "HF-GAT ledger peer", PeerConfig, argv, validate_config)
     return cfg if isinstance(cfg, int) else main(cfg)
 
 

@@ -24,7 +24,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from hfgat.errors import WireError
 from hfgat.identity import public_bytes
 
-from . import ed25519
+from hfgat import ed25519
 
 MAX_VALUE = 64 * 1024
 MAX_SALT = 64

@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .aggregate import (anomaly_score, byzantine_bound, drift_score, fedavg, repeat_score, repeat_statistic,
+from fedmath.aggregate import (anomaly_score, byzantine_bound, drift_score, fedavg, repeat_score, repeat_statistic,
                         similarity_score, similarity_statistic, staleness_weight, trimmed_mean, window_statistic)
 
 

@@ -36,9 +36,9 @@ from hfgat.identity import load_key, public_bytes, region_key
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
-from .aggregate import sequence_loss, threat_score
+from fedmath.aggregate import sequence_loss, threat_score
 from .algorithm1 import RegionalAggregator
-from .privacy import ReleasePolicy, parse_dp, release_sigma
+from fedmath.privacy import ReleasePolicy, parse_dp, release_sigma
 
 GLOBAL_REGION = -1
 POLICY_REFUSED = "release epsilon"

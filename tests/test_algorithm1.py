@@ -185,7 +185,7 @@ def test_norms_are_judged_in_units_of_each_release_s_noise():
     """Honest UAVs release at the epsilon of the threat score they last heard: a few at 0.5
     while the rest are still at 1.0 send twice the noise norm. Given each release's noise
     std the server sees alike updates; a scaled one declared at the same epsilon is not."""
-    from regional_server.privacy import release_sigma
+    from fedmath.privacy import release_sigma
 
     def run(give_sigma: bool, scale: float = 1.0):
         rng = np.random.default_rng(5)

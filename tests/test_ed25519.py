@@ -6,7 +6,7 @@ import random
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from ledger.ed25519 import verify
+from hfgat.ed25519 import verify
 from ledger.records import public_bytes
 
 

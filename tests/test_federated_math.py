@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from agents import attacks
-from regional_server.aggregate import (anomaly_score, leave_one_out_medians, byzantine_bound, epsilon_adaptive, fedavg, staleness_weight,
+from fedmath.aggregate import (anomaly_score, leave_one_out_medians, byzantine_bound, epsilon_adaptive, fedavg, staleness_weight,
                                        sequence_loss, threat_score, trimmed_mean)
-from regional_server.privacy import (Accountant, ReleasePolicy, clip, gaussian_sigma, privatize_update, rdp_to_dp,
+from fedmath.privacy import (Accountant, ReleasePolicy, clip, gaussian_sigma, privatize_update, rdp_to_dp,
                                      rdp_gaussian)
 
 

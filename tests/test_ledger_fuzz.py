@@ -77,7 +77,7 @@ STH = {"t": "req", "log": 1, "peer": 1, "size": 1, "root": bytes(32), "sig": byt
 
 
 def _store_template() -> dict:
-    from agents.compliance import critical_event
+    from compliance.entry import critical_event
     from hfgat.identity import uav_key
 
     return msgpack.unpackb(critical_event(uav_key(7, 0), 0, 1.0, "reflexive", 50.0, 8.0, 400.0, 15.0), raw=False)
@@ -240,7 +240,7 @@ def test_audit_records_read_back_refuse_extreme_and_mistyped_fields_with_value_e
 def test_four_peer_processes_survive_a_few_hundred_fuzzed_messages_on_every_key_and_still_agree(tmp_path):
     import zenoh
 
-    from agents.compliance import critical_event
+    from compliance.entry import critical_event
     from hfgat.decisions import MAX_AHEAD, MAX_TX_BYTES, DecisionStream, ordered_message, sign_decision, submit_peers
     from hfgat.identity import region_key, uav_key
     from hfgat.proc import stop_processes

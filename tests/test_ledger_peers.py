@@ -335,7 +335,7 @@ def _start_peers(tmp_path, run, n, extra=None):
 def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht(tmp_path):
     import zenoh
 
-    from agents.compliance import critical_event
+    from compliance.entry import critical_event
     from hfgat.identity import uav_key
     from hfgat.keys import Keys
     from hfgat.proc import stop_processes
@@ -361,7 +361,7 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
             other = msgpack.unpackb(critical_event(uav_key(7, 6), 6, 2.0, "geofence", 60.0, 8.0, 400.0, 15.0), raw=False)
             bad_proof = dict(other)
             bad_proof["proof"] = other["proof"][:-40] + bytes(40)
-            from ledger.audit import entry_signed_part
+            from compliance.entry import entry_signed_part
             bad_proof["sig"] = uav_key(7, 6).sign(entry_signed_part(6, other["event"], bad_proof["proof"]))
             # UAV 5 signs a valid event in UAV 2's name with its own key
             impostor = critical_event(uav_key(7, 5), 2, 3.0, "reflexive", 60.0, 8.0, 400.0, 15.0)
@@ -660,7 +660,7 @@ def test_extreme_numbers_and_wrong_types_on_store_sth_sync_and_events_are_droppe
     goes on."""
     import zenoh
 
-    from agents.compliance import critical_event
+    from compliance.entry import critical_event
     from hfgat.identity import uav_key
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config

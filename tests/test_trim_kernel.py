@@ -5,8 +5,8 @@ import itertools
 import numpy as np
 import pytest
 
-from regional_server import _trim_kernel as tk
-from regional_server.aggregate import trimmed_mean
+from fedmath import trim_kernel as tk
+from fedmath.aggregate import trimmed_mean
 
 
 def _apply(net, x):

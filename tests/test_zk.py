@@ -5,7 +5,7 @@ import dataclasses
 
 import pytest
 
-from ledger.zk import (IDENTITY, ComplianceProof, H, G, L, RangeProof, add, base, commit, digit_points, mul,
+from compliance.zk import (IDENTITY, ComplianceProof, H, G, L, RangeProof, add, base, commit, digit_points, mul,
                        prove_at_most, prove_range, rand_scalar, sub, value_point, verify_at_most, verify_range)
 
 
@@ -36,7 +36,7 @@ def test_the_provers_steps_on_a_value_out_of_range_do_not_verify():
     """Run on v >= 2^bits (or a negative v, i.e. l - k), the prover's steps commit to the
     low digits; the top commitment the verifier derives, C minus the others, then commits
     to more than a digit, which no member of its ring matches."""
-    from ledger.zk import _prove_digits
+    from compliance.zk import _prove_digits
 
     for bits, v in ((4, 16), (4, 21), (5, 32), (12, 5000), (12, L - 1), (11, L - 300)):
         r = rand_scalar()
@@ -113,9 +113,9 @@ def test_range_proof_size_and_a_proof_for_another_commitment():
 def test_a_critical_event_proves_both_rules_with_as_many_bits_as_the_caps_need():
     import msgpack
 
-    from agents.compliance import NonCompliant, cap_bits, critical_event
+    from compliance.entry import NonCompliant, cap_bits, critical_event
     from hfgat.identity import uav_key
-    from ledger.zk import unbundle, verify_bundle
+    from compliance.zk import unbundle, verify_bundle
 
     assert (cap_bits(4000), cap_bits(1500), cap_bits(4096), cap_bits(0)) == (12, 11, 13, 1)
     m = msgpack.unpackb(critical_event(uav_key(1, 3), 3, 5.0, "reflexive", 399.9, 14.99, 400.0, 15.0), raw=False)

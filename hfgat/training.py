@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .agent import Agent, AgentConfig
-from .controller import ControllerParams
-from .hierarchy import LOCAL_RADIUS, MAX_LOCAL, k_regional, select_regional
+from agents.agent import Agent, AgentConfig
+from agents.controller import ControllerParams
+from agents.hierarchy import LOCAL_RADIUS, MAX_LOCAL, k_regional, select_regional
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc,
                            precision_recall, truth_labels)
-from .tgat import HFGATModel, TGATConfig
-from .features import own_features
+from agents.tgat import HFGATModel, TGATConfig
+from agents.features import own_features
 
 LOCAL = TGATConfig(radius=RISK_RADIUS_M, horizon=RISK_HORIZON_S)
 REGIONAL = TGATConfig(radius=REGIONAL_RADIUS_M, horizon=REGIONAL_HORIZON_S)
@@ -106,7 +106,7 @@ def generate(scenario: str, n: int, duration: float, params: dict, seed: int, ev
     return out
 
 
-def _batches(samples, labels, batch: int, rng: np.random.Generator | None):
+def batches(samples, labels, batch: int, rng: np.random.Generator | None):
     offsets = np.cumsum([0] + [len(s[2]) for s in samples])
     order = np.arange(len(samples)) if rng is None else rng.permutation(len(samples))
     T, F = samples[0][3].shape[1:]
@@ -128,7 +128,7 @@ def _batches(samples, labels, batch: int, rng: np.random.Generator | None):
 def evaluate(block, samples, labels) -> dict:
     scores = []
     with torch.inference_mode():
-        for feats, own, mask, _ in _batches(samples, labels, 512, None):
+        for feats, own, mask, _ in batches(samples, labels, 512, None):
             logit, _, _ = block(feats, own, mask)
             scores.append(torch.sigmoid(logit)[mask].numpy())
     s = np.concatenate(scores) if scores else np.zeros(0)
@@ -192,7 +192,7 @@ def train(out_dir: str, budget_name: str = "default", seed: int = 0, checkpoint:
             losses = []
             nb = math.ceil(len(samples) / 256)
             show = _bar(f"train {layer} epoch {ep + 1}/{budget.epochs}")
-            for b, (feats, own, mask, y) in enumerate(_batches(samples, labels, 256, rng)):
+            for b, (feats, own, mask, y) in enumerate(batches(samples, labels, 256, rng)):
                 logit, _, _ = block(feats, own, mask)
                 loss = torch.nn.functional.binary_cross_entropy_with_logits(logit[mask], y[mask])
                 opt.zero_grad()
@@ -223,9 +223,9 @@ def train(out_dir: str, budget_name: str = "default", seed: int = 0, checkpoint:
 
 
 def _curve_png(curve: list[dict], path: Path) -> None:
-    from hfgat.figures import _plt
+    from hfgat.figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     for layer, name in (("l1", "layer 1 (local)"), ("l2", "layer 2 (regional)")):
         rows = [c for c in curve if c["layer"] == layer]

@@ -1,5 +1,5 @@
-"""Layer 3 on the UAV (Algorithm 2): a critical event (a reflexive manoeuvre, a geofence
-approach) yields zero-knowledge compliance proofs (altitude under the ceiling, speed
+"""The critical-event entry (layer 3, made by the UAVs, checked by the ledger peers): a
+critical event (a reflexive manoeuvre, a geofence approach) yields zero-knowledge compliance proofs (altitude under the ceiling, speed
 under the limit) on Pedersen commitments, signed with the UAV's Ed25519 key and handed
 to a ledger peer, which appends it to its witnessed audit log and stores the audit
 record in the DHT under hash(proof).
@@ -15,8 +15,8 @@ import msgpack
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.identity import public_bytes
-from ledger.audit import entry_signed_part
-from ledger.zk import bundle, prove_at_most
+
+from .zk import bundle, prove_at_most
 
 ALT_SCALE = 10     # altitude committed in decimetres
 SPEED_SCALE = 100  # speed committed in cm/s
@@ -25,6 +25,11 @@ SPEED_SCALE = 100  # speed committed in cm/s
 def cap_bits(cap: int) -> int:
     """Bits of the range proof for a cap (units): enough for cap - value, value >= 0."""
     return max(1, int(cap).bit_length())
+
+
+def entry_signed_part(uav: int, event: str, proof: bytes) -> bytes:
+    """What a UAV signs for one critical event."""
+    return b"hfgat-audit/1|" + uav.to_bytes(4, "big") + event.encode() + b"|" + proof
 
 
 class NonCompliant(Exception):

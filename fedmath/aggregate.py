@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from . import _trim_kernel
+from . import trim_kernel
 
 
 def byzantine_bound(n: int) -> int:
@@ -28,7 +28,7 @@ def trimmed_mean(grads: np.ndarray, f: int, chunk: int = 2048, finite: bool = Fa
 
     finite=True is the caller's word that every value is finite (Algorithm 1 checks
     each update on receipt); large inputs then go to the compiled sorting-network kernel
-    (regional_server._trim_kernel, 6-7x faster here) when numba is installed.
+    (fedmath.trim_kernel) when numba is installed.
 
     Sorted in column blocks transposed to contiguous rows (cache-friendly; about 6x faster
     than np.partition along axis 0 for 50 x 100 000 float32 here); the middle of each
@@ -42,8 +42,8 @@ def trimmed_mean(grads: np.ndarray, f: int, chunk: int = 2048, finite: bool = Fa
         raise ValueError(f"trimmed mean needs more than 2f = {2 * f} values (got {n})")
     if f == 0:
         return g.mean(axis=0)
-    if finite and n * d >= COMPILED_FROM and _trim_kernel.available():
-        return _trim_kernel.trimmed_mean_compiled(g, f)
+    if finite and n * d >= COMPILED_FROM and trim_kernel.available():
+        return trim_kernel.trimmed_mean_compiled(g, f)
     out = np.empty(d, dtype=g.dtype)
     w = np.zeros(n, dtype=g.dtype)
     w[f:n - f] = 1.0 / (n - 2 * f)
