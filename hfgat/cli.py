@@ -206,7 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(a) -> int:
-    from .launcher import Launcher, RunOptions, summary_lines
+    from .launcher import Launcher, RunOptions
+    from .results import summary_lines
 
     opts = RunOptions(a.scenario, a.uavs, a.duration, a.seed, a.clock, not a.no_avoid, a.out, a.routers, a.quiet,
                       not a.no_figures, stack=a.stack, privacy_epsilon=a.privacy_epsilon, checkpoint=a.checkpoint,

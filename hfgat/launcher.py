@@ -18,13 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import wire
+from . import results, wire
 from .control import ControlKey
 from .errors import ConfigError, RunError, WireError
 from .guard import CallbackErrors
 from .keys import Keys
 from .proc import SignalRelay, child_env, cpu_s, pss_mb, send_signal
-from .stats import percentiles
 from .progress import ProgressBar
 from agents.features import EXPERIENCE, POS_WEIGHT
 
@@ -429,51 +428,6 @@ class Launcher:
         """The Byzantine (forking) ledger peers: the last ``ledger_forkers`` by index."""
         return set(range(self.opts.ledger_peers - self.opts.ledger_forkers, self.opts.ledger_peers))
 
-    def _ledger_results(self) -> dict | None:
-        files = sorted((self.out / "ledger").glob("ledger-*.json"))
-        if not files:
-            return None
-        peers = [json.loads(f.read_text()) for f in files]
-        forkers = self._forkers()
-        dead = sorted({d["id"] for d in self.deaths if d["role"] == "ledger"})
-        honest = [p for p in peers if p["peer"] not in forkers]
-        live_honest = [p for p in honest if p["peer"] not in dead]
-        agreement = order_agreement({p["peer"]: p["order"] for p in live_honest})
-        audit = [p.get("audit", {}) for p in peers]
-        dht = [p.get("dht", {}) for p in peers]
-
-        def total(rows, key):
-            return sum(int(r.get(key, 0)) for r in rows)
-
-        return {"peers": self.opts.ledger_peers, "peers_reporting": [p["peer"] for p in peers], "dead_peers": dead,
-                "events": [p["events"] for p in peers],
-                "ordered_events": [p["ordered_events"] for p in peers],
-                "ordered_decisions": [p["ordered_transactions"] for p in peers],
-                "ordered_by_kind": peers[0].get("ordered_by_kind", {}),
-                "submissions_unauthorized": total(audit, "submissions_unauthorized"),
-                "callback_errors": total(peers, "callback_errors"),
-                **agreement,
-                "forking_peers": sorted(forkers),
-                "forkers_detected_by": {str(f): [p["peer"] for p in honest if f in p.get("forkers", [])]
-                                        for f in sorted(forkers)},
-                "consensus_latency_ms": percentiles([x for p in peers for x in p["consensus_latency_ms"]]),
-                "critical_events": {
-                    "proofs_received": total(audit, "proofs_received"),
-                    "proofs_rejected": total(audit, "proofs_rejected"),
-                    "logged": [a.get("logged", 0) for a in audit],
-                    "cosigned_tree_size": [a.get("cosigned_tree_size", 0) for a in audit],
-                    "cosigners": [a.get("cosigners", 0) for a in audit],
-                    "audit_records_stored": total(audit, "audit_records_stored"),
-                    "audit_store_failed": total(audit, "audit_store_failed"),
-                    "mean_replicas": _rate(total(audit, "audit_store_replicas"), total(audit, "audit_records_stored")),
-                    "record_delay_ms": percentiles([x for a in audit for x in a.get("record_delays_ms", [])]),
-                    "sth_interval_s": audit[0].get("sth_interval_s") if audit else None,
-                    "audit_records_dir": str(self.out / "ledger" / "audit"),
-                },
-                "dht": {"records_held": [d.get("records_held", 0) for d in dht],
-                        "rpc_timeouts": total(dht, "rpc_timeouts"), "read_repairs": total(dht, "read_repairs"),
-                        "forged": total(dht, "forged"), "malformed": total(dht, "malformed")}}
-
     def _terminate_all(self) -> None:
         """SIGTERM everything (UAVs first, routers last), then SIGKILL what is left."""
         order = ([c for c in self.children if c.role == "uav"], [c for c in self.children if c.role == "region"],
@@ -498,56 +452,6 @@ class Launcher:
                         pass
                 else:
                     c.proc.join(timeout=5)
-
-    def _fl_results(self) -> dict:
-        """Per region (from the server that led at the end), the detection rates of
-        Byzantine versus honest updates, threat over time, epsilon spent per UAV."""
-        regions = {}
-        byz = set(self.byzantine)
-        tot = {"byz_rej": 0, "byz_all": 0, "hon_rej": 0, "hon_all": 0, "byz_rej_persistent": 0, "hon_rej_persistent": 0,
-               "byz_rej_repeat": 0, "hon_rej_repeat": 0}
-        eps: dict[str, float] = {}
-        for f in sorted((self.out / "regions").glob("region*.json")):
-            d = json.loads(f.read_text())
-            regions.setdefault(d["region"], []).append(d)
-        out = {"aggregation": self.opts.aggregation, "server_lr": self.opts.server_lr, "dp": self.opts.dp,
-               "fl_pos_weight": self.opts.fl_pos_weight, "fl_experience": self.opts.fl_experience,
-               "byzantine_uavs": self.byzantine,
-               "attack": self.opts.attack or None, "server_deaths": self.server_deaths, "regions": []}
-        for r, servers in sorted(regions.items()):
-            lead = max(servers, key=lambda d: (d["published"], -d["index"]))
-            acc = {int(k): v for k, v in lead["accepted"].items()}
-            rej = {int(k): v for k, v in lead["rejected"].items()}
-            pers = {int(k): v for k, v in lead.get("rejected_persistent", {}).items()}
-            reps = {int(k): v for k, v in lead.get("rejected_repeat", {}).items()}
-            why = {int(k): v for k, v in lead.get("rejected_why", {}).items()}
-            per_uav = []
-            for u in lead["members"]:
-                a, j, jp, jr = acc.get(u, 0), rej.get(u, 0), pers.get(u, 0), reps.get(u, 0)
-                kind = "byz" if u in byz else "hon"
-                tot[f"{kind}_rej"] += j
-                tot[f"{kind}_all"] += a + j
-                tot[f"{kind}_rej_persistent"] += jp
-                tot[f"{kind}_rej_repeat"] += jr
-                per_uav.append({"uav": u, "byzantine": u in byz, "accepted": a, "rejected": j,
-                                "rejected_persistent_bias": jp, "rejected_repeat": jr, "rejected_why": why.get(u, {})})
-            eps.update(lead["epsilon_spent"])
-            out["regions"].append({"region": r, "led_by": lead["server"], "model_version": lead["version"],
-                                   "f": lead["f"], "quorum": lead["quorum"], "per_uav": per_uav,
-                                   "policy_refused": lead.get("policy_refused", 0),
-                                   "threat": lead["threat"], "models": lead["models"], "theta": lead.get("theta"),
-                                   "quarantine_proposed": lead.get("quarantine_proposed", []),
-                                   "quarantine_effective": sorted({u for s in servers
-                                                                   for u in s.get("quarantine_effective", [])}),
-                                   "models_adopted": sorted({m for s in servers for m in s.get("models_adopted", [])}),
-                                   "servers": [{"server": s["server"], "published": s["published"],
-                                                "leader_since_s": s["leader_since_s"]} for s in servers]})
-        out["detection"] = {"byzantine_rejection_rate": _rate(tot["byz_rej"], tot["byz_all"]),
-                            "honest_rejection_rate": _rate(tot["hon_rej"], tot["hon_all"]), **tot}
-        vals = [v for v in eps.values()]
-        out["epsilon_spent"] = {"per_uav": eps, "mean": round(float(np.mean(vals)), 4) if vals else None,
-                                "max": round(float(np.max(vals)), 4) if vals else None}
-        return out
 
     def _write_state(self, state: str, endpoints: list[str]) -> None:
         """``run.json``: run id, router endpoints and state, for tools that attach to a run."""
@@ -702,54 +606,6 @@ class Launcher:
             federated_figure(res, self.out / "federated.png")
         return res
 
-    def _partial_world(self, reason: str) -> dict:
-        """What the launcher knows of the mission when the world wrote nothing (it or a
-        router died): the last progress report and the UAVs."""
-        p = self.progress
-        return {"end_reason": reason, "complete": False, "clock": self.opts.clock,
-                "last_progress": None if p is None else {"tick": p.tick, "t": p.t, "alive": p.alive,
-                                                         "reached": p.reached, "collided": p.collided},
-                "sim_time_s": p.t if p else 0.0, "ticks": p.tick if p else 0,
-                "uavs": [{"id": i} for i in range(self.spec.uavs)]}
-
-    def _malformed(self, world: dict) -> dict:
-        """Messages dropped as malformed, by the kind of process that dropped them: the
-        world (and, from their last actions, the UAVs), the regional servers, the ledger
-        peers (with their DHT nodes) and the launcher."""
-        def files(pattern):
-            out = []
-            for f in sorted(self.out.glob(pattern)):
-                try:
-                    out.append(json.loads(f.read_text()))
-                except (OSError, ValueError):
-                    pass
-            return out
-
-        servers = sum(int(d.get("malformed", 0)) for d in files("regions/region*.json"))
-        peers = sum(int(d.get("malformed", 0)) for d in files("ledger/ledger-*.json"))
-        out = {"world": world.get("world"), "agents": world.get("agents"), "regional_servers": servers,
-               "ledger_peers": peers, "launcher": self.malformed}
-        out["total"] = sum(v for v in out.values() if v)
-        out["basis"] = ("agents: each UAV's count as of its last action; ledger_peers: the peers that wrote "
-                        "results (a killed one could not)")
-        return out
-
-    def _callback_errors(self, world: dict) -> dict:
-        """Messages dropped because a receive path raised on them (a bug or an input no
-        check foresaw), by process kind: 0 everywhere in a healthy run."""
-        def total(pattern):
-            n = 0
-            for f in self.out.glob(pattern):
-                try:
-                    v = json.loads(f.read_text()).get("callback_errors", 0)
-                except (OSError, ValueError):
-                    continue
-                n += sum(v.values()) if isinstance(v, dict) else int(v)
-            return n
-
-        return {"world": sum(world.get("callback_errors", {}).values()), "regional_servers": total("regions/region*.json"),
-                "ledger_peers": total("ledger/ledger-*.json"), "launcher": self.errors.total}
-
     def _results(self, reason: str, wall: float) -> dict:
         path = self.out / "world_results.json"
         if path.exists():
@@ -757,7 +613,7 @@ class Launcher:
         elif self.failure is None:
             raise RunError(f"the world wrote no results ({path} missing); see {self.out / 'logs'}")
         else:
-            world = self._partial_world(reason)
+            world = results.partial_world(reason, self.progress, self.opts.clock, self.spec.uavs)
         died = {d["uav"]: d for d in self.deaths if d["role"] == "uav"}
         for u in world["uavs"]:
             c = self.uav_children.get(u["id"])
@@ -765,8 +621,9 @@ class Launcher:
             u["pss_mb"] = round(self.pss[u["id"]], 2) if u["id"] in self.pss else None
             u["process_died"] = died.get(u["id"])
         pss = np.array([v for v in self.pss.values()]) if self.pss else np.zeros(0)
-        fl = self._fl_results() if self.fl else None
-        ledger = self._ledger_results() if self.opts.ledger_peers else None
+        fl = results.fl_results(self.out, self.opts, self.byzantine, self.server_deaths) if self.fl else None
+        ledger = (results.ledger_results(self.out, self.opts.ledger_peers, self._forkers(), self.deaths)
+                  if self.opts.ledger_peers else None)
         res = {
             "run": self.run_id,
             "scenario": self.spec.scenario,
@@ -782,8 +639,8 @@ class Launcher:
             "failure": self.failure,
             "process_deaths": self.deaths,
             "processes_killed_at_stop": self.killed_at_stop,
-            "malformed_messages": self._malformed(world.get("malformed_messages", {})),
-            "callback_errors": self._callback_errors(world),
+            "malformed_messages": results.malformed_counts(self.out, world.get("malformed_messages", {}), self.malformed),
+            "callback_errors": results.callback_error_counts(self.out, world, self.errors.total),
             "memory": {"uav_pss_mb": {"mean": round(float(pss.mean()), 2) if pss.size else None,
                                       "max": round(float(pss.max()), 2) if pss.size else None},
                        "uav_pss_total_mb": round(float(pss.sum()), 1),
@@ -803,66 +660,8 @@ class Launcher:
         return res
 
 
-ORDER_LAG_EVENTS = 50
-"""an honest peer's order may trail the longest by this many events (or a tenth of it)
-when the peers are stopped: the events of the last rounds, still being decided"""
-
-
-def order_agreement(orders: dict[int, list[str]]) -> dict:
-    """Do the live honest peers agree on one order? Each order must be a prefix of the
-    longest (safety), and none may trail it by more than ORDER_LAG_EVENTS or a tenth of
-    its length (a peer that ordered nothing, or stopped ordering, is lagging: liveness).
-    None when nothing was ordered (no live honest peer, or no event): no order to agree on."""
-    longest = max(orders.values(), key=len, default=[])
-    consistent = all(o == longest[:len(o)] for o in orders.values())
-    allowed = max(ORDER_LAG_EVENTS, len(longest) // 10)
-    lagging = sorted(p for p, o in orders.items() if len(longest) - len(o) > allowed)
-    return {"orders_agree": (consistent and not lagging) if longest else None, "orders_consistent": consistent,
-            "orders_judged_among": sorted(orders), "lagging_peers": lagging,
-            "ordered_lengths": {str(p): len(o) for p, o in sorted(orders.items())}}
-
-
 def _write_private(path: Path, text: str) -> None:
     """A file only this user may read (it holds a key)."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as f:
         f.write(text)
-
-
-def _rate(num: int, den: int):
-    return round(num / den, 4) if den else None
-
-
-def summary_lines(res: dict) -> list[str]:
-    lat = res["decision_latency_ms"]
-    mem = res["memory"]["uav_pss_mb"]
-    extra = []
-    if lat.get("layer1", {}).get("n"):
-        ra = res.get("risk_accuracy") or {}
-        auc = ra.get("auc")
-        rr = res.get("regional_risk_accuracy") or {}
-        rauc = rr.get("auc")
-        ba = ra.get("balanced_accuracy")
-        extra.append(f"layer 1 p95 {lat['layer1']['p95']} ms, layers 1+2 p95 {lat['layers_1_and_2']['p95']} ms; "
-                     f"reflexive share {res['reflexive_share']:.4f}; risk AUC layer 1 "
-                     f"{'n/a' if auc is None else f'{auc:.4f}'} (balanced accuracy at 0.8 "
-                     f"{'n/a' if ba is None else f'{ba:.4f}'}, {ra.get('predictions', 0)} predictions), layer 2 "
-                     f"{'n/a' if rauc is None else f'{rauc:.4f}'} ({rr.get('predictions', 0)})")
-    fl = res.get("federated")
-    if fl:
-        det = fl["detection"]
-        extra.append(f"federated ({fl['aggregation']}, dp {fl['dp']}): {len(fl['byzantine_uavs'])} Byzantine "
-                     f"({fl['attack']}); rejected Byzantine {det['byzantine_rejection_rate']}, honest "
-                     f"{det['honest_rejection_rate']}; epsilon spent mean {fl['epsilon_spent']['mean']} "
-                     f"max {fl['epsilon_spent']['max']}")
-    return extra + [
-        f"end: {res['end_reason']} at t = {res['sim_time_s']:.1f} s ({res['ticks']} ticks, {res['wall_s']:.1f} s wall, "
-        f"{res['wall_s_per_sim_s']:.2f} wall s per sim s)",
-        f"collision rate {res['collision_rate']:.3f}   success rate {res['success_rate']:.3f}   "
-        f"(collision < {res['collision']['collision_distance_m'] - res['collision']['tolerance_m']:.2f} m)",
-        f"agent compute p50/p95/p99 {lat['agent_compute']['p50']}/{lat['agent_compute']['p95']}/{lat['agent_compute']['p99']} ms   "
-        f"end-to-end p50/p95/p99 {lat['end_to_end']['p50']}/{lat['end_to_end']['p95']}/{lat['end_to_end']['p99']} ms",
-        f"{res['messages_per_uav_per_s']} msg and {res['bytes_per_uav_per_s']:.0f} B per UAV per s; "
-        f"malformed {res['malformed_messages']['total']}; UAV PSS mean {mem['mean']} MB max {mem['max']} MB; "
-        f"{res['distinct_uav_pids']} UAV pids; deaths {len(res['process_deaths'])}",
-    ]

@@ -246,7 +246,7 @@ def test_a_uav_follows_the_world_again_when_it_re_sends_a_tick_older_than_a_forg
 
 
 def test_orders_agree_only_among_live_honest_peers_that_all_ordered():
-    from hfgat.launcher import ORDER_LAG_EVENTS, order_agreement
+    from hfgat.results import ORDER_LAG_EVENTS, order_agreement
 
     full = [f"e{i}" for i in range(200)]
     ok = order_agreement({0: full, 1: full[:-5], 2: full})
