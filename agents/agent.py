@@ -22,7 +22,7 @@ from .controller import ControllerParams, choose_velocity, goal_velocity
 from .features import EXPERIENCE, POS_WEIGHT, Sample, TrackTable
 from .hierarchy import HierarchicalPolicy
 from .orca import orca_velocity
-from .privacy import privatize
+from .privacy import POSITION_EPSILON, privatize
 
 
 STACKS = ("hfgat", "geometric", "monolithic", "orca")
@@ -93,7 +93,7 @@ class AgentConfig:
     """swarm size n (k = ceil(log2 n) regional neighbours)"""
     region_size: int = 30
     """UAVs per region; the coordinator of a region is its lowest live id"""
-    privacy_epsilon: float = 0.5
+    privacy_epsilon: float = POSITION_EPSILON
     """layer-1 position privacy of broadcasts, per metre (0: off)"""
     checkpoint: str = ""
     """model checkpoint ("" : the one shipped in the package)"""

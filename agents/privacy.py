@@ -17,6 +17,10 @@ def laplace_noise(rng: np.random.Generator, epsilon: float, dim: int = 3) -> np.
     return direction * rng.gamma(dim, 1.0 / epsilon)
 
 
+POSITION_EPSILON = 0.5
+"""Laplace position privacy of every broadcast by default, per metre"""
+
+
 def privatize(pos: np.ndarray, rng: np.random.Generator, epsilon: float | None, planar: bool = False) -> np.ndarray:
     """The position to broadcast (``epsilon`` None: no noise)."""
     if epsilon is None:

@@ -12,6 +12,12 @@ import numpy as np
 
 from . import trim_kernel
 
+AGGREGATIONS = ("trimmed-mean", "fedavg")
+"""Algorithm 1's trimmed mean (the paper), or FedAvg's plain mean (the baseline)"""
+SERVER_LR = 0.2
+"""eta of Algorithm 1 (theta <- theta - eta * aggregate) by default: at 0.02 neither
+learning nor the DP noise moves the federated head within a mission (hfgat bench privacy)"""
+
 
 def byzantine_bound(n: int) -> int:
     """The largest f with f < n / 3 (Algorithm 1: f = floor(n / 3) would allow n = 3f)."""

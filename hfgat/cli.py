@@ -7,6 +7,8 @@ import math
 import sys
 
 from agents.features import EXPERIENCE, POS_WEIGHT
+from agents.privacy import POSITION_EPSILON
+from fedmath.aggregate import AGGREGATIONS, SERVER_LR
 
 from .errors import ConfigError, RunError
 from .options import check_checkpoint, check_int, check_number, check_out_dir, finite_float
@@ -35,14 +37,14 @@ def _run_args(p: argparse.ArgumentParser) -> None:
                    help="hfgat: Algorithm 2 with the learned layers (default); geometric: the avoidance controller "
                         "alone; monolithic: dense attention over every UAV heard; orca: RVO2 (exact in planar scenarios, "
                         "per-altitude slices in 3-D ones)")
-    p.add_argument("--privacy-epsilon", type=finite_float, default=0.5,
-                   help="Laplace position privacy of broadcasts, per metre (default 0.5; 0 turns it off)")
+    p.add_argument("--privacy-epsilon", type=finite_float, default=POSITION_EPSILON,
+                   help=f"Laplace position privacy of broadcasts, per metre (default {POSITION_EPSILON:g}; 0 turns it off)")
     p.add_argument("--checkpoint", default="", help="model checkpoint (default: the shipped one)")
     p.add_argument("--no-fl", action="store_true", help="no regional servers / federated learning")
     p.add_argument("--byzantine", type=int, default=0, help="number of Byzantine UAVs")
     p.add_argument("--attack", default="", help="signflip, scale, gaussian, labelflip, alie, ipm, false-position")
-    p.add_argument("--aggregation", default="trimmed-mean", choices=["trimmed-mean", "fedavg"])
-    p.add_argument("--server-lr", type=finite_float, default=0.2, help="eta of Algorithm 1 (default 0.2)")
+    p.add_argument("--aggregation", default=AGGREGATIONS[0], choices=AGGREGATIONS)
+    p.add_argument("--server-lr", type=finite_float, default=SERVER_LR, help=f"eta of Algorithm 1 (default {SERVER_LR:g})")
     p.add_argument("--dp", default="adaptive", help="adaptive (eq. 5), static:<epsilon> or off")
     p.add_argument("--privacy-budget", type=finite_float, default=0.0, help="total epsilon per UAV (0: no limit)")
     p.add_argument("--fl-pos-weight", type=finite_float, default=POS_WEIGHT,

@@ -20,69 +20,14 @@ import numpy as np
 
 from . import results, wire
 from .control import ControlKey
-from .errors import ConfigError, RunError, WireError
+from .errors import RunError, WireError
 from .guard import CallbackErrors
 from .keys import Keys
+from .run_options import RunOptions
 from .proc import SignalRelay, child_env, cpu_s, pss_mb, send_signal
 from .progress import ProgressBar
-from agents.features import EXPERIENCE, POS_WEIGHT
 
 UAVS_PER_ROUTER = 250
-
-
-@dataclass(frozen=True)
-class RunOptions:
-    scenario: str | None = None
-    """scenario name or TOML file (None: the embedded default)"""
-    uavs: int | None = None
-    duration: float | None = None
-    seed: int | None = None
-    clock: str = "lockstep"
-    avoid: bool = True
-    out: str | None = None
-    routers: int = 0
-    """0: one per 250 UAVs"""
-    quiet: bool = False
-    figures: bool = True
-    start_timeout_s: float = 0.0
-    """0: 30 s + 0.3 s per UAV"""
-    stack: str = "hfgat"
-    """hfgat, geometric, monolithic or orca"""
-    privacy_epsilon: float = 0.5
-    """layer-1 position privacy of broadcasts, per metre (0: off)"""
-    checkpoint: str = ""
-    """model checkpoint ("": the one shipped in the package)"""
-    overrides: dict | None = None
-    """extra scenario overrides (nested tables, as in a TOML file)"""
-    fl: bool = True
-    """run regional servers and federated learning (hfgat stack)"""
-    byzantine: int = 0
-    """number of Byzantine UAVs"""
-    attack: str = ""
-    """their attack (agents.attacks.ATTACKS)"""
-    aggregation: str = "trimmed-mean"
-    """trimmed-mean (the paper) or fedavg (baseline)"""
-    server_lr: float = 0.2
-    """eta of Algorithm 1 (theta <- theta - eta * aggregate); 0.2: at 0.02 neither learning
-    nor the DP noise moves the federated head within a mission (hfgat bench privacy)"""
-    dp: str = "adaptive"
-    """adaptive, static:<eps> or off"""
-    privacy_budget: float = 0.0
-    """total epsilon per UAV for its updates (0: no limit)"""
-    fl_pos_weight: float = POS_WEIGHT
-    """weight of the positives in the UAVs' federated loss: 1 plain BCE (as the shipped
-    head was trained); (1 - p) / p (61 for crossing's 1.6 % near misses) balances the
-    classes: the optimum's balanced decision is at 0.5, and 4 (1 - p) / p would put it
-    at 0.8, where the accuracy is scored (hfgat bench privacy --objective)"""
-    fl_experience: int = EXPERIENCE
-    """the UAVs' experience for local steps: 0 the last 32 self-labelled windows; N a
-    reservoir of N windows sampled over the whole mission, 32 drawn from it per step"""
-    ledger_peers: int = 0
-    """ledger peer processes (0: none; else 4-10)"""
-    ledger_forkers: int = 0
-    """of them, Byzantine peers that fork (the last ones by index; fewer than a third)"""
-    ledger_sth_interval: float | None = None
-    """seconds between a ledger log's co-signed tree heads (None: ``PeerConfig``'s default)"""
 
 
 SPEED_LIMIT_FACTOR = 1.25
@@ -120,49 +65,7 @@ class Launcher:
     def __init__(self, opts: RunOptions) -> None:
         from sim_world import spec as world_spec
 
-        if opts.clock not in ("lockstep", "realtime"):
-            raise ConfigError(f"--clock: expected lockstep or realtime (got {opts.clock!r})")
-        from .options import MAX_ROUTERS, check_checkpoint, check_out_dir
-
-        if not 0 <= opts.routers <= MAX_ROUTERS:
-            raise ConfigError(f"--routers: expected 0 (one per 250 UAVs) to {MAX_ROUTERS} (got {opts.routers})")
-        from agents.agent import DEFAULT_CHECKPOINT, STACKS
-
-        if opts.stack not in STACKS:
-            raise ConfigError(f"--stack: expected one of {', '.join(STACKS)} (got {opts.stack!r})")
-        if not 0 <= opts.privacy_epsilon < math.inf:
-            raise ConfigError(f"--privacy-epsilon: expected a finite number >= 0, 0 for off (got {opts.privacy_epsilon})")
-        ck = Path(opts.checkpoint) if opts.checkpoint else DEFAULT_CHECKPOINT
-        if opts.stack in ("hfgat", "monolithic") and opts.avoid and not ck.is_file():
-            raise ConfigError(f"--checkpoint: no model checkpoint at {ck} (train one with hfgat train)")
-        from agents.attacks import ATTACKS
-        from fedmath.privacy import parse_dp
-
-        if opts.byzantine < 0 or (opts.uavs is not None and opts.byzantine >= max(opts.uavs, 1)):
-            raise ConfigError(f"--byzantine: expected 0 <= F < the number of UAVs (got {opts.byzantine})")
-        if opts.byzantine and opts.attack not in ATTACKS:
-            raise ConfigError(f"--attack: expected one of {', '.join(ATTACKS)} with --byzantine (got {opts.attack!r})")
-        if opts.attack and opts.attack not in ATTACKS:
-            raise ConfigError(f"--attack: expected one of {', '.join(ATTACKS)} (got {opts.attack!r})")
-        if opts.aggregation not in ("trimmed-mean", "fedavg"):
-            raise ConfigError(f"--aggregation: expected trimmed-mean or fedavg (got {opts.aggregation!r})")
-        parse_dp(opts.dp)
-        if not 0 < opts.server_lr <= 10:
-            raise ConfigError(f"--server-lr: expected in (0, 10] (got {opts.server_lr})")
-        if opts.ledger_peers and not 4 <= opts.ledger_peers <= 10:
-            raise ConfigError(f"--ledger-peers: expected 0 or 4 to 10 (got {opts.ledger_peers})")
-        if opts.ledger_forkers and not (opts.ledger_peers and 0 < 3 * opts.ledger_forkers < opts.ledger_peers):
-            raise ConfigError(f"--ledger-forkers: expected fewer than a third of --ledger-peers "
-                              f"({opts.ledger_peers}), got {opts.ledger_forkers}")
-        if opts.ledger_sth_interval is not None and not 0 < opts.ledger_sth_interval <= 3600:
-            raise ConfigError(f"--ledger-sth-interval: expected more than 0 and at most 3600 seconds "
-                              f"(got {opts.ledger_sth_interval})")
-        if not 0 <= opts.privacy_budget < math.inf:
-            raise ConfigError(f"--privacy-budget: expected a finite number >= 0, 0 for no limit (got {opts.privacy_budget})")
-        if not 0 < opts.fl_pos_weight <= 1e4:
-            raise ConfigError(f"--fl-pos-weight: expected a weight in (0, 10000] (got {opts.fl_pos_weight})")
-        if opts.fl_experience != 0 and not 32 <= opts.fl_experience <= 4096:
-            raise ConfigError(f"--fl-experience: expected 0 (the last 32 windows) or 32 to 4096 (got {opts.fl_experience})")
+        opts.check()
         self.opts = opts
         over = {"uavs": opts.uavs, "duration": opts.duration, "seed": opts.seed, **(opts.overrides or {})}
         self.spec = world_spec.load(opts.scenario, over)
@@ -172,11 +75,7 @@ class Launcher:
 
             self.spec = replace(self.spec, radio=replace(self.spec.radio, max_neighbours=max(self.spec.uavs, 1)))
         self.scenario = self.spec.build()
-        if opts.byzantine >= self.spec.uavs:
-            raise ConfigError(f"--byzantine: expected 0 <= F < {self.spec.uavs} UAVs (got {opts.byzantine})")
-        if opts.stack in ("hfgat", "monolithic") and opts.avoid:
-            check_checkpoint(ck)         # as the UAVs and regional servers will load it, before any starts
-        check_out_dir(opts.out or "runs")   # the default runs/<time>-<scenario>-<run> is made under runs/
+        opts.check_for(self.spec)
         self.fl = opts.fl and opts.stack == "hfgat" and opts.avoid
         rng = np.random.default_rng([self.spec.seed, 0xB42])
         self.byzantine = sorted(int(i) for i in rng.choice(self.spec.uavs, opts.byzantine, replace=False)) \

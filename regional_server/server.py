@@ -36,7 +36,7 @@ from hfgat.identity import load_key, public_bytes, region_key
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
-from fedmath.aggregate import sequence_loss, threat_score
+from fedmath.aggregate import AGGREGATIONS, SERVER_LR, sequence_loss, threat_score
 from .algorithm1 import RegionalAggregator
 from fedmath.privacy import ReleasePolicy, parse_dp, release_sigma
 
@@ -71,7 +71,7 @@ class ServerConfig:
     dp: str = "adaptive"
     """the region's privacy mode (adaptive, static:<eps>, off): which release epsilons
     its UAVs' updates may declare"""
-    eta: float = 0.2
+    eta: float = SERVER_LR
     """server learning rate (hfgat bench privacy: at 0.02 neither learning nor DP noise
     moves the head within a mission)"""
     threat_period_s: float = 1.0
@@ -482,8 +482,8 @@ def main(cfg: ServerConfig) -> int:
 
 
 def _validate(cfg: ServerConfig) -> None:
-    if cfg.aggregation not in ("trimmed-mean", "fedavg"):
-        raise ConfigError(f"aggregation: expected trimmed-mean or fedavg (got {cfg.aggregation!r})")
+    if cfg.aggregation not in AGGREGATIONS:
+        raise ConfigError(f"aggregation: expected one of {', '.join(AGGREGATIONS)} (got {cfg.aggregation!r})")
     parse_dp(cfg.dp)
     if cfg.ledger_peers and len(cfg.ledger_keys) != cfg.ledger_peers:
         raise ConfigError(f"ledger_keys: one public key per ledger peer ({cfg.ledger_peers}), got {len(cfg.ledger_keys)}")
