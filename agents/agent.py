@@ -15,6 +15,7 @@ from hfgat import wire
 from hfgat.errors import WireError
 from hfgat.decisions import decision_stream
 from hfgat.keys import Keys
+from hfgat.regions import first_coordinator, region_of
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
 from .attacks import false_position
@@ -157,8 +158,8 @@ class Agent:
         self.critical: tuple[str, float, float, float] | None = None
         """the critical event of the last decision, to prove after the action is sent"""
         self._last_critical = -math.inf
-        self.region = cfg.uav // cfg.region_size
-        self.coordinators = (self.region * cfg.region_size,)
+        self.region = region_of(cfg.uav, cfg.region_size)
+        self.coordinators = (first_coordinator(self.region, cfg.region_size),)
         self.ordered = decision_stream(Keys(cfg.run).base, cfg.ledger_keys, cfg.authority_keys)
         self.fed = None
         if cfg.fl and self.policy is not None:

@@ -24,6 +24,7 @@ from .errors import RunError, WireError
 from .guard import CallbackErrors
 from .keys import Keys
 from .run_options import RunOptions
+from .regions import members as region_members, region_count, region_of
 from .proc import SignalRelay, child_env, cpu_s, pss_mb, send_signal
 from .progress import ProgressBar
 
@@ -257,13 +258,12 @@ class Launcher:
         head = model.local.head[-1]
         theta0 = [float(v) for v in list(head.weight.detach().ravel()) + list(head.bias.detach().ravel())]
         rs = self.spec.world.region_size
-        n = self.spec.uavs
         regions = self._regions
         tokens = set()
         for r in range(regions):
-            members = [u for u in range(n) if u // rs == r]
             for k in range(2):
-                cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k, "members": members,
+                cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k,
+                       "members": region_members(r, self.spec.uavs, rs),
                        "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
                        "dp": self.opts.dp, "eta": self.opts.server_lr, "regions": regions, "ledger_peers": self.opts.ledger_peers,
                        "ledger_keys": self._ledger_keys, "authority_keys": self._authority_keys,
@@ -281,7 +281,7 @@ class Launcher:
 
     @property
     def _regions(self) -> int:
-        return (self.spec.uavs + self.spec.world.region_size - 1) // self.spec.world.region_size
+        return region_count(self.spec.uavs, self.spec.world.region_size)
 
     @cached_property
     def _ledger_keys(self) -> list[str]:
@@ -416,12 +416,14 @@ class Launcher:
             for i in range(n):
                 if self.stop.is_set():
                     raise KeyboardInterrupt
-                members = [u for u in range(n) if u // rs == i // rs]
-                cfg = AgentConfig(self.run_id, i, (endpoints[i % len(endpoints)],), spec.seed, boxes, cparams, opts.avoid,
-                                  opts.stack, n, rs, opts.privacy_epsilon, opts.checkpoint,
-                                  1.0 / spec.world.decision_hz, self.fl, opts.dp, opts.privacy_budget,
-                                  opts.attack if i in self.byzantine else "",
-                                  sum(1 for u in members if u in self.byzantine), len(members),
+                members = region_members(region_of(i, rs), n, rs)
+                cfg = AgentConfig(run=self.run_id, uav=i, connect=(endpoints[i % len(endpoints)],), seed=spec.seed,
+                                  boxes=boxes, controller=cparams, avoid=opts.avoid, stack=opts.stack, n_uavs=n,
+                                  region_size=rs, privacy_epsilon=opts.privacy_epsilon, checkpoint=opts.checkpoint,
+                                  decision_dt=1.0 / spec.world.decision_hz, fl=self.fl, dp=opts.dp,
+                                  privacy_budget=opts.privacy_budget, attack=opts.attack if i in self.byzantine else "",
+                                  byzantine_in_region=sum(1 for u in members if u in self.byzantine),
+                                  region_members=len(members),
                                   ledger_peers=opts.ledger_peers, ledger_keys=ledger_keys, authority_keys=authority_keys,
                                   altitude_cap_m=spec.world.altitude_cap_m,
                                   geofence_margin_m=spec.world.geofence_margin_m,

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from hfgat.regions import first_coordinator, region_of
 from hfgat.wire import Action, Observation, RadioReport
 
 from . import dynamics
@@ -92,13 +93,14 @@ class World:
         until the ledger orders another (``set_coordinator``)."""
         rs = self.wp.region_size
         rec = np.arange(self.n)
-        coord = np.array([self.coordinators.get(int(r) // rs, (int(r) // rs) * rs) for r in rec], dtype=int)
+        coord = np.array([self.coordinators.get(region_of(r, rs), first_coordinator(region_of(r, rs), rs)) for r in rec],
+                         dtype=int)
         return np.column_stack([rec, coord])
 
     def set_coordinator(self, region: int, uav: int) -> bool:
         """An ordered decision: ``uav`` now coordinates ``region`` (its long-range link)."""
         rs = self.wp.region_size
-        if not (0 <= uav < self.n and uav // rs == region):
+        if not (0 <= uav < self.n and region_of(uav, rs) == region):
             return False
         self.coordinators[region] = uav
         self._coord_links = self.coordinator_links()

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from conftest import ROOT
 
-CORE = {"errors", "wire", "keys", "config", "identity", "ed25519", "proc", "stats", "control", "guard", "zconf",
+CORE = {"errors", "wire", "keys", "config", "identity", "ed25519", "proc", "stats", "control", "guard", "zconf", "regions",
         "progress", "decisions", "metrics"}
 ROOF = {"cli", "__main__", "launcher", "run_options", "results", "options", "training", "bench", "bench_privacy", "figures", "netfault"}
 PACKAGES = ("hfgat", "fedmath", "compliance", "agents", "sim_world", "regional_server", "ledger")
