@@ -1,6 +1,6 @@
 """The UAV process server: a ``multiprocessing`` forkserver that preloaded torch, zenoh
-and the agent code, so each UAV process is a cheap fork (about 12-14 MB PSS instead of
-the ~145 MB of a fresh interpreter that imports torch). Zenoh sessions are opened only
+and the agent code, so each UAV process is a cheap fork sharing those pages, about a
+tenth of a fresh interpreter that imports torch (docs/design-decisions.md). Zenoh sessions are opened only
 after the fork, in the child."""
 
 from __future__ import annotations

@@ -12,10 +12,9 @@ Borromean ring signature (``RangeProof``), so a UAV proves "altitude under the c
 
 The value is on H and the blinding on G (as in Confidential Transactions and
 Bulletproofs) because every Schnorr equation of the proofs is about a blinding: s G - e P
-then takes libsodium's fixed-base multiplication (23 us here) instead of a variable-base
-one (74 us), and the points j 4^i H the rings subtract are fixed (computed once): an
-event's two proofs take ~40 % less to make and ~25 % less to check than with the roles
-the other way round.
+then takes libsodium's fixed-base multiplication, about three times faster than a
+variable-base one, and the points j 4^i H the rings subtract are fixed (computed once);
+docs/design-decisions.md has the measured gain.
 
 The group is libsodium's (through ``rbcl``). Scalars are 32-byte little-endian mod l.
 """

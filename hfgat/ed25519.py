@@ -2,9 +2,9 @@
 
 Verification is the ledger's hot path: every peer checks the signature of every
 hashgraph event, of every DHT request and record, and of every tree-head signature it
-receives. libsodium verifies in about 45 us here against 110 us for OpenSSL through
-``cryptography`` (``hfgat bench ledger`` reports both, ``ed25519_verify_us``), which
-cuts the CPU of one event insertion by a third. Keys and signing stay with
+receives, and libsodium verifies in less than half the time of OpenSSL through
+``cryptography`` (docs/design-decisions.md; ``hfgat bench ledger`` reports both as
+``ed25519_verify_us``). Keys and signing stay with
 ``cryptography``: both implement RFC 8032, the keys and signatures are the same bytes.
 Every peer verifies with this one function, so all honest peers agree on which
 signatures are valid (libsodium refuses non-canonical and small-order encodings).

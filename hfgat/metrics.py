@@ -34,8 +34,8 @@ def precision_recall(labels: np.ndarray, scores: np.ndarray, threshold: float) -
     fn = int((~pred & labels).sum())
     tn = int((~pred & ~labels).sum())
     return {"precision": tp / (tp + fp) if tp + fp else None, "recall": tp / (tp + fn) if tp + fn else None,
-            # (counting a missing class's 0/0 recall as 0 halved the other: a run without a
-            # single near miss read 0.17 where its negatives were 34 % right)
+            # a missing class's 0/0 recall is left out, not counted as 0 (which would halve
+            # the other class's)
             "balanced_accuracy": balanced_accuracy(tp, fp, fn, tn),
             "tp": tp, "fp": fp, "fn": fn, "tn": tn, "threshold": threshold}
 

@@ -29,10 +29,8 @@ def _base(mode: str) -> "zenoh.Config":
 LEAN_RUNTIME = "(rx: (handover: app), acc: (handover: app), app: (worker_threads: 1))"
 """Zenoh's runtime for a process whose work is its Python callbacks (``ZENOH_RUNTIME``):
 the receive and accept tasks run on the one application worker instead of handing each
-message from a receive thread to an application thread. Measured here (2 cores): a
-subscriber's CPU per message 80-100 -> 50-70 us; 7 ledger peers, clean: their Zenoh
-threads' CPU per event ~40 % lower (the consensus latency moved less than this machine's
-run-to-run noise). Zenoh reads the variable when a process opens its first session."""
+message from a receive thread to an application thread, which saves CPU per message
+(docs/design-decisions.md). Zenoh reads the variable when a process opens its first session."""
 
 
 def lean_runtime() -> None:
