@@ -58,12 +58,11 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
-import msgpack
 import zenoh
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.config import config_file_cli
-from hfgat.decisions import MAX_TX_BYTES, authorize, ordered_message
+from hfgat.decisions import authorize, ordered_message
 from hfgat.errors import ConfigError, WireError
 from hfgat.identity import key_list_file, load_key, peer_key, public_keys
 from hfgat.keys import Keys
@@ -76,12 +75,13 @@ from .audit import AuditRecord, audit_salt, sth_message
 from .dht import DHTNode, DHTParams
 from .hashgraph import Event, Hashgraph, HashgraphError, make_event
 from .kademlia import node_id
-from .records import MAX_INDEX, byte_string, field, int_in, list_of, public_bytes, sign, text, unpack_map
+from .messages import (MAX_BATCH, MAX_EVENT_TXS, MAX_STORE_BYTES, MAX_WANT, POOL_TX_BYTES, check_decision,
+                       decode_event, parse_relay, parse_sth, parse_submission, parse_sync, relay_message, sth_cosign,
+                       sth_nack, sth_request, sync_message)
+from .records import int_in, public_bytes, sign
 from compliance.entry import entry_signed_part
 from compliance.zk import verify_bundle
 
-MAX_BATCH = 300
-MAX_WANT = 64
 MAX_ORDERED_AT = 100_000
 MAX_JOBS = 2000
 MAX_WAITING = 2000
@@ -90,12 +90,6 @@ CHAIN_TX = b"chain "
 """the blockchain-logging baseline: the whole critical-event record goes through
 consensus, and every peer checks it and appends it to its hash chain"""
 IN_FLIGHT_S = 5.0
-POOL_TX_BYTES = 512
-"""relay: a decision of at most this many bytes submitted while a chain runs also goes
-to every member at once, and whichever member the chain names next puts it into its
-event; bigger ones (the blockchain-logging baseline's whole records) wait for their own
-peer's turn. Measured (7 peers, clean): the wait from submission to an event was p50
-5.9 ms, p95 14.4 ms (3.7 and 9 hops) for a decision that waited for its own peer"""
 POOL_MAX = 1000
 POOL_S = 5.0
 """a pooled decision is dropped after this long (its own peer still holds it)"""
@@ -156,137 +150,6 @@ def identity(cfg: "PeerConfig") -> tuple[Ed25519PrivateKey, list[bytes]]:
     if public_bytes(key) != pubs[cfg.index]:
         raise ConfigError(f"key_file: its public key is not member {cfg.index}'s in members")
     return key, pubs
-
-
-def encode_event(e: Event) -> list:
-    return [e.creator, e.seq, e.self_parent, e.other_parent, e.timestamp, list(e.transactions), e.signature]
-
-
-# ------------------------------------------------------------ message schemas
-# Every message a peer receives, on every key, is checked here against its schema and the
-# run's membership (``peers``) before any of it is used: types, integers in their ranges
-# (member indices below ``peers``; sequence numbers, sizes and indices below MAX_INDEX),
-# byte strings and lists of bounded lengths, messages of bounded size. A message that
-# fails raises WireError; the callback drops it and counts it (``LedgerPeer.malformed``,
-# by key in ``malformed_by_key``). What the checks cannot judge (signatures, parents,
-# whether a head extends the last one) is left to the hashgraph and the audit log, which
-# refuse and count it too. Any other exception in a callback or the worker is a bug: it
-# is caught, counted in ``callback_errors`` and printed, and the peer goes on.
-
-MAX_EVENT_TXS = 50
-"""transactions in one event"""
-MAX_WIRE_EVENTS = MAX_BATCH + MAX_WANT * 32
-"""events in one push-sync (a batch and fork evidence, or what was asked for: MAX_WANT
-events with 32 self-ancestors each)"""
-MAX_SYNC_BYTES = 16 << 20
-MAX_STH_BYTES = 64 * 1024
-MAX_STORE_BYTES = 256 * 1024
-MAX_PROOF_BYTES = 32 * 1024
-"""a critical event's compliance proofs (two rules: ~2 kB; its audit record must fit a
-DHT value, ledger.records.MAX_VALUE)"""
-MAX_EVENT_TEXT = 1024
-MAX_TIMESTAMP = 2 ** 63
-"""an event's timestamp (ns since the epoch) is signed as 8 signed bytes"""
-MAX_PROOF_HASHES = 128
-"""hashes in one consistency proof (about 2 log2 of the tree size)"""
-HASH_OR_NONE = (0, 32)
-
-
-def decode_event(x, peers: int) -> Event:
-    """A wire event [creator, seq, self_parent, other_parent, timestamp, transactions,
-    signature]; WireError unless every field has its type and range."""
-    c, s, sp, op, ts, txs, sig = list_of(x, "event", 7, 7)
-    txs = list_of(txs, "event transactions", MAX_EVENT_TXS)
-    for t in txs:
-        byte_string(t, "event transaction", MAX_TX_BYTES)
-    return Event(int_in(c, "event creator", 0, peers), int_in(s, "event seq", 0, MAX_INDEX),
-                 byte_string(sp, "event self-parent", sizes=HASH_OR_NONE),
-                 byte_string(op, "event other-parent", sizes=HASH_OR_NONE),
-                 int_in(ts, "event timestamp", 0, MAX_TIMESTAMP), tuple(txs), byte_string(sig, "event signature", sizes=(64,)))
-
-
-def _vector(m: dict, what: str, peers: int) -> list[int]:
-    """A member's ancestry vector: per member, the last position it holds (-1: none)."""
-    v = list_of(field(m, "last", what), f"{what}.last", peers, peers)
-    for x in v:
-        int_in(x, f"{what}.last", -1, MAX_INDEX)
-    return list(v)
-
-
-def parse_sync(raw: bytes, peers: int) -> tuple[int, list[int], bytes | None, list, list[bytes]]:
-    """A push-sync on ``ledger/sync/<i>``: (sender, its vector, its head, the wire events,
-    the hashes it asks for)."""
-    m = unpack_map(raw, "sync", MAX_SYNC_BYTES)
-    sender = int_in(field(m, "from", "sync"), "sync.from", 0, peers)
-    head = field(m, "head", "sync")
-    if head is not None:
-        byte_string(head, "sync.head", sizes=(32,))
-    events = list_of(field(m, "events", "sync"), "sync.events", MAX_WIRE_EVENTS)
-    want = list_of(m.get("want", []), "sync.want", MAX_WANT)
-    for h in want:
-        byte_string(h, "sync.want", sizes=(32,))
-    return sender, _vector(m, "sync", peers), head, events, want
-
-
-def parse_relay(raw: bytes, peers: int) -> tuple[int, list[int], int, list, int, list[bytes], int | None]:
-    """A relay message on ``ledger/events``: (sender, its vector, the member it names or
-    -1, the wire events (the named one last), the want budget, pooled decisions, the
-    member it says went silent or None)."""
-    m = unpack_map(raw, "relay", MAX_SYNC_BYTES)
-    sender = int_in(field(m, "from", "relay"), "relay.from", 0, peers)
-    named = int_in(field(m, "next", "relay"), "relay.next", -1, peers)
-    events = list_of(field(m, "events", "relay"), "relay.events", MAX_WANT)
-    want = int_in(m.get("want", 0), "relay.want", 0, peers + 1)
-    pooled = list_of(m.get("txs", []), "relay.txs", MAX_EVENT_TXS)
-    for t in pooled:
-        byte_string(t, "relay.txs", POOL_TX_BYTES)
-    silent = m.get("silent")
-    if silent is not None:
-        int_in(silent, "relay.silent", 0, peers)
-    return sender, _vector(m, "relay", peers), named, events, want, pooled, silent
-
-
-def parse_sth(raw: bytes, peers: int) -> tuple[str, int, int, int, bytes, bytes, list | None]:
-    """Tree-head traffic on ``ledger/sth/<i>``: (kind, log, peer, size, root, signature,
-    the request's proofs: [witness, size it proves from, hashes] each)."""
-    m = unpack_map(raw, "sth", MAX_STH_BYTES)
-    t = field(m, "t", "sth")
-    if t not in ("req", "cos", "nack"):
-        raise WireError(f"sth.t: expected req, cos or nack (got {t!r:.40})")
-    log = int_in(field(m, "log", "sth"), "sth.log", 0, peers)
-    peer = int_in(field(m, "peer", "sth"), "sth.peer", 0, peers)
-    size = int_in(field(m, "size", "sth"), "sth.size", 0, MAX_INDEX)
-    root = byte_string(field(m, "root", "sth"), "sth.root", sizes=HASH_OR_NONE)
-    sig = byte_string(field(m, "sig", "sth"), "sth.sig", sizes=(0,) if t == "nack" else (64,))
-    proofs = None
-    if t == "req":
-        proofs = list_of(field(m, "proofs", "sth"), "sth.proofs", peers)
-        for p in proofs:
-            w, frm, hashes = list_of(p, "sth.proofs item", 3, 3)
-            int_in(w, "sth.proofs witness", 0, peers)
-            int_in(frm, "sth.proofs size", 0, MAX_INDEX)
-            for h in list_of(hashes, "sth.proofs hashes", MAX_PROOF_HASHES):
-                byte_string(h, "sth.proofs hash", sizes=(32,))
-    return t, log, peer, size, root, sig, proofs
-
-
-def parse_submission(raw: bytes) -> tuple[int, bytes, str, bytes, bytes]:
-    """A critical event on ``ledger/store/<i>``: (uav, its public key, the event, the
-    compliance proofs, the UAV's signature)."""
-    m = unpack_map(raw, "critical event", MAX_STORE_BYTES)
-    return (int_in(field(m, "uav", "critical event"), "critical event.uav", 0, 2 ** 32),
-            byte_string(field(m, "pub", "critical event"), "critical event.pub", sizes=(32,)),
-            text(field(m, "event", "critical event"), "critical event.event", MAX_EVENT_TEXT),
-            byte_string(field(m, "proof", "critical event"), "critical event.proof", MAX_PROOF_BYTES),
-            byte_string(field(m, "sig", "critical event"), "critical event.sig", sizes=(64,)))
-
-
-def check_decision(raw: bytes) -> bytes:
-    """A decision to order on ``ledger/submit/<i>``: 1 to MAX_TX_BYTES bytes (the bound
-    of the processes that read the order, ``hfgat.decisions``)."""
-    if not 0 < len(raw) <= MAX_TX_BYTES:
-        raise WireError(f"decision: expected 1 to {MAX_TX_BYTES} bytes (got {len(raw)})")
-    return raw
 
 
 def _guarded(where: str):
@@ -812,12 +675,10 @@ class LedgerPeer:
         for j in self.pubs:                 # sent to all (a loss shows in the member's next vector)
             self.sent[j][e.creator] = max(self.sent[j][e.creator], e.seq)
         # an event not made in answer to a name is made because a decision waits here
-        msg = {"from": self.cfg.index, "last": last, "next": nxt, "events": [encode_event(e)],
-               "want": self.cfg.peers if self.want_next is None else self.want_next}
+        want = self.cfg.peers if self.want_next is None else self.want_next
         self.want_next = None
-        if self.tell_silent is not None:
-            msg["silent"], self.tell_silent = self.tell_silent, None     # every peer passes it over
-        return msgpack.packb(msg)
+        silent, self.tell_silent = self.tell_silent, None     # every peer passes it over
+        return relay_message(self.cfg.index, last, nxt, [e], want=want, silent=silent)
 
     def _relay(self, e: Event) -> None:
         """Push a new event of this peer to every member (one put; the router sends a copy
@@ -848,8 +709,7 @@ class LedgerPeer:
                 return
             for j in self.pubs:
                 self.evidence_sent[j] = sent + len(out)
-            payload = msgpack.packb({"from": self.cfg.index, "last": self._held_vector(), "next": -1,
-                                     "events": [encode_event(x) for x in out]})
+            payload = relay_message(self.cfg.index, self._held_vector(), -1, out)
         self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
 
     def _newest_other(self) -> bytes | None:
@@ -924,8 +784,7 @@ class LedgerPeer:
             last = self._held_vector()
         else:
             last = self.hg.nodes[head].last if head else [-1] * self.cfg.peers
-        return msgpack.packb({"from": self.cfg.index, "last": list(last), "head": head,
-                              "events": [encode_event(e) for e in events], "want": self._missing()})
+        return sync_message(self.cfg.index, last, head, events, self._missing())
 
     @_guarded("submit")
     def _on_submit(self, sample) -> None:
@@ -962,8 +821,7 @@ class LedgerPeer:
                 e = self._create(other)
             elif self.relay and len(tx) <= POOL_TX_BYTES:
                 # a chain runs: to every member, for whichever the chain names next
-                pool = msgpack.packb({"from": self.cfg.index, "last": self._held_vector(), "next": -1,
-                                      "events": [], "txs": [tx]})
+                pool = relay_message(self.cfg.index, self._held_vector(), -1, [], txs=[tx])
         if e is not None and self.relay:
             self._relay(e)              # starts a chain
         elif pool is not None:
@@ -1144,9 +1002,7 @@ class LedgerPeer:
                 if w not in signed:
                     m = self.witness_last.get(w, 0)
                     proof = merkle.consistency_proof(m, hashes) if 0 < m < size else []
-                    reqs.append((w, msgpack.packb({"t": "req", "log": self.cfg.index, "peer": self.cfg.index,
-                                                   "size": size, "root": root, "sig": sig,
-                                                   "proofs": [[w, m, proof]]})))
+                    reqs.append((w, sth_request(self.cfg.index, size, root, sig, [[w, m, proof]])))
             self.sth_requested = (size, now)
             self.counts["sth_requests"] += 1
             self._add_cosig(self.cfg.index, size, root, sig)
@@ -1191,12 +1047,11 @@ class LedgerPeer:
         if ok:
             self.witnessed[log] = (size, root)
             self.counts["sth_signed"] += 1
-            msg = {"t": "cos", "log": log, "peer": self.cfg.index, "size": size, "root": root,
-                   "sig": self.key.sign(sth_message(log, size, root))}
+            msg = sth_cosign(log, self.cfg.index, size, root, self.key.sign(sth_message(log, size, root)))
         else:
             self.counts["sth_refused"] += 1
-            msg = {"t": "nack", "log": log, "peer": self.cfg.index, "size": last, "root": last_root, "sig": b""}
-        self._send(self.pub_sth[log], msgpack.packb(msg), "sth")
+            msg = sth_nack(log, self.cfg.index, last, last_root)
+        self._send(self.pub_sth[log], msg, "sth")
 
     @_guarded("sth")
     def _on_sth(self, sample) -> None:

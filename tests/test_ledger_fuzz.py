@@ -1,7 +1,7 @@
 """Fuzzing the ledger's receive paths (issue 18): schema-valid but extreme values, wrong
 types and random bytes on every ledger key.
 
-The parsers first, in process and fast (``ledger.peer``'s message schemas, the DHT's,
+The parsers first, in process and fast (``ledger.messages``, the peer's message schemas, the DHT's,
 ``hfgat.decisions.OrderedQuorum``, audit records read back): each either returns values
 inside the schema or raises its one documented error. Then a live run: 4 ledger peer
 processes on a real router take a few hundred such messages on ``ledger/events``,
@@ -98,7 +98,7 @@ def _peer_messages(rng: random.Random, per_kind: int) -> dict[str, list[bytes]]:
 
 # ------------------------------------------------------------------- the parsers
 def test_the_peers_message_schemas_return_values_in_range_or_raise_wire_error():
-    from ledger.peer import MAX_INDEX, decode_event, parse_relay, parse_sth, parse_submission, parse_sync
+    from ledger.messages import MAX_INDEX, decode_event, parse_relay, parse_sth, parse_submission, parse_sync
 
     rng = random.Random(1)
     msgs = _peer_messages(rng, 300)

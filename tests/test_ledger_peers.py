@@ -736,7 +736,8 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
     from ledger.hashgraph import make_event
-    from ledger.peer import MAX_WAITING, LedgerPeer, PeerConfig, encode_event, peer_key
+    from ledger.messages import encode_event
+    from ledger.peer import MAX_WAITING, LedgerPeer, PeerConfig, peer_key
 
     class Sample:
         def __init__(self, msg):
