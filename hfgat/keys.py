@@ -80,6 +80,11 @@ class Keys:
     def model(self, region: int) -> str:
         return f"{self.base}/fl/{int(region)}/model"
 
+    @property
+    def model_all(self) -> str:
+        """every region's model broadcasts, and the global model's"""
+        return f"{self.base}/fl/*/model"
+
     def threat(self, region: int) -> str:
         return f"{self.base}/fl/{int(region)}/threat"
 

@@ -167,7 +167,7 @@ class RegionalServer:
         """model checkpoints (by hash) the ledger ordered"""
         self.quarantine_effective: list[int] = []
         if cfg.region == 0 and cfg.regions > 1:
-            self.subs.append(session.declare_subscriber(f"{keys.base}/fl/*/model", g("regional_model", self._on_regional_model)))
+            self.subs.append(session.declare_subscriber(keys.model_all, g("regional_model", self._on_regional_model)))
 
     # ------------------------------------------------------------ inputs
     def _on_grad(self, sample) -> None:
