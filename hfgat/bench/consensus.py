@@ -13,9 +13,9 @@ import numpy as np
 
 from agents.features import EXPERIENCE, POS_WEIGHT
 
-from .decisions import SUBMIT_COPIES, submit
-from .launcher import Launcher, RunOptions
-from .proc import child_env
+from ..decisions import SUBMIT_COPIES, submit
+from ..launcher import Launcher, RunOptions
+from ..proc import child_env
 
 
 def _run(tmp: Path, scenario: str, n: int, duration: float, clock: str, seed: int = 1, stack: str = "hfgat") -> dict:
@@ -90,7 +90,7 @@ def scale(sizes: list[int], duration: float, scenario: str, out_dir: str, stack:
 
 
 def _figure(doc: dict, path: Path) -> None:
-    from .figures import pyplot
+    from ..figures import pyplot
 
     plt = pyplot()
     rows = doc["lockstep"]
@@ -144,7 +144,7 @@ def messaging_floor(n: int = 600, rate_hz: float = 50.0, payload: int = 1500) ->
 
     import zenoh
 
-    from .zconf import client_config
+    from ..zconf import client_config
 
     with socket.socket() as so:
         so.bind(("127.0.0.1", 0))
@@ -235,7 +235,7 @@ def _provenance(root: Path | None = None) -> dict:
     import platform
     import subprocess
 
-    root = root or Path(__file__).resolve().parent.parent
+    root = root or Path(__file__).resolve().parents[2]
     commit = dirty = None
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
@@ -264,7 +264,7 @@ def _write_results(doc: dict, out: Path, name: str, figure) -> dict:
 
 
 def _realtime_figure(doc: dict, path: Path) -> None:
-    from .figures import pyplot
+    from ..figures import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -296,7 +296,7 @@ def layers(out_dir: str, n_uavs: int = 100, ticks: int = 200, checkpoint: str = 
     from sim_world import spec as world_spec
     from sim_world.world import World
 
-    from .stats import percentiles
+    from ..stats import percentiles
 
     torch.set_num_threads(1)
     spec = world_spec.load("urban", {"uavs": n_uavs, "seed": 4})
@@ -394,7 +394,7 @@ def avoidance(out_dir: str, n_urban: int = 100, seeds: tuple[int, ...] = (1, 2),
 
 
 def _avoid_figure(doc: dict, path: Path) -> None:
-    from .figures import pyplot
+    from ..figures import pyplot
 
     plt = pyplot()
     side = doc["planar_side_by_side"]
@@ -446,7 +446,7 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
             return _federated_row(tag, json.loads(path.read_text()), held)
         if summarize_only:
             if not path.exists():
-                from .errors import ConfigError
+                from ..errors import ConfigError
 
                 raise ConfigError(f"bench federated --summarize-only: no {path} (run the benchmark first)")
             return _federated_row(tag, json.loads(path.read_text()), held)
@@ -545,7 +545,7 @@ def _held_out_set(path: Path, scenario: str, n: int, duration: float, seed: int 
     from agents.agent import DEFAULT_CHECKPOINT
     from agents.tgat import HFGATModel
 
-    from .bench_privacy import _features
+    from ..bench_privacy import _features
 
     digest = hashlib.sha256(Path(DEFAULT_CHECKPOINT).read_bytes()).hexdigest()
     key = f"{digest}|{scenario}|{n}|{duration}|{seed}"
@@ -592,8 +592,8 @@ def _federated_row(tag: str, res: dict, held: dict | None = None) -> dict:
     """One run of bench federated: safety, accuracy of the layer-1 risk (held out: the
     regions' final models on ``held``; in run: recomputed from the run's confusion
     counts, so a summary follows the current metric), detection, privacy."""
-    from .bench_privacy import score
-    from .metrics import balanced_accuracy
+    from ..bench_privacy import score
+    from ..metrics import balanced_accuracy
 
     ra = res.get("risk_accuracy") or {}
     fl = res.get("federated") or {}
@@ -671,7 +671,7 @@ def _federated_figure(doc: dict, path: Path) -> None:
     """Held-out balanced accuracy and Byzantine / honest rejection per attack, trimmed
     mean beside FedAvg, with the clean run as a line; adaptive against static epsilon
     over the privacy seeds."""
-    from .figures import pyplot
+    from ..figures import pyplot
 
     plt = pyplot()
     rows = doc["attacks"]
@@ -731,7 +731,7 @@ class _PeerNet:
     def __init__(self, n: int, run: str, tmp: Path, udp: bool = False, extra: dict | None = None) -> None:
         import subprocess
 
-        from .zconf import free_port, tcp_endpoint, wait_port
+        from ..zconf import free_port, tcp_endpoint, wait_port
 
         self.n, self.run, self.tmp = n, run, tmp
         self.port = free_port()
@@ -758,7 +758,7 @@ class _PeerNet:
             raise
 
     def close(self) -> None:
-        from .proc import stop_processes
+        from ..proc import stop_processes
 
         stop_processes(self.procs)
 
@@ -814,10 +814,10 @@ def _consensus(tmp: Path, peers: int, transactions: int, interval_ms: float, tag
     import msgpack
     import zenoh
 
-    from . import netfault
-    from .keys import Keys
-    from .stats import percentiles
-    from .zconf import client_config
+    from .. import netfault
+    from ..keys import Keys
+    from ..stats import percentiles
+    from ..zconf import client_config
 
     if loss_percent and netfault.available():
         return {"condition": tag, "skipped": netfault.available()}
@@ -969,9 +969,9 @@ def _audit_mode(tmp: Path, peers: int, mode: str, subs: list[bytes], sth_interva
 
     import zenoh
 
-    from .keys import Keys
-    from .stats import percentiles
-    from .zconf import client_config
+    from ..keys import Keys
+    from ..stats import percentiles
+    from ..zconf import client_config
 
     run = f"ba{mode.replace('_', '')}" + ("" if sth_interval_s is None else f"s{round(sth_interval_s * 1000)}")
     extra = ({"gossip": "push"} if mode.endswith("_push") else {}) | (
@@ -1170,9 +1170,9 @@ def _dht(tmp: Path, nodes: int, gets: int, per_host: int = 16) -> dict:
     from ledger.dht_host import node_ids
     from ledger.records import sign
 
-    from .proc import stop_processes
-    from .stats import percentiles
-    from .zconf import client_config, free_port, tcp_endpoint, wait_port
+    from ..proc import stop_processes
+    from ..stats import percentiles
+    from ..zconf import client_config, free_port, tcp_endpoint, wait_port
 
     port = free_port()
     ep = tcp_endpoint("127.0.0.1", port)
@@ -1261,7 +1261,7 @@ def consensus_model(n: int = 7, steps_per_peer: int = 120, seeds: int = 3) -> di
 
     from ledger.hashgraph import Hashgraph, make_event
 
-    from .stats import percentiles
+    from ..stats import percentiles
 
     lags = {"push": [], "relay": []}
     inserts, cpu = 0, 0.0
@@ -1342,7 +1342,7 @@ def ledger(out_dir: str, peers: int = 7, transactions: int = 200, interval_ms: f
 
     from compliance.zk import prove_at_most, verify_at_most
 
-    from .stats import percentiles
+    from ..stats import percentiles
 
     tmp = Path(tempfile.mkdtemp(prefix="hfgat-ledger-"))
     try:
@@ -1540,7 +1540,7 @@ def _latency_summary(rows: list[dict]) -> dict:
 
 
 def _consensus_repeats_figure(doc: dict, path: Path) -> None:
-    from .figures import pyplot
+    from ..figures import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
@@ -1652,7 +1652,7 @@ def ledger_audit_sth_sweep(out_dir: str, intervals: tuple[float, ...] = (0.5, 1.
 
 
 def _audit_sth_figure(doc: dict, path: Path) -> None:
-    from .figures import pyplot
+    from ..figures import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -1678,7 +1678,7 @@ def _audit_sth_figure(doc: dict, path: Path) -> None:
 
 
 def _audit_sweep_figure(doc: dict, path: Path) -> None:
-    from .figures import pyplot
+    from ..figures import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -1717,7 +1717,7 @@ def _seed_list(seeds) -> str:
 
 
 def _ledger_figure(doc: dict, path: Path) -> None:
-    from .figures import pyplot
+    from ..figures import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
