@@ -437,8 +437,6 @@ def _bench_runs(scenario: str, uavs: int, duration: float | None) -> None:
 def _cmd_bench(a) -> int:
     from sim_world.spec import MAX_UAVS
 
-    from . import bench
-
     check_out_dir(a.out)
     if a.bench == "layers":
         from agents.agent import DEFAULT_CHECKPOINT
@@ -446,27 +444,34 @@ def _cmd_bench(a) -> int:
         check_int(a.uavs, "--uavs", 1, MAX_UAVS)
         check_int(a.ticks, "--ticks", 1, 1_000_000)
         check_checkpoint(a.checkpoint or DEFAULT_CHECKPOINT)
-        bench.layers(a.out, a.uavs, a.ticks, a.checkpoint)
+        from .bench.swarm import layers
+
+        layers(a.out, a.uavs, a.ticks, a.checkpoint)
         return 0
     if a.bench == "ledger":
         if (not 4 <= a.peers <= 10 or a.transactions < 1 or a.dht_nodes < 4 or a.audit_events < 1
                 or a.audit_repeats < 1):
             raise ConfigError("bench ledger: expected 4 <= --peers <= 10, --transactions >= 1, --dht-nodes >= 4, "
                               "--audit-events >= 1, --audit-repeats >= 1")
-        bench.ledger(a.out, a.peers, a.transactions, dht_nodes=a.dht_nodes, audit_events=a.audit_events,
-                     gossip_sweep=a.gossip_sweep, audit_repeats=a.audit_repeats)
+        from .bench.ledger import ledger
+
+        ledger(a.out, a.peers, a.transactions, dht_nodes=a.dht_nodes, audit_events=a.audit_events,
+               gossip_sweep=a.gossip_sweep, audit_repeats=a.audit_repeats)
         return 0
     if a.bench == "consensus":
         if not 4 <= a.peers <= 10 or a.repeats < 1 or a.transactions < 1 or not 0 <= a.gap <= 3600:
             raise ConfigError("bench consensus: expected 4 <= --peers <= 10, --repeats >= 1, --transactions >= 1, "
                               "0 <= --gap <= 3600 s")
+        from .bench.harness import usable_cpus
+
         cpus = _int_list(a.cpus, "--cpus") if a.cpus.strip() else None
-        have = bench.usable_cpus()
+        have = usable_cpus()
         if cpus is not None and not all(1 <= c <= have for c in cpus):
             raise ConfigError(f"bench consensus: expected --cpus each 1-{have} (the CPUs this process may use), "
                               f"got {a.cpus!r}")
-        bench.ledger_consensus_repeats(a.out, a.peers, a.repeats, a.transactions, a.gap, a.name,
-                                       cores=cpus)
+        from .bench.consensus import ledger_consensus_repeats
+
+        ledger_consensus_repeats(a.out, a.peers, a.repeats, a.transactions, a.gap, a.name, cores=cpus)
         return 0
     if a.bench == "ledger-audit":
         counts = _int_list(a.peers, "--peers")
@@ -478,26 +483,29 @@ def _cmd_bench(a) -> int:
             if len(counts) != 1 or not all(0 < x <= 3600 for x in intervals):
                 raise ConfigError(f"bench ledger-audit: with --sth-intervals, expected one --peers count (got "
                                   f"{a.peers!r}) and intervals each more than 0 and at most 3600 s")
-            bench.ledger_audit_sth_sweep(a.out, intervals, counts[0], a.events, a.repeats,
-                                         a.name or "ledger-audit-sth")
+            from .bench.audit import ledger_audit_sth_sweep
+
+            ledger_audit_sth_sweep(a.out, intervals, counts[0], a.events, a.repeats, a.name or "ledger-audit-sth")
             return 0
-        bench.ledger_audit_sweep(a.out, counts, a.events, a.repeats, a.name or "ledger-audit-peers")
+        from .bench.audit import ledger_audit_sweep
+
+        ledger_audit_sweep(a.out, counts, a.events, a.repeats, a.name or "ledger-audit-peers")
         return 0
     if a.bench == "aggregate":
         if a.reps < 1:
             raise ConfigError(f"bench aggregate: expected --reps >= 1 (got {a.reps})")
-        bench.aggregation_speed(reps=a.reps, out_dir=a.out)
+        from .bench.federated import aggregation_speed
+
+        aggregation_speed(reps=a.reps, out_dir=a.out)
         return 0
     if a.bench == "privacy":
-        from .bench_privacy import privacy
+        from .bench.privacy import OBJECTIVES, privacy
 
         etas = _float_list(a.etas, "--etas")
         if not all(0 < e <= 10 for e in etas):
             raise ConfigError(f"--etas: expected comma-separated learning rates in (0, 10] (got {a.etas!r})")
         if a.seeds < 1 or a.releases < 1:
             raise ConfigError(f"bench privacy: expected --seeds >= 1 and --releases >= 1 (got {a.seeds}, {a.releases})")
-        from .bench_privacy import OBJECTIVES
-
         if a.objective not in OBJECTIVES:
             raise ConfigError(f"--objective: expected one of {', '.join(OBJECTIVES)} (got {a.objective!r})")
         privacy(a.out, a.seeds, etas, releases=a.releases, name=a.name, objective=a.objective)
@@ -520,28 +528,34 @@ def _cmd_bench(a) -> int:
             raise ConfigError(f"--byzantine: expected 0 <= F < {a.uavs} UAVs (got {a.byzantine})")
         seeds = {opt: _int_list(getattr(a, opt), "--" + opt.replace("_", "-"))
                  for opt in ("privacy_seeds", "attack_seeds")}
-        bench.federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name,
-                        server_lr=a.server_lr, extras=not a.skip_extras, summarize_only=a.summarize_only,
-                        privacy_seeds=seeds["privacy_seeds"], attack_seeds=seeds["attack_seeds"], resume=a.resume,
-                        fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
+        from .bench.federated import federated
+
+        federated(a.out, a.uavs, a.byzantine, a.duration, attacks_=chosen, scenario=a.scenario, name=a.name,
+                  server_lr=a.server_lr, extras=not a.skip_extras, summarize_only=a.summarize_only,
+                  privacy_seeds=seeds["privacy_seeds"], attack_seeds=seeds["attack_seeds"], resume=a.resume,
+                  fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
         return 0
     if a.bench == "avoidance":
         seeds = _int_list(a.seeds, "--seeds")
         _bench_runs("urban", a.uavs, a.urban_duration)
         check_int(a.planar_uavs, "--planar-uavs", 1, MAX_UAVS)
-        bench.avoidance(a.out, a.uavs, seeds, a.planar_uavs, a.urban_duration)
+        from .bench.avoidance import avoidance
+
+        avoidance(a.out, a.uavs, seeds, a.planar_uavs, a.urban_duration)
         return 0
 
     sizes = list(_int_list(a.sizes, "--sizes", 1, MAX_UAVS))
     _bench_runs(a.scenario, max(sizes), a.duration)
+    from .bench.swarm import realtime, scale
+
     if a.bench == "realtime":
         stacks = [x for x in a.stacks.split(",") if x]
         bad = [x for x in stacks if x not in ("hfgat", "geometric", "monolithic", "orca")]
         if bad or not stacks:
             raise ConfigError(f"--stacks: unknown {bad[0] if bad else a.stacks!r}; accepted: hfgat, geometric, monolithic, orca")
-        bench.realtime(sizes, a.duration, a.scenario, stacks, a.out)
+        realtime(sizes, a.duration, a.scenario, stacks, a.out)
         return 0
-    bench.scale(sizes, a.duration, a.scenario, a.out, a.stack)
+    scale(sizes, a.duration, a.scenario, a.out, a.stack)
     return 0
 
 

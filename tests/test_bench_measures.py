@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from hfgat.bench import _tcp_bytes_at_port
+from hfgat.bench.harness import tcp_bytes_at_port
 
 
 @pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2)")
@@ -16,24 +16,24 @@ def test_router_side_tcp_bytes_count_what_crossed_the_listening_port():
     cli = socket.create_connection(("127.0.0.1", port))
     conn, _ = srv.accept()
     try:
-        assert _tcp_bytes_at_port(port) == (0, 0)
+        assert tcp_bytes_at_port(port) == (0, 0)
         cli.sendall(b"x" * 10000)
         conn.sendall(b"y" * 3000)
         got = b""
         while len(got) < 3000:
             got += cli.recv(4096)
         end = time.monotonic() + 2.0
-        while _tcp_bytes_at_port(port) != (10000, 3000) and time.monotonic() < end:
+        while tcp_bytes_at_port(port) != (10000, 3000) and time.monotonic() < end:
             time.sleep(0.02)
         # received by the listening side, sent by it; the client's own socket is not counted
-        assert _tcp_bytes_at_port(port) == (10000, 3000)
+        assert tcp_bytes_at_port(port) == (10000, 3000)
     finally:
         for s in (conn, cli, srv):
             s.close()
 
 
 def test_seed_lists_in_titles_collapse_consecutive_runs():
-    from hfgat.bench import _seed_list
+    from hfgat.bench.federated import _seed_list
 
     assert _seed_list(range(1, 16)) == "1-15"
     assert _seed_list([10, 1, 6, 7, 8, 9]) == "1, 6-10"
@@ -41,21 +41,21 @@ def test_seed_lists_in_titles_collapse_consecutive_runs():
 
 
 def test_host_cpu_shares_are_idle_and_steal_over_the_interval():
-    from hfgat.bench import _host_cpu, _host_shares
+    from hfgat.bench.harness import host_cpu, host_shares
 
     a = [100, 0, 50, 800, 0, 0, 10, 40, 0, 0]
     b = [300, 0, 100, 1400, 0, 0, 20, 80, 0, 0]          # 900 jiffies: 600 idle, 40 stolen
-    assert _host_shares(a, b) == {"idle_percent": round(100 * 600 / 900, 2), "steal_percent": round(100 * 40 / 900, 2)}
-    assert _host_shares(b, a) == {} and _host_shares(None, b) == {} and _host_shares(a[:4], b[:4]) == {}
-    now = _host_cpu()
+    assert host_shares(a, b) == {"idle_percent": round(100 * 600 / 900, 2), "steal_percent": round(100 * 40 / 900, 2)}
+    assert host_shares(b, a) == {} and host_shares(None, b) == {} and host_shares(a[:4], b[:4]) == {}
+    now = host_cpu()
     assert now is None or (len(now) >= 8 and all(x >= 0 for x in now))
 
 
 def test_results_say_when_and_from_what_code_they_were_written():
     from conftest import ROOT
-    from hfgat.bench import _provenance
+    from hfgat.bench.harness import provenance
 
-    p = _provenance()
+    p = provenance()
     assert p["written_utc"].endswith("+00:00") and p["cpus"] >= 1 and p["python"].startswith("3.")
     if (ROOT / ".git").exists():
         assert len(p["git_commit"]) == 40 and isinstance(p["uncommitted_changes"], bool)
@@ -67,7 +67,7 @@ def test_results_say_when_and_from_what_code_they_were_written():
 def test_a_checkout_counts_as_changed_for_its_code_and_not_for_result_files(tmp_path):
     import subprocess
 
-    from hfgat.bench import _provenance
+    from hfgat.bench.harness import provenance
 
     def git(*a):
         subprocess.run(["git", "-c", "user.email=t@example.org", "-c", "user.name=t", *a], cwd=tmp_path,
@@ -79,11 +79,11 @@ def test_a_checkout_counts_as_changed_for_its_code_and_not_for_result_files(tmp_
     (tmp_path / "bench" / "results" / "r.json").write_text("{}")
     git("add", "-A")
     git("commit", "-qm", "c")
-    assert _provenance(tmp_path)["uncommitted_changes"] is False
+    assert provenance(tmp_path)["uncommitted_changes"] is False
     (tmp_path / "bench" / "results" / "r.json").write_text('{"new": 1}')     # a benchmark wrote its results
-    assert _provenance(tmp_path)["uncommitted_changes"] is False
+    assert provenance(tmp_path)["uncommitted_changes"] is False
     (tmp_path / "code.py").write_text("x = 2\n")
-    p = _provenance(tmp_path)
+    p = provenance(tmp_path)
     assert p["uncommitted_changes"] is True and len(p["git_commit"]) == 40
 
 
@@ -93,21 +93,21 @@ def test_pinning_reaches_the_processes_started_inside_and_is_undone():
     import subprocess
     import sys
 
-    from hfgat.bench import _OnCores, usable_cpus
+    from hfgat.bench.harness import OnCores, usable_cpus
 
     before = os.sched_getaffinity(0)
-    with _OnCores(1):
+    with OnCores(1):
         assert len(os.sched_getaffinity(0)) == 1
         child = subprocess.run([sys.executable, "-c", "import os; print(len(os.sched_getaffinity(0)))"],
                                capture_output=True, text=True, check=True)
         assert child.stdout.strip() == "1"
     assert os.sched_getaffinity(0) == before and usable_cpus() == len(before)
-    with _OnCores(None):
+    with OnCores(None):
         assert os.sched_getaffinity(0) == before
 
 
 def test_the_audit_bytes_floor_counts_whole_records_at_every_peer():
-    from hfgat.bench import _audit_bytes_floor, _audit_submissions
+    from hfgat.bench.audit import _audit_bytes_floor, _audit_submissions
 
     subs = _audit_submissions(8)
     four, seven = _audit_bytes_floor(subs, 4), _audit_bytes_floor(subs, 7)

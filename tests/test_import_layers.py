@@ -18,7 +18,7 @@ from conftest import ROOT
 
 CORE = {"errors", "wire", "keys", "config", "identity", "ed25519", "proc", "stats", "control", "guard", "zconf", "regions",
         "progress", "decisions", "metrics"}
-ROOF = {"cli", "__main__", "launcher", "run_options", "results", "options", "training", "bench", "bench_privacy", "figures", "netfault"}
+ROOF = {"cli", "__main__", "launcher", "run_options", "results", "options", "training", "bench", "figures", "netfault"}
 PACKAGES = ("hfgat", "fedmath", "compliance", "agents", "sim_world", "regional_server", "ledger")
 
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from hfgat.bench_privacy import score, simulate
+from hfgat.bench.privacy import score, simulate
 
 
 def _data(seed, n_uav=20, per=400):
@@ -34,7 +34,7 @@ def test_objective_weights_put_the_balanced_decision_where_they_say():
     w pi / (w pi + 1 - pi): at pi = p (the balanced accuracy's Bayes decision) it is 0.5
     with (1 - p) / p and 0.8 with 4 (1 - p) / p; plain BCE gives the calibrated p."""
     from agents.federated import head_gradient
-    from hfgat.bench_privacy import objective_weight
+    from hfgat.bench.privacy import objective_weight
 
     p, m = 0.016, 10_000
     y = (np.arange(m) < int(p * m)).astype(float)

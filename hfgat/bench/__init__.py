@@ -1,7 +1,14 @@
-"""The benchmarks (``hfgat bench``). This step only moves ``hfgat/bench.py`` into the
-package (as ``consensus.py``, the biggest family it splits into next, so that its history
-follows); until the split, the package hands out that module's names as before."""
+"""The benchmarks (``hfgat bench ...``): each writes NAME.json (and most a figure NAME.png
+beside it), one module per family over one harness.
 
-from . import consensus as _moved
+- ``harness``: provenance, writing results, CPU pinning and the measures of the machine;
+- ``swarm``: ``scale``, ``realtime`` (over the messaging floor), ``layers``;
+- ``avoidance``: ``avoidance``;
+- ``federated``: ``federated`` and ``aggregate``; ``privacy``: the privacy-utility study;
+- ``ledger``: ``ledger``, over ``consensus`` (its network conditions, the consensus model,
+  ``bench consensus``), ``audit`` (the audit overhead, ``bench ledger-audit``) and
+  ``peernet`` (a router and ledger peers on loopback).
 
-globals().update({k: v for k, v in vars(_moved).items() if not k.startswith("__")})
+Timings are of this machine at the time of the run; compare ratios within one run, not
+across machines.
+"""

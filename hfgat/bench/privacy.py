@@ -32,18 +32,24 @@ from pathlib import Path
 
 import numpy as np
 
-from .progress import ProgressBar
+from fedmath.aggregate import epsilon_adaptive
+from fedmath.privacy import Accountant, clip as clip_norm, privatize_update, release_sigma
+from regional_server.algorithm1 import RegionalAggregator
+
+from ..figures import pyplot
+from ..progress import ProgressBar
+from .harness import save_json
 
 ADAPTIVE_THREAT = 0.15
 """the threat score of a clean region in the mission runs (0.14-0.19 in bench federated):
 epsilon_adaptive at it is the adaptive row"""
 
 
-def _features(scenario: str, uavs: int, duration: float, seed: int, model) -> dict:
+def features(scenario: str, uavs: int, duration: float, seed: int, model) -> dict:
     """z (m, h), labels (m,) and the owning UAV (m,) of every layer-1 window of one mission."""
     import torch
 
-    from hfgat.training import batches, generate
+    from ..training import batches, generate
 
     samples, labels = generate(scenario, uavs, duration, {}, seed, 1)["l1"]
     offsets = np.cumsum([0] + [len(s[2]) for s in samples])
@@ -63,7 +69,7 @@ def _features(scenario: str, uavs: int, duration: float, seed: int, model) -> di
 
 def score(theta: np.ndarray, data: dict) -> dict:
     """Balanced accuracy at 0.8 and AUC of the head theta = (w, b) on ``data``."""
-    from .metrics import auc, precision_recall
+    from ..metrics import auc, precision_recall
 
     logit = data["z"] @ theta[:-1] + theta[-1]
     risk = 1.0 / (1.0 + np.exp(-np.clip(logit, -60.0, 60.0)))
@@ -77,8 +83,6 @@ def simulate(theta0: np.ndarray, train: dict, eps: float | None, eta: float, see
     """One federated mission of the study: every UAV of ``train`` releases ``releases``
     noised updates to its region's Algorithm 1; the regions' final heads."""
     from agents.federated import head_gradient
-    from regional_server.algorithm1 import RegionalAggregator
-    from fedmath.privacy import Accountant, clip as clip_norm, privatize_update, release_sigma
 
     rng = np.random.default_rng(seed)
     uavs = np.unique(train["uav"])
@@ -131,14 +135,13 @@ def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2),
             objective: str = "bce") -> dict:
     from agents.agent import DEFAULT_CHECKPOINT
     from agents.tgat import HFGATModel
-    from fedmath.aggregate import epsilon_adaptive
 
     t0 = time.monotonic()
     model, _ = HFGATModel.load(DEFAULT_CHECKPOINT)
     print(f"bench privacy: features of two {scenario} missions ({uavs} UAVs, {duration:.0f} s) ...", file=sys.stderr,
           flush=True)
-    train = _features(scenario, uavs, duration, 11, model)
-    held = _features(scenario, uavs, duration, 12, model)
+    train = features(scenario, uavs, duration, 11, model)
+    held = features(scenario, uavs, duration, 12, model)
     head = model.local.head[-1]
     shipped = np.concatenate([head.weight.detach().numpy().ravel(), head.bias.detach().numpy().ravel()]).astype(np.float64)
     base_rate = float(train["y"].mean())
@@ -183,18 +186,14 @@ def privacy(out_dir: str, seeds: int = 8, etas: tuple[float, ...] = (0.02, 0.2),
            "rows": rows, "wall_s": round(time.monotonic() - t0, 1)}
     doc["targets"] = _targets(rows)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    from .bench import _provenance
-
-    doc["provenance"] = _provenance()
-    (out / f"{name}.json").write_text(json.dumps(doc, indent=1))
+    path = save_json(doc, out, name)
     _figure(doc, out / f"{name}.png")
     for r in rows:
         ba = r["balanced_accuracy"]
         print(f"{r['start']:8s} eta {r['eta']:<5} {r['dp']:12s} BA {ba['mean']:.3f} +- {ba['sd']:.3f} "
               f"[{ba['min']:.3f}, {ba['max']:.3f}]  AUC {r['auc']['mean']:.3f}  eps spent {r['epsilon_spent_per_uav']}")
     print(json.dumps(doc["targets"], indent=1))
-    print(f"wrote {out / f'{name}.json'} and {out / f'{name}.png'}")
+    print(f"wrote {path} and {out / f'{name}.png'}")
     return doc
 
 
@@ -212,8 +211,6 @@ def _targets(rows: list[dict]) -> dict:
 
 
 def _figure(doc: dict, path: Path) -> None:
-    from .figures import pyplot
-
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     for k, (start, eta) in enumerate(sorted({(r["start"], r["eta"]) for r in doc["rows"]})):
