@@ -72,7 +72,7 @@ class TickFilter:
         return "new"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class AgentConfig:
     run: str
     """run id"""

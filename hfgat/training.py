@@ -67,7 +67,8 @@ def generate(scenario: str, n: int, duration: float, params: dict, seed: int, ev
     cp = ControllerParams(cruise_speed=w.sc.cruise_speed, v_max=spec.dynamics.v_max, planar=w.sc.planar)
     boxes = tuple(map(tuple, w.sc.boxes))
     goal_only = rng.random(n) < 0.3
-    agents = [Agent(AgentConfig("train", i, (), seed, boxes, cp, not goal_only[i], "geometric", n)) for i in range(n)]
+    agents = [Agent(AgentConfig(run="train", uav=i, connect=(), seed=seed, boxes=boxes, controller=cp,
+                                       avoid=not goal_only[i], stack="geometric", n_uavs=n)) for i in range(n)]
     k_reg = k_regional(n)
     rec = {"l1": [], "l2": []}
     while not w.done():

@@ -38,7 +38,8 @@ def run_world(name, n, avoid, seed=1, **over):
     s = spec.load(name, {"uavs": n, "seed": seed, **over})
     w = World(s)
     cp = ControllerParams(cruise_speed=w.sc.cruise_speed, v_max=s.dynamics.v_max, planar=w.sc.planar)
-    agents = [Agent(AgentConfig("t", i, (), seed, tuple(map(tuple, w.sc.boxes)), cp, avoid, "geometric", n))
+    agents = [Agent(AgentConfig(run="t", uav=i, connect=(), seed=seed, boxes=tuple(map(tuple, w.sc.boxes)),
+                                     controller=cp, avoid=avoid, stack="geometric", n_uavs=n))
               for i in range(n)]
     while not w.done():
         for o in w.observations():

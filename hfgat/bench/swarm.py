@@ -258,7 +258,8 @@ def layers(out_dir: str, n_uavs: int = 100, ticks: int = 200, checkpoint: str = 
     w = World(spec)
     cp = ControllerParams(cruise_speed=w.sc.cruise_speed, v_max=spec.dynamics.v_max, planar=w.sc.planar)
     boxes = tuple(map(tuple, w.sc.boxes))
-    agents = [Agent(AgentConfig("bench", i, (), 4, boxes, cp, True, "hfgat", n_uavs, checkpoint=checkpoint))
+    agents = [Agent(AgentConfig(run="bench", uav=i, connect=(), seed=4, boxes=boxes, controller=cp, avoid=True,
+                                       stack="hfgat", n_uavs=n_uavs, checkpoint=checkpoint))
               for i in range(n_uavs)]
     l1, l12, total, nbrs = [], [], [], []
     print(f"bench layers: {n_uavs} agents in one process, {ticks} ticks ...", file=sys.stderr, flush=True)
@@ -276,8 +277,13 @@ def layers(out_dir: str, n_uavs: int = 100, ticks: int = 200, checkpoint: str = 
     doc = {"benchmark": "layers", "n_uavs": n_uavs, "ticks": ticks, "clock": "thread CPU time per decision",
            "layer1_ms": percentiles(l1), "layers_1_and_2_ms": percentiles(l12), "decision_total_ms": percentiles(total),
            "local_neighbours": percentiles(nbrs),
-           "targets": {"layer1_p95_at_most_2_ms": percentiles(l1)["p95"] <= 2.0,
-                       "layers_1_and_2_p95_at_most_5_ms": percentiles(l12)["p95"] <= 5.0}}
+           "targets": {"layer1_p95_at_most_2_ms": _at_most(percentiles(l1)["p95"], 2.0),
+                       "layers_1_and_2_p95_at_most_5_ms": _at_most(percentiles(l12)["p95"], 5.0)}}
     save_json(doc, Path(out_dir), "layers")
     print(json.dumps(doc, indent=1))
     return doc
+
+
+def _at_most(value, target: float):
+    """value <= target, or None when nothing was measured (no UAV had a neighbour)."""
+    return None if value is None else value <= target
