@@ -74,8 +74,11 @@ from . import merkle
 from .audit import AuditRecord, audit_salt, sth_message
 from .dht import DHTNode, DHTParams
 from .hashgraph import Event, Hashgraph, HashgraphError, make_event
+from .gossip import (IN_FLIGHT_S, LINGER_S, RELAY_SYNC_S, Buffer, Evidence, Holdings, Relay, held,
+                     held_vector, newest_other, push_targets)
+from .gossip import fill as fill_events
 from .kademlia import node_id
-from .messages import (MAX_BATCH, MAX_EVENT_TXS, MAX_STORE_BYTES, MAX_WANT, POOL_TX_BYTES, check_decision,
+from .messages import (MAX_EVENT_TXS, MAX_STORE_BYTES, POOL_TX_BYTES, check_decision,
                        decode_event, parse_relay, parse_sth, parse_submission, parse_sync, relay_message, sth_cosign,
                        sth_nack, sth_request, sync_message)
 from .records import int_in, public_bytes, sign
@@ -84,36 +87,12 @@ from compliance.zk import verify_bundle
 
 MAX_ORDERED_AT = 100_000
 MAX_JOBS = 2000
-MAX_WAITING = 2000
-"""events whose parents have not arrived, buffered (``LedgerPeer._insert_all``)"""
 CHAIN_TX = b"chain "
 """the blockchain-logging baseline: the whole critical-event record goes through
 consensus, and every peer checks it and appends it to its hash chain"""
-IN_FLIGHT_S = 5.0
 POOL_MAX = 1000
 POOL_S = 5.0
 """a pooled decision is dropped after this long (its own peer still holds it)"""
-RELAY_WANT_S = 0.005
-"""relay: a peer missing parents asks the sender for them at most this often"""
-RELAY_SYNC_S = 0.02
-"""relay: the anti-entropy push-sync period while busy"""
-RELAY_RETRY_S = 0.006
-RELAY_RETRIES = 2
-"""relay: a named event with no answer after RELAY_RETRY_S, or 3 times the running mean
-of answer times if longer, is sent again, at most this often (an answer takes ~3.5 ms
-here on a quiet machine; a late answer makes a resend a harmless duplicate, but on a
-loaded machine a fixed 6 ms resent a third of the events, which loaded it more)"""
-RELAY_ANSWER_CAP_S = 0.02
-"""relay: one answer time counts at most this much in the running mean"""
-RELAY_SILENT_S = 1.0
-"""relay: a named member that let the chain stall is not named again for this long"""
-LINGER_S = 0.25
-"""push: a peer goes on gossiping fast this long after its last waiting decision was
-ordered: the others may not have ordered it yet, and they advance only on the events
-pushed to them (idle peers push once a second). Not in relay, where the chain runs on
-while any member still waits (the "want" budget of its messages): a quarter second of
-lingering there made ~170 events per peer for each decision submitted alone (7 peers,
-decisions 0.5 s apart: 5500-5900 events for 30 decisions, 820-870 without)"""
 STH_INTERVAL_S = 1.0
 """default of ``PeerConfig.sth_interval_s``: a log asks its witnesses to co-sign its head
 at most this often: entries batch up, and
@@ -243,10 +222,8 @@ class LedgerPeer:
         self.authorities = public_keys(cfg.authority_keys, "authority_keys") if cfg.authority_keys else None
         self.hg = Hashgraph(pubs)
         self.lock = threading.Lock()
-        # what each member is known to hold (from its last message) and what we have sent
-        # it since; a lost message is repaired when the member's next vector arrives
-        self.sent = {j: [-1] * cfg.peers for j in range(cfg.peers)}
-        self.waiting: list[Event] = []
+        self.holdings = Holdings(cfg.index, cfg.peers)
+        self.buffer = Buffer(cfg.peers)
         self.pending_tx: list[bytes] = []
         self.pool: dict[bytes, float] = {}
         """relay: decisions other peers took in while a chain ran (POOL_TX_BYTES), and when"""
@@ -281,35 +258,9 @@ class LedgerPeer:
         now = time.monotonic()
         self.last_event_at = now
         """when an event last came in or was made here (relay: the stall timer)"""
-        self.named_at = [0.0] * cfg.peers
-        """relay: when each member was last named to make the next event (as heard)"""
-        self.last_named = (-1, now)
-        self.heard_at = [now] * cfg.peers
-        """when an event of each member last came in"""
-        self.silent_until = [0.0] * cfg.peers
-        """relay: a named member that did not answer is not named again before this"""
-        self.want_at = 0.0
+        self.relay_policy = Relay(cfg.index, cfg.peers, cfg.relay_stall_ms / 1000.0, self.rng, now)
         self.pending_since = 0.0
         """when the oldest decision still waiting for an event of this peer came"""
-        self.gone: set[int] = set()
-        """relay: members whose liveliness token went away"""
-        self.tell_silent: int | None = None
-        """relay: a member this peer passed over, for its next relay message to say so"""
-        self.awaiting: tuple[bytes, bytes, float, int, int] | None = None
-        """relay: our last named event, its message, when it went out, how often resent, and
-        the member it named"""
-        self.answer_s = RELAY_RETRY_S / 3
-        """relay: a running mean of how long a named member takes to answer"""
-        self.named_by: bytes | None = None
-        """relay: the event that named this peer, while its parents are still missing"""
-        self.named_want = 0
-        """relay: the want budget of the message that named this peer (named_by)"""
-        self.want_next: int | None = None
-        """relay: the want budget of this peer's next relay message, set when it answers a
-        name (None: it makes the event because a decision waits here, the full budget)"""
-        self.relay_counts = {"made_named": 0, "made_bridging": 0, "named_idle": 0, "named_superseded": 0,
-                             "named_parents_missing": 0, "asked": 0, "resent": 0, "made_waiting": 0,
-                             "pool_taken": 0, "silence_doubted": 0, "made_for_want": 0}
         self.seen_tx: set[bytes] = set()
         self.kick = threading.Event()
         self.linger_until = 0.0
@@ -317,12 +268,8 @@ class LedgerPeer:
         """transaction digest -> when this peer ordered it (CLOCK_MONOTONIC, shared by the
         processes of one host: benchmarks compare it across peers)"""
         self.fork_twin: Event | None = None
-        self.evidence: list[Event] = []
-        """events of a fork that are not in this peer's chain of their creator (the
-        chains only hold the first of two twins): sent once to every other peer, so that
-        every honest peer learns of a fork however the gossip goes"""
-        self.evidence_sent: dict[int, int] = {}
-        """per member, how much of ``evidence`` it has been sent"""
+        """Byzantine: the second event of a fork, for one other peer"""
+        self.evidence = Evidence(cfg.index, cfg.peers)
         self.in_flight: dict[bytes, float] = {}
         """events carrying transactions not yet ordered, and when they came (while any
         younger than IN_FLIGHT_S, gossip is fast)"""
@@ -391,7 +338,7 @@ class LedgerPeer:
             del self.pool[t]
             if t not in exclude and t not in txs:
                 txs.append(t)
-                self.relay_counts["pool_taken"] += 1
+                self.relay_policy.counts["pool_taken"] += 1
         txs = tuple(txs)
         e = make_event(self.key, self.cfg.index, seq, head or b"", other or b"", self._now(), txs)
         if self.cfg.behaviour == "fork" and seq % 5 == 4 and self.fork_twin is None:
@@ -432,82 +379,41 @@ class LedgerPeer:
         return e
 
     def _insert_all(self, events: list[Event], checked: bytes | None = None) -> None:
-        """Insert what can be (parents first, whatever order they came in), buffer the
-        rest; ``checked``: the hash of an event whose signature was verified already.
-        An event goes into the buffer only once its signature verifies (it is not checked
-        again when inserted): forged events with made-up parents would otherwise fill it,
-        pushing out the true ones, and fill this peer's requests for missing parents with
-        hashes nobody holds. No member holds more than MAX_WAITING / peers of it when it
-        is full."""
-        verified = {e.hash for e in self.waiting}      # everything buffered was verified
-        if checked is not None:
-            verified.add(checked)
-        queue = self.waiting + events
-        self.waiting = []
-        progress = True
-        while queue and progress:
-            progress = False
-            rest = []
-            for e in queue:
-                if self.hg.has(e.hash):
-                    continue
-                try:
-                    self.hg.insert(e, own=e.hash in verified)
-                    self._took(e)
-                    progress = True
-                    self.last_event_at = self.heard_at[e.creator] = time.monotonic()
-                    aw = self.awaiting
-                    if aw is not None and e.other_parent == aw[0]:
-                        if aw[3] == 0 and e.creator == aw[4]:
-                            # how long the named member takes to answer (the resend waits 3x);
-                            # not a bridging peer's event, which comes after a stall and would
-                            # feed the timers their own delays back
-                            delay = min(time.monotonic() - aw[2], RELAY_ANSWER_CAP_S)
-                            self.answer_s += 0.1 * (delay - self.answer_s)
-                        self.awaiting = None    # the chain went on from our event
-                    if e.transactions:
-                        if not self.in_flight and not self.pending_tx:
-                            self.kick.set()         # busy from now: gossip at once, not after the idle period
-                        self.in_flight[e.hash] = time.monotonic()
-                    if self.hg.by_creator[e.creator].get(e.seq) != e.hash:
-                        self.evidence.append(e)     # the second twin of a fork
-                        self.kick.set()
-                except HashgraphError as exc:
-                    if "unknown parent" not in str(exc):
-                        self._count_malformed("events_refused")
-                    elif e.hash in verified or ed25519.verify(self.hg.keys[e.creator], e.signature, e.content()):
-                        verified.add(e.hash)
-                        rest.append(e)
-                    else:
-                        self._count_malformed("events_refused")     # forged: never buffered
-            queue = rest
-        if len(queue) > MAX_WAITING:
-            cap, kept, per = MAX_WAITING // self.cfg.peers, [], [0] * self.cfg.peers
-            for e in reversed(queue):        # the newest of each member
-                if per[e.creator] < cap:
-                    per[e.creator] += 1
-                    kept.append(e)
-            queue = kept[::-1]
-        self.waiting = queue
+        """Insert what can be, buffer the rest (``Buffer.insert``)."""
+        self.buffer.insert(self.hg, events, self._inserted, lambda: self._count_malformed("events_refused"), checked)
+
+    def _inserted(self, e: Event) -> None:
+        """An event of another member went into the graph."""
+        self._took(e)
+        self.last_event_at = now = time.monotonic()
+        self.relay_policy.inserted(e, now)
+        if e.transactions:
+            if not self.in_flight and not self.pending_tx:
+                self.kick.set()         # busy from now: gossip at once, not after the idle period
+            self.in_flight[e.hash] = time.monotonic()
+        if self.hg.by_creator[e.creator].get(e.seq) != e.hash:
+            self.evidence.events.append(e)     # the second twin of a fork
+            self.kick.set()
 
     @_guarded("sync")
     def _on_sync(self, sample) -> None:
         try:
             sender, last, head, raw, want = parse_sync(sample.payload.to_bytes(), self.cfg.peers)
-            events = [decode_event(x, self.cfg.peers) for x in raw if not self._held(x)]
+            events = [decode_event(x, self.cfg.peers) for x in raw if not held(self.hg, x, self.cfg.peers)]
         except WireError:
             return self._malformed("sync")
         with self.lock:
             self._insert_all(events)
-            self.sent[sender] = list(last)
+            self.holdings.heard(sender, last)
             e = None
+            rp = self.relay_policy
             if not self.relay and head is not None and self.hg.has(head):
                 self._create(head)      # push-sync: the receiver makes the next event
-            elif self.named_by is not None and self.hg.has(self.named_by):
-                if self._should_answer(self.hg.nodes[self.named_by].ev, self.named_want):
-                    e = self._create(self.named_by)
+            elif rp.named_by is not None and self.hg.has(rp.named_by):
+                if self._should_answer(self.hg.nodes[rp.named_by].ev, rp.named_want):
+                    e = self._create(rp.named_by)
             self._publish_order()
-            fill = self._fill(want)
+            fill = fill_events(self.hg, want)
         if fill and sender != self.cfg.index:
             self._send(self.pubs[sender], self._sync_payload(fill), "gossip")
         if e is not None:
@@ -522,7 +428,7 @@ class LedgerPeer:
         chain's critical path once the named event's signature and parents are checked."""
         try:
             sender, last, named, raw, want, pooled, silent = parse_relay(sample.payload.to_bytes(), self.cfg.peers)
-            fresh = [(x, decode_event(x, self.cfg.peers)) for x in raw if not self._held(x)]
+            fresh = [(x, decode_event(x, self.cfg.peers)) for x in raw if not held(self.hg, x, self.cfg.peers)]
             events = [e for _, e in fresh]
             if fresh and fresh[-1][0] is raw[-1]:
                 top = fresh[-1][1]      # the named event, last: decoded (and hashed) once
@@ -543,19 +449,11 @@ class LedgerPeer:
                     nxt = self._make(top.hash, top.transactions)
                     self._put_relay(nxt, self._relay_payload(nxt, top))
             self._insert_all(events, checked)
-            self.sent[sender] = list(last)      # what it held when it sent this
-            for e in events:
-                # a relayed event went to every member at once: count it as theirs, so that
-                # anti-entropy does not send it again (a member that lost it asks for it, or
-                # shows the gap in its next vector, which replaces this guess)
-                if not self.hg.has(e.hash):
-                    continue
-                for j, have in self.sent.items():
-                    if j != sender and j != self.cfg.index:
-                        have[e.creator] = max(have[e.creator], e.seq)
+            self.holdings.heard(sender, last)      # what it held when it sent this
+            self.holdings.relayed(self.hg, events, sender)
+            rp = self.relay_policy
             if named >= 0:
-                self.named_at[named] = now
-                self.last_named = (named, now)
+                rp.named(named, now)
             for t in pooled:
                 if t in self.graph_txs or len(self.pool) >= POOL_MAX or hashlib.sha256(t).digest() in self.seen_tx:
                     continue
@@ -563,13 +461,8 @@ class LedgerPeer:
                     self.pool.setdefault(t, now)
                 else:
                     self.counts["submissions_unauthorized"] += 1
-            if silent is not None and silent != self.cfg.index:
-                if now - self.heard_at[silent] > self.cfg.relay_stall_ms / 1000.0:
-                    self.silent_until[silent] = now + RELAY_SILENT_S
-                else:
-                    # an event of it came in a moment ago: the bridging peer was the slow one
-                    # (starved of a core, it had not yet taken in what the member sent)
-                    self.relay_counts["silence_doubted"] += 1
+            if silent is not None:
+                rp.told_silent(silent, now)
             if nxt is not None:
                 self._adopt(nxt)
                 self._send_twin()
@@ -580,12 +473,9 @@ class LedgerPeer:
                         self._put_relay(e, self._relay_payload(e))
                         self._send_twin()
                 else:
-                    self.named_by, self.named_want = top.hash, want    # its parents were lost: answer once they come
-                    self.relay_counts["named_parents_missing"] += 1
-            if self.waiting and now - self.want_at > RELAY_WANT_S:
-                self.want_at = now
+                    rp.named_early(top.hash, want)    # its parents were lost: answer once they come
+            if self.buffer.waiting and rp.ask_due(now):
                 ask = self._sync_payload([])    # what we hold, and the parents we want
-                self.relay_counts["asked"] += 1
             self._publish_order()
         if ask:
             self._send(self.pubs[sender], ask, "gossip")
@@ -602,25 +492,8 @@ class LedgerPeer:
         return True
 
     def _should_answer(self, top: Event, want: int = 0) -> bool:
-        """Named by ``top``: make the next event of the chain if a decision waits here or
-        ``want`` (the naming message's budget: a member that still waits for an order
-        named within the last ``want`` hops) and this peer has not moved on since (a
-        second chain ends where it meets the first). Without the budget a member that
-        had ordered everything let the chain stall until a waiting member's stall timer
-        bridged it (10-20 ms); with it the chain dies within ``peers`` hops of the last
-        waiting member's event."""
-        self.named_by = None
-        head = self.hg.heads[self.cfg.index]
-        busy = self._busy()
-        if not busy and want <= 0:
-            self.relay_counts["named_idle"] += 1
-        elif head is not None and self.hg.nodes[head].ev.timestamp > top.timestamp:
-            self.relay_counts["named_superseded"] += 1
-        else:
-            self.relay_counts["made_named" if busy else "made_for_want"] += 1
-            self.want_next = None if busy else want - 1
-            return True
-        return False
+        """Named by ``top``: whether to make the next event of the chain (``Relay.should_answer``)."""
+        return self.relay_policy.should_answer(self.hg, top, self._busy(), want)
 
     @_guarded("alive")
     def _on_alive(self, sample) -> None:
@@ -636,48 +509,20 @@ class LedgerPeer:
             return self._malformed("alive")
         with self.lock:
             if sample.kind == zenoh.SampleKind.DELETE:
-                self.gone.add(j)
+                self.relay_policy.gone.add(j)
             else:
-                self.gone.discard(j)
-
-    def _name_next(self) -> int:
-        """A member to make the next event: at random among the half of the others least
-        recently named or heard from (so the chain visits every member within a few hops,
-        and not one that just made an event), passing over the silent ones, but never so
-        many that fewer than a supermajority of the members are left: rounds advance
-        only on events of a supermajority, so a chain among fewer orders nothing (one
-        stall on a loaded machine made five peers bridge at once, and three members passed
-        over for RELAY_SILENT_S stopped every round for a second)."""
-        now = time.monotonic()
-        others = [j for j in range(self.cfg.peers) if j != self.cfg.index]
-        # a member known to fork is not named either: an event that sees its fork sees
-        # none of its events, so a hop through it counts for no round
-        up = [j for j in others if j not in self.gone and j not in self.hg.forkers]
-        silent = sorted((j for j in up if self.silent_until[j] > now), key=lambda j: -self.silent_until[j])
-        passed = set(silent[:max(0, len(up) + 1 - self.hg.supermajority)])    # the most recently silent
-        live = [j for j in up if j not in passed] or others
-        self.rng.shuffle(live)
-        live.sort(key=lambda j: max(self.named_at[j], self.heard_at[j]))
-        return self.rng.choice(live[:max(1, len(others) // 2)])
+                self.relay_policy.gone.discard(j)
 
     def _relay_payload(self, e: Event, top: Event | None = None) -> bytes:
         """The relay message of this peer's new event ``e``, naming the next event's maker,
         with what this peer holds (``top``: the event ``e`` answers, when neither is in
         the graph yet)."""
-        nxt = self._name_next()
-        t = time.monotonic()
-        self.named_at[nxt] = t
-        self.last_named = (nxt, t)
-        last = self._held_vector()
+        nxt, want, silent = self.relay_policy.name(self.hg, time.monotonic())
+        last = held_vector(self.hg)
         last[e.creator] = max(last[e.creator], e.seq)
         if top is not None:
             last[top.creator] = max(last[top.creator], top.seq)
-        for j in self.pubs:                 # sent to all (a loss shows in the member's next vector)
-            self.sent[j][e.creator] = max(self.sent[j][e.creator], e.seq)
-        # an event not made in answer to a name is made because a decision waits here
-        want = self.cfg.peers if self.want_next is None else self.want_next
-        self.want_next = None
-        silent, self.tell_silent = self.tell_silent, None     # every peer passes it over
+        self.holdings.sent_to(self.pubs, [e])     # sent to all (a loss shows in the member's next vector)
         return relay_message(self.cfg.index, last, nxt, [e], want=want, silent=silent)
 
     def _relay(self, e: Event) -> None:
@@ -692,7 +537,7 @@ class LedgerPeer:
         ``e``): the run loop sends it again if none comes within RELAY_RETRY_S (the put or
         its delivery was lost), before the others' stall timers bridge the chain."""
         self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
-        self.awaiting = (e.hash, payload, time.monotonic(), 0, self.last_named[0])
+        self.relay_policy.sent_named(e.hash, payload, time.monotonic())
 
     def _send_twin(self) -> None:
         twin, self.fork_twin = self.fork_twin, None
@@ -703,19 +548,11 @@ class LedgerPeer:
     def _relay_evidence(self) -> None:
         """Fork evidence not yet sent: to every member at once."""
         with self.lock:
-            sent = min(self.evidence_sent.get(j, 0) for j in self.pubs)
-            out = self.evidence[sent:sent + MAX_WANT]
+            out = self.evidence.for_all(self.pubs)
             if not out:
                 return
-            for j in self.pubs:
-                self.evidence_sent[j] = sent + len(out)
-            payload = relay_message(self.cfg.index, self._held_vector(), -1, out)
+            payload = relay_message(self.cfg.index, held_vector(self.hg), -1, out)
         self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
-
-    def _newest_other(self) -> bytes | None:
-        """The newest head of another member this peer holds (None before any)."""
-        others = [h for c, h in enumerate(self.hg.heads) if c != self.cfg.index and h]
-        return max(others, key=lambda h: (self.hg.nodes[h].ev.timestamp, h)) if others else None
 
     def _bridge(self, count: str = "made_bridging") -> Event | None:
         """Relay: busy and no event heard for a while (the named member is gone or its
@@ -723,26 +560,13 @@ class LedgerPeer:
         the newest event of another member."""
         with self.lock:
             now = time.monotonic()
-            j, at = self.last_named
-            if count == "made_bridging" and j >= 0 and j != self.cfg.index and self.heard_at[j] < at:
-                self.silent_until[j] = now + RELAY_SILENT_S     # named, and no event of it since
-                self.tell_silent = j
-            other = self._newest_other()
+            if count == "made_bridging":
+                self.relay_policy.bridging(now)     # named, and no event of it since
+            other = newest_other(self.hg, self.cfg.index)
             if other is None:
                 return None
-            self.relay_counts[count] += 1
+            self.relay_policy.counts[count] += 1
             return self._create(other)
-
-    def _held(self, x) -> bool:
-        """A wire event this peer holds already (same creator, position and signature),
-        recognised without decoding and hashing it: push gossip brings most events to a
-        peer 2-3 times (a twin of a fork has another signature, so it is not taken for
-        the event it forks)."""
-        if not (isinstance(x, list) and len(x) == 7 and isinstance(x[0], int) and 0 <= x[0] < self.cfg.peers):
-            return False
-        h = self.hg.by_creator[x[0]].get(x[1]) if isinstance(x[1], int) else None
-        node = self.hg.nodes.get(h) if h is not None else None
-        return node is not None and node.ev.signature == x[6]
 
     def _send(self, pub, payload: bytes, kind: str, copies: int = 1) -> None:
         """Publish, counting the bytes per kind (the audit-overhead benchmark reads them);
@@ -751,37 +575,12 @@ class LedgerPeer:
         self.bytes_sent[kind] = self.bytes_sent.get(kind, 0) + len(payload) * copies
 
     def _missing(self) -> list[bytes]:
-        """Parents of buffered events that this peer does not have (asked for in syncs:
-        a fork's second branch is not in the senders' chains, so vectors cannot find it)."""
-        out = []
-        for e in self.waiting:
-            for p in (e.self_parent, e.other_parent):
-                if p and not self.hg.has(p) and p not in out:
-                    out.append(p)
-        return out[:MAX_WANT]
-
-    def _fill(self, want: list[bytes]) -> list[Event]:
-        """Events a peer asked for, each with up to 32 of its self-ancestors, parents first."""
-        got: dict[bytes, Event] = {}
-        for h in want:
-            for _ in range(32):
-                node = self.hg.nodes.get(h)
-                if node is None or h in got:
-                    break
-                got[h] = node.ev
-                h = node.ev.self_parent
-        return sorted(got.values(), key=lambda e: sum(self.hg.nodes[e.hash].last))
-
-    def _held_vector(self) -> list[int]:
-        """Per member, the last position of its chain this peer holds (positions are
-        inserted in order, so it holds all before): what relay's anti-entropy needs to
-        know of a peer, where push-sync states its head's ancestry (fewer)."""
-        return [len(chain) - 1 for chain in self.hg.by_creator]
+        return self.buffer.missing(self.hg)
 
     def _sync_payload(self, events: list[Event]) -> bytes:
         head = self.hg.heads[self.cfg.index]
         if self.relay:
-            last = self._held_vector()
+            last = held_vector(self.hg)
         else:
             last = self.hg.nodes[head].last if head else [-1] * self.cfg.peers
         return sync_message(self.cfg.index, last, head, events, self._missing())
@@ -815,13 +614,13 @@ class LedgerPeer:
                 self.pending_since = time.monotonic()
             self.pending_tx.append(tx)
             self.submitted.setdefault(tx, time.monotonic())
-            other = self._newest_other()
+            other = newest_other(self.hg, self.cfg.index)
             quiet = time.monotonic() - self.last_event_at > self.cfg.relay_stall_ms / 1000.0
             if other is not None and (quiet or not self.relay):
                 e = self._create(other)
             elif self.relay and len(tx) <= POOL_TX_BYTES:
                 # a chain runs: to every member, for whichever the chain names next
-                pool = relay_message(self.cfg.index, self._held_vector(), -1, [], txs=[tx])
+                pool = relay_message(self.cfg.index, held_vector(self.hg), -1, [], txs=[tx])
         if e is not None and self.relay:
             self._relay(e)              # starts a chain
         elif pool is not None:
@@ -851,8 +650,7 @@ class LedgerPeer:
         self._expire_pool()
         if self.pool:
             return True
-        if self.evidence and any(self.evidence_sent.get(j, 0) < len(self.evidence)
-                                 for j in range(self.cfg.peers) if j != self.cfg.index):
+        if self.evidence.pending():
             return True
         old = time.monotonic() - IN_FLIGHT_S
         for h in [h for h, t in self.in_flight.items() if t < old]:
@@ -897,10 +695,10 @@ class LedgerPeer:
         else:
             self._relay_evidence()
             # the stall timer, at least 3 answer times too (a loaded machine answers late)
-            stall = max(self.cfg.relay_stall_ms / 1000.0, 3.0 * self.answer_s) * (1.0 + self.rng.random())
-            aw = self.awaiting
-            wait = max(RELAY_RETRY_S, 3.0 * self.answer_s)
-            retry_at = aw[2] + wait if aw is not None and aw[3] < RELAY_RETRIES else float("inf")
+            rp = self.relay_policy
+            stall = rp.stall()
+            wait = rp.retry_wait()
+            retry_at = rp.retry_at(wait)
             own_at = self.pending_since + stall if self.pending_tx else float("inf")
             self.kick.wait(max(0.0, min(sync_at, self.last_event_at + stall, retry_at, own_at) - time.monotonic()))
             self.kick.clear()
@@ -912,11 +710,10 @@ class LedgerPeer:
                     self._relay(e)
             if not stop.is_set() and time.monotonic() >= retry_at:
                 with self.lock:
-                    aw = self.awaiting
-                    if aw is not None and aw[3] < RELAY_RETRIES and time.monotonic() >= aw[2] + wait:
-                        self._send(self.pub_events, aw[1], "gossip", copies=self.cfg.peers - 1)
-                        self.awaiting = (aw[0], aw[1], time.monotonic(), aw[3] + 1, aw[4])
-                        self.relay_counts["resent"] += 1
+                    payload = rp.resend_due(time.monotonic(), wait)
+                    if payload is not None:
+                        self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+                        rp.resent(time.monotonic())
             if not stop.is_set() and time.monotonic() - self.last_event_at >= stall and self.busy():
                 e = self._bridge()
                 if e is not None:
@@ -1235,32 +1032,16 @@ class LedgerPeer:
             self.request_sth(now_please)
 
     def gossip_once(self) -> None:
-        others = [p for p in range(self.cfg.peers) if p != self.cfg.index]
-        for j in self.rng.sample(others, min(self.cfg.fanout, len(others))):
+        for j in push_targets(self.cfg.index, self.cfg.peers, self.cfg.fanout, self.rng):
             self._gossip_to(j)
 
     def _gossip_to(self, j: int) -> None:
         with self.lock:
-            have = self.sent[j]
-            out = []
-            for c in range(self.cfg.peers):
-                chain = self.hg.by_creator[c]
-                for s in range(have[c] + 1, len(chain)):   # seqs run 0, 1, ... without gaps
-                    h = chain.get(s)
-                    if h is not None:
-                        out.append(self.hg.nodes[h].ev)
-            if self.fork_twin is not None:
-                out.append(self.fork_twin)   # Byzantine: the other twin, to this peer only
-                self.fork_twin = None
-            out.sort(key=lambda e: sum(self.hg.nodes[e.hash].last) if e.hash in self.hg.nodes
-                     else sum(self.hg.nodes[e.self_parent].last) + 1)  # parents before children
-            out = out[:MAX_BATCH]
-            sent = self.evidence_sent.get(j, 0)             # forks seen, after their parents
-            out += self.evidence[sent:sent + MAX_WANT]
-            self.evidence_sent[j] = min(len(self.evidence), sent + MAX_WANT)
-            for e in out:
-                have[e.creator] = max(have[e.creator], e.seq)
-            if self.relay and not out and not self.waiting:
+            out = self.holdings.batch_for(self.hg, j, self.fork_twin)   # Byzantine: the other twin, to j only
+            self.fork_twin = None
+            out += self.evidence.for_member(j)             # forks seen, after their parents
+            self.holdings.sent_to([j], out)
+            if self.relay and not out and not self.buffer.waiting:
                 return                      # relay anti-entropy: nothing to repair
             payload = self._sync_payload(out)
         self._send(self.pubs[j], payload, "gossip")
@@ -1280,7 +1061,8 @@ class LedgerPeer:
                     "callback_errors_by_where": {**self.callback_errors,
                                                  **({"dht": self.dht.stats.get("callback_errors", 0)}
                                                     if self.dht.stats.get("callback_errors", 0) else {})},
-                    "gossip": self.cfg.gossip, "relay": dict(self.relay_counts), "members_gone": sorted(self.gone),
+                    "gossip": self.cfg.gossip, "relay": dict(self.relay_policy.counts),
+                    "members_gone": sorted(self.relay_policy.gone),
                     "audit": {**self.counts, "reject_reasons": dict(self.reject_reasons), "log_size": len(self.log),
                               "cosigned_tree_size": self.cosigned[0] if self.cosigned else 0,
                               "cosigners": len(self.cosigned[2]) if self.cosigned else 0,

@@ -505,25 +505,26 @@ def test_the_relay_never_passes_over_so_many_silent_members_that_rounds_stop(tmp
     try:
         with zenoh.open(client_config([ep])) as s:
             p = LedgerPeer(PeerConfig("sil", (ep,), 0, 7), s, Keys("sil"))
+            relay = p.relay_policy
             now = time.monotonic()
 
             def named(k=400):
                 out = set()
                 for _ in range(k):
-                    j = p._name_next()
-                    p.named_at[j] = time.monotonic()
+                    j = relay.name_next(p.hg, time.monotonic())
+                    relay.named_at[j] = time.monotonic()
                     out.add(j)
                 return out
 
             assert named() == {1, 2, 3, 4, 5, 6}
             for j, ago in ((1, 0.4), (2, 0.3), (3, 0.2), (4, 0.1)):    # 4 silenced last
-                p.silent_until[j] = now + 1.0 - ago
+                relay.silent_until[j] = now + 1.0 - ago
             assert named() == {1, 2, 5, 6}          # 3 and 4 passed over, 1 and 2 not
             assert len(named() | {0}) >= p.hg.supermajority
             for j in (1, 2, 3):
-                p.silent_until[j] = 0.0
+                relay.silent_until[j] = 0.0
             assert named() == {1, 2, 3, 5, 6}       # one silent member left: passed over
-            p.gone.update({5, 6})                   # two crashed: nobody silent is passed over
+            relay.gone.update({5, 6})                   # two crashed: nobody silent is passed over
             assert named() == {1, 2, 3, 4}
             p.hg.forkers.add(3)                     # a member known to fork is not named
             assert named() == {1, 2, 4}
@@ -535,12 +536,12 @@ def test_the_relay_never_passes_over_so_many_silent_members_that_rounds_stop(tmp
                 def __init__(self, msg):
                     self.payload = type("P", (), {"to_bytes": lambda _, b=msgpack.packb(msg): b})()
 
-            p.silent_until = [0.0] * 7
-            p.heard_at[2], p.heard_at[3] = time.monotonic(), time.monotonic() - 1.0
+            relay.silent_until[:] = [0.0] * 7
+            relay.heard_at[2], relay.heard_at[3] = time.monotonic(), time.monotonic() - 1.0
             for j in (2, 3):
                 p._on_relay(Sample({"from": 1, "last": [-1] * 7, "next": -1, "events": [], "silent": j}))
-            assert p.silent_until[2] == 0.0 and p.silent_until[3] > time.monotonic()
-            assert p.relay_counts["silence_doubted"] == 1 and p.malformed == 0
+            assert relay.silent_until[2] == 0.0 and relay.silent_until[3] > time.monotonic()
+            assert relay.counts["silence_doubted"] == 1 and p.malformed == 0
             p.close()
     finally:
         stop_processes(procs)
@@ -737,7 +738,8 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
     from hfgat.zconf import client_config
     from ledger.hashgraph import make_event
     from ledger.messages import encode_event
-    from ledger.peer import MAX_WAITING, LedgerPeer, PeerConfig, peer_key
+    from ledger.gossip import MAX_WAITING
+    from ledger.peer import LedgerPeer, PeerConfig, peer_key
 
     class Sample:
         def __init__(self, msg):
@@ -754,15 +756,15 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
         with zenoh.open(client_config([ep])) as s:
             p = LedgerPeer(PeerConfig("buf", (ep,), 0, 4), s, Keys("buf"))
             p._on_sync(sync(orphans(peer_key(99, 1), 1, 300)))          # signed with a key not member 1's
-            assert p.waiting == [] and p.malformed_by_key["events_refused"] == 300
+            assert p.buffer.waiting == [] and p.malformed_by_key["events_refused"] == 300
             assert p._missing() == []
             mine = orphans(peer_key(0, 2), 2, 10)                         # member 2's, parents lost
             p._on_sync(sync(mine))
-            assert [e.hash for e in p.waiting] == [e.hash for e in mine]
+            assert [e.hash for e in p.buffer.waiting] == [e.hash for e in mine]
             p._on_sync(sync(orphans(peer_key(0, 1), 1, 2300)))            # member 1 floods the buffer
-            assert len(p.waiting) <= MAX_WAITING
-            assert set(e.hash for e in mine) <= {e.hash for e in p.waiting}
-            assert sum(e.creator == 1 for e in p.waiting) == MAX_WAITING // 4
+            assert len(p.buffer.waiting) <= MAX_WAITING
+            assert set(e.hash for e in mine) <= {e.hash for e in p.buffer.waiting}
+            assert sum(e.creator == 1 for e in p.buffer.waiting) == MAX_WAITING // 4
             assert p.malformed_by_key["events_refused"] == 300 and p.callback_errors == {}
             p.close()
     finally:
