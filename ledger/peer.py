@@ -46,7 +46,6 @@ whose parents have not arrived waits in a buffer.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import queue
@@ -71,17 +70,18 @@ from hfgat.proc import die_with_parent, install_stop_handlers
 from hfgat import ed25519
 
 from . import merkle
-from .audit import AuditRecord, audit_salt, sth_message
+from .audit import AuditRecord, audit_salt
 from .dht import DHTNode, DHTParams
 from .hashgraph import Event, Hashgraph, HashgraphError, make_event
 from .gossip import (IN_FLIGHT_S, LINGER_S, RELAY_SYNC_S, Buffer, Evidence, Holdings, Relay, held,
                      held_vector, newest_other, push_targets)
 from .gossip import fill as fill_events
 from .kademlia import node_id
-from .messages import (MAX_EVENT_TXS, MAX_STORE_BYTES, POOL_TX_BYTES, check_decision,
-                       decode_event, parse_relay, parse_sth, parse_submission, parse_sync, relay_message, sth_cosign,
-                       sth_nack, sth_request, sync_message)
+from .meter import Meter, guarded
+from .messages import (MAX_EVENT_TXS, MAX_STORE_BYTES, POOL_TX_BYTES, check_decision, decode_event, parse_relay,
+                       parse_submission, parse_sync, relay_message, sync_message)
 from .records import int_in, public_bytes, sign
+from .witnessed_log import WitnessedLog
 from compliance.entry import entry_signed_part
 from compliance.zk import verify_bundle
 
@@ -110,8 +110,6 @@ DRAIN_S = 1.0
 """on stop, how long a peer goes on serving (co-signing, DHT stores) while it asks for a
 last tree head and writes its last audit records: the peers of a run stop together, and
 each needs the others' signatures and replicas for its last entries"""
-STH_RETRY_S = 0.5
-"""and asks again after this long while short of 2/3 (a request or answer was lost)"""
 
 
 def identity(cfg: "PeerConfig") -> tuple[Ed25519PrivateKey, list[bytes]]:
@@ -129,20 +127,6 @@ def identity(cfg: "PeerConfig") -> tuple[Ed25519PrivateKey, list[bytes]]:
     if public_bytes(key) != pubs[cfg.index]:
         raise ConfigError(f"key_file: its public key is not member {cfg.index}'s in members")
     return key, pubs
-
-
-def _guarded(where: str):
-    """A receive path (Zenoh callback, worker job, run-loop step) that never raises: an
-    unexpected exception is counted (``callback_errors``), printed, and the peer goes on."""
-    def wrap(f):
-        @functools.wraps(f)
-        def run(self, *args, **kwargs):
-            try:
-                return f(self, *args, **kwargs)
-            except Exception as exc:    # a bug, not bad input (that is WireError, counted as malformed)
-                self._unexpected(where, exc)
-        return run
-    return wrap
 
 
 @dataclass(frozen=True)
@@ -235,14 +219,7 @@ class LedgerPeer:
         self.published = 0
         self.order_published = 0
         """positions of the consensus order published so far"""
-        self.malformed = 0
-        """messages dropped for failing their schema, and events the hashgraph refused (bad
-        signature, wrong position): by key in malformed_by_key (results() adds the DHT's)"""
-        self.malformed_by_key = {"events": 0, "sync": 0, "sth": 0, "store": 0, "submit": 0, "alive": 0,
-                                 "events_refused": 0}
-        self.callback_errors: dict[str, int] = {}
-        """unexpected exceptions caught on a receive path, by where and kind (a bug: each is
-        printed); none should ever occur"""
+        self.meter = Meter(cfg.index, self.lock)
         self.rng = random.Random(f"{cfg.seed}/{cfg.index}")
         self.pubs = {j: session.declare_publisher(keys.ledger_sync(j)) for j in range(cfg.peers) if j != cfg.index}
         self.pub_order = session.declare_publisher(f"{keys.base}/ledger/ordered/{cfg.index}",
@@ -273,19 +250,7 @@ class LedgerPeer:
         self.in_flight: dict[bytes, float] = {}
         """events carrying transactions not yet ordered, and when they came (while any
         younger than IN_FLIGHT_S, gossip is fast)"""
-        # layer 3 audit: this peer's own log (leaf hashes of the entries it took in from
-        # UAVs, in the order it took them), its co-signed tree heads, and as a witness the
-        # last head it co-signed of every other peer's log
         self.peer_pubs = pubs
-        self.log: list[bytes] = []
-        self.roots: dict[int, bytes] = {}
-        self.cosigs: dict[tuple[int, bytes], dict[int, bytes]] = {}
-        self.cosigned: tuple[int, bytes, dict[int, bytes]] | None = None
-        self.witness_last: dict[int, int] = {}
-        """per witness, the last size of this log it co-signed (as far as this peer knows)"""
-        self.witnessed: dict[int, tuple[int, bytes]] = {}
-        """per other log, the last (size, root) this peer co-signed"""
-        self.sth_requested = (0, 0.0)
         self.entries: dict[bytes, dict] = {}
         self.audited_upto = 0
         """entries of this log before this index have had their audit record written"""
@@ -293,10 +258,8 @@ class LedgerPeer:
         """per audit record stored, how long after its event was taken (ms)"""
         self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
                        "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
-                       "sth_requests": 0, "sth_signed": 0, "sth_refused": 0, "sth_received": 0, "sth_rejected": 0,
-                       "sth_conflicts": 0, "chain_invalid": 0, "submissions_unauthorized": 0,
+                       "chain_invalid": 0, "submissions_unauthorized": 0,
                        "submissions_ordered_already": 0, "submissions_dropped": 0}
-        self.bytes_sent: dict[str, int] = {}
         self.chain_head = b"\x00" * 32
         self.chain_blocks = 0
         self.chain_bytes = 0
@@ -308,6 +271,8 @@ class LedgerPeer:
         self.dht_peers = [node_id(p) for i, p in enumerate(pubs) if i != cfg.index]
         self.pub_sth = {j: session.declare_publisher(keys.ledger_sth(j), congestion_control=zenoh.CongestionControl.BLOCK)
                         for j in range(cfg.peers) if j != cfg.index}
+        self.log = WitnessedLog(cfg.index, self.key, pubs, self.pub_sth, self.meter, self.lock, cfg.sth_interval_s,
+                                lambda size: self._job(("audit", size)))
         self.subs += [session.declare_subscriber(keys.ledger_store(cfg.index), self._on_store),
                       session.declare_subscriber(keys.ledger_sth(cfg.index), self._on_sth)]
         with self.lock:
@@ -380,7 +345,7 @@ class LedgerPeer:
 
     def _insert_all(self, events: list[Event], checked: bytes | None = None) -> None:
         """Insert what can be, buffer the rest (``Buffer.insert``)."""
-        self.buffer.insert(self.hg, events, self._inserted, lambda: self._count_malformed("events_refused"), checked)
+        self.buffer.insert(self.hg, events, self._inserted, lambda: self.meter.count_malformed("events_refused"), checked)
 
     def _inserted(self, e: Event) -> None:
         """An event of another member went into the graph."""
@@ -395,13 +360,13 @@ class LedgerPeer:
             self.evidence.events.append(e)     # the second twin of a fork
             self.kick.set()
 
-    @_guarded("sync")
+    @guarded("sync")
     def _on_sync(self, sample) -> None:
         try:
             sender, last, head, raw, want = parse_sync(sample.payload.to_bytes(), self.cfg.peers)
             events = [decode_event(x, self.cfg.peers) for x in raw if not held(self.hg, x, self.cfg.peers)]
         except WireError:
-            return self._malformed("sync")
+            return self.meter.malformed_message("sync")
         with self.lock:
             self._insert_all(events)
             self.holdings.heard(sender, last)
@@ -415,12 +380,12 @@ class LedgerPeer:
             self._publish_order()
             fill = fill_events(self.hg, want)
         if fill and sender != self.cfg.index:
-            self._send(self.pubs[sender], self._sync_payload(fill), "gossip")
+            self.meter.send(self.pubs[sender], self._sync_payload(fill), "gossip")
         if e is not None:
             self._relay(e)
 
     # ------------------------------------------------------------ relay gossip
-    @_guarded("events")
+    @guarded("events")
     def _on_relay(self, sample) -> None:
         """A relayed event (or fork evidence) from another member; if it names this
         peer and a decision waits, the next event of the chain. The next event goes out
@@ -435,7 +400,7 @@ class LedgerPeer:
             else:
                 top = decode_event(raw[-1], self.cfg.peers) if raw else None
         except WireError:
-            return self._malformed("events")
+            return self.meter.malformed_message("events")
         if sender == self.cfg.index:
             return                      # our own put, delivered to our own subscriber
         ask = None
@@ -478,7 +443,7 @@ class LedgerPeer:
                 ask = self._sync_payload([])    # what we hold, and the parents we want
             self._publish_order()
         if ask:
-            self._send(self.pubs[sender], ask, "gossip")
+            self.meter.send(self.pubs[sender], ask, "gossip")
 
     def _insertable(self, e: Event) -> bool:
         """Whether the graph would take ``e`` now (its signature checked here, so that the
@@ -495,7 +460,7 @@ class LedgerPeer:
         """Named by ``top``: whether to make the next event of the chain (``Relay.should_answer``)."""
         return self.relay_policy.should_answer(self.hg, top, self._busy(), want)
 
-    @_guarded("alive")
+    @guarded("alive")
     def _on_alive(self, sample) -> None:
         """A member's liveliness token came or went (a crashed peer's goes within ms
         through the router): a gone member is not named. A token that names no member of
@@ -506,7 +471,7 @@ class LedgerPeer:
                 raise WireError(f"not a ledger member's token: {ident[:20]!r}")
             j = int_in(int(ident), "ledger token", 0, self.cfg.peers)
         except WireError:
-            return self._malformed("alive")
+            return self.meter.malformed_message("alive")
         with self.lock:
             if sample.kind == zenoh.SampleKind.DELETE:
                 self.relay_policy.gone.add(j)
@@ -536,14 +501,14 @@ class LedgerPeer:
         """Send a relay message and wait for the named member's answer (an event on top of
         ``e``): the run loop sends it again if none comes within RELAY_RETRY_S (the put or
         its delivery was lost), before the others' stall timers bridge the chain."""
-        self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+        self.meter.send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
         self.relay_policy.sent_named(e.hash, payload, time.monotonic())
 
     def _send_twin(self) -> None:
         twin, self.fork_twin = self.fork_twin, None
         if twin is not None:            # Byzantine: the other twin, to one peer only
             j = self.rng.choice(list(self.pubs))
-            self._send(self.pubs[j], self._sync_payload([twin]), "gossip")
+            self.meter.send(self.pubs[j], self._sync_payload([twin]), "gossip")
 
     def _relay_evidence(self) -> None:
         """Fork evidence not yet sent: to every member at once."""
@@ -552,7 +517,7 @@ class LedgerPeer:
             if not out:
                 return
             payload = relay_message(self.cfg.index, held_vector(self.hg), -1, out)
-        self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+        self.meter.send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
 
     def _bridge(self, count: str = "made_bridging") -> Event | None:
         """Relay: busy and no event heard for a while (the named member is gone or its
@@ -568,12 +533,6 @@ class LedgerPeer:
             self.relay_policy.counts[count] += 1
             return self._create(other)
 
-    def _send(self, pub, payload: bytes, kind: str, copies: int = 1) -> None:
-        """Publish, counting the bytes per kind (the audit-overhead benchmark reads them);
-        ``copies``: how many members the router delivers it to (a relayed event: all)."""
-        pub.put(payload)
-        self.bytes_sent[kind] = self.bytes_sent.get(kind, 0) + len(payload) * copies
-
     def _missing(self) -> list[bytes]:
         return self.buffer.missing(self.hg)
 
@@ -585,7 +544,7 @@ class LedgerPeer:
             last = self.hg.nodes[head].last if head else [-1] * self.cfg.peers
         return sync_message(self.cfg.index, last, head, events, self._missing())
 
-    @_guarded("submit")
+    @guarded("submit")
     def _on_submit(self, sample) -> None:
         """A decision to order: into an event of this peer at once (its other-parent the
         newest event of another member this peer holds), which the fast gossip then
@@ -597,7 +556,7 @@ class LedgerPeer:
         try:
             tx = check_decision(sample.payload.to_bytes())
         except WireError:
-            return self._malformed("submit")
+            return self.meter.malformed_message("submit")
         if not self._authorized(tx):
             with self.lock:
                 self.counts["submissions_unauthorized"] += 1
@@ -624,7 +583,7 @@ class LedgerPeer:
         if e is not None and self.relay:
             self._relay(e)              # starts a chain
         elif pool is not None:
-            self._send(self.pub_events, pool, "gossip", copies=self.cfg.peers - 1)
+            self.meter.send(self.pub_events, pool, "gossip", copies=self.cfg.peers - 1)
         self.kick.set()
 
     def _authorized(self, tx: bytes) -> bool:
@@ -675,11 +634,11 @@ class LedgerPeer:
             if not stop.is_set():
                 self._gossip_step()
 
-    @_guarded("loop")
+    @guarded("loop")
     def _gossip_step(self) -> None:
         self.gossip_once()
 
-    @_guarded("loop")
+    @guarded("loop")
     def _relay_step(self, stop: threading.Event, last: list[float]) -> bool:
         """One turn of the relay run loop (``last``: when the last anti-entropy push-sync
         went out, updated here); True (None if it raised)."""
@@ -712,7 +671,7 @@ class LedgerPeer:
                 with self.lock:
                     payload = rp.resend_due(time.monotonic(), wait)
                     if payload is not None:
-                        self._send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
+                        self.meter.send(self.pub_events, payload, "gossip", copies=self.cfg.peers - 1)
                         rp.resent(time.monotonic())
             if not stop.is_set() and time.monotonic() - self.last_event_at >= stall and self.busy():
                 e = self._bridge()
@@ -743,7 +702,7 @@ class LedgerPeer:
                 t0 = self.submitted.pop(tx, None)
                 if t0 is not None:
                     self.latency_ms.append((now - t0) * 1000.0)
-                self._send(self.pub_order, ordered_message(self.key, self.k.base, self.cfg.index, self.published, tx),
+                self.meter.send(self.pub_order, ordered_message(self.key, self.k.base, self.cfg.index, self.published, tx),
                            "ordered")
                 self.published += 1
                 kind = tx.split(b" ", 1)[0].decode(errors="replace")[:24]
@@ -763,131 +722,18 @@ class LedgerPeer:
         self.chain_blocks += 1
         self.chain_bytes += len(raw) + 64
 
-    # ------------------------------------------------------------ audit log
-    # Each peer runs its own RFC 9162 log of the critical events it took in, as a
-    # Certificate Transparency log operator does, and the other peers witness it: a
-    # witness co-signs a tree head only if a consistency proof shows it extends the last
-    # head it co-signed of that log. With fewer than 1/3 of the peers faulty, no log can
-    # get two diverging histories co-signed by 2/3 each (two such quorums share an honest
-    # witness, who signed only one line of history). No entry goes through consensus:
-    # the record travels to one peer, into the DHT, and a tree head's signatures are
-    # shared by every entry under it (bench ledger: audit overhead).
-
-    def _root(self, size: int) -> bytes | None:
-        if size not in self.roots and 0 < size <= len(self.log):
-            self.roots[size] = merkle.root_from_hashes(self.log[:size])
-        return self.roots.get(size)
-
-    def request_sth(self, now_please: bool = False) -> None:
-        """Ask the witnesses to co-sign this log's current head: at most every
-        ``sth_interval_s`` (entries batch up; ``now_please``: at once, when stopping), again
-        after STH_RETRY_S while fewer than 2/3 have. Each witness that has not co-signed
-        this head gets a request of its own with the consistency proof from the last head
-        it co-signed (one request to all, carrying every witness's proof, cost each witness
-        the others' proofs: ~2 kB on the wire per logged event with 7 peers)."""
-        with self.lock:
-            size, now = len(self.log), time.monotonic()
-            last, when = self.sth_requested
-            wait = STH_RETRY_S if size == last else (0.0 if now_please else self.cfg.sth_interval_s)
-            if not size or (self.cosigned is not None and self.cosigned[0] >= size) or now - when < wait:
-                return
-            root, hashes = self._root(size), self.log[:size]
-            signed = self.cosigs.get((size, root), {})
-            sig = signed.get(self.cfg.index) or self.key.sign(sth_message(self.cfg.index, size, root))
-            reqs = []
-            for w in self.pub_sth:
-                if w not in signed:
-                    m = self.witness_last.get(w, 0)
-                    proof = merkle.consistency_proof(m, hashes) if 0 < m < size else []
-                    reqs.append((w, sth_request(self.cfg.index, size, root, sig, [[w, m, proof]])))
-            self.sth_requested = (size, now)
-            self.counts["sth_requests"] += 1
-            self._add_cosig(self.cfg.index, size, root, sig)
-        for w, payload in reqs:
-            self._send(self.pub_sth[w], payload, "sth")
-
-    def _add_cosig(self, peer: int, size: int, root: bytes, sig: bytes) -> None:
-        """A signature of this log's head (size, root) (under the lock)."""
-        if self._root(size) != root:
-            self.counts["sth_conflicts"] += 1   # a head this log never had
-            return
-        if peer != self.cfg.index:
-            self.witness_last[peer] = max(self.witness_last.get(peer, 0), size)
-        sigs = self.cosigs.setdefault((size, root), {})
-        sigs[peer] = sig
-        if 3 * len(sigs) >= 2 * self.cfg.peers:
-            grown = self.cosigned is None or size > self.cosigned[0]
-            if grown or (size == self.cosigned[0] and len(sigs) > len(self.cosigned[2])):
-                self.cosigned = (size, root, dict(sigs))
-            if grown:
-                self._job(("audit", size))
-        if self.cosigned is not None:
-            for key in [k for k in self.cosigs if k[0] < self.cosigned[0]]:
-                del self.cosigs[key]
-
-    def _witness(self, log: int, size: int, root: bytes, proofs: list) -> None:
-        """Another log's request: co-sign its head if it extends the last one this peer
-        co-signed of it; otherwise say which that was (the log sends a proof from it)."""
-        last, last_root = self.witnessed.get(log, (0, b""))
-        mine = next((p for p in proofs if p[0] == self.cfg.index), None)
-        if mine is None or size < last:
-            ok = False
-        elif size == last:
-            ok = root == last_root
-        elif last == 0:
-            ok = mine[1] == 0
-        else:
-            try:
-                ok = mine[1] == last and merkle.verify_consistency(last, size, last_root, root, list(mine[2]))
-            except (TypeError, ValueError):      # a malformed proof
-                ok = False
-        if ok:
-            self.witnessed[log] = (size, root)
-            self.counts["sth_signed"] += 1
-            msg = sth_cosign(log, self.cfg.index, size, root, self.key.sign(sth_message(log, size, root)))
-        else:
-            self.counts["sth_refused"] += 1
-            msg = sth_nack(log, self.cfg.index, last, last_root)
-        self._send(self.pub_sth[log], msg, "sth")
-
-    @_guarded("sth")
+    @guarded("sth")
     def _on_sth(self, sample) -> None:
-        """Tree-head traffic: a log's request ("req", signed by the log's peer), a
-        witness's co-signature ("cos") or its refusal ("nack": the last head it co-signed,
-        unsigned: a forged one only makes the log send another proof)."""
-        try:
-            t, log, peer, size, root, sig, proofs = parse_sth(sample.payload.to_bytes(), self.cfg.peers)
-        except WireError:
-            with self.lock:
-                self.counts["sth_rejected"] += 1
-            return self._malformed("sth")
-        if peer == self.cfg.index or (t == "req" and log == self.cfg.index) or (t != "req" and log != self.cfg.index):
-            return
-        if (t != "nack" and not ed25519.verify(self.peer_pubs[peer], sig, sth_message(log, size, root))) \
-                or (t == "req" and peer != log):
-            with self.lock:
-                self.counts["sth_rejected"] += 1     # a forged or misdirected head
-            return
-        with self.lock:
-            self.counts["sth_received"] += 1
-            if t == "req":
-                self._witness(log, size, root, proofs)
-            elif t == "cos":
-                self._add_cosig(peer, size, root, sig)
-            elif size == 0 or self._root(size) == root:
-                self.witness_last[peer] = size          # its last, to prove from
-                self.sth_requested = (-1, 0.0)           # ask again at once
-            else:
-                self.counts["sth_conflicts"] += 1
+        self.log.on_sth(sample.payload.to_bytes())
 
-    @_guarded("store")
+    @guarded("store")
     def _on_store(self, sample) -> None:
         raw = sample.payload.to_bytes()
         if len(raw) > MAX_STORE_BYTES:      # not even queued
             with self.lock:
                 self.counts["proofs_received"] += 1
             self._reject("malformed")
-            return self._malformed("store")
+            return self.meter.malformed_message("store")
         self._job(("store", raw))
 
     def _job(self, job) -> None:
@@ -895,25 +741,6 @@ class LedgerPeer:
             self.jobs.put_nowait(job)
         except queue.Full:
             self.counts["jobs_dropped"] += 1
-
-    def _malformed(self, key: str) -> None:
-        """A message on ``key`` that failed its schema: dropped, and counted here."""
-        with self.lock:
-            self._count_malformed(key)
-
-    def _count_malformed(self, key: str) -> None:
-        """(under the lock)"""
-        self.malformed += 1
-        self.malformed_by_key[key] += 1
-
-    def _unexpected(self, where: str, exc: Exception) -> None:
-        """An exception a receive path did not expect (a bug): counted and printed (the
-        first few of each kind), and the peer goes on."""
-        what = f"{where}: {type(exc).__name__}"
-        with self.lock:
-            n = self.callback_errors[what] = self.callback_errors.get(what, 0) + 1
-        if n <= 3:
-            print(f"ledger {self.cfg.index}: unexpected {what}: {str(exc)[:200]}", file=sys.stderr)
 
     def _reject(self, why: str) -> None:
         with self.lock:
@@ -947,7 +774,7 @@ class LedgerPeer:
             uav, pub, event, proof, sig = self._check_submission(raw)
         except ValueError as exc:
             if str(exc) == "malformed":
-                self._malformed("store")
+                self.meter.malformed_message("store")
             return self._reject(str(exc))
         lh = merkle.leaf_hash(entry_signed_part(uav, event, proof) + sig)
         with self.lock:
@@ -955,7 +782,7 @@ class LedgerPeer:
                 return
             self.entries[lh] = {"uav": uav, "pub": pub, "event": event, "proof": proof, "sig": sig,
                                 "taken_at": time.monotonic()}
-            self.log.append(lh)
+            self.log.hashes.append(lh)
             self.counts["logged"] += 1
 
     def write_audit(self) -> None:
@@ -963,10 +790,10 @@ class LedgerPeer:
         with its inclusion proof and the tree head, signed by this peer and stored in the
         DHT under H(peer key || "audit|" H(proof))."""
         with self.lock:
-            if self.cosigned is None:
+            if self.log.cosigned is None:
                 return
-            size, root, sigs = self.cosigned
-            hashes = self.log[:size]
+            size, root, sigs = self.log.cosigned
+            hashes = self.log.hashes[:size]
             todo = [(i, self.entries[hashes[i]]) for i in range(self.audited_upto, size)]
             self.audited_upto = max(self.audited_upto, size)
         made = []
@@ -1010,15 +837,15 @@ class LedgerPeer:
         while time.monotonic() < end:
             self._work_once(now_please=True)
 
-    @_guarded("worker")
+    @guarded("worker")
     def _bootstrap(self) -> bool:
         return self.dht.bootstrap(self.dht_peers) > 0
 
-    @_guarded("worker")
+    @guarded("worker")
     def _republish(self) -> None:
         self.dht.republish()
 
-    @_guarded("worker")
+    @guarded("worker")
     def _work_once(self, now_please: bool = False) -> None:
         try:
             kind, arg = self.jobs.get(timeout=WORK_POLL_S)
@@ -1029,7 +856,7 @@ class LedgerPeer:
         elif kind == "audit":
             self.write_audit()
         if self.jobs.empty():
-            self.request_sth(now_please)
+            self.log.request(now_please)
 
     def gossip_once(self) -> None:
         for j in push_targets(self.cfg.index, self.cfg.peers, self.cfg.fanout, self.rng):
@@ -1044,7 +871,7 @@ class LedgerPeer:
             if self.relay and not out and not self.buffer.waiting:
                 return                      # relay anti-entropy: nothing to repair
             payload = self._sync_payload(out)
-        self._send(self.pubs[j], payload, "gossip")
+        self.meter.send(self.pubs[j], payload, "gossip")
 
     def results(self) -> dict:
         with self.lock:
@@ -1055,22 +882,22 @@ class LedgerPeer:
                     "forkers": sorted(self.hg.forkers),
                     # every message dropped for failing its schema, on any key, the DHT's
                     # RPCs included (a launcher sums these over every process kind)
-                    "malformed": self.malformed + self.dht.stats["malformed"],
-                    "malformed_by_key": {**self.malformed_by_key, "dht": self.dht.stats["malformed"]},
-                    "callback_errors": sum(self.callback_errors.values()) + self.dht.stats.get("callback_errors", 0),
-                    "callback_errors_by_where": {**self.callback_errors,
+                    "malformed": self.meter.malformed + self.dht.stats["malformed"],
+                    "malformed_by_key": {**self.meter.malformed_by_key, "dht": self.dht.stats["malformed"]},
+                    "callback_errors": sum(self.meter.callback_errors.values()) + self.dht.stats.get("callback_errors", 0),
+                    "callback_errors_by_where": {**self.meter.callback_errors,
                                                  **({"dht": self.dht.stats.get("callback_errors", 0)}
                                                     if self.dht.stats.get("callback_errors", 0) else {})},
                     "gossip": self.cfg.gossip, "relay": dict(self.relay_policy.counts),
                     "members_gone": sorted(self.relay_policy.gone),
-                    "audit": {**self.counts, "reject_reasons": dict(self.reject_reasons), "log_size": len(self.log),
-                              "cosigned_tree_size": self.cosigned[0] if self.cosigned else 0,
-                              "cosigners": len(self.cosigned[2]) if self.cosigned else 0,
-                              "sth_interval_s": self.cfg.sth_interval_s,
+                    "audit": {**{k: v for k, v in self.counts.items() if not k.startswith(("chain", "submissions"))},
+                              **self.log.counts,
+                              **{k: v for k, v in self.counts.items() if k.startswith(("chain", "submissions"))},
+                              "reject_reasons": dict(self.reject_reasons), **self.log.results(),
                               "record_delays_ms": list(self.audit_delays_ms)},
                     "chain": {"blocks": self.chain_blocks, "stored_bytes": self.chain_bytes,
                               "head": self.chain_head.hex()},
-                    "bytes_sent": dict(self.bytes_sent), "cpu_s": round(time.process_time(), 3),
+                    "bytes_sent": dict(self.meter.bytes_sent), "cpu_s": round(time.process_time(), 3),
                     "dht": {**self.dht.stats, "records_held": len(self.dht.store), "routing_table": len(self.dht.table),
                             "public_key": self.peer_pubs[self.cfg.index].hex()}}
 

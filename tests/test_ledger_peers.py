@@ -462,18 +462,18 @@ def test_a_witness_cosigns_only_heads_that_extend_the_last_one_it_cosigned(tmp_p
         with zenoh.open(client_config([ep])) as s:
             w = LedgerPeer(PeerConfig("w", (ep,), 0, 4), s, Keys("w"))
             sent = []
-            w._send = lambda pub, payload, kind: sent.append(msgpack.unpackb(payload, raw=False))
+            w.meter.send = lambda pub, payload, kind: sent.append(msgpack.unpackb(payload, raw=False))
             honest = [merkle.leaf_hash(b"e%d" % i) for i in range(6)]
             forged = honest[:2] + [merkle.leaf_hash(b"x")] + honest[3:]
 
             def ask(hashes, size, from_size):
                 proof = merkle.consistency_proof(from_size, hashes[:size]) if 0 < from_size < size else []
-                w._witness(1, size, merkle.root_from_hashes(hashes[:size]), [[0, from_size, proof]])
+                w.log.witness(1, size, merkle.root_from_hashes(hashes[:size]), [[0, from_size, proof]])
                 return sent[-1]
 
             first = ask(honest, 3, 0)
             assert first["t"] == "cos" and first["size"] == 3
-            assert w.witnessed[1] == (3, merkle.root_from_hashes(honest[:3]))
+            assert w.log.witnessed[1] == (3, merkle.root_from_hashes(honest[:3]))
             # the signature names log 1, size 3 and the root
             from ledger.peer import peer_key
             peer_key(0, 0).public_key().verify(first["sig"], sth_message(1, 3, first["root"]))
@@ -482,8 +482,8 @@ def test_a_witness_cosigns_only_heads_that_extend_the_last_one_it_cosigned(tmp_p
             assert ask(forged, 6, 3)["t"] == "nack"          # does not extend the co-signed head
             assert ask(honest, 6, 0)["t"] == "nack"          # no proof from the co-signed head
             ok = ask(honest, 6, 3)
-            assert ok["t"] == "cos" and w.witnessed[1][0] == 6
-            assert w.counts["sth_signed"] == 2 and w.counts["sth_refused"] == 3
+            assert ok["t"] == "cos" and w.log.witnessed[1][0] == 6
+            assert w.log.counts["sth_signed"] == 2 and w.log.counts["sth_refused"] == 3
             w.close()
     finally:
         stop_processes(procs)
@@ -541,7 +541,7 @@ def test_the_relay_never_passes_over_so_many_silent_members_that_rounds_stop(tmp
             for j in (2, 3):
                 p._on_relay(Sample({"from": 1, "last": [-1] * 7, "next": -1, "events": [], "silent": j}))
             assert relay.silent_until[2] == 0.0 and relay.silent_until[3] > time.monotonic()
-            assert relay.counts["silence_doubted"] == 1 and p.malformed == 0
+            assert relay.counts["silence_doubted"] == 1 and p.meter.malformed == 0
             p.close()
     finally:
         stop_processes(procs)
@@ -566,29 +566,30 @@ def test_a_log_asks_each_witness_alone_with_its_own_proof_and_not_again_once_it_
             keys = Keys("q")
             log = LedgerPeer(PeerConfig("q", (ep,), 0, 4), s, keys)
             sent = []
-            log._send = lambda pub, payload, kind: sent.append((str(pub.key_expr), msgpack.unpackb(payload, raw=False)))
+            log.meter.send = lambda pub, payload, kind: sent.append((str(pub.key_expr),
+                                                                     msgpack.unpackb(payload, raw=False)))
             hashes = [merkle.leaf_hash(b"e%d" % i) for i in range(6)]
             with log.lock:
-                log.log = hashes[:3]
-            log.request_sth()
+                log.log.hashes = hashes[:3]
+            log.log.request()
             assert sorted(k for k, _ in sent) == [keys.ledger_sth(w) for w in (1, 2, 3)]
             for key, m in sent:
                 w = int(key.rsplit("/", 1)[1])
                 assert m["t"] == "req" and m["size"] == 3 and m["proofs"] == [[w, 0, []]]
             root3 = merkle.root_from_hashes(hashes[:3])
             with log.lock:                                   # witness 1 co-signs; 2 and 3 do not answer
-                log._add_cosig(1, 3, root3, peer_key(0, 1).sign(sth_message(0, 3, root3)))
-                log.sth_requested = (3, 0.0)                 # the retry is due
+                log.log.add_cosig(1, 3, root3, peer_key(0, 1).sign(sth_message(0, 3, root3)))
+                log.log.requested = (3, 0.0)                 # the retry is due
             sent.clear()
-            log.request_sth()
+            log.log.request()
             assert sorted(k for k, _ in sent) == [keys.ledger_sth(w) for w in (2, 3)]
             with log.lock:
-                log._add_cosig(2, 3, root3, peer_key(0, 2).sign(sth_message(0, 3, root3)))   # 3 of 4: co-signed
-                assert log.cosigned[0] == 3
-                log.log = hashes[:6]
-                log.sth_requested = (3, 0.0)
+                log.log.add_cosig(2, 3, root3, peer_key(0, 2).sign(sth_message(0, 3, root3)))   # 3 of 4: co-signed
+                assert log.log.cosigned[0] == 3
+                log.log.hashes = hashes[:6]
+                log.log.requested = (3, 0.0)
             sent.clear()
-            log.request_sth()
+            log.log.request()
             got = {int(k.rsplit("/", 1)[1]): m["proofs"][0] for k, m in sent}
             assert set(got) == {1, 2, 3}
             assert got[1][1] == 3 and merkle.verify_consistency(3, 6, root3, merkle.root_from_hashes(hashes),
@@ -756,7 +757,7 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
         with zenoh.open(client_config([ep])) as s:
             p = LedgerPeer(PeerConfig("buf", (ep,), 0, 4), s, Keys("buf"))
             p._on_sync(sync(orphans(peer_key(99, 1), 1, 300)))          # signed with a key not member 1's
-            assert p.buffer.waiting == [] and p.malformed_by_key["events_refused"] == 300
+            assert p.buffer.waiting == [] and p.meter.malformed_by_key["events_refused"] == 300
             assert p._missing() == []
             mine = orphans(peer_key(0, 2), 2, 10)                         # member 2's, parents lost
             p._on_sync(sync(mine))
@@ -765,7 +766,7 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
             assert len(p.buffer.waiting) <= MAX_WAITING
             assert set(e.hash for e in mine) <= {e.hash for e in p.buffer.waiting}
             assert sum(e.creator == 1 for e in p.buffer.waiting) == MAX_WAITING // 4
-            assert p.malformed_by_key["events_refused"] == 300 and p.callback_errors == {}
+            assert p.meter.malformed_by_key["events_refused"] == 300 and p.meter.callback_errors == {}
             p.close()
     finally:
         stop_processes(procs)
