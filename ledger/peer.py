@@ -48,12 +48,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-import queue
 import random
 import sys
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,10 +65,6 @@ from hfgat.identity import key_list_file, load_key, peer_key, public_keys
 from hfgat.keys import Keys
 from hfgat.proc import die_with_parent, install_stop_handlers
 
-from hfgat import ed25519
-
-from . import merkle
-from .audit import AuditRecord, audit_salt
 from .dht import DHTNode, DHTParams
 from .hashgraph import Event, Hashgraph, HashgraphError, make_event
 from .gossip import (IN_FLIGHT_S, LINGER_S, RELAY_SYNC_S, Buffer, Evidence, Holdings, Relay, held,
@@ -78,18 +72,15 @@ from .gossip import (IN_FLIGHT_S, LINGER_S, RELAY_SYNC_S, Buffer, Evidence, Hold
 from .gossip import fill as fill_events
 from .kademlia import node_id
 from .meter import Meter, guarded
-from .messages import (MAX_EVENT_TXS, MAX_STORE_BYTES, POOL_TX_BYTES, check_decision, decode_event, parse_relay,
-                       parse_submission, parse_sync, relay_message, sync_message)
-from .records import int_in, public_bytes, sign
+from .messages import (MAX_EVENT_TXS, POOL_TX_BYTES, check_decision, decode_event, parse_relay, parse_sync,
+                       relay_message, sync_message)
+from .chain_log import ChainLog
+from .intake import Intake
+from .records import int_in, public_bytes
 from .witnessed_log import WitnessedLog
-from compliance.entry import entry_signed_part
-from compliance.zk import verify_bundle
 
 MAX_ORDERED_AT = 100_000
 MAX_JOBS = 2000
-CHAIN_TX = b"chain "
-"""the blockchain-logging baseline: the whole critical-event record goes through
-consensus, and every peer checks it and appends it to its hash chain"""
 POOL_MAX = 1000
 POOL_S = 5.0
 """a pooled decision is dropped after this long (its own peer still holds it)"""
@@ -102,10 +93,6 @@ its own (12 messages, 13 signatures checked), a fifth of the audit path's CPU pe
 (bench ledger, audit overhead); an audit record is written at most ~1 s after its event
 (Certificate Transparency allows a log 24 h). ``bench ledger-audit --sth-intervals``
 measures the trade between the two"""
-AUDIT_DELAYS_KEPT = 10_000
-"""the newest records' delays (intake to stored) a peer reports"""
-WORK_POLL_S = 0.05
-"""the worker's wake-up period when no job comes"""
 DRAIN_S = 1.0
 """on stop, how long a peer goes on serving (co-signing, DHT stores) while it asks for a
 last tree head and writes its last audit records: the peers of a run stop together, and
@@ -202,7 +189,7 @@ class LedgerPeer:
     def __init__(self, cfg: PeerConfig, session, keys: Keys) -> None:
         self.cfg, self.s, self.k = cfg, session, keys
         self.key, pubs = identity(cfg)
-        self.uav_pubs = public_keys(key_list_file(cfg.uav_keys, "uav_keys")) if cfg.uav_keys else None
+        uav_pubs = public_keys(key_list_file(cfg.uav_keys, "uav_keys")) if cfg.uav_keys else None
         self.authorities = public_keys(cfg.authority_keys, "authority_keys") if cfg.authority_keys else None
         self.hg = Hashgraph(pubs)
         self.lock = threading.Lock()
@@ -251,28 +238,17 @@ class LedgerPeer:
         """events carrying transactions not yet ordered, and when they came (while any
         younger than IN_FLIGHT_S, gossip is fast)"""
         self.peer_pubs = pubs
-        self.entries: dict[bytes, dict] = {}
-        self.audited_upto = 0
-        """entries of this log before this index have had their audit record written"""
-        self.audit_delays_ms: deque[float] = deque(maxlen=AUDIT_DELAYS_KEPT)
-        """per audit record stored, how long after its event was taken (ms)"""
-        self.counts = {"proofs_received": 0, "proofs_rejected": 0, "jobs_dropped": 0, "logged": 0,
-                       "audit_records_stored": 0, "audit_store_replicas": 0, "audit_store_failed": 0,
-                       "chain_invalid": 0, "submissions_unauthorized": 0,
-                       "submissions_ordered_already": 0, "submissions_dropped": 0}
-        self.chain_head = b"\x00" * 32
-        self.chain_blocks = 0
-        self.chain_bytes = 0
-        self.reject_reasons: dict[str, int] = {}
+        self.counts = {"submissions_unauthorized": 0, "submissions_ordered_already": 0, "submissions_dropped": 0}
         self.kinds: dict[str, int] = {}
-        self.jobs: queue.Queue = queue.Queue(MAX_JOBS)
         self.dht = DHTNode(session, keys.base, self.key, DHTParams(rpc_timeout_ms=cfg.rpc_timeout_ms,
                                                                   republish_s=cfg.republish_s))
         self.dht_peers = [node_id(p) for i, p in enumerate(pubs) if i != cfg.index]
         self.pub_sth = {j: session.declare_publisher(keys.ledger_sth(j), congestion_control=zenoh.CongestionControl.BLOCK)
                         for j in range(cfg.peers) if j != cfg.index}
         self.log = WitnessedLog(cfg.index, self.key, pubs, self.pub_sth, self.meter, self.lock, cfg.sth_interval_s,
-                                lambda size: self._job(("audit", size)))
+                                lambda size: self.intake.audit_due(size))
+        self.intake = Intake(cfg.index, self.key, uav_pubs, self.log, self.dht, self.meter, self.lock, cfg.out)
+        self.chain = ChainLog(self.intake.check_submission)
         self.subs += [session.declare_subscriber(keys.ledger_store(cfg.index), self._on_store),
                       session.declare_subscriber(keys.ledger_sth(cfg.index), self._on_sth)]
         with self.lock:
@@ -707,20 +683,7 @@ class LedgerPeer:
                 self.published += 1
                 kind = tx.split(b" ", 1)[0].decode(errors="replace")[:24]
                 self.kinds[kind] = self.kinds.get(kind, 0) + 1
-                if tx.startswith(CHAIN_TX):
-                    self._chain_append(tx[len(CHAIN_TX):])
-
-    # ------------------------------------------------------------ baseline
-    def _chain_append(self, raw: bytes) -> None:
-        """Blockchain logging (the paper's comparison): every peer verifies the ordered
-        record (signature and proofs) and appends a block H(prev || H(record)) holding it."""
-        try:
-            self._check_submission(raw)
-        except ValueError:
-            self.counts["chain_invalid"] += 1
-        self.chain_head = hashlib.sha256(self.chain_head + hashlib.sha256(raw).digest()).digest()
-        self.chain_blocks += 1
-        self.chain_bytes += len(raw) + 64
+                self.chain.ordered(tx)
 
     @guarded("sth")
     def _on_sth(self, sample) -> None:
@@ -728,100 +691,7 @@ class LedgerPeer:
 
     @guarded("store")
     def _on_store(self, sample) -> None:
-        raw = sample.payload.to_bytes()
-        if len(raw) > MAX_STORE_BYTES:      # not even queued
-            with self.lock:
-                self.counts["proofs_received"] += 1
-            self._reject("malformed")
-            return self.meter.malformed_message("store")
-        self._job(("store", raw))
-
-    def _job(self, job) -> None:
-        try:
-            self.jobs.put_nowait(job)
-        except queue.Full:
-            self.counts["jobs_dropped"] += 1
-
-    def _reject(self, why: str) -> None:
-        with self.lock:
-            self.counts["proofs_rejected"] += 1
-            self.reject_reasons[why] = self.reject_reasons.get(why, 0) + 1
-
-    def _check_submission(self, raw: bytes) -> tuple[int, bytes, str, bytes, bytes]:
-        """(uav, pub, event, proof, sig) of a valid critical-event submission: signed by
-        its UAV's registered key (``uav_keys``) and its proofs valid; ValueError naming
-        what is wrong otherwise."""
-        try:
-            uav, pub, event, proof, sig = parse_submission(raw)
-        except WireError:
-            raise ValueError("malformed") from None
-        if self.uav_pubs is not None and not (0 <= uav < len(self.uav_pubs) and pub == self.uav_pubs[uav]):
-            raise ValueError("not the UAV's registered key")
-        if not ed25519.verify(pub, sig, entry_signed_part(uav, event, proof)):
-            raise ValueError("bad signature")
-        try:
-            verify_bundle(proof, event.encode())
-        except (ValueError, IndexError, UnicodeDecodeError):
-            raise ValueError("proof does not verify") from None
-        return uav, pub, event, proof, sig
-
-    def take_proof(self, raw: bytes) -> None:
-        """A UAV's critical event: check its signature and proofs, then append it to this
-        peer's log (its witnesses co-sign the log's next head, see request_sth)."""
-        with self.lock:
-            self.counts["proofs_received"] += 1
-        try:
-            uav, pub, event, proof, sig = self._check_submission(raw)
-        except ValueError as exc:
-            if str(exc) == "malformed":
-                self.meter.malformed_message("store")
-            return self._reject(str(exc))
-        lh = merkle.leaf_hash(entry_signed_part(uav, event, proof) + sig)
-        with self.lock:
-            if lh in self.entries:
-                return
-            self.entries[lh] = {"uav": uav, "pub": pub, "event": event, "proof": proof, "sig": sig,
-                                "taken_at": time.monotonic()}
-            self.log.hashes.append(lh)
-            self.counts["logged"] += 1
-
-    def write_audit(self) -> None:
-        """Audit records of this peer's entries now under a co-signed tree head: each
-        with its inclusion proof and the tree head, signed by this peer and stored in the
-        DHT under H(peer key || "audit|" H(proof))."""
-        with self.lock:
-            if self.log.cosigned is None:
-                return
-            size, root, sigs = self.log.cosigned
-            hashes = self.log.hashes[:size]
-            todo = [(i, self.entries[hashes[i]]) for i in range(self.audited_upto, size)]
-            self.audited_upto = max(self.audited_upto, size)
-        made = []
-        for i, e in todo:
-            rec = AuditRecord(e["uav"], e["pub"], e["event"], e["proof"], e["sig"], self.cfg.index, i, size,
-                              tuple(merkle.inclusion_path(i, hashes)), root, tuple(sorted(sigs.items())))
-            made.append((rec.to_json(), sign(self.key, rec.to_bytes(), size, audit_salt(e["proof"]))))
-        if not made:
-            return
-        try:
-            replicas = self.dht.put_many([r for _, r in made])    # one RPC for the batch (to all replicas at once in a small network)
-        except Exception as exc:  # a DHT failure must not stop the peer; it is counted
-            print(f"ledger {self.cfg.index}: audit store failed: {exc}", file=sys.stderr)
-            replicas = [0] * len(made)
-        stored_at = time.monotonic()
-        with self.lock:
-            for n, (_, e) in zip(replicas, todo):
-                if n:
-                    self.counts["audit_records_stored"] += 1
-                    self.counts["audit_store_replicas"] += n
-                    self.audit_delays_ms.append(round((stored_at - e["taken_at"]) * 1000.0, 2))
-                else:
-                    self.counts["audit_store_failed"] += 1
-        if self.cfg.out:
-            d = Path(self.cfg.out) / "audit"
-            d.mkdir(parents=True, exist_ok=True)
-            for text, dht_rec in made:
-                (d / f"{dht_rec.key.hex()}.json").write_text(text)
+        self.intake.on_store(sample.payload.to_bytes())
 
     def work(self, stop: threading.Event) -> None:
         """The worker thread: DHT bootstrap, proofs, audit records, republishing (all the
@@ -847,16 +717,7 @@ class LedgerPeer:
 
     @guarded("worker")
     def _work_once(self, now_please: bool = False) -> None:
-        try:
-            kind, arg = self.jobs.get(timeout=WORK_POLL_S)
-        except queue.Empty:
-            kind = None
-        if kind == "store":
-            self.take_proof(arg)
-        elif kind == "audit":
-            self.write_audit()
-        if self.jobs.empty():
-            self.log.request(now_please)
+        self.intake.work_once(now_please)
 
     def gossip_once(self) -> None:
         for j in push_targets(self.cfg.index, self.cfg.peers, self.cfg.fanout, self.rng):
@@ -890,13 +751,10 @@ class LedgerPeer:
                                                     if self.dht.stats.get("callback_errors", 0) else {})},
                     "gossip": self.cfg.gossip, "relay": dict(self.relay_policy.counts),
                     "members_gone": sorted(self.relay_policy.gone),
-                    "audit": {**{k: v for k, v in self.counts.items() if not k.startswith(("chain", "submissions"))},
-                              **self.log.counts,
-                              **{k: v for k, v in self.counts.items() if k.startswith(("chain", "submissions"))},
-                              "reject_reasons": dict(self.reject_reasons), **self.log.results(),
-                              "record_delays_ms": list(self.audit_delays_ms)},
-                    "chain": {"blocks": self.chain_blocks, "stored_bytes": self.chain_bytes,
-                              "head": self.chain_head.hex()},
+                    "audit": {**self.intake.counts, **self.log.counts, "chain_invalid": self.chain.invalid,
+                              **self.counts, "reject_reasons": dict(self.intake.reject_reasons), **self.log.results(),
+                              "record_delays_ms": list(self.intake.delays_ms)},
+                    "chain": self.chain.results(),
                     "bytes_sent": dict(self.meter.bytes_sent), "cpu_s": round(time.process_time(), 3),
                     "dht": {**self.dht.stats, "records_held": len(self.dht.store), "routing_table": len(self.dht.table),
                             "public_key": self.peer_pubs[self.cfg.index].hex()}}
@@ -933,8 +791,7 @@ def main(cfg: PeerConfig) -> int:
         finally:
             stop.set()
             worker.join(DRAIN_S + 5.0)
-            if peer.jobs.qsize():
-                peer.counts["jobs_dropped"] += peer.jobs.qsize()
+            peer.intake.drop_queued()
             if cfg.out:
                 Path(cfg.out).mkdir(parents=True, exist_ok=True)
                 (Path(cfg.out) / f"ledger-{cfg.index}.json").write_text(json.dumps(peer.results()))
