@@ -505,7 +505,7 @@ def test_the_relay_never_passes_over_so_many_silent_members_that_rounds_stop(tmp
     try:
         with zenoh.open(client_config([ep])) as s:
             p = LedgerPeer(PeerConfig("sil", (ep,), 0, 7), s, Keys("sil"))
-            relay = p.relay_policy
+            relay = p.gossip.relay
             now = time.monotonic()
 
             def named(k=400):
@@ -757,15 +757,15 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
         with zenoh.open(client_config([ep])) as s:
             p = LedgerPeer(PeerConfig("buf", (ep,), 0, 4), s, Keys("buf"))
             p._on_sync(sync(orphans(peer_key(99, 1), 1, 300)))          # signed with a key not member 1's
-            assert p.buffer.waiting == [] and p.meter.malformed_by_key["events_refused"] == 300
-            assert p._missing() == []
+            assert p.gossip.buffer.waiting == [] and p.meter.malformed_by_key["events_refused"] == 300
+            assert p.gossip.buffer.missing(p.hg) == []
             mine = orphans(peer_key(0, 2), 2, 10)                         # member 2's, parents lost
             p._on_sync(sync(mine))
-            assert [e.hash for e in p.buffer.waiting] == [e.hash for e in mine]
+            assert [e.hash for e in p.gossip.buffer.waiting] == [e.hash for e in mine]
             p._on_sync(sync(orphans(peer_key(0, 1), 1, 2300)))            # member 1 floods the buffer
-            assert len(p.buffer.waiting) <= MAX_WAITING
-            assert set(e.hash for e in mine) <= {e.hash for e in p.buffer.waiting}
-            assert sum(e.creator == 1 for e in p.buffer.waiting) == MAX_WAITING // 4
+            assert len(p.gossip.buffer.waiting) <= MAX_WAITING
+            assert set(e.hash for e in mine) <= {e.hash for e in p.gossip.buffer.waiting}
+            assert sum(e.creator == 1 for e in p.gossip.buffer.waiting) == MAX_WAITING // 4
             assert p.meter.malformed_by_key["events_refused"] == 300 and p.meter.callback_errors == {}
             p.close()
     finally:
