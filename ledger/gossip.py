@@ -35,8 +35,8 @@ ordered, a forker's, stops hurrying the gossip then)"""
 LINGER_S = 0.25
 """push: a peer goes on gossiping fast this long after its last waiting decision was
 ordered: the others may not have ordered it yet, and they advance only on the events
-pushed to them (idle peers push once every ``gossip_ms``). Not in relay, where the chain runs on while any member still waits (the
-``want`` budget of its messages)"""
+pushed to them (idle peers push once every ``gossip_ms``). Not in relay, where the chain
+runs on while any member still waits (the ``want`` budget of its messages)"""
 RELAY_WANT_S = 0.005
 """relay: a peer missing parents asks the sender for them at most this often"""
 RELAY_SYNC_S = 0.02

@@ -29,8 +29,7 @@ POOL_TX_BYTES = 512
 """relay: a decision of at most this many bytes submitted while a chain runs also goes
 to every member at once, and whichever member the chain names next puts it into its
 event; bigger ones (the blockchain-logging baseline's whole records) wait for their own
-peer's turn. Measured (7 peers, clean): the wait from submission to an event was p50
-5.9 ms, p95 14.4 ms (3.7 and 9 hops) for a decision that waited for its own peer"""
+peer's turn"""
 MAX_EVENT_TXS = 50
 """transactions in one event"""
 MAX_WIRE_EVENTS = MAX_BATCH + MAX_WANT * 32

@@ -1,47 +1,14 @@
-"""A ledger peer process: hashgraph consensus over real network gossip (Zenoh).
+"""A ledger peer process: hashgraph consensus over Zenoh gossip for the swarm's critical
+decisions, a witnessed audit log of the UAVs' critical events, and a DHT node that
+stores their audit records.
 
-Two gossip modes (``PeerConfig.gossip``); the graph, its rules and the order are the same.
-
-``relay`` (default): every new event is pushed at once to every member (one put on
-``ledger/events``, fanned out by the router), and names one member, chosen at random
-among the half of the others least recently named, to create the next event; that
-member makes it with the named event as its other-parent. While decisions wait for
-their order the network so builds one chain of events hopping across the members, and
-each event strongly sees the round's witnesses after a few hops: 7 members order an
-event ~19 events after it (in-process model; random other-parents as in push-sync need
-~100-126), and every event reaches every member once. A named member that does not
-answer (frozen, or the message was lost) is bridged: its namer sends the message again
-after 3 times the mean answer time (at least 6 ms), and any busy peer that hears no
-event for ``relay_stall_ms`` (randomised) makes one and names another; the silent member
-is then passed over for a second by every peer (the bridging message says so), and a
-member whose liveliness token has gone (crashed), or that is known to fork, is not named at all. A peer that
-receives an event whose parents it lacks asks the sender for them. Extra chains (two peers bridged one stall)
-die out: a named member whose latest event is younger than the naming one ignores the
-name. A named member with no decision waiting answers while the naming message's
-``want`` budget lasts (``peers`` from a member that waits for an order, one less per
-hop after it): the chain ends within ``peers`` hops of the last waiting member's event.
-Idle, a peer sends push-syncs (below) every ``gossip_ms`` as anti-entropy, without
-making events.
-
-``push``: push-sync with random peer choice, as in Baird's protocol: every ``gossip_ms``
-(``busy_gossip_ms`` while a decision waits for its order) a peer picks a random other
-member j and sends it the events j lacks (judged from the ancestry vector j sent
-last); j inserts them, then creates a new event whose other-parent is the sender's
-latest event. Each event reaches a member 2-3 times; kept as the baseline of relay.
-
-In both, a decision is submitted through any one peer (``ledger/submit/<j>``) and goes
-into an event of that peer at once; in relay, while a chain runs, that peer also pushes a
-small decision (POOL_TX_BYTES) to every member, and the next member the chain names puts
-it into its event (it no longer waits for the chain to name its own peer, 3.7 hops p50). Each peer publishes the ordered transactions (each
-once) on ``ledger/ordered/<i>``, numbered and signed; a process acts on a decision once
-f + 1 peers signed it at the same position (``hfgat.decisions.OrderedQuorum``).
-
-Why Zenoh rather than raw sockets: the swarm's processes already share the routers,
-liveliness tokens give membership health for free, the router fans a relayed event out
-to every member (the sender puts once), and a peer on another host only needs a router
-endpoint. Lost messages are harmless: a missing parent is asked for, a lost name is
-bridged by the stall timer, push-syncs resend what a peer still lacks, and an event
-whose parents have not arrived waits in a buffer.
+``LedgerPeer`` wires its components to the peer's Zenoh keys and runs the loops: the
+gossip (``ledger.gossip`` decides, relay or push; ``ledger.gossiper`` sends), the
+submission pool (``ledger.pool``), the signed ordered output (``ledger.ordered``), the
+blockchain-logging baseline (``ledger.chain_log``), the witnessed log and its co-signed
+tree heads (``ledger.witnessed_log``), proof intake and audit records (``ledger.intake``).
+``python -m ledger`` runs one (``cli``). The measurements behind its defaults are in
+docs/design-decisions-ledger.md.
 """
 
 from __future__ import annotations
@@ -76,13 +43,8 @@ from .witnessed_log import WitnessedLog
 
 STH_INTERVAL_S = 1.0
 """default of ``PeerConfig.sth_interval_s``: a log asks its witnesses to co-sign its head
-at most this often: entries batch up, and
-a tree head's signatures are shared by every entry under it. 1 s rather than 50 ms: with
-a few critical events per second per peer, 50 ms gave every entry a co-signing round of
-its own (12 messages, 13 signatures checked), a fifth of the audit path's CPU per event
-(bench ledger, audit overhead); an audit record is written at most ~1 s after its event
-(Certificate Transparency allows a log 24 h). ``bench ledger-audit --sth-intervals``
-measures the trade between the two"""
+at most this often: entries batch up, a tree head's signatures are shared by every entry
+under it, and an audit record is still written within about this long of its event"""
 DRAIN_S = 1.0
 """on stop, how long a peer goes on serving (co-signing, DHT stores) while it asks for a
 last tree head and writes its last audit records: the peers of a run stop together, and
@@ -122,14 +84,11 @@ class PeerConfig:
     """gossip period while idle (no decision waiting for its order), ms. Idle gossip only
     keeps the graph growing: a submission makes its peer busy at once, and every peer
     that inserts an event carrying it turns busy too, so the latency is set by the busy
-    period (clean 7-peer p50 134-168 ms at idle 1000 ms against 142-172 ms at 100, three
-    runs each, here). An idle 7-peer network costs 0.05 cores at 1000 ms, 0.18 at 100 ms
-    and 1.4 at 20 ms (bench ledger, audit overhead's idle network)"""
+    period, and a long idle period keeps an idle network cheap"""
     busy_gossip_ms: float = 5.0
     """gossip period while a decision waits for its order (and at once on a submission):
     consensus needs a few rounds of gossip, so this sets the latency; idle peers stay cheap.
-    5 rather than 10 since insertion got cheaper: 7 peers then use ~1.75 of this 2-core
-    machine, and 3 ms saturates it and is slower (bench ledger --gossip-sweep)"""
+    Much shorter saturates a small machine and is slower"""
     out: str = ""
     """directory for this peer's results ("" : none)"""
     rpc_timeout_ms: float = 150.0
@@ -139,15 +98,13 @@ class PeerConfig:
     fanout: int = 1
     """push: peers each gossip tick syncs to (random, distinct)"""
     gossip: str = "relay"
-    """relay or push (module docstring): relay orders a decision in a few tens of ms on
-    7 peers here, push in 130-170 ms (bench ledger); push is kept as the baseline"""
+    """relay or push (``ledger.gossip``): relay orders a decision in far fewer events;
+    push is kept as the baseline"""
     relay_stall_ms: float = 10.0
     """relay: a busy peer that hears no event for this long (times 1 to 2, at random, so
     that one peer and not all bridge a stall) makes an event and names the next member.
-    An event hop takes ~1.7 ms on this 2-core machine with 7 peers, but a named peer can
-    wait several ms for a core: at 4 ms a quarter of the hops were bridged needlessly
-    and the second chains cost more than they saved (7 peers: p50 93-120 ms at 4,
-    45-50 at 10, 50 at 20)"""
+    Several hops long: a named peer can wait a few ms for a core, and a needless bridge
+    starts a second chain that costs more than it saves"""
 
     uav_keys: str = ""
     """a JSON file of the UAVs' public keys (hex, by UAV id; ``hfgat run`` writes
