@@ -102,3 +102,12 @@ def test_no_private_name_is_imported_across_packages():
 def test_the_layer_map_knows_every_module():
     assert {layer(m) for m in MODULES} == {1, 2, 3, 4}
     assert "ledger.peer" in EDGES and any(d == "hfgat.ed25519" for d, _, _ in EDGES["ledger.hashgraph"])
+
+
+MAX_MODULE_LINES = 600
+
+
+def test_no_module_is_too_big_to_read():
+    """One concept per module: none outside tests/ over MAX_MODULE_LINES lines."""
+    big = {m: n for m, p in MODULES.items() if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not big, f"modules over {MAX_MODULE_LINES} lines: {big}"

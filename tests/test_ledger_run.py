@@ -38,7 +38,9 @@ def test_run_with_ledger_peers_logs_and_stores_verifiable_proofs(tmp_path):
     res = json.loads((out / "results.json").read_text())
     led = res["ledger"]
     ce = led["critical_events"]
-    assert led["orders_agree"]
+    # a 14 s mission may order no decision (the regions' first model adoption comes at 10 s
+    # of wall time): no order may conflict; ordering itself is the next tests' subject
+    assert led["orders_consistent"] and led["dead_peers"] == []
     assert ce["proofs_received"] >= 1 and ce["proofs_rejected"] == 0
     # each peer logs the events it took in; none of them goes through consensus
     assert sum(ce["logged"]) == ce["proofs_received"]
