@@ -50,8 +50,6 @@ class TickFilter:
         self.last_tick = -1
         self.last_at = now
         self.stale_seen: dict[int, int] = {}
-        self.refused = 0
-        """observations refused as too far ahead"""
 
     def verdict(self, tick: int, now: float) -> str:
         """"new" (decide), "repeat" (send the last answer again), "stale" (skip) or
@@ -65,7 +63,6 @@ class TickFilter:
             if seen < 2:
                 return "stale"
         elif not tick_plausible(tick, self.last_tick, now - self.last_at, self.hz):
-            self.refused += 1
             return "refused"
         self.last_tick, self.last_at = tick, now
         self.stale_seen.clear()

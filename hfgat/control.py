@@ -35,8 +35,16 @@ class ControlKey:
     @classmethod
     def generate(cls, base: str) -> "ControlKey":
         key = Ed25519PrivateKey.generate()
-        raw = key.private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption())
-        return cls(base, _raw_public(key).hex(), raw.hex())
+        return cls.from_private(base, key.private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption()).hex())
+
+    @classmethod
+    def from_private(cls, base: str, private_hex: str) -> "ControlKey":
+        """Both halves from the private key (hex)."""
+        try:
+            key = Ed25519PrivateKey.from_private_bytes(bytes.fromhex(private_hex))
+        except ValueError:
+            raise ConfigError("control key: expected a 32-byte Ed25519 private key in hex") from None
+        return cls(base, _raw_public(key).hex(), private_hex)
 
     @property
     def public_hex(self) -> str:

@@ -1,5 +1,6 @@
-"""Receive paths that cannot raise: a Zenoh callback wrapped so that an exception it did
-not expect is counted and printed (one line), never raised into Zenoh's thread."""
+"""Receive paths that cannot raise: an exception a callback did not expect (a bug, or an
+input no check foresaw) drops that message, is counted by where and what it was, and is
+printed for the first few of each kind; the process goes on."""
 
 from __future__ import annotations
 
@@ -8,27 +9,34 @@ import threading
 from collections import Counter
 from typing import Callable
 
+PRINTED = 3
+"""how many of each kind of unexpected exception are printed"""
+
 
 class CallbackErrors:
-    """Per receive path, how many times its callback raised (a bug or an input no check
-    foresaw: either way the message is dropped and the process goes on)."""
+    """Per receive path and exception type (``"<where>: <Type>"``), how many times a
+    callback raised."""
 
     def __init__(self, who: str) -> None:
         self.who = who
         self.counts: Counter = Counter()
         self._lock = threading.Lock()
 
+    def count(self, where: str, exc: Exception) -> None:
+        what = f"{where}: {type(exc).__name__}"
+        with self._lock:
+            self.counts[what] += 1
+            n = self.counts[what]
+        if n <= PRINTED:
+            print(f"{self.who}: {what}: dropped a message that raised: {str(exc)[:200]}", file=sys.stderr, flush=True)
+
     def guard(self, where: str, fn: Callable) -> Callable:
+        """``fn`` as a callback that never raises."""
         def callback(*args):
             try:
                 fn(*args)
             except Exception as exc:  # the message is dropped; the process must go on
-                with self._lock:
-                    self.counts[where] += 1
-                    first = self.counts[where] == 1
-                if first:
-                    print(f"{self.who}: {where}: dropped a message that raised {type(exc).__name__}: {exc}",
-                          file=sys.stderr, flush=True)
+                self.count(where, exc)
         return callback
 
     @property

@@ -399,7 +399,7 @@ class Launcher:
             ledger_keys, authority_keys = tuple(self._ledger_keys), tuple(self._authority_keys)
             world_cfg = {"run": self.run_id, "connect": endpoints[:1], "spec": spec.to_dict(), "out": str(self.out),
                          "clock": opts.clock, "ledger_keys": list(ledger_keys), "authority_keys": list(authority_keys),
-                         "control_key": self.control.private_hex, "control_pub": self.control.public_hex}
+                         "control_key": self.control.private_hex}
             _write_private(self.out / "world.json", json.dumps(world_cfg))
             self._write_state("starting", endpoints)
             self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
@@ -522,6 +522,7 @@ class Launcher:
             u["pss_mb"] = round(self.pss[u["id"]], 2) if u["id"] in self.pss else None
             u["process_died"] = died.get(u["id"])
         pss = np.array([v for v in self.pss.values()]) if self.pss else np.zeros(0)
+        malformed, raised = results.drop_counts(self.out, world, self.malformed, self.errors.total)
         fl = results.fl_results(self.out, self.opts, self.byzantine, self.server_deaths) if self.fl else None
         ledger = (results.ledger_results(self.out, self.opts.ledger_peers, self._forkers(), self.deaths)
                   if self.opts.ledger_peers else None)
@@ -540,8 +541,8 @@ class Launcher:
             "failure": self.failure,
             "process_deaths": self.deaths,
             "processes_killed_at_stop": self.killed_at_stop,
-            "malformed_messages": results.malformed_counts(self.out, world.get("malformed_messages", {}), self.malformed),
-            "callback_errors": results.callback_error_counts(self.out, world, self.errors.total),
+            "malformed_messages": malformed,
+            "callback_errors": raised,
             "memory": {"uav_pss_mb": {"mean": round(float(pss.mean()), 2) if pss.size else None,
                                       "max": round(float(pss.max()), 2) if pss.size else None},
                        "uav_pss_total_mb": round(float(pss.sum()), 1),

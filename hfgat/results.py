@@ -16,10 +16,9 @@ from .stats import percentiles
 def ledger_results(out: Path, n_peers: int, forkers: set[int], deaths: list[dict]) -> dict | None:
     """The ledger peers' results (ledger/ledger-<i>.json) pooled; order agreement is judged
     among the live honest peers. None if no peer wrote any."""
-    files = sorted((out / "ledger").glob("ledger-*.json"))
-    if not files:
+    peers = _read_all(out, "ledger/ledger-*.json")
+    if not peers:
         return None
-    peers = [json.loads(f.read_text()) for f in files]
     dead = sorted({d["id"] for d in deaths if d["role"] == "ledger"})
     honest = [p for p in peers if p["peer"] not in forkers]
     live_honest = [p for p in honest if p["peer"] not in dead]
@@ -68,8 +67,7 @@ def fl_results(out: Path, opts, byzantine: list[int], server_deaths: list[dict])
     tot = {"byz_rej": 0, "byz_all": 0, "hon_rej": 0, "hon_all": 0, "byz_rej_persistent": 0, "hon_rej_persistent": 0,
            "byz_rej_repeat": 0, "hon_rej_repeat": 0}
     eps: dict[str, float] = {}
-    for f in sorted((out / "regions").glob("region*.json")):
-        d = json.loads(f.read_text())
+    for d in _read_all(out, "regions/region*.json"):
         regions.setdefault(d["region"], []).append(d)
     out = {"aggregation": opts.aggregation, "server_lr": opts.server_lr, "dp": opts.dp,
            "fl_pos_weight": opts.fl_pos_weight, "fl_experience": opts.fl_experience,
@@ -121,31 +119,26 @@ def partial_world(reason: str, progress, clock: str, n_uavs: int) -> dict:
             "sim_time_s": p.t if p else 0.0, "ticks": p.tick if p else 0,
             "uavs": [{"id": i} for i in range(n_uavs)]}
 
-def malformed_counts(out: Path, world: dict, launcher: int) -> dict:
-    """Messages dropped as malformed, by the kind of process that dropped them: the
-    world (and, from their last actions, the UAVs), the regional servers, the ledger
-    peers (with their DHT nodes) and the launcher."""
-    servers = sum(int(d.get("malformed", 0)) for d in _read_all(out, "regions/region*.json"))
-    peers = sum(int(d.get("malformed", 0)) for d in _read_all(out, "ledger/ledger-*.json"))
-    counts = {"world": world.get("world"), "agents": world.get("agents"), "regional_servers": servers,
-              "ledger_peers": peers, "launcher": launcher}
-    counts["total"] = sum(v for v in counts.values() if v)
-    counts["basis"] = ("agents: each UAV's count as of its last action; ledger_peers: the peers that wrote "
-                    "results (a killed one could not)")
-    return counts
+def drop_counts(out: Path, world: dict, launcher_malformed: int, launcher_errors: int) -> tuple[dict, dict]:
+    """Messages dropped, by the kind of process that dropped them (the world and, from
+    their last actions, the UAVs; the regional servers; the ledger peers with their DHT
+    nodes; the launcher): (as malformed, because a receive path raised on them, which is
+    0 everywhere in a healthy run). Each server's and peer's results are read once."""
+    servers, peers = _read_all(out, "regions/region*.json"), _read_all(out, "ledger/ledger-*.json")
 
-def callback_error_counts(out: Path, world: dict, launcher: int) -> dict:
-    """Messages dropped because a receive path raised on them (a bug or an input no
-    check foresaw), by process kind: 0 everywhere in a healthy run."""
-    def total(pattern):
-        n = 0
-        for d in _read_all(out, pattern):
-            v = d.get("callback_errors", 0)
-            n += sum(v.values()) if isinstance(v, dict) else int(v)
-        return n
+    def errors(rows):
+        return sum(sum(v.values()) if isinstance(v := d.get("callback_errors", 0), dict) else int(v) for d in rows)
 
-    return {"world": sum(world.get("callback_errors", {}).values()), "regional_servers": total("regions/region*.json"),
-            "ledger_peers": total("ledger/ledger-*.json"), "launcher": launcher}
+    malformed = {"world": world.get("malformed_messages", {}).get("world"),
+                 "agents": world.get("malformed_messages", {}).get("agents"),
+                 "regional_servers": sum(int(d.get("malformed", 0)) for d in servers),
+                 "ledger_peers": sum(int(d.get("malformed", 0)) for d in peers), "launcher": launcher_malformed}
+    malformed["total"] = sum(v for v in malformed.values() if v)
+    malformed["basis"] = ("agents: each UAV's count as of its last action; ledger_peers: the peers that wrote "
+                          "results (a killed one could not)")
+    raised = {"world": sum(world.get("callback_errors", {}).values()), "regional_servers": errors(servers),
+              "ledger_peers": errors(peers), "launcher": launcher_errors}
+    return malformed, raised
 
 
 def _read_all(out: Path, pattern: str) -> list[dict]:

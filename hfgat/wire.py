@@ -38,7 +38,6 @@ MAX_VERSION_AHEAD = 64
 """a model broadcast this many versions ahead of the receiver's own is refused: a
 region's version moves once per aggregated buffer of its UAVs' updates and every
 broadcast reaches its receivers, so an honest one is never that far behind"""
-"""at most this many detections or radio reports in one observation"""
 
 
 # ---------------------------------------------------------------- field checks

@@ -5,8 +5,9 @@ unexpected exceptions per receive path (a bug: printed as well)."""
 from __future__ import annotations
 
 import functools
-import sys
 import threading
+
+from hfgat.guard import CallbackErrors
 
 
 class Meter:
@@ -19,9 +20,9 @@ class Meter:
         DHT's)"""
         self.malformed_by_key = {"events": 0, "sync": 0, "sth": 0, "store": 0, "submit": 0, "alive": 0,
                                  "events_refused": 0}
-        self.callback_errors: dict[str, int] = {}
-        """unexpected exceptions caught on a receive path, by where and kind (a bug: each is
-        printed); none should ever occur"""
+        self.errors = CallbackErrors(f"ledger {index}")
+        """unexpected exceptions caught on a receive path, by where and kind (a bug: the
+        first few are printed); none should ever occur"""
 
     def send(self, pub, payload: bytes, kind: str, copies: int = 1) -> None:
         """Publish, counting the bytes per kind (the audit-overhead benchmark reads them);
@@ -39,15 +40,6 @@ class Meter:
         self.malformed += 1
         self.malformed_by_key[key] += 1
 
-    def unexpected(self, where: str, exc: Exception) -> None:
-        """An exception a receive path did not expect (a bug): counted and printed (the
-        first few of each kind), and the peer goes on."""
-        what = f"{where}: {type(exc).__name__}"
-        with self.lock:
-            n = self.callback_errors[what] = self.callback_errors.get(what, 0) + 1
-        if n <= 3:
-            print(f"ledger {self.index}: unexpected {what}: {str(exc)[:200]}", file=sys.stderr)
-
 
 def guarded(where: str):
     """A receive path (Zenoh callback, worker job, run-loop step) of an object with a
@@ -59,6 +51,6 @@ def guarded(where: str):
             try:
                 return f(self, *args, **kwargs)
             except Exception as exc:    # a bug, not bad input (that is WireError, counted as malformed)
-                self.meter.unexpected(where, exc)
+                self.meter.errors.count(where, exc)
         return run
     return wrap

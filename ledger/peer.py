@@ -284,8 +284,8 @@ class LedgerPeer:
                     # RPCs included (a launcher sums these over every process kind)
                     "malformed": self.meter.malformed + dht.stats["malformed"],
                     "malformed_by_key": {**self.meter.malformed_by_key, "dht": dht.stats["malformed"]},
-                    "callback_errors": sum(self.meter.callback_errors.values()) + dht_errors,
-                    "callback_errors_by_where": {**self.meter.callback_errors,
+                    "callback_errors": self.meter.errors.total + dht_errors,
+                    "callback_errors_by_where": {**self.meter.errors.counts,
                                                  **({"dht": dht_errors} if dht_errors else {})},
                     "gossip": self.cfg.gossip, "relay": dict(self.gossip.relay.counts),
                     "members_gone": sorted(self.gossip.relay.gone),

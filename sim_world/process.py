@@ -56,8 +56,6 @@ class WorldConfig:
     """the run's control key (private, hex; hfgat.control): the world takes only a start
     signed with it and signs its progress and done ("": a world started by hand, which
     takes unsigned starts and signs nothing)"""
-    control_pub: str = ""
-    """its public half (hex)"""
 
 
 class Link:
@@ -360,7 +358,7 @@ def main(cfg: WorldConfig) -> int:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     with zenoh.open(client_config(list(cfg.connect))) as session:
-        control = ControlKey(keys.base, cfg.control_pub, cfg.control_key) if cfg.control_pub else None
+        control = ControlKey.from_private(keys.base, cfg.control_key) if cfg.control_key else None
         link = Link(session, keys, world, cfg.ledger_keys, cfg.authority_keys, control)
         token = session.liveliness().declare_token(keys.alive("world", 0))
         try:
@@ -471,10 +469,8 @@ def _validate(cfg: WorldConfig) -> None:
     if cfg.clock not in ("lockstep", "realtime"):
         raise ConfigError(f"clock: expected lockstep or realtime (got {cfg.clock!r})")
     decision_stream("check", cfg.ledger_keys, cfg.authority_keys)
-    if cfg.control_key and not cfg.control_pub:
-        raise ConfigError("control_pub: expected the public half of control_key")
-    if cfg.control_pub:
-        ControlKey("check", cfg.control_pub, cfg.control_key)
+    if cfg.control_key:
+        ControlKey.from_private("check", cfg.control_key)
 
 
 def cli(argv: list[str] | None = None) -> int:

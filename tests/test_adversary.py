@@ -177,8 +177,7 @@ def test_missed_deadlines_are_counted_when_the_mission_ends_normally(tmp_path):
 
     def stop_a_uav(out):
         victim = json.loads((out / "pids.json").read_text())["uavs"]["2"]
-        time.sleep(1.0)
-        os.kill(victim, signal.SIGSTOP)
+        os.kill(victim, signal.SIGSTOP)   # at once: a lockstep mission of 6 UAVs may be over in a second
         time.sleep(3.0)
         os.kill(victim, signal.SIGCONT)
 

@@ -766,7 +766,7 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
             assert len(p.gossip.buffer.waiting) <= MAX_WAITING
             assert set(e.hash for e in mine) <= {e.hash for e in p.gossip.buffer.waiting}
             assert sum(e.creator == 1 for e in p.gossip.buffer.waiting) == MAX_WAITING // 4
-            assert p.meter.malformed_by_key["events_refused"] == 300 and p.meter.callback_errors == {}
+            assert p.meter.malformed_by_key["events_refused"] == 300 and p.meter.errors.total == 0
             p.close()
     finally:
         stop_processes(procs)
