@@ -13,7 +13,7 @@ import numpy as np
 
 from hfgat import wire
 from hfgat.errors import WireError
-from hfgat.decisions import decision_stream
+from hfgat.membership import LedgerMembership
 from hfgat.keys import Keys
 from hfgat.regions import first_coordinator, region_of
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
@@ -111,13 +111,9 @@ class AgentConfig:
     """UAVs in this UAV's region"""
     idle_timeout_s: float = 900.0
     """exit if no observation arrives for this long after the first"""
-    ledger_peers: int = 0
-    """ledger peers of the run (0: none): critical events go to peer uav mod this"""
-    ledger_keys: tuple[str, ...] = ()
-    """the ledger peers' Ed25519 public keys (hex): an ordered decision takes effect here
-    once f + 1 of them signed it (hfgat.decisions.OrderedQuorum)"""
-    authority_keys: tuple[str, ...] = ()
-    """per region, the public key its servers sign their decisions with (hex)"""
+    ledger: LedgerMembership = LedgerMembership()
+    """the run's ledger (none by default): critical events go to peer uav mod its peers,
+    and its ordered decisions (a region's new coordinator) take effect here"""
     altitude_cap_m: float = 400.0
     """geofence ceiling proven at critical events"""
     geofence_margin_m: float = 20.0
@@ -157,7 +153,7 @@ class Agent:
         self._last_critical = -math.inf
         self.region = region_of(cfg.uav, cfg.region_size)
         self.coordinators = (first_coordinator(self.region, cfg.region_size),)
-        self.ordered = decision_stream(Keys(cfg.run).base, cfg.ledger_keys, cfg.authority_keys)
+        self.ordered = cfg.ledger.decision_stream(Keys(cfg.run).base)
         self.fed = None
         if cfg.fl and self.policy is not None:
             from .federated import FederatedClient
@@ -226,7 +222,7 @@ class Agent:
             else:
                 vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, cp, self.cfg.avoid)
         self.critical = None
-        if self.cfg.ledger_peers and obs.t - self._last_critical >= self.cfg.critical_min_interval_s:
+        if self.cfg.ledger.enabled and obs.t - self._last_critical >= self.cfg.critical_min_interval_s:
             kind = "reflexive" if reflexive else (
                 "geofence" if pos[2] > self.cfg.altitude_cap_m - self.cfg.geofence_margin_m else "")
             if kind:
@@ -283,7 +279,7 @@ def main(cfg: AgentConfig) -> int:
             grad_pub = session.declare_publisher(keys.grad(agent.region, cfg.uav),
                                                  congestion_control=zenoh.CongestionControl.BLOCK)
         ledger_inbox: queue.SimpleQueue = queue.SimpleQueue()
-        if cfg.ledger_keys:
+        if agent.ordered is not None:
             # ordered decisions that concern this UAV: its region's coordinator
             subs.append(session.declare_subscriber(keys.ledger_ordered("*"),
                                                       lambda s: ledger_inbox.put(s.payload.to_bytes())))
@@ -354,7 +350,7 @@ def main(cfg: AgentConfig) -> int:
                     try:
                         sub_msg = critical_event(ukey, cfg.uav, t, kind, alt, speed, cfg.altitude_cap_m,
                                                  cfg.speed_limit_m_s)
-                        session.put(keys.ledger_store(cfg.uav % cfg.ledger_peers), sub_msg,
+                        session.put(keys.ledger_store(cfg.uav % cfg.ledger.peers), sub_msg,
                                     congestion_control=zenoh.CongestionControl.BLOCK)
                     except NonCompliant as exc:
                         print(f"uav {cfg.uav}: no compliance proof at t={t:.1f}: {exc}", file=sys.stderr)

@@ -258,12 +258,11 @@ def _cmd_train(a) -> int:
 
 def _cmd_ledger_peer(a) -> int:
     from ledger.peer import PeerConfig, main as peer_main, validate_config
+    from sim_world.spec import MAX_SEED
 
     from .identity import key_list_file
-
     from .keys import Keys
-
-    from sim_world.spec import MAX_SEED
+    from .membership import LedgerMembership
 
     Keys(a.run)
     if a.gossip_ms <= 0 or a.busy_gossip_ms <= 0:
@@ -274,11 +273,11 @@ def _cmd_ledger_peer(a) -> int:
     check_int(a.seed, "--seed", 0, MAX_SEED, "a seed")
     if a.out:
         check_out_dir(a.out)
-    cfg = PeerConfig(a.run, tuple(a.connect), a.index, a.peers, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
-                     gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file,
-                     **({} if a.sth_interval_s is None else {"sth_interval_s": a.sth_interval_s}),
-                     members=key_list_file(a.members, "--members") if a.members else (), uav_keys=a.uav_keys,
-                     authority_keys=key_list_file(a.authority_keys, "--authority-keys") if a.authority_keys else ())
+    ledger = LedgerMembership(a.peers, key_list_file(a.members, "--members") if a.members else (),
+                              key_list_file(a.authority_keys, "--authority-keys") if a.authority_keys else ())
+    cfg = PeerConfig(a.run, tuple(a.connect), a.index, ledger, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
+                     gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file, uav_keys=a.uav_keys,
+                     **({} if a.sth_interval_s is None else {"sth_interval_s": a.sth_interval_s}))
     validate_config(cfg)
     return peer_main(cfg)
 
@@ -286,7 +285,7 @@ def _cmd_ledger_peer(a) -> int:
 def _cmd_ledger_keys(a) -> int:
     """Fresh keys for a membership: each peer's private key in its own file (PEM, readable
     by its owner only), every public key in members.json (what the peers' --members, the
-    processes' ledger_keys and hfgat audit --peers take)."""
+    processes' ledger.peer_keys and hfgat audit --peers take)."""
     import json
     import os
     from pathlib import Path

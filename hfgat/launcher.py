@@ -22,7 +22,9 @@ from . import results, wire
 from .control import ControlKey
 from .errors import RunError, WireError
 from .guard import CallbackErrors
+from .config import to_dict
 from .keys import Keys
+from .membership import LedgerMembership
 from .run_options import RunOptions
 from .regions import members as region_members, region_count, region_of
 from .proc import SignalRelay, child_env, cpu_s, pss_mb, send_signal
@@ -265,8 +267,7 @@ class Launcher:
                 cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k,
                        "members": region_members(r, self.spec.uavs, rs),
                        "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
-                       "dp": self.opts.dp, "eta": self.opts.server_lr, "regions": regions, "ledger_peers": self.opts.ledger_peers,
-                       "ledger_keys": self._ledger_keys, "authority_keys": self._authority_keys,
+                       "dp": self.opts.dp, "eta": self.opts.server_lr, "regions": regions, "ledger": to_dict(self._ledger),
                        "seed": self.spec.seed, "control_pub": self.control.public_hex}
                 path = self.out / f"region{r}.{k}.json"
                 path.write_text(json.dumps(cfg))
@@ -284,28 +285,24 @@ class Launcher:
         return region_count(self.spec.uavs, self.spec.world.region_size)
 
     @cached_property
-    def _ledger_keys(self) -> list[str]:
-        """The ledger peers' public keys (hex), as every process that acts on their
-        ordered decisions is configured with them (none without ledger peers)."""
-        from .identity import peer_key, public_bytes
+    def _ledger(self) -> LedgerMembership:
+        """The run's ledger membership, as every process that takes part in it or acts on
+        its decisions is configured: the peers' keys and, per region, the key its servers
+        sign their decisions with, all derived from the run seed (none without peers)."""
+        from .identity import peer_key, public_bytes, region_key
 
-        return [public_bytes(peer_key(self.spec.seed, i)).hex() for i in range(self.opts.ledger_peers)]
-
-    @cached_property
-    def _authority_keys(self) -> list[str]:
-        """Per region, the public key its servers sign their decisions with (hex; none
-        without ledger peers)."""
-        from .identity import public_bytes, region_key
-
-        return [public_bytes(region_key(self.spec.seed, r)).hex() for r in range(self._regions)] if self.opts.ledger_peers else []
+        n, seed = self.opts.ledger_peers, self.spec.seed
+        if not n:
+            return LedgerMembership()
+        return LedgerMembership(n, tuple(public_bytes(peer_key(seed, i)).hex() for i in range(n)),
+                                tuple(public_bytes(region_key(seed, r)).hex() for r in range(self._regions)))
 
     def _start_ledger_peers(self, endpoints: list[str]) -> set[tuple[str, str]]:
         tokens = set()
         (self.out / "ledger").mkdir(parents=True, exist_ok=True)
         from .identity import public_bytes, uav_key
 
-        pubs = self._ledger_keys
-        (self.out / "ledger" / "peers.json").write_text(json.dumps(pubs))
+        (self.out / "ledger" / "peers.json").write_text(json.dumps(list(self._ledger.peer_keys)))
         # the UAVs' keys: a peer takes a critical event only if signed by its UAV's key,
         # and hfgat audit verify checks a record's key against them
         uavs = self.out / "ledger" / "uavs.json"
@@ -313,8 +310,7 @@ class Launcher:
         for i in range(self.opts.ledger_peers):
             path = self.out / f"ledger{i}.json"
             path.write_text(json.dumps({"run": self.run_id, "connect": endpoints[:1], "index": i,
-                                        "peers": self.opts.ledger_peers, "seed": self.spec.seed, "uav_keys": str(uavs),
-                                        "authority_keys": self._authority_keys,
+                                        "ledger": to_dict(self._ledger), "seed": self.spec.seed, "uav_keys": str(uavs),
                                         "behaviour": "fork" if i in self._forkers() else "honest",
                                         **({} if self.opts.ledger_sth_interval is None
                                            else {"sth_interval_s": self.opts.ledger_sth_interval}),
@@ -396,10 +392,8 @@ class Launcher:
             subs = [session.liveliness().declare_subscriber(self.keys.alive_all, g("alive", self._on_alive), history=True),
                     session.declare_subscriber(self.keys.ctl_progress, g("progress", self._on_ctl)),
                     session.declare_subscriber(self.keys.ctl_done, g("done", self._on_ctl))]
-            ledger_keys, authority_keys = tuple(self._ledger_keys), tuple(self._authority_keys)
             world_cfg = {"run": self.run_id, "connect": endpoints[:1], "spec": spec.to_dict(), "out": str(self.out),
-                         "clock": opts.clock, "ledger_keys": list(ledger_keys), "authority_keys": list(authority_keys),
-                         "control_key": self.control.private_hex}
+                         "clock": opts.clock, "ledger": to_dict(self._ledger), "control_key": self.control.private_hex}
             _write_private(self.out / "world.json", json.dumps(world_cfg))
             self._write_state("starting", endpoints)
             self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
@@ -424,7 +418,7 @@ class Launcher:
                                   privacy_budget=opts.privacy_budget, attack=opts.attack if i in self.byzantine else "",
                                   byzantine_in_region=sum(1 for u in members if u in self.byzantine),
                                   region_members=len(members),
-                                  ledger_peers=opts.ledger_peers, ledger_keys=ledger_keys, authority_keys=authority_keys,
+                                  ledger=self._ledger,
                                   altitude_cap_m=spec.world.altitude_cap_m,
                                   geofence_margin_m=spec.world.geofence_margin_m,
                                   speed_limit_m_s=SPEED_LIMIT_FACTOR * spec.dynamics.v_max,

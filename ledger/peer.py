@@ -27,6 +27,7 @@ from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
 from hfgat.identity import key_list_file, load_key, peer_key, public_keys
 from hfgat.keys import Keys
+from hfgat.membership import LedgerMembership
 from hfgat.proc import die_with_parent, install_stop_handlers
 
 from .chain_log import ChainLog
@@ -52,19 +53,21 @@ each needs the others' signatures and replicas for its last entries"""
 
 
 def identity(cfg: "PeerConfig") -> tuple[Ed25519PrivateKey, list[bytes]]:
-    """This peer's key and the members' public keys (index order): from ``key_file`` and
-    ``members`` when given, else derived from the run seed. ConfigError if they disagree."""
-    if not cfg.key_file and not cfg.members:
-        return peer_key(cfg.seed, cfg.index), [public_bytes(peer_key(cfg.seed, i)) for i in range(cfg.peers)]
-    if not (cfg.key_file and cfg.members):
-        raise ConfigError("key_file and members: give both (this peer's private key and every member's public key)")
-    pubs = public_keys(cfg.members, "members")
-    if len(pubs) != cfg.peers or len(set(pubs)) != len(pubs):
-        raise ConfigError(f"members: {cfg.peers} distinct public keys, one per peer (got {len(pubs)}, "
-                          f"{len(set(pubs))} distinct)")
-    key = load_key(cfg.key_file)
+    """This peer's key and the members' public keys (index order): the key from
+    ``key_file`` (else derived from the run seed), the members' from ``ledger.peer_keys``
+    (else derived from the seed). ConfigError if they disagree."""
+    m = cfg.ledger
+    m.check("ledger", member=True)
+    if cfg.key_file and not m.peer_keys:
+        raise ConfigError("key_file and ledger.peer_keys (--members): give both (this peer's private key and "
+                          "every member's public key)")
+    key = load_key(cfg.key_file) if cfg.key_file else peer_key(cfg.seed, cfg.index)
+    if not m.peer_keys:
+        return key, [public_bytes(peer_key(cfg.seed, i)) for i in range(m.peers)]
+    pubs = public_keys(m.peer_keys)
     if public_bytes(key) != pubs[cfg.index]:
-        raise ConfigError(f"key_file: its public key is not member {cfg.index}'s in members")
+        raise ConfigError(f"{'key_file' if cfg.key_file else 'the key the run seed derives'}: its public key is not "
+                          f"member {cfg.index}'s in ledger.peer_keys")
     return key, pubs
 
 
@@ -76,8 +79,12 @@ class PeerConfig:
     """Zenoh router endpoints"""
     index: int
     """this peer's index in the membership"""
-    peers: int
-    """number of members"""
+    ledger: LedgerMembership
+    """the membership: number of members, their public keys (hex, index order; () :
+    derived from ``seed``, or give them with ``key_file``) and the regions' authority keys
+    (a decision is taken, submitted or pooled by a member, only if the region it concerns
+    signed it, so non-members cannot fill the consensus with decisions nobody would act
+    on; () : every decision)"""
     seed: int = 0
     """run seed (identities)"""
     gossip_ms: float = 1000.0
@@ -111,15 +118,9 @@ class PeerConfig:
     ledger/uavs.json): a critical event is taken only if signed by its UAV's key. "" :
     any key the submission carries (UAVs not known in advance; the record then proves
     only that its key's holder signed it)"""
-    authority_keys: tuple[str, ...] = ()
-    """per region, the public key its servers sign their decisions with (hex): a decision
-    is taken (submitted, or pooled by a member) only if the region it concerns signed it,
-    so non-members cannot fill the consensus with decisions nobody would act on; () :
-    every decision (benchmarks, and deployments whose decisions are not the swarm's)"""
     key_file: str = ""
-    """this peer's Ed25519 private key (PEM or 32 raw bytes); "" : derived from ``seed``"""
-    members: tuple[str, ...] = ()
-    """every member's public key (hex, index order), with ``key_file``"""
+    """this peer's Ed25519 private key (PEM or 32 raw bytes), with ``ledger.peer_keys``;
+    "" : derived from ``seed``"""
 
     sth_interval_s: float = STH_INTERVAL_S
     """audit log: how often at most this peer's log asks for a co-signed tree head, so at
@@ -131,6 +132,11 @@ class PeerConfig:
     """honest, or fork (Byzantine, for tests and benchmarks: every 5th event it signs a
     second one on the same self-parent and gives it to one peer)"""
 
+    @property
+    def peers(self) -> int:
+        """the number of members (the gossip components read it from the config)"""
+        return self.ledger.peers
+
 
 class LedgerPeer:
     """One member of the ledger: its components, wired to this peer's Zenoh keys."""
@@ -139,7 +145,8 @@ class LedgerPeer:
         self.cfg, self.s, self.k = cfg, session, keys
         self.key, self.peer_pubs = identity(cfg)
         uav_pubs = public_keys(key_list_file(cfg.uav_keys, "uav_keys")) if cfg.uav_keys else None
-        authorities = public_keys(cfg.authority_keys, "authority_keys") if cfg.authority_keys else None
+        authorities = (public_keys(cfg.ledger.authority_keys, "ledger.authority_keys")
+                       if cfg.ledger.authority_keys else None)
         others = [j for j in range(cfg.peers) if j != cfg.index]
         block = zenoh.CongestionControl.BLOCK
         self.pubs = {j: session.declare_publisher(keys.ledger_sync(j)) for j in others}
@@ -354,7 +361,6 @@ def validate_config(cfg: PeerConfig) -> None:
     identity(cfg)
     if cfg.uav_keys:
         key_list_file(cfg.uav_keys, "uav_keys")
-    public_keys(cfg.authority_keys, "authority_keys")
 
 
 def cli(argv: list[str] | None = None) -> int:

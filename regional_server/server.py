@@ -31,9 +31,10 @@ from hfgat.config import config_file_cli
 from hfgat.control import ControlKey
 from hfgat.errors import ConfigError, WireError
 from hfgat.guard import CallbackErrors
-from hfgat.decisions import decision_stream, region_uav, sign_decision, submit, submit_peers
+from hfgat.decisions import region_uav, sign_decision, submit, submit_peers
 from hfgat.identity import load_key, public_bytes, region_key
 from hfgat.keys import Keys
+from hfgat.membership import LedgerMembership
 from hfgat.proc import die_with_parent, install_stop_handlers
 
 from fedmath.aggregate import AGGREGATIONS, SERVER_LR, sequence_loss, threat_score
@@ -80,14 +81,9 @@ class ServerConfig:
     """region 0: how often the global model is merged"""
     regions: int = 1
     """number of regions (region 0 merges them)"""
-    ledger_peers: int = 0
-    """ledger peers of the run (0: none); the leader submits quarantine decisions to them"""
-    ledger_keys: tuple[str, ...] = ()
-    """their Ed25519 public keys (hex), one per peer: an ordered decision takes effect here
-    once f + 1 of them signed it (hfgat.decisions.OrderedQuorum)"""
-    authority_keys: tuple[str, ...] = ()
-    """per region, the public key its servers sign their decisions with (hex): a decision
-    takes effect only if the region it concerns signed it"""
+    ledger: LedgerMembership = LedgerMembership()
+    """the run's ledger (none by default): the leader submits quarantine, checkpoint and
+    coordinator decisions to its peers, and they take effect here once ordered"""
     seed: int = 0
     """run seed: this region's authority key is derived from it (local runs)"""
     authority_key_file: str = ""
@@ -145,10 +141,10 @@ class RegionalServer:
         self.coordinator = min(self.members) if self.members else 0
         self.live_uavs: set[int] = set()
         self.coordinator_changes: list[int] = []
-        self.ordered = decision_stream(keys.base, cfg.ledger_keys, cfg.authority_keys)
+        self.ordered = cfg.ledger.decision_stream(keys.base)
         self.authority = _authority(cfg)
         self.control = ControlKey(keys.base, cfg.control_pub) if cfg.control_pub else None
-        if cfg.ledger_peers:
+        if cfg.ledger.enabled:
             # a critical decision takes effect when the ledger orders it: once f + 1 of its
             # peers signed it at the same place of the order
             self.subs.append(session.declare_subscriber(keys.ledger_ordered("*"), g("ordered", self._on_ordered)))
@@ -189,8 +185,8 @@ class RegionalServer:
             else:
                 v = self.agg.reject(uav, why, kind=POLICY_REFUSED)
             found = suspicious_before < self.cfg.quarantine_after <= self.agg.suspicious.get(uav, 0)
-            propose = bool(self.cfg.ledger_peers) and found
-            if found and not self.cfg.ledger_peers:
+            propose = self.cfg.ledger.enabled and found
+            if found and not self.cfg.ledger.enabled:
                 # no ledger to order the decision: it takes effect here at once (both
                 # servers of the region see the same updates and decide alike)
                 self._quarantine(uav)
@@ -233,7 +229,7 @@ class RegionalServer:
     def _submit(self, tx: bytes, peer: int = 0) -> None:
         """A critical decision to the ledger (through SUBMIT_COPIES peers from ``peer``
         on); it takes effect when ordered, and is submitted again until it is seen ordered."""
-        submit(self.s, self.k, tx, submit_peers(peer, self.cfg.ledger_peers))
+        submit(self.s, self.k, tx, submit_peers(peer, self.cfg.ledger.peers))
         with self.lock:
             self.unordered[tx] = time.monotonic()
 
@@ -404,7 +400,7 @@ class RegionalServer:
                 if self.leader_since is None:
                     self.leader_since = now - self.t0
                 self.pub_threat.put(wire.encode(th))
-        if (self.cfg.regions == 1 and self.cfg.ledger_peers and self.leader
+        if (self.cfg.regions == 1 and self.cfg.ledger.enabled and self.leader
                 and now - last["global"] >= self.cfg.global_period_s):
             # one region: its model is the swarm's; adopting a checkpoint is still a decision
             last["global"] = now
@@ -424,7 +420,7 @@ class RegionalServer:
                 version = self.global_version + 1
                 self.s.put(self.k.model(GLOBAL_REGION), wire.encode(
                     wire.ModelUpdate(self.name, GLOBAL_REGION, version, merged.astype(np.float32), self.name)))
-                if self.cfg.ledger_peers:
+                if self.cfg.ledger.enabled:
                     digest = hashlib.sha256(merged.astype(np.float32).tobytes()).hexdigest()
                     with self.lock:
                         self.checkpoints[version] = digest
@@ -485,13 +481,12 @@ def _validate(cfg: ServerConfig) -> None:
     if cfg.aggregation not in AGGREGATIONS:
         raise ConfigError(f"aggregation: expected one of {', '.join(AGGREGATIONS)} (got {cfg.aggregation!r})")
     parse_dp(cfg.dp)
-    if cfg.ledger_peers and len(cfg.ledger_keys) != cfg.ledger_peers:
-        raise ConfigError(f"ledger_keys: one public key per ledger peer ({cfg.ledger_peers}), got {len(cfg.ledger_keys)}")
-    stream = decision_stream("check", cfg.ledger_keys, cfg.authority_keys)
+    cfg.ledger.check()
+    stream = cfg.ledger.decision_stream("check")
     if stream is not None and not 0 <= cfg.region < len(stream.authorities):
-        raise ConfigError(f"authority_keys: one per region, and region {cfg.region} has none")
+        raise ConfigError(f"ledger.authority_keys: one per region, and region {cfg.region} has none")
     if stream is not None and public_bytes(_authority(cfg)) != stream.authorities[cfg.region]:
-        raise ConfigError(f"authority key of region {cfg.region} is not the one in authority_keys")
+        raise ConfigError(f"authority key of region {cfg.region} is not the one in ledger.authority_keys")
 
 
 def _authority(cfg: ServerConfig):

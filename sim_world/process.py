@@ -22,8 +22,8 @@ from hfgat.config import config_file_cli
 from hfgat.control import ControlKey
 from hfgat.errors import ConfigError, WireError
 from hfgat.guard import CallbackErrors
-from hfgat.decisions import decision_stream
 from hfgat.keys import Keys
+from hfgat.membership import LedgerMembership
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall,
                            truth_labels)
 from hfgat.proc import die_with_parent, install_stop_handlers
@@ -47,11 +47,9 @@ class WorldConfig:
     """"lockstep" or "realtime\""""
     start_timeout_s: float = 600.0
     """give up if no start arrives within this"""
-    ledger_keys: tuple[str, ...] = ()
-    """the ledger peers' Ed25519 public keys (hex; none: no ledger): an ordered decision
-    (a region's new coordinator) takes effect once f + 1 of them signed it"""
-    authority_keys: tuple[str, ...] = ()
-    """per region, the public key its servers sign their decisions with (hex)"""
+    ledger: LedgerMembership = LedgerMembership()
+    """the run's ledger (none by default): its ordered decisions (a region's new
+    coordinator) take effect here"""
     control_key: str = ""
     """the run's control key (private, hex; hfgat.control): the world takes only a start
     signed with it and signs its progress and done ("": a world started by hand, which
@@ -61,11 +59,11 @@ class WorldConfig:
 class Link:
     """The world's Zenoh side: actions in, observations out, liveliness of the UAVs."""
 
-    def __init__(self, session, keys: Keys, world: World, ledger_keys: tuple[str, ...] = (),
-                 authority_keys: tuple[str, ...] = (), control: ControlKey | None = None) -> None:
+    def __init__(self, session, keys: Keys, world: World, ledger: LedgerMembership = LedgerMembership(),
+                 control: ControlKey | None = None) -> None:
         self.s, self.k, self.world = session, keys, world
         self.control = control
-        self.ordered = decision_stream(keys.base, ledger_keys, authority_keys)
+        self.ordered = ledger.decision_stream(keys.base)
         self.cond = threading.Condition()
         self.pending: dict[int, wire.Action] = {}
         self.answered: set[int] = set()
@@ -359,7 +357,7 @@ def main(cfg: WorldConfig) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with zenoh.open(client_config(list(cfg.connect))) as session:
         control = ControlKey.from_private(keys.base, cfg.control_key) if cfg.control_key else None
-        link = Link(session, keys, world, cfg.ledger_keys, cfg.authority_keys, control)
+        link = Link(session, keys, world, cfg.ledger, control)
         token = session.liveliness().declare_token(keys.alive("world", 0))
         try:
             give_up = time.monotonic() + cfg.start_timeout_s
@@ -468,7 +466,7 @@ def risk_accuracy(link: Link, world: World, regional: bool = False) -> dict | No
 def _validate(cfg: WorldConfig) -> None:
     if cfg.clock not in ("lockstep", "realtime"):
         raise ConfigError(f"clock: expected lockstep or realtime (got {cfg.clock!r})")
-    decision_stream("check", cfg.ledger_keys, cfg.authority_keys)
+    cfg.ledger.check()
     if cfg.control_key:
         ControlKey.from_private("check", cfg.control_key)
 

@@ -255,7 +255,7 @@ def test_four_peer_processes_survive_a_few_hundred_fuzzed_messages_on_every_key_
     region = region_key(7, 0)
     registry = tmp_path / "uavs.json"
     registry.write_text(json.dumps([public_bytes(uav_key(7, u)).hex() for u in range(8)]))
-    cfg = {"uav_keys": str(registry), "authority_keys": [public_bytes(region).hex()], "sth_interval_s": 0.5}
+    cfg = {"uav_keys": str(registry), "ledger": {"authority_keys": [public_bytes(region).hex()]}, "sth_interval_s": 0.5}
     ep, procs = _start_peers(tmp_path, run, N, {i: cfg for i in range(N)})
     from hfgat.keys import Keys
 

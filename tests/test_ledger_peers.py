@@ -83,7 +83,7 @@ def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_fo
         made = run_hfgat("ledger-keys", "--peers", str(n), "--out", str(tmp_path / "keys"), timeout=60)
         assert made.returncode == 0, made.stderr
         members = json.loads((tmp_path / "keys" / "members.json").read_text())
-        extra = {i: {"key_file": str(tmp_path / "keys" / f"peer{i}.pem"), "members": members} for i in range(n)}
+        extra = {i: {"key_file": str(tmp_path / "keys" / f"peer{i}.pem"), "ledger": {"peer_keys": members}} for i in range(n)}
         pubs, byzantine = [bytes.fromhex(h) for h in members], load_key(str(tmp_path / "keys" / "peer0.pem"))
     ep, procs = _start_peers(tmp_path, run, n, extra)
     try:
@@ -322,8 +322,11 @@ def _start_peers(tmp_path, run, n, extra=None):
         wait_port("127.0.0.1", port, 20)
         for i in range(n):
             cfg = tmp_path / f"peer{i}.json"
-            cfg.write_text(json.dumps({"run": run, "connect": [ep], "index": i, "peers": n, "seed": 7,
-                                       "out": str(tmp_path), **((extra or {}).get(i, {}))}))
+            # an extra "ledger" table adds to the membership (peer_keys, authority_keys)
+            more = dict((extra or {}).get(i, {}))
+            ledger = {"peers": n, **more.pop("ledger", {})}
+            cfg.write_text(json.dumps({"run": run, "connect": [ep], "index": i, "ledger": ledger, "seed": 7,
+                                       "out": str(tmp_path), **more}))
             procs.append(subprocess.Popen([sys.executable, "-m", "ledger", "--config", str(cfg)], cwd=ROOT,
                                           start_new_session=True, stderr=open(tmp_path / f"peer{i}.log", "w")))
     except BaseException:
@@ -455,12 +458,13 @@ def test_a_witness_cosigns_only_heads_that_extend_the_last_one_it_cosigned(tmp_p
     from hfgat.zconf import client_config
     from ledger import merkle
     from ledger.audit import sth_message
+    from hfgat.membership import LedgerMembership
     from ledger.peer import LedgerPeer, PeerConfig
 
     ep, procs = _start_peers(tmp_path, "w", 0)
     try:
         with zenoh.open(client_config([ep])) as s:
-            w = LedgerPeer(PeerConfig("w", (ep,), 0, 4), s, Keys("w"))
+            w = LedgerPeer(PeerConfig("w", (ep,), 0, LedgerMembership(4)), s, Keys("w"))
             sent = []
             w.meter.send = lambda pub, payload, kind: sent.append(msgpack.unpackb(payload, raw=False))
             honest = [merkle.leaf_hash(b"e%d" % i) for i in range(6)]
@@ -499,12 +503,13 @@ def test_the_relay_never_passes_over_so_many_silent_members_that_rounds_stop(tmp
     from hfgat.keys import Keys
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
+    from hfgat.membership import LedgerMembership
     from ledger.peer import LedgerPeer, PeerConfig
 
     ep, procs = _start_peers(tmp_path, "sil", 0)
     try:
         with zenoh.open(client_config([ep])) as s:
-            p = LedgerPeer(PeerConfig("sil", (ep,), 0, 7), s, Keys("sil"))
+            p = LedgerPeer(PeerConfig("sil", (ep,), 0, LedgerMembership(7)), s, Keys("sil"))
             relay = p.gossip.relay
             now = time.monotonic()
 
@@ -558,13 +563,14 @@ def test_a_log_asks_each_witness_alone_with_its_own_proof_and_not_again_once_it_
     from hfgat.zconf import client_config
     from ledger import merkle
     from ledger.audit import sth_message
+    from hfgat.membership import LedgerMembership
     from ledger.peer import LedgerPeer, PeerConfig, peer_key
 
     ep, procs = _start_peers(tmp_path, "q", 0)
     try:
         with zenoh.open(client_config([ep])) as s:
             keys = Keys("q")
-            log = LedgerPeer(PeerConfig("q", (ep,), 0, 4), s, keys)
+            log = LedgerPeer(PeerConfig("q", (ep,), 0, LedgerMembership(4)), s, keys)
             sent = []
             log.meter.send = lambda pub, payload, kind: sent.append((str(pub.key_expr),
                                                                      msgpack.unpackb(payload, raw=False)))
@@ -740,6 +746,7 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
     from ledger.hashgraph import make_event
     from ledger.messages import encode_event
     from ledger.gossip import MAX_WAITING
+    from hfgat.membership import LedgerMembership
     from ledger.peer import LedgerPeer, PeerConfig, peer_key
 
     class Sample:
@@ -755,7 +762,7 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
     ep, procs = _start_peers(tmp_path, "buf", 0)
     try:
         with zenoh.open(client_config([ep])) as s:
-            p = LedgerPeer(PeerConfig("buf", (ep,), 0, 4), s, Keys("buf"))
+            p = LedgerPeer(PeerConfig("buf", (ep,), 0, LedgerMembership(4)), s, Keys("buf"))
             p._on_sync(sync(orphans(peer_key(99, 1), 1, 300)))          # signed with a key not member 1's
             assert p.gossip.buffer.waiting == [] and p.meter.malformed_by_key["events_refused"] == 300
             assert p.gossip.buffer.missing(p.hg) == []

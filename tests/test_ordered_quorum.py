@@ -17,6 +17,8 @@ from ledger.peer import peer_key
 from ledger.records import public_bytes
 
 BASE = "hfgat/qtest"
+FOUR = [public_bytes(peer_key(5, i)).hex() for i in range(4)]
+"""four distinct peer keys (hex), for the process configs below"""
 
 
 def _members(n: int, seed: int = 5):
@@ -120,16 +122,23 @@ def test_a_key_list_file_is_read_and_checked(tmp_path):
 
 @pytest.mark.parametrize("module,cfg,match", [
     ("regional_server", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "region": 0, "index": 0, "members": [0, 1], "theta0": [0.0], "out": "o",
-                         "ledger_peers": 4, "ledger_keys": ["00" * 32] * 3}, "one public key per ledger peer (4), got 3"),
+                         "ledger": {"peers": 4, "peer_keys": FOUR[:3]}}, "one public key per ledger peer (4), got 3"),
     ("regional_server", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "region": 0, "index": 0, "members": [0, 1], "theta0": [0.0], "out": "o",
-                         "ledger_peers": 4, "ledger_keys": ["xy"] * 4}, "64-digit hex"),
-    ("sim_world", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "spec": {}, "out": "o", "ledger_keys": ["ab"]},
+                         "ledger": {"peers": 4, "peer_keys": ["xy"] * 4}}, "64-digit hex"),
+    ("regional_server", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "region": 0, "index": 0, "members": [0, 1], "theta0": [0.0], "out": "o",
+                         "ledger": {"peers": 4, "peer_keys": ["00" * 32] * 4, "authority_keys": FOUR[:1]}}, "distinct"),
+    ("regional_server", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "region": 0, "index": 0, "members": [0, 1], "theta0": [0.0], "out": "o",
+                         "ledger": {"peers": 4, "authority_keys": FOUR[:1]}}, "peer_keys"),
+    ("sim_world", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "spec": {}, "out": "o", "ledger": {"peers": 1, "peer_keys": ["ab"]}},
      "32 bytes"),
-    ("sim_world", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "spec": {}, "out": "o", "ledger_keys": ["ab" * 32]},
+    ("sim_world", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "spec": {}, "out": "o", "ledger": {"peers": 1, "peer_keys": FOUR[:1]}},
      "authority_keys"),
+    ("sim_world", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "spec": {}, "out": "o", "ledger_keys": FOUR},
+     "unknown key 'ledger_keys'"),
     ("regional_server", {"run": "q", "connect": ["tcp/127.0.0.1:1"], "region": 1, "index": 0, "members": [0, 1],
-                         "theta0": [0.0], "out": "o", "ledger_peers": 4, "ledger_keys": ["00" * 32] * 4,
-                         "authority_keys": ["00" * 32] * 2}, "not the one in authority_keys"),
+                         "theta0": [0.0], "out": "o", "ledger": {"peers": 4, "peer_keys": FOUR,
+                                                                 "authority_keys": ["00" * 32] * 2}},
+     "not the one in ledger.authority_keys"),
 ])
 def test_a_process_configured_with_bad_ledger_keys_exits_2_with_one_line(tmp_path, module, cfg, match):
     import json
