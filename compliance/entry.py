@@ -11,10 +11,9 @@ Each range proof has as many bits as the cap needs: the proof shows cap - value 
 
 from __future__ import annotations
 
-import msgpack
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from hfgat.identity import public_bytes
+from hfgat.ledger_wire import CriticalEvent
 
 from .zk import bundle, prove_at_most
 
@@ -25,11 +24,6 @@ SPEED_SCALE = 100  # speed committed in cm/s
 def cap_bits(cap: int) -> int:
     """Bits of the range proof for a cap (units): enough for cap - value, value >= 0."""
     return max(1, int(cap).bit_length())
-
-
-def entry_signed_part(uav: int, event: str, proof: bytes) -> bytes:
-    """What a UAV signs for one critical event."""
-    return b"hfgat-audit/1|" + uav.to_bytes(4, "big") + event.encode() + b"|" + proof
 
 
 class NonCompliant(Exception):
@@ -50,6 +44,4 @@ def critical_event(key: Ed25519PrivateKey, uav: int, t: float, kind: str, altitu
     spd = max(0, spd)
     p_alt, _ = prove_at_most("altitude_dm", alt, alt_cap, cap_bits(alt_cap), ctx)
     p_spd, _ = prove_at_most("speed_cm_s", spd, spd_cap, cap_bits(spd_cap), ctx)
-    proof = bundle([p_alt, p_spd])
-    sig = key.sign(entry_signed_part(uav, event, proof))
-    return msgpack.packb({"uav": uav, "pub": public_bytes(key), "event": event, "proof": proof, "sig": sig})
+    return CriticalEvent.signed(key, uav, event, bundle([p_alt, p_spd])).to_bytes()

@@ -290,11 +290,11 @@ class DecisionStream:
 
 
 def decision_stream(base: str, ledger_hexes, authority_hexes) -> DecisionStream | None:
-    """The DecisionStream of a process configured with ``ledger_keys`` and
-    ``authority_keys`` (None: no ledger); ConfigError for bad or missing keys."""
+    """The DecisionStream of a ledger membership's ``peer_keys`` and ``authority_keys``
+    (hex; None: no ledger); ConfigError for bad or missing keys."""
     if not ledger_hexes:
         return None
-    peers = public_keys(ledger_hexes)
+    peers = public_keys(ledger_hexes, "peer_keys")
     if not authority_hexes:
-        raise ConfigError("authority_keys: the regions' public keys (hex), needed with ledger_keys")
+        raise ConfigError("authority_keys: the regions' public keys (hex), needed with peer_keys")
     return DecisionStream(base, peers, public_keys(authority_hexes, "authority_keys"))

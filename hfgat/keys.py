@@ -28,7 +28,7 @@ from .errors import ConfigError, WireError
 
 ROOT = "hfgat"
 _RUN_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-ROLES = ("world", "uav", "router", "launcher", "region", "ledger")
+ROLES = ("world", "uav", "router", "launcher", "region", "ledger", "dht")
 
 
 @dataclass(frozen=True)
@@ -114,6 +114,20 @@ class Keys:
         with this witness's consistency proof only), and its witnesses' co-signatures or
         refusals of its own log's heads"""
         return f"{self.base}/ledger/sth/{peer}"
+
+    def dht(self, node_hex: str) -> str:
+        """A DHT node's RPC queryable (its 64-hex-digit node id)."""
+        return f"{self.base}/dht/{node_hex}"
+
+    @property
+    def dht_all(self) -> str:
+        """Every DHT node's queryable: one query reaches all (a small network's stores)."""
+        return f"{self.base}/dht/*"
+
+    def parse_dht(self, key: str) -> int | None:
+        """The node id of a DHT node's key, or None for any other key."""
+        ident = key[len(self.base) + 5:] if key.startswith(f"{self.base}/dht/") else ""
+        return int(ident, 16) if len(ident) == 64 and all(c in "0123456789abcdef" for c in ident) else None
 
     def alive(self, role: str, ident: int | str) -> str:
         if role not in ROLES:

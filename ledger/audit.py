@@ -29,8 +29,10 @@ from hfgat.errors import WireError
 from hfgat import ed25519
 
 from . import merkle
-from .records import MAX_INDEX, MAX_VALUE, byte_string, int_in, list_of, public_bytes, text
-from compliance.entry import entry_signed_part
+from hfgat.fields import MAX_INDEX, byte_string, int_in, list_of, text
+from hfgat.identity import public_bytes
+from hfgat.ledger_wire import entry_signed_part, sth_message
+from hfgat.records import MAX_VALUE
 from compliance.zk import verify_bundle
 
 MAX_EVENT_TEXT = 1024
@@ -47,13 +49,6 @@ def _unb64(s: str) -> bytes:
     if not isinstance(s, str) or len(s) > 2 * MAX_VALUE:
         raise ValueError("expected a base64 string")
     return base64.b64decode(s.encode(), validate=True)
-
-
-def sth_message(log: int, size: int, root: bytes) -> bytes:
-    """What a log's operator and its witnesses sign: the tree head of log ``log`` (the
-    index of the peer that runs it), so that a signature cannot be replayed for another
-    peer's log."""
-    return b"hfgat-sth/2|" + log.to_bytes(2, "big") + size.to_bytes(8, "big") + root
 
 
 def audit_salt(proof: bytes) -> bytes:

@@ -1,6 +1,6 @@
 """A Kademlia DHT node over the network (Zenoh queries), our own.
 
-Every node answers RPCs on ``hfgat/<run>/dht/<node id hex>`` (a Zenoh queryable); a
+Every node answers RPCs on ``hfgat/<run>/dht/<node id hex>`` (``Keys.dht``) (a Zenoh queryable); a
 caller sends one query per RPC with its own timeout in milliseconds, and a node that
 does not answer in time counts as gone for that lookup (and leaves the caller's routing
 table). Queries to the alpha nodes of a lookup round go out together, so a round costs
@@ -10,7 +10,7 @@ RPCs (msgpack): ``ping``, ``find_node``, ``find_value``, ``store``. A request ca
 caller's Ed25519 public key and its signature over the request; the node id is
 SHA-256 of that key (``ledger.kademlia.node_id``), so nobody picks where they sit and a
 forged request is dropped (and counted). Values are the signed mutable records of
-``ledger.records`` (BEP 44 style), validated on put (signature, key, sequence number,
+``hfgat.records`` (BEP 44 style), validated on put (signature, key, sequence number,
 compare-and-swap) and again by the reader on get.
 
 In a network smaller than k every node is a replica of every key: a store then goes out
@@ -18,8 +18,8 @@ as one query on every node's key, which the router fans out (the record crosses 
 storing node's link once, not once per replica; replies come back from each node's own
 key).
 
-Every request and reply is checked against its schema (``parse_request``, ``parse_body``,
-``parse_reply``; records ``record_from_wire``: types, 32-byte keys and targets, bounded
+Every request and reply is checked against its schema (``hfgat.dht_wire``: ``Request``,
+``Call``, ``Reply``; records ``record_from_wire``: types, 32-byte keys and targets, bounded
 sizes, sequence numbers below 2**63) before any of it is used: a request that fails is
 dropped without a reply and counted (``stats["malformed"]``), a reply that fails counts
 as no answer (and in ``malformed`` too); a well-formed record whose signature does not
@@ -40,31 +40,19 @@ import threading
 import time
 from dataclasses import dataclass
 
-import msgpack
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
+from hfgat.dht_wire import MAX_STORE_BATCH, Call, Reply, Request, record_from_wire, record_to_wire
 from hfgat.errors import WireError
+from hfgat.identity import public_bytes
+from hfgat.keys import Keys
+from hfgat.records import ForgedRecord, Record, RecordError, accept_put, validate_get
 
-from hfgat import ed25519
 from .kademlia import ALPHA, K, RoutingTable, node_id
-from .records import (MAX_SALT, MAX_SEQ, MAX_VALUE, ForgedRecord, Record, RecordError, accept_put, byte_string,
-                      field, int_in, list_of, public_bytes, text, unpack_map, validate_get)
-
-REQ_TAG = b"hfgat-dht-rpc/1|"
 
 
 class DHTError(Exception):
     """A DHT operation that could not be completed (the message says why)."""
-
-
-MAX_STORE_BATCH = 32
-"""records in one store_many RPC"""
-MAX_REQUEST_BYTES = 4 << 20
-"""a request (a full store_many batch of the largest records is ~2.1 MB)"""
-MAX_REPLY_BYTES = 1 << 20
-MAX_NODES = 4 * K
-"""node ids in one reply (an honest node sends at most k)"""
-OPS = ("ping", "find_node", "find_value", "store", "store_many")
 
 
 def id_hex(nid: int) -> str:
@@ -73,79 +61,6 @@ def id_hex(nid: int) -> str:
 
 def _size(r: Record) -> int:
     return len(r.value) + len(r.salt) + 128
-
-
-def record_to_wire(r: Record) -> list:
-    return [r.pub, r.salt, r.seq, r.value, r.sig]
-
-
-# ------------------------------------------------------------ message schemas
-def _record(x) -> Record:
-    """A wire record [public key, salt, seq, value, signature]; WireError unless each
-    field has its type and size (its signature is checked on put and on get)."""
-    pub, salt, seq, value, sig = list_of(x, "record", 5, 5)
-    return Record(byte_string(pub, "record.pub", sizes=(32,)), byte_string(salt, "record.salt", MAX_SALT),
-                  int_in(seq, "record.seq", 0, MAX_SEQ), byte_string(value, "record.value", MAX_VALUE),
-                  byte_string(sig, "record.sig", sizes=(64,)))
-
-
-def record_from_wire(x) -> Record:
-    """A record a replica returned; RecordError if it is not one."""
-    try:
-        return _record(x)
-    except WireError as exc:
-        raise RecordError(f"a record is [public key, salt, seq, value, signature] ({exc})") from None
-
-
-def parse_request(raw: bytes) -> tuple[bytes, bytes, bytes]:
-    """An RPC's envelope: (body, the caller's public key, its signature of the body)."""
-    m = unpack_map(raw, "dht request", MAX_REQUEST_BYTES)
-    return (byte_string(field(m, "body", "dht request"), "dht request.body", MAX_REQUEST_BYTES),
-            byte_string(field(m, "pub", "dht request"), "dht request.pub", sizes=(32,)),
-            byte_string(field(m, "sig", "dht request"), "dht request.sig", sizes=(64,)))
-
-
-def _cas(x) -> int | None:
-    return None if x is None else int_in(x, "dht cas", 0, MAX_SEQ)
-
-
-def parse_body(body: bytes) -> tuple[str, dict]:
-    """A signed request's body: (op, its checked arguments: target (32 bytes) for the
-    lookups and store, record and cas for store, items [(target, record, cas)] for
-    store_many)."""
-    m = unpack_map(body, "dht body", MAX_REQUEST_BYTES)
-    op = field(m, "op", "dht body")
-    if op not in OPS:
-        raise WireError(f"dht body.op: expected one of {', '.join(OPS)} (got {op!r:.40})")
-    args: dict = {}
-    if op in ("find_node", "find_value", "store"):
-        args["target"] = byte_string(field(m, "target", "dht body"), "dht body.target", sizes=(32,))
-    if op == "store":
-        args["record"], args["cas"] = _record(field(m, "record", "dht body")), _cas(m.get("cas"))
-    if op == "store_many":
-        items = list_of(field(m, "items", "dht body"), "dht body.items", MAX_STORE_BATCH, 1)
-        args["items"] = []
-        for i in items:
-            tgt, rec, cas = list_of(i, "dht body.items item", 3, 3)
-            args["items"].append((byte_string(tgt, "dht item target", sizes=(32,)), _record(rec), _cas(cas)))
-    return op, args
-
-
-def parse_reply(raw: bytes) -> dict:
-    """A node's reply: a map with ``ok`` (a boolean) and, as its op has them, ``nodes``
-    (32-byte ids), ``record`` (checked by the reader: a bad one is refused and counted in
-    gets_rejected), ``results`` (maps), ``error`` (text)."""
-    m = unpack_map(raw, "dht reply", MAX_REPLY_BYTES)
-    if not isinstance(field(m, "ok", "dht reply"), bool):
-        raise WireError("dht reply.ok: expected a boolean")
-    for b in list_of(m.get("nodes", []), "dht reply.nodes", MAX_NODES):
-        byte_string(b, "dht reply.nodes", sizes=(32,))
-    for r in list_of(m.get("results", []), "dht reply.results", MAX_STORE_BATCH):
-        if not isinstance(r, dict):
-            raise WireError("dht reply.results: expected maps")
-    if "error" in m:
-        text(m["error"], "dht reply.error", 1000)
-    return m
 
 
 @dataclass(frozen=True)
@@ -175,8 +90,8 @@ class DHTNode:
     """One DHT node on one Zenoh session. Thread-safe; client calls (``put``, ``get``,
     ``lookup``) block, so call them from a worker thread, never from a Zenoh callback."""
 
-    def __init__(self, session, base: str, key: Ed25519PrivateKey, params: DHTParams = DHTParams()) -> None:
-        self.s, self.base, self.key, self.p = session, base, key, params
+    def __init__(self, session, keys: Keys, key: Ed25519PrivateKey, params: DHTParams = DHTParams()) -> None:
+        self.s, self.keys, self.key, self.p = session, keys, key, params
         self.pub = public_bytes(key)
         self.id = node_id(self.pub)
         self.table = RoutingTable(self.id, params.k)
@@ -194,7 +109,7 @@ class DHTNode:
         self._last_republish = time.monotonic()
         self._small_network: tuple[float, frozenset[int]] | None = None
         """(when, who) of the last lookup that found fewer than k live nodes"""
-        self.key_expr = f"{base}/dht/{id_hex(self.id)}"
+        self.key_expr = keys.dht(id_hex(self.id))
         self.queryable = session.declare_queryable(self.key_expr, self._on_query)
 
     # ------------------------------------------------------------ server side
@@ -211,52 +126,51 @@ class DHTNode:
     def _answer(self, query) -> None:
         try:
             raw = query.payload.to_bytes() if query.payload is not None else b""
-            body, pub, sig = parse_request(raw)
-            if not ed25519.verify(pub, sig, REQ_TAG + body):
+            req = Request.parse(raw)
+            if not req.authentic():
                 with self.lock:
                     self.stats["forged"] += 1
                 return
-            op, args = parse_body(body)
+            call = Call.parse(req.body)
         except WireError:
             with self.lock:
                 self.stats["malformed"] += 1
             return
-        caller = node_id(pub)
+        caller = node_id(req.pub)
         with self.lock:
             self.stats["rpc_in"] += 1
             self._met(caller)
-            reply = self._serve(op, args, caller)
-        data = msgpack.packb(reply)
+            reply = self._serve(call, caller)
+        data = reply.to_bytes()
         query.reply(self.key_expr, data)    # its own key: a query to every node tells replies apart by it
         with self.lock:
             self.stats["bytes_out"] += len(data)
 
-    def _serve(self, op: str, args: dict, caller: int) -> dict:
-        """The reply to a checked request (``parse_body``; under the lock)."""
-        if op == "ping":
-            return {"ok": True}
-        if op == "store_many":
-            return {"ok": True, "results": [self._store_one(*i) for i in args["items"]]}
-        tgt = args["target"]
-        if op == "store":
-            return self._store_one(tgt, args["record"], args["cas"])
-        t = int.from_bytes(tgt, "big")
-        nodes = [n.to_bytes(32, "big") for n in self.table.closest(t, self.p.k) if n != caller]
-        if op == "find_node":
-            return {"ok": True, "nodes": nodes}
-        rec = self.store.get(tgt)
-        return {"ok": True, "nodes": nodes, "record": record_to_wire(rec) if rec else None}
+    def _serve(self, call: Call, caller: int) -> Reply:
+        """The reply to a checked call (under the lock)."""
+        if call.op == "ping":
+            return Reply(True)
+        if call.op == "store_many":
+            return Reply(True, results=tuple(self._store_one(*i) for i in call.items))
+        if call.op == "store":
+            return self._store_one(call.target, call.record, call.cas)
+        t = int.from_bytes(call.target, "big")
+        nodes = tuple(n.to_bytes(32, "big") for n in self.table.closest(t, self.p.k) if n != caller)
+        if call.op == "find_node":
+            return Reply(True, nodes)
+        rec = self.store.get(call.target)
+        return Reply(True, nodes, record_to_wire(rec) if rec else None)
 
-    def _store_one(self, tgt: bytes, rec: Record, cas: int | None) -> dict:
+    def _store_one(self, tgt: bytes, rec: Record, cas: int | None) -> Reply:
         """A replica's side of one store from the wire (under the lock)."""
         try:
             self._keep(tgt, rec, cas)
-            return {"ok": True}
+            return Reply(True)
         except RecordError as exc:
             self.stats["puts_rejected"] += 1
             if isinstance(exc, ForgedRecord):
                 self.stats["records_forged"] += 1
-            return {"ok": False, "error": str(exc)}
+            return Reply(False, error=str(exc))
 
     def _keep(self, tgt: bytes, new: Record, cas: int | None) -> None:
         """Validate and keep a record (under the lock); RecordError if refused. The same
@@ -275,18 +189,14 @@ class DHTNode:
         self.store[key] = rec
 
     # ------------------------------------------------------------ client side
-    def _request(self, msg: dict) -> bytes:
-        body = msgpack.packb(msg)
-        return msgpack.packb({"body": body, "pub": self.pub, "sig": self.key.sign(REQ_TAG + body)})
-
-    def rpc_many(self, nodes: list[int], msg: dict) -> dict[int, dict | None]:
+    def rpc_many(self, nodes: list[int], call: Call) -> dict[int, Reply | None]:
         """Send one RPC to each node at once; {node: reply or None (no answer in time)}."""
-        payload = self._request(msg)
+        payload = Request.signed(self.key, call).to_bytes()
         timeout = self.p.rpc_timeout_ms / 1000.0
         pending = []
         for n in nodes:
-            pending.append((n, self.s.get(f"{self.base}/dht/{id_hex(n)}", payload=payload, timeout=timeout)))
-        out: dict[int, dict | None] = {}
+            pending.append((n, self.s.get(self.keys.dht(id_hex(n)), payload=payload, timeout=timeout)))
+        out: dict[int, Reply | None] = {}
         for n, handler in pending:
             rep = None
             for r in handler:
@@ -296,7 +206,7 @@ class DHTNode:
         self._account(out, len(payload) * len(nodes))
         return out
 
-    def rpc_all(self, nodes: list[int], msg: dict) -> dict[int, dict | None]:
+    def rpc_all(self, nodes: list[int], call: Call) -> dict[int, Reply | None]:
         """The same RPC to ``nodes`` when they are every other node of the network (a
         small network's replica set): one query on every node's key at once, which the
         router fans out, so the request crosses the caller's link once instead of once per
@@ -304,17 +214,15 @@ class DHTNode:
         does not answer in time is None, as in ``rpc_many``."""
         import zenoh
 
-        payload = self._request(msg)
+        payload = Request.signed(self.key, call).to_bytes()
         want = set(nodes)
-        out: dict[int, dict | None] = {n: None for n in nodes}
-        prefix = f"{self.base}/dht/"
-        for r in self.s.get(f"{prefix}*", payload=payload, timeout=self.p.rpc_timeout_ms / 1000.0,
+        out: dict[int, Reply | None] = {n: None for n in nodes}
+        for r in self.s.get(self.keys.dht_all, payload=payload, timeout=self.p.rpc_timeout_ms / 1000.0,
                             target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
                             allowed_destination=zenoh.Locality.REMOTE):
             if r.ok is None:
                 continue
-            ident = str(r.ok.key_expr)[len(prefix):]
-            n = int(ident, 16) if len(ident) == 64 and all(c in "0123456789abcdef" for c in ident) else None
+            n = self.keys.parse_dht(str(r.ok.key_expr))
             if n in want:
                 got = self._reply(r.ok.payload.to_bytes())
                 if got is not None:
@@ -322,17 +230,17 @@ class DHTNode:
         self._account(out, len(payload))
         return out
 
-    def _reply(self, raw: bytes) -> dict | None:
+    def _reply(self, raw: bytes) -> Reply | None:
         """A reply that passes its schema; None (counted as malformed) otherwise."""
         try:
-            return parse_reply(raw)
+            return Reply.parse(raw)
         except WireError:
             with self.lock:
                 self.stats["malformed"] += 1
                 self.stats["malformed_replies"] += 1
             return None
 
-    def _account(self, out: dict[int, dict | None], sent: int) -> None:
+    def _account(self, out: dict[int, Reply | None], sent: int) -> None:
         """Counts and routing-table upkeep after RPCs whose replies are ``out``."""
         with self.lock:
             self.stats["rpc_out"] += len(out)
@@ -363,14 +271,14 @@ class DHTNode:
             return (small is not None and time.monotonic() - small[0] < self.p.small_network_s
                     and len(nodes) > 1 and small[1] <= set(nodes) | {self.id})
 
-    def _to_replicas(self, nodes: list[int], msg: dict) -> dict[int, dict | None]:
+    def _to_replicas(self, nodes: list[int], call: Call) -> dict[int, Reply | None]:
         """A store to a record's replicas: one query to all when they are the whole
         network, else one per replica."""
         if self._whole_network(nodes):
             with self.lock:
                 self.stats["stores_to_all"] += 1
-            return self.rpc_all(nodes, msg)
-        return self.rpc_many(nodes, msg)
+            return self.rpc_all(nodes, call)
+        return self.rpc_many(nodes, call)
 
     def bootstrap(self, known: list[int], retry_s: float = 0.0) -> int:
         """Join: ping the known nodes, then look up our own id (fills the buckets); the
@@ -379,7 +287,7 @@ class DHTNode:
         reachable yet: a query that finds no queryable ends at once, without a reply)."""
         deadline = time.monotonic() + retry_s
         while True:
-            alive = [n for n, r in self.rpc_many([n for n in known if n != self.id], {"op": "ping"}).items() if r]
+            alive = [n for n, r in self.rpc_many([n for n in known if n != self.id], Call("ping")).items() if r]
             if alive or time.monotonic() >= deadline:
                 break
             time.sleep(0.05)
@@ -397,7 +305,7 @@ class DHTNode:
         rounds = 0
         best_before = None
         final = False
-        op = {"op": "find_value" if want_value is not None else "find_node", "target": target.to_bytes(32, "big")}
+        op = Call("find_value" if want_value is not None else "find_node", target.to_bytes(32, "big"))
         while True:
             live = sorted((n for n in shortlist if n not in dead), key=lambda n: n ^ target)
             top = live[:self.p.k]
@@ -409,17 +317,16 @@ class DHTNode:
             for n in batch:
                 shortlist[n] = True
             for n, rep in self.rpc_many(batch, op).items():
-                if rep is None or not rep.get("ok"):
+                if rep is None or not rep.ok:
                     dead.add(n)
                     continue
-                for b in rep.get("nodes", ()):
-                    if isinstance(b, bytes) and len(b) == 32:
-                        m = int.from_bytes(b, "big")
-                        if m != self.id and m not in shortlist:
-                            shortlist[m] = False
-                if want_value is not None and rep.get("record") is not None:
+                for b in rep.nodes:
+                    m = int.from_bytes(b, "big")
+                    if m != self.id and m not in shortlist:
+                        shortlist[m] = False
+                if want_value is not None and rep.record is not None:
                     try:
-                        found[n] = validate_get(record_from_wire(rep["record"]), want_value)
+                        found[n] = validate_get(record_from_wire(rep.record), want_value)
                     except RecordError:
                         with self.lock:
                             self.stats["gets_rejected"] += 1
@@ -464,9 +371,8 @@ class DHTNode:
         t = int.from_bytes(key, "big")
         here, others = self.replicas(t, self._closest_for_put(t))
         ok = self._store_here(rec, cas) if here else 0
-        msg = {"op": "store", "target": key, "record": record_to_wire(rec), "cas": cas}
-        replies = self._to_replicas(others, msg)
-        ok += sum(1 for r in replies.values() if r and r.get("ok"))
+        replies = self._to_replicas(others, Call("store", key, rec, cas))
+        ok += sum(1 for r in replies.values() if r and r.ok)
         return ok
 
     def _store_here(self, rec: Record, cas: int | None = None) -> int:
@@ -501,12 +407,11 @@ class DHTNode:
             for n, idx in dest.items():
                 groups.setdefault(tuple(idx), []).append(n)
             for idx, nodes in groups.items():
-                msg = {"op": "store_many", "items": [[recs[i].key, record_to_wire(recs[i]), None] for i in idx]}
-                for rep in self._to_replicas(nodes, msg).values():
-                    res = rep.get("results") if rep and rep.get("ok") else None
-                    if isinstance(res, list) and len(res) == len(idx):
-                        for i, r in zip(idx, res):
-                            counts[i] += bool(isinstance(r, dict) and r.get("ok"))
+                call = Call("store_many", items=tuple((recs[i].key, recs[i], None) for i in idx))
+                for rep in self._to_replicas(nodes, call).values():
+                    if rep and rep.ok and len(rep.results) == len(idx):
+                        for i, r in zip(idx, rep.results):
+                            counts[i] += r.ok
         return counts
 
     def get(self, key: bytes) -> Record | None:
@@ -520,12 +425,12 @@ class DHTNode:
         quorum = others[:self.p.read_quorum - (1 if here else 0)]
         answered = {n for n in quorum if n in found}
         ask = [n for n in quorum if n not in found]
-        for n, rep in self.rpc_many(ask, {"op": "find_value", "target": key}).items():
-            if rep and rep.get("ok"):
+        for n, rep in self.rpc_many(ask, Call("find_value", key)).items():
+            if rep and rep.ok:
                 answered.add(n)
-                if rep.get("record") is not None:
+                if rep.record is not None:
                     try:
-                        found[n] = validate_get(record_from_wire(rep["record"]), key)
+                        found[n] = validate_get(record_from_wire(rep.record), key)
                     except RecordError:
                         with self.lock:
                             self.stats["gets_rejected"] += 1
@@ -542,7 +447,7 @@ class DHTNode:
         newest = max(cands, key=lambda r: r.seq)
         stale = [n for n in quorum if found.get(n) is None or found[n].seq < newest.seq]
         if stale:
-            self.rpc_many(stale, {"op": "store", "target": key, "record": record_to_wire(newest), "cas": None})
+            self.rpc_many(stale, Call("store", key, newest))
             with self.lock:
                 self.stats["read_repairs"] += len(stale)
         if here and (mine is None or mine.seq < newest.seq):
@@ -561,7 +466,7 @@ class DHTNode:
         for key, rec in held:
             t = int.from_bytes(key, "big")
             closest, _ = self.lookup(t)
-            self.rpc_many(self.replicas(t, closest)[1], {"op": "store", "target": key, "record": record_to_wire(rec), "cas": None})
+            self.rpc_many(self.replicas(t, closest)[1], Call("store", key, rec))
             n += 1
         with self.lock:
             self.stats["republished"] += n

@@ -1,6 +1,6 @@
 """Host several DHT nodes in one process, each on its own Zenoh session (for benchmarks
 and tests of larger DHTs than a run's ledger peers): ``python -m ledger.dht_host
---connect EP --base hfgat/RUN --first 0 --count 16 --seed S [--bootstrap-index 0]``.
+--connect EP --run RUN --first 0 --count 16 --seed S [--bootstrap-index 0]``.
 Node i's key is derived from the seed and i, so other processes know every node id."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from .dht import DHTNode, DHTParams
 from .kademlia import node_id
-from .records import public_bytes
+from hfgat.identity import public_bytes
 
 
 def node_key(seed: int, i: int) -> Ed25519PrivateKey:
@@ -27,7 +27,7 @@ def node_ids(seed: int, count: int) -> list[int]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ledger.dht_host", description=__doc__.split("\n")[0])
     ap.add_argument("--connect", required=True)
-    ap.add_argument("--base", required=True, help="key-expression root, e.g. hfgat/<run>")
+    ap.add_argument("--run", required=True, help="the run id: keys live under hfgat/<run>")
     ap.add_argument("--first", type=int, required=True)
     ap.add_argument("--count", type=int, required=True)
     ap.add_argument("--seed", type=int, default=0)
@@ -38,13 +38,20 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     import zenoh
 
+    from hfgat.errors import ConfigError
+    from hfgat.keys import Keys
     from hfgat.proc import die_with_parent, install_stop_handlers
     from hfgat.zconf import client_config
 
+    try:
+        keys = Keys(a.run)
+    except ConfigError as exc:
+        print(f"dht_host: --run: {exc}", file=sys.stderr)
+        return 2
     die_with_parent()
     stop = install_stop_handlers()
     sessions = [zenoh.open(client_config([a.connect])) for _ in range(a.count)]
-    nodes = [DHTNode(s, a.base, node_key(a.seed, a.first + k), DHTParams(rpc_timeout_ms=a.rpc_timeout_ms))
+    nodes = [DHTNode(s, keys, node_key(a.seed, a.first + k), DHTParams(rpc_timeout_ms=a.rpc_timeout_ms))
              for k, s in enumerate(sessions)]
     try:
         # join as Kademlia nodes do: through one well-known node (node 0; node 0 itself
@@ -54,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             entry = ids[1] if a.first + k == 0 else ids[0]
             while not stop.is_set() and not nd.bootstrap([entry]):
                 stop.wait(0.2)
-        tokens = [s.liveliness().declare_token(f"{a.base}/alive/dht/{a.first + k}") for k, s in enumerate(sessions)]
+        tokens = [s.liveliness().declare_token(keys.alive("dht", a.first + k)) for k, s in enumerate(sessions)]
         stop.wait()
         for t in tokens:
             t.undeclare()

@@ -21,9 +21,9 @@ import random
 from typing import Callable
 
 from hfgat import ed25519
+from hfgat.ledger_wire import MAX_BATCH, MAX_WANT, Event
 
-from .hashgraph import Event, Hashgraph, HashgraphError
-from .messages import MAX_BATCH, MAX_WANT
+from .hashgraph import Hashgraph, HashgraphError
 
 MAX_WAITING = 2000
 """events whose parents have not arrived, buffered (``Buffer``)"""

@@ -18,12 +18,12 @@ import time
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.errors import WireError
+from hfgat.ledger_wire import (POOL_TX_BYTES, Event, RelayMessage, SyncMessage, check_decision, decode_event, encode_event,
+                               make_event)
 
 from .gossip import (IN_FLIGHT_S, LINGER_S, RELAY_SYNC_S, Buffer, Evidence, Holdings, Relay, fill, held, held_vector,
                      newest_other, push_targets)
-from .hashgraph import Event, Hashgraph, HashgraphError, make_event
-from .messages import (POOL_TX_BYTES, check_decision, decode_event, parse_relay, parse_sync, relay_message,
-                       sync_message)
+from .hashgraph import Hashgraph, HashgraphError
 from .meter import Meter
 from .ordered import OrderedOutput
 from .pool import SubmissionPool
@@ -125,7 +125,7 @@ class Gossiper:
     def on_sync(self, raw: bytes) -> None:
         """A push-sync, an answer to a request, or anti-entropy from another member."""
         try:
-            sender, last, head, wire, want = parse_sync(raw, self.peers)
+            sender, last, head, wire, want = SyncMessage.parse(raw, self.peers)
             events = [decode_event(x, self.peers) for x in wire if not held(self.hg, x, self.peers)]
         except WireError:
             return self.meter.malformed_message("sync")
@@ -152,7 +152,7 @@ class Gossiper:
         before the named one is inserted: inserting (rounds, fame, order) is off the
         chain's critical path once the named event's signature and parents are checked."""
         try:
-            sender, last, named, wire, want, pooled, silent = parse_relay(raw, self.peers)
+            sender, last, named, wire, want, pooled, silent = RelayMessage.parse(raw, self.peers)
             fresh = [(x, decode_event(x, self.peers)) for x in wire if not held(self.hg, x, self.peers)]
             events = [e for _, e in fresh]
             if fresh and fresh[-1][0] is wire[-1]:
@@ -226,7 +226,7 @@ class Gossiper:
                 e = self.create(other)
             elif self.relaying and len(tx) <= POOL_TX_BYTES:
                 # a chain runs: to every member, for whichever the chain names next
-                pool = relay_message(self.me, held_vector(self.hg), -1, [], txs=[tx])
+                pool = RelayMessage(self.me, held_vector(self.hg), -1, [], txs=[tx]).to_bytes()
         if e is not None and self.relaying:
             self.relay_out(e)              # starts a chain
         elif pool is not None:
@@ -256,7 +256,7 @@ class Gossiper:
         if top is not None:
             last[top.creator] = max(last[top.creator], top.seq)
         self.holdings.sent_to(self.pubs, [e])     # sent to all (a loss shows in the member's next vector)
-        return relay_message(self.me, last, nxt, [e], want=want, silent=silent)
+        return RelayMessage(self.me, last, nxt, [encode_event(e)], want=want, silent=silent).to_bytes()
 
     def relay_out(self, e: Event) -> None:
         """Push a new event of this peer to every member (one put; the router sends a copy
@@ -284,7 +284,7 @@ class Gossiper:
             out = self.evidence.for_all(self.pubs)
             if not out:
                 return
-            payload = relay_message(self.me, held_vector(self.hg), -1, out)
+            payload = RelayMessage(self.me, held_vector(self.hg), -1, [encode_event(e) for e in out]).to_bytes()
         self.meter.send(self.pub_events, payload, "gossip", copies=self.peers - 1)
 
     def _bridge(self, count: str = "made_bridging") -> Event | None:
@@ -385,4 +385,4 @@ class Gossiper:
             last = held_vector(self.hg)
         else:
             last = self.hg.nodes[head].last if head else [-1] * self.peers
-        return sync_message(self.me, last, head, events, self.buffer.missing(self.hg))
+        return SyncMessage(self.me, last, head, [encode_event(e) for e in events], self.buffer.missing(self.hg)).to_bytes()

@@ -23,61 +23,13 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat import ed25519
+from hfgat.ledger_wire import Event
 
 COIN_PERIOD = 10
 FORK = b"fork"
 """marks an ancestry that holds a fork by a member"""
-
-
-class _once:
-    """A computed attribute kept on first use, like functools.cached_property but
-    without the lock that Python 3.11's takes on every first access (two per event on
-    the ledger's hot path)."""
-
-    def __init__(self, f) -> None:
-        self.f, self.name = f, f.__name__
-
-    def __get__(self, obj, cls=None):
-        if obj is None:
-            return self
-        v = obj.__dict__[self.name] = self.f(obj)
-        return v
-
-
-@dataclass(frozen=True)
-class Event:
-    creator: int
-    seq: int
-    self_parent: bytes
-    other_parent: bytes
-    timestamp: int
-    """creator's clock, ns"""
-    transactions: tuple[bytes, ...]
-    signature: bytes = b""
-
-    @_once
-    def _content(self) -> bytes:
-        parts = (self.creator.to_bytes(2, "big"), self.seq.to_bytes(8, "big"), self.self_parent,
-                 self.other_parent, self.timestamp.to_bytes(8, "big", signed=True),
-                 len(self.transactions).to_bytes(4, "big"), *self.transactions)
-        return hashlib.sha256(b"".join(len(p).to_bytes(4, "big") + p for p in parts)).digest()
-
-    def content(self) -> bytes:
-        """What the creator signs (computed once per event: frozen, so it cannot change)."""
-        return self._content
-
-    @_once
-    def hash(self) -> bytes:
-        return hashlib.sha256(self._content + self.signature).digest()
-
-
-def make_event(key: Ed25519PrivateKey, creator: int, seq: int, self_parent: bytes, other_parent: bytes,
-               timestamp: int, transactions: tuple[bytes, ...] = ()) -> Event:
-    e = Event(creator, seq, self_parent, other_parent, timestamp, transactions)
-    return Event(creator, seq, self_parent, other_parent, timestamp, transactions, key.sign(e.content()))
 
 
 class HashgraphError(Exception):

@@ -18,14 +18,13 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat import ed25519
 from hfgat.errors import WireError
+from hfgat.ledger_wire import MAX_STORE_BYTES, CriticalEvent, entry_signed_part
+from hfgat.records import sign
 
 from . import merkle
 from .audit import AuditRecord, audit_salt
-from .messages import MAX_STORE_BYTES, parse_submission
 from .meter import Meter
-from .records import sign
 from .witnessed_log import WitnessedLog
-from compliance.entry import entry_signed_part
 from compliance.zk import verify_bundle
 
 MAX_JOBS = 2000
@@ -89,7 +88,7 @@ class Intake:
         its UAV's registered key (``uav_keys``) and its proofs valid; ValueError naming
         what is wrong otherwise."""
         try:
-            uav, pub, event, proof, sig = parse_submission(raw)
+            uav, pub, event, proof, sig = CriticalEvent.parse(raw)
         except WireError:
             raise ValueError("malformed") from None
         if self.uav_pubs is not None and not (0 <= uav < len(self.uav_pubs) and pub == self.uav_pubs[uav]):

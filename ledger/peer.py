@@ -25,7 +25,8 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.config import config_file_cli
 from hfgat.errors import ConfigError, WireError
-from hfgat.identity import key_list_file, load_key, peer_key, public_keys
+from hfgat.fields import int_in
+from hfgat.identity import key_list_file, load_key, peer_key, public_bytes, public_keys
 from hfgat.keys import Keys
 from hfgat.membership import LedgerMembership
 from hfgat.proc import die_with_parent, install_stop_handlers
@@ -39,7 +40,6 @@ from .kademlia import node_id
 from .meter import Meter, guarded
 from .ordered import OrderedOutput
 from .pool import SubmissionPool
-from .records import int_in, public_bytes
 from .witnessed_log import WitnessedLog
 
 STH_INTERVAL_S = 1.0
@@ -150,7 +150,7 @@ class LedgerPeer:
         others = [j for j in range(cfg.peers) if j != cfg.index]
         block = zenoh.CongestionControl.BLOCK
         self.pubs = {j: session.declare_publisher(keys.ledger_sync(j)) for j in others}
-        self.pub_order = session.declare_publisher(f"{keys.base}/ledger/ordered/{cfg.index}", congestion_control=block)
+        self.pub_order = session.declare_publisher(keys.ledger_ordered(cfg.index), congestion_control=block)
         # not to this peer's own subscriber (it would only decode its own event again)
         self.pub_events = (session.declare_publisher(keys.ledger_events, express=True, congestion_control=block,
                                                      allowed_destination=zenoh.Locality.REMOTE)
@@ -162,7 +162,7 @@ class LedgerPeer:
         worker run on threads of their own)"""
         self.meter = Meter(cfg.index, self.lock)
         self.hg = Hashgraph(self.peer_pubs)
-        self.dht = DHTNode(session, keys.base, self.key, DHTParams(rpc_timeout_ms=cfg.rpc_timeout_ms,
+        self.dht = DHTNode(session, keys, self.key, DHTParams(rpc_timeout_ms=cfg.rpc_timeout_ms,
                                                                   republish_s=cfg.republish_s))
         self.dht_peers = [node_id(p) for i, p in enumerate(self.peer_pubs) if i != cfg.index]
         self.log = WitnessedLog(cfg.index, self.key, self.peer_pubs, self.pub_sth, self.meter, self.lock,

@@ -12,9 +12,8 @@ from typing import Callable
 
 from hfgat.decisions import authorize
 from hfgat.errors import WireError
+from hfgat.ledger_wire import MAX_EVENT_TXS, Event
 
-from .hashgraph import Event
-from .messages import MAX_EVENT_TXS
 
 MAX_PENDING = 2000
 """decisions waiting here for an event of this peer (more are dropped and counted); the

@@ -21,10 +21,9 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat import ed25519
 from hfgat.errors import WireError
+from hfgat.ledger_wire import TreeHead, sth_message
 
 from . import merkle
-from .audit import sth_message
-from .messages import parse_sth, sth_cosign, sth_nack, sth_request
 from .meter import Meter
 
 STH_RETRY_S = 0.5
@@ -81,7 +80,7 @@ class WitnessedLog:
                 if w not in signed:
                     m = self.witness_last.get(w, 0)
                     proof = merkle.consistency_proof(m, hashes) if 0 < m < size else []
-                    reqs.append((w, sth_request(self.index, size, root, sig, [[w, m, proof]])))
+                    reqs.append((w, TreeHead.request(self.index, size, root, sig, [[w, m, proof]]).to_bytes()))
             self.requested = (size, now)
             self.counts["sth_requests"] += 1
             self.add_cosig(self.index, size, root, sig)
@@ -126,10 +125,10 @@ class WitnessedLog:
         if ok:
             self.witnessed[log] = (size, root)
             self.counts["sth_signed"] += 1
-            msg = sth_cosign(log, self.index, size, root, self.key.sign(sth_message(log, size, root)))
+            msg = TreeHead.cosign(log, self.index, size, root, self.key.sign(sth_message(log, size, root))).to_bytes()
         else:
             self.counts["sth_refused"] += 1
-            msg = sth_nack(log, self.index, last, last_root)
+            msg = TreeHead.nack(log, self.index, last, last_root).to_bytes()
         self.meter.send(self.pubs[log], msg, "sth")
 
     def on_sth(self, raw: bytes) -> None:
@@ -137,7 +136,7 @@ class WitnessedLog:
         witness's co-signature ("cos") or its refusal ("nack": the last head it co-signed,
         unsigned: a forged one only makes the log send another proof)."""
         try:
-            t, log, peer, size, root, sig, proofs = parse_sth(raw, self.peers)
+            t, log, peer, size, root, sig, proofs = TreeHead.parse(raw, self.peers)
         except WireError:
             with self.lock:
                 self.counts["sth_rejected"] += 1

@@ -5,7 +5,7 @@ import pytest
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from ledger.audit import AuditRecord, build_log, verify
-from ledger.records import public_bytes
+from hfgat.identity import public_bytes
 from compliance.zk import prove_at_most
 from conftest import run_hfgat
 

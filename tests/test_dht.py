@@ -12,8 +12,10 @@ import pytest
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from conftest import ROOT
+from hfgat.dht_wire import Call, Reply
+from hfgat.keys import Keys
 from ledger.dht import DHTError, DHTNode, DHTParams, id_hex
-from ledger.records import sign
+from hfgat.records import sign
 
 N = 14
 PARAMS = DHTParams(k=5, alpha=3, rpc_timeout_ms=300, read_quorum=3)
@@ -46,7 +48,7 @@ def swarm(router):
     from hfgat.zconf import client_config
 
     sessions = [zenoh.open(client_config([router])) for _ in range(N)]
-    nodes = [DHTNode(s, "hfgat/dhttest", _key(i), PARAMS) for i, s in enumerate(sessions)]
+    nodes = [DHTNode(s, Keys("dhttest"), _key(i), PARAMS) for i, s in enumerate(sessions)]
     for nd in nodes[1:]:
         assert nd.bootstrap([nodes[0].id], retry_s=5.0) == 1
     try:
@@ -181,10 +183,10 @@ def test_forged_and_malformed_requests_are_dropped_and_counted(swarm, router):
     bad_sig = msgpack.packb({"body": body, "pub": swarm[5].pub, "sig": other.sign(b"hfgat-dht-rpc/1|" + body)})
     with zenoh.open(client_config([router])) as s:
         for payload in (bad_sig, b"\xc1 not msgpack", msgpack.packb({"body": 3})):
-            assert list(s.get(f"hfgat/dhttest/dht/{id_hex(target.id)}", payload=payload, timeout=0.3)) == []
+            assert list(s.get(Keys("dhttest").dht(id_hex(target.id)), payload=payload, timeout=0.3)) == []
     assert target.stats["forged"] == 1
     assert target.stats["malformed"] == 2
-    assert target.rpc_many([swarm[7].id], {"op": "ping"})[swarm[7].id] == {"ok": True}
+    assert target.rpc_many([swarm[7].id], Call("ping"))[swarm[7].id] == Reply(True)
 
 
 def test_in_a_network_smaller_than_k_a_put_reaches_every_node_without_a_lookup(router):
@@ -199,7 +201,7 @@ def test_in_a_network_smaller_than_k_a_put_reaches_every_node_without_a_lookup(r
     try:
         for window in (10.0, 0.0):
             params = dataclasses.replace(PARAMS, small_network_s=window)
-            nodes = [DHTNode(s, f"hfgat/dhtsmall{int(window)}", _key(100 + i), params) for i, s in enumerate(sessions)]
+            nodes = [DHTNode(s, Keys(f"dhtsmall{int(window)}"), _key(100 + i), params) for i, s in enumerate(sessions)]
             for nd in nodes[1:]:
                 assert nd.bootstrap([nodes[0].id], retry_s=5.0) == 1
             writer = nodes[1]
@@ -234,7 +236,7 @@ def test_put_many_stores_each_record_on_its_own_k_closest_with_one_rpc_per_node(
     real = writer.rpc_many
 
     def spy(nodes, msg):
-        calls.append((tuple(nodes), msg["op"]))
+        calls.append((tuple(nodes), msg.op))
         return real(nodes, msg)
 
     writer.rpc_many = spy
@@ -262,8 +264,8 @@ def test_put_many_stores_each_record_on_its_own_k_closest_with_one_rpc_per_node(
 def _signed_request(key, msg):
     """An RPC as any process could send it: its own key signs the envelope (a node takes
     every caller's key: the id is derived from it)."""
-    from ledger.dht import REQ_TAG
-    from ledger.records import public_bytes
+    from hfgat.dht_wire import REQ_TAG
+    from hfgat.identity import public_bytes
 
     body = msgpack.packb(msg)
     return msgpack.packb({"body": body, "pub": public_bytes(key), "sig": key.sign(REQ_TAG + body)})
@@ -271,7 +273,7 @@ def _signed_request(key, msg):
 
 def _ask(session, node, key, msg, timeout=5.0):
     """One RPC straight to ``node``'s key; its decoded replies."""
-    got = session.get(f"hfgat/dhttest/dht/{id_hex(node.id)}", payload=_signed_request(key, msg), timeout=timeout)
+    got = session.get(Keys("dhttest").dht(id_hex(node.id)), payload=_signed_request(key, msg), timeout=timeout)
     return [msgpack.unpackb(r.ok.payload.to_bytes(), raw=False) for r in got if r.ok is not None]
 
 
@@ -286,7 +288,7 @@ def test_a_forged_record_sent_straight_to_a_replica_is_refused_counted_and_not_s
     import zenoh
 
     from hfgat.zconf import client_config
-    from ledger.dht import record_to_wire
+    from hfgat.dht_wire import record_to_wire
 
     caller, owner = Ed25519PrivateKey.generate(), Ed25519PrivateKey.generate()
     true = sign(owner, b"true value", 3, b"direct")
@@ -324,7 +326,7 @@ def test_a_byzantine_nodes_malformed_replies_count_as_no_answer(swarm, router):
 
     from hfgat.zconf import client_config
     from ledger.kademlia import node_id
-    from ledger.records import public_bytes
+    from hfgat.identity import public_bytes
 
     liar_key = Ed25519PrivateKey.generate()
     liar = node_id(public_bytes(liar_key))
@@ -332,14 +334,14 @@ def test_a_byzantine_nodes_malformed_replies_count_as_no_answer(swarm, router):
                             msgpack.packb({"ok": 2 ** 64 - 1}), msgpack.packb({"ok": True, "nodes": [b"x" * 5]}),
                             b"\xc1", msgpack.packb({"ok": True, "results": [1]})])
     with zenoh.open(client_config([router])) as s:
-        q = s.declare_queryable(f"hfgat/dhttest/dht/{id_hex(liar)}", lambda query: query.reply(query.key_expr, next(junk)))
+        q = s.declare_queryable(Keys("dhttest").dht(id_hex(liar)), lambda query: query.reply(query.key_expr, next(junk)))
         try:
             reader = swarm[6]
             rec = sign(Ed25519PrivateKey.generate(), b"v", 1, b"liar")
             assert swarm[0].put(rec) == PARAMS.k
             before = reader.stats["malformed"]
             for _ in range(6):
-                assert reader.rpc_many([liar], {"op": "ping"}) == {liar: None}
+                assert reader.rpc_many([liar], Call("ping")) == {liar: None}
                 reader.table.seen(liar, 0.0)
             assert reader.stats["malformed"] - before == 6 and reader.stats["malformed_replies"] >= 6
             reader.table.seen(liar, 0.0)
@@ -357,10 +359,10 @@ def test_a_flood_of_valid_records_under_new_keys_is_refused_past_the_nodes_byte_
     import zenoh
 
     from hfgat.zconf import client_config
-    from ledger.dht import record_to_wire
+    from hfgat.dht_wire import record_to_wire
 
     with zenoh.open(client_config([router])) as s, zenoh.open(client_config([router])) as s2:
-        node = DHTNode(s, "hfgat/dhttest", _key(300), dataclasses.replace(PARAMS, max_stored_bytes=20_000))
+        node = DHTNode(s, Keys("dhttest"), _key(300), dataclasses.replace(PARAMS, max_stored_bytes=20_000))
         try:
             flooder = Ed25519PrivateKey.generate()
             recs = [sign(flooder, b"v" * 1000, 1, b"flood-%d" % i) for i in range(40)]

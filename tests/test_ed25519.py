@@ -7,7 +7,7 @@ from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from hfgat.ed25519 import verify
-from ledger.records import public_bytes
+from hfgat.identity import public_bytes
 
 
 def _openssl(pub: bytes, sig: bytes, msg: bytes) -> bool:

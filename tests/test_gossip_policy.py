@@ -13,8 +13,8 @@ from hfgat.identity import peer_key, public_bytes
 from ledger.gossip import (MAX_WAITING, RELAY_ANSWER_CAP_S, RELAY_RETRIES, RELAY_RETRY_S, RELAY_SILENT_S,
                            RELAY_WANT_S, Buffer, Evidence, Holdings, Relay, fill, held, held_vector, newest_other,
                            push_targets)
-from ledger.hashgraph import Hashgraph, make_event
-from ledger.messages import MAX_BATCH, MAX_WANT, encode_event
+from hfgat.ledger_wire import MAX_BATCH, MAX_WANT, encode_event, make_event
+from ledger.hashgraph import Hashgraph
 
 KEYS = [peer_key(0, i) for i in range(7)]
 

@@ -7,7 +7,8 @@ import pytest
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
 
-from ledger.hashgraph import Hashgraph, HashgraphError, make_event
+from hfgat.ledger_wire import make_event
+from ledger.hashgraph import Hashgraph, HashgraphError
 
 
 def members(n):

@@ -1,7 +1,7 @@
 """Fuzzing the ledger's receive paths (issue 18): schema-valid but extreme values, wrong
 types and random bytes on every ledger key.
 
-The parsers first, in process and fast (``ledger.messages``, the peer's message schemas, the DHT's,
+The parsers first, in process and fast (``hfgat.ledger_wire``, the peer's message schemas, the DHT's,
 ``hfgat.decisions.OrderedQuorum``, audit records read back): each either returns values
 inside the schema or raises its one documented error. Then a live run: 4 ledger peer
 processes on a real router take a few hundred such messages on ``ledger/events``,
@@ -98,14 +98,14 @@ def _peer_messages(rng: random.Random, per_kind: int) -> dict[str, list[bytes]]:
 
 # ------------------------------------------------------------------- the parsers
 def test_the_peers_message_schemas_return_values_in_range_or_raise_wire_error():
-    from ledger.messages import MAX_INDEX, decode_event, parse_relay, parse_sth, parse_submission, parse_sync
+    from hfgat.ledger_wire import MAX_INDEX, CriticalEvent, RelayMessage, SyncMessage, TreeHead, decode_event
 
     rng = random.Random(1)
     msgs = _peer_messages(rng, 300)
     ok = 0
     for raw in msgs["sync"]:
         try:
-            sender, last, head, events, want = parse_sync(raw, N)
+            sender, last, head, events, want = SyncMessage.parse(raw, N)
         except WireError:
             continue
         ok += 1
@@ -122,7 +122,7 @@ def test_the_peers_message_schemas_return_values_in_range_or_raise_wire_error():
             e.hash                          # hashable (every field fits the bytes it is hashed as)
     for raw in msgs["events"]:
         try:
-            sender, last, named, events, want, pooled, silent = parse_relay(raw, N)
+            sender, last, named, events, want, pooled, silent = RelayMessage.parse(raw, N)
         except WireError:
             continue
         ok += 1
@@ -130,7 +130,7 @@ def test_the_peers_message_schemas_return_values_in_range_or_raise_wire_error():
         assert all(isinstance(t, bytes) for t in pooled)
     for raw in msgs["sth"]:
         try:
-            t, log, peer, size, root, sig, proofs = parse_sth(raw, N)
+            t, log, peer, size, root, sig, proofs = TreeHead.parse(raw, N)
         except WireError:
             continue
         ok += 1
@@ -138,7 +138,7 @@ def test_the_peers_message_schemas_return_values_in_range_or_raise_wire_error():
         assert (proofs is None) == (t != "req")
     for raw in msgs["store"]:
         try:
-            uav, pub, event, proof, sig = parse_submission(raw)
+            uav, pub, event, proof, sig = CriticalEvent.parse(raw)
         except WireError:
             continue
         ok += 1
@@ -148,9 +148,10 @@ def test_the_peers_message_schemas_return_values_in_range_or_raise_wire_error():
 
 def test_the_dht_schemas_and_the_ordered_stream_raise_only_their_own_errors():
     from hfgat.decisions import OrderedQuorum, ordered_message
-    from ledger.dht import parse_body, parse_reply, parse_request, record_from_wire, record_to_wire
+    from hfgat.dht_wire import Call, Reply, Request, record_from_wire, record_to_wire
     from ledger.peer import peer_key
-    from ledger.records import RecordError, public_bytes, sign
+    from hfgat.identity import public_bytes
+    from hfgat.records import RecordError, sign
 
     rng = random.Random(2)
     key = peer_key(3, 0)
@@ -161,21 +162,21 @@ def test_the_dht_schemas_and_the_ordered_stream_raise_only_their_own_errors():
                                                              for v in rec]} for _ in range(200)]
     for body in _packed(bodies) + _random_bytes(rng, 200):
         try:
-            op, args = parse_body(body)
+            call = Call.parse(body)
         except WireError:
             continue
-        if "record" in args:
-            args["record"].key          # a Record of the right types
-            assert 0 <= args["record"].seq < 2 ** 63
+        if call.record is not None:
+            call.record.key             # a Record of the right types
+            assert 0 <= call.record.seq < 2 ** 63
     envelopes = _mutations({"body": b"x", "pub": public_bytes(key), "sig": bytes(64)}, rng, 200)
     for raw in _packed(envelopes) + _random_bytes(rng, 200):
         try:
-            parse_request(raw)
+            Request.parse(raw)
         except WireError:
             pass
     for raw in _packed(_mutations({"ok": True, "nodes": [bytes(32)], "record": rec, "results": [{}]}, rng, 300)):
         try:
-            parse_reply(raw)
+            Reply.parse(raw)
         except WireError:
             pass
     for x in [[rng.choice(EXTREMES) if rng.random() < 0.4 else v for v in rec] for _ in range(300)] + EXTREMES:
@@ -202,7 +203,7 @@ def test_audit_records_read_back_refuse_extreme_and_mistyped_fields_with_value_e
     record"), and verify() judges only well-formed records."""
     from ledger.audit import AuditRecord, build_log, verify
     from ledger.peer import peer_key
-    from ledger.records import public_bytes
+    from hfgat.identity import public_bytes
 
     peers = [peer_key(4, i) for i in range(N)]
     rec = build_log([(3, peer_key(5, 0), "reflexive|uav=3|t=1.00", b"proof")], peers)[0]
@@ -245,10 +246,12 @@ def test_four_peer_processes_survive_a_few_hundred_fuzzed_messages_on_every_key_
     from hfgat.identity import region_key, uav_key
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
-    from ledger.dht import REQ_TAG, id_hex, record_to_wire
+    from hfgat.dht_wire import REQ_TAG, record_to_wire
+    from ledger.dht import id_hex
     from ledger.kademlia import node_id
     from ledger.peer import peer_key
-    from ledger.records import public_bytes, sign
+    from hfgat.identity import public_bytes
+    from hfgat.records import sign
     from test_ledger_peers import _put, _start_peers, _watch
 
     run = "fuzzrun"
@@ -335,7 +338,7 @@ def test_four_peer_processes_survive_a_few_hundred_fuzzed_messages_on_every_key_
                 for raw in ordered:
                     _put(s, keys.ledger_ordered(i), raw)
                 for raw in dht:     # fired together; the replies (if any) are not awaited
-                    pending.append(s.get(f"{keys.base}/dht/{id_hex(node_id(pubs[i]))}", payload=raw, timeout=0.3))
+                    pending.append(s.get(keys.dht(id_hex(node_id(pubs[i]))), payload=raw, timeout=0.3))
             time.sleep(0.5)
             # afterwards: a critical event through each peer (every worker still stores
             # proofs), and region-signed decisions, each through two peers

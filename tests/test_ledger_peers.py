@@ -73,7 +73,7 @@ def test_a_decision_takes_effect_once_f_plus_1_peer_processes_signed_it_and_a_fo
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
     from ledger.peer import load_key, peer_key
-    from ledger.records import public_bytes
+    from hfgat.identity import public_bytes
 
     n, run = 4, "ledgerquorum"
     if identities == "seed":
@@ -345,7 +345,7 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
     from hfgat.zconf import client_config
     from ledger.audit import AuditRecord, verify
     from ledger.peer import peer_key
-    from ledger.records import public_bytes
+    from hfgat.identity import public_bytes
 
     n, run = 4, "prooftest"
     registry = tmp_path / "uavs.json"
@@ -364,7 +364,7 @@ def test_critical_event_proofs_are_checked_logged_cosigned_and_stored_in_the_dht
             other = msgpack.unpackb(critical_event(uav_key(7, 6), 6, 2.0, "geofence", 60.0, 8.0, 400.0, 15.0), raw=False)
             bad_proof = dict(other)
             bad_proof["proof"] = other["proof"][:-40] + bytes(40)
-            from compliance.entry import entry_signed_part
+            from hfgat.ledger_wire import entry_signed_part
             bad_proof["sig"] = uav_key(7, 6).sign(entry_signed_part(6, other["event"], bad_proof["proof"]))
             # UAV 5 signs a valid event in UAV 2's name with its own key
             impostor = critical_event(uav_key(7, 5), 2, 3.0, "reflexive", 60.0, 8.0, 400.0, 15.0)
@@ -457,7 +457,7 @@ def test_a_witness_cosigns_only_heads_that_extend_the_last_one_it_cosigned(tmp_p
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
     from ledger import merkle
-    from ledger.audit import sth_message
+    from hfgat.ledger_wire import sth_message
     from hfgat.membership import LedgerMembership
     from ledger.peer import LedgerPeer, PeerConfig
 
@@ -562,7 +562,7 @@ def test_a_log_asks_each_witness_alone_with_its_own_proof_and_not_again_once_it_
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
     from ledger import merkle
-    from ledger.audit import sth_message
+    from hfgat.ledger_wire import sth_message
     from hfgat.membership import LedgerMembership
     from ledger.peer import LedgerPeer, PeerConfig, peer_key
 
@@ -672,7 +672,7 @@ def test_extreme_numbers_and_wrong_types_on_store_sth_sync_and_events_are_droppe
     from hfgat.identity import uav_key
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
-    from ledger.records import public_bytes
+    from hfgat.identity import public_bytes
 
     n, run = 4, "extremes"
     registry = tmp_path / "uavs.json"
@@ -743,8 +743,7 @@ def test_forged_events_with_made_up_parents_are_never_buffered_and_no_member_fil
     from hfgat.keys import Keys
     from hfgat.proc import stop_processes
     from hfgat.zconf import client_config
-    from ledger.hashgraph import make_event
-    from ledger.messages import encode_event
+    from hfgat.ledger_wire import encode_event, make_event
     from ledger.gossip import MAX_WAITING
     from hfgat.membership import LedgerMembership
     from ledger.peer import LedgerPeer, PeerConfig, peer_key

@@ -14,7 +14,7 @@ from hfgat.decisions import (GAP_S, DecisionStream, OrderedQuorum, authorize, de
 from hfgat.identity import key_list_file, public_keys as ledger_public_keys, region_key
 from hfgat.errors import ConfigError, WireError
 from ledger.peer import peer_key
-from ledger.records import public_bytes
+from hfgat.identity import public_bytes
 
 BASE = "hfgat/qtest"
 FOUR = [public_bytes(peer_key(5, i)).hex() for i in range(4)]

@@ -1,7 +1,7 @@
 import pytest
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from ledger.records import Record, RecordError, accept_put, sign, validate_get
+from hfgat.records import Record, RecordError, accept_put, sign, validate_get
 
 
 def test_put_get_sequence_and_compare_and_swap():

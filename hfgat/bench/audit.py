@@ -17,7 +17,7 @@ import zenoh
 from compliance.entry import critical_event
 from ledger import records
 from ledger.audit import audit_salt, build_log
-from ledger.dht import record_to_wire
+from hfgat.dht_wire import record_to_wire
 from ledger.peer import STH_INTERVAL_S
 
 from ..figures import pyplot

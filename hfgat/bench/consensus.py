@@ -20,8 +20,9 @@ import zenoh
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
 
-from ledger.hashgraph import Hashgraph, make_event
-from ledger.records import public_bytes
+from hfgat.ledger_wire import make_event
+from ledger.hashgraph import Hashgraph
+from hfgat.identity import public_bytes
 
 from .. import netfault
 from ..decisions import SUBMIT_COPIES, submit

@@ -18,7 +18,8 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from compliance.zk import prove_at_most, verify_at_most
 from ledger.dht import DHTNode
 from ledger.dht_host import node_ids
-from ledger.records import sign
+from hfgat.keys import Keys
+from hfgat.records import sign
 
 from ..figures import pyplot
 from ..proc import child_env, stop_processes
@@ -34,26 +35,26 @@ def _dht(tmp: Path, nodes: int, gets: int, per_host: int = 16) -> dict:
     processes (each node its own Zenoh session), read from a client node."""
     port = free_port()
     ep = tcp_endpoint("127.0.0.1", port)
-    base = "hfgat/benchdht"
+    keys = Keys("benchdht")
     procs = [subprocess.Popen([sys.executable, "-m", "hfgat.router", "--listen", ep, "--run", "benchdht"],
                               start_new_session=True, env=child_env())]
     try:
         wait_port("127.0.0.1", port, 20)
         for first in range(0, nodes, per_host):
-            procs.append(subprocess.Popen([sys.executable, "-m", "ledger.dht_host", "--connect", ep, "--base", base,
+            procs.append(subprocess.Popen([sys.executable, "-m", "ledger.dht_host", "--connect", ep, "--run", keys.run,
                                            "--first", str(first), "--count", str(min(per_host, nodes - first)),
                                            "--seed", "3"], start_new_session=True, env=child_env()))
         with zenoh.open(client_config([ep])) as s:
             up = set()
-            ls = s.liveliness().declare_subscriber(f"{base}/alive/dht/*", lambda x: up.add(str(x.key_expr)), history=True)
+            ls = s.liveliness().declare_subscriber(keys.alive("dht", "*"), lambda x: up.add(str(x.key_expr)), history=True)
             end = time.monotonic() + 120
             while len(up) < nodes and time.monotonic() < end:
                 time.sleep(0.1)
             ls.undeclare()
             print(f"bench ledger: DHT of {len(up)} nodes, {gets} gets ...", file=sys.stderr, flush=True)
-            writer = DHTNode(s, base, Ed25519PrivateKey.generate())
+            writer = DHTNode(s, keys, Ed25519PrivateKey.generate())
             reader_s = zenoh.open(client_config([ep]))
-            reader = DHTNode(reader_s, base, Ed25519PrivateKey.generate())
+            reader = DHTNode(reader_s, keys, Ed25519PrivateKey.generate())
             ids = node_ids(3, nodes)
             writer.bootstrap([ids[0]], retry_s=5.0)
             reader.bootstrap([ids[1]], retry_s=5.0)

@@ -30,7 +30,7 @@ class PeerNet:
             wait_port("127.0.0.1", self.port, 20)
             for i in range(n):
                 cfg = tmp / f"{run}-peer{i}.json"
-                cfg.write_text(json.dumps({"run": run, "connect": [peer_ep], "index": i, "peers": n, "seed": 1,
+                cfg.write_text(json.dumps({"run": run, "connect": [peer_ep], "index": i, "ledger": {"peers": n}, "seed": 1,
                                            "out": str(tmp / run), **((extra or {}).get(i, {}))}))
                 p = subprocess.Popen([sys.executable, "-m", "ledger", "--config", str(cfg)], start_new_session=True,
                                      env=child_env(),
