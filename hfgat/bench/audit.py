@@ -15,7 +15,7 @@ import msgpack
 import zenoh
 
 from compliance.entry import critical_event
-from ledger import records
+from hfgat import records
 from ledger.audit import audit_salt, build_log
 from hfgat.dht_wire import record_to_wire
 from ledger.peer import STH_INTERVAL_S
