@@ -12,8 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from hfgat import wire
+from hfgat.control import ControlKey
 from hfgat.errors import WireError
 from hfgat.membership import LedgerMembership
+from hfgat.pki import load_identity, uav_cn
 from hfgat.keys import Keys
 from hfgat.regions import first_coordinator, region_of
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
@@ -111,6 +113,12 @@ class AgentConfig:
     """UAVs in this UAV's region"""
     idle_timeout_s: float = 900.0
     """exit if no observation arrives for this long after the first"""
+    identity: str = ""
+    """an enrolled identity's directory (hfgat enroll): mutual TLS on every link, and its key signs
+    this UAV's critical events (instead of the key the run seed derives)"""
+    control_pub: str = ""
+    """the public key (hex) that signs the world's done: with it the UAV ends when the
+    mission does (a UAV on its own host, ``hfgat uav``); without, its launcher stops it"""
     ledger: LedgerMembership = LedgerMembership()
     """the run's ledger (none by default): critical events go to peer uav mod its peers,
     and its ordered decisions (a region's new coordinator) take effect here"""
@@ -241,6 +249,17 @@ class Agent:
                            self.malformed, report, round(l1, 4), round(l2, 4), bool(reflexive), risks, rrisks)
 
 
+def _on_done(raw: bytes, control, stop, agent: Agent) -> None:
+    """The world's signed done ends this UAV; anything else on the key is counted."""
+    try:
+        wire.decode(raw, wire.Done, verify=control)
+        stop.set()
+    except WireError:
+        agent.malformed += 1
+    except Exception:                   # a callback never raises into Zenoh
+        agent.malformed += 1
+
+
 def main(cfg: AgentConfig) -> int:
     """Process entry point (called in a fresh child forked from the preloaded server)."""
     die_with_parent()
@@ -261,9 +280,10 @@ def main(cfg: AgentConfig) -> int:
 
     from compliance.entry import NonCompliant, critical_event
 
-    ukey = uav_key(cfg.seed, cfg.uav)
+    ident = load_identity(cfg.identity, cn=uav_cn(cfg.uav), run=cfg.run) if cfg.identity else None
+    ukey = ident.signing_key() if ident is not None else uav_key(cfg.seed, cfg.uav)
     inbox: queue.SimpleQueue = queue.SimpleQueue()
-    with zenoh.open(client_config(list(cfg.connect))) as session:
+    with zenoh.open(client_config(list(cfg.connect), ident)) as session:
         sub = session.declare_subscriber(keys.obs(cfg.uav), lambda s: inbox.put(s.payload.to_bytes()))
         pub = session.declare_publisher(keys.act(cfg.uav), congestion_control=zenoh.CongestionControl.BLOCK)
         token = session.liveliness().declare_token(keys.alive("uav", cfg.uav))
@@ -283,6 +303,10 @@ def main(cfg: AgentConfig) -> int:
             # ordered decisions that concern this UAV: its region's coordinator
             subs.append(session.declare_subscriber(keys.ledger_ordered("*"),
                                                       lambda s: ledger_inbox.put(s.payload.to_bytes())))
+        if cfg.control_pub:
+            control = ControlKey(keys.base, cfg.control_pub)
+            subs.append(session.declare_subscriber(keys.ctl_done, lambda s: _on_done(s.payload.to_bytes(), control,
+                                                                                      stop, agent)))
         last = None
         last_action = None
         ticks = TickFilter(1.0 / cfg.decision_dt, time.monotonic())

@@ -10,8 +10,9 @@ from agents.features import EXPERIENCE, POS_WEIGHT
 from agents.privacy import POSITION_EPSILON
 from fedmath.aggregate import AGGREGATIONS, SERVER_LR
 
+from . import roles
 from .errors import ConfigError, RunError
-from .options import check_checkpoint, check_int, check_number, check_out_dir, finite_float
+from .options import check_checkpoint, check_int, check_out_dir, finite_float
 
 
 class _Parser(argparse.ArgumentParser):
@@ -54,6 +55,9 @@ def _run_args(p: argparse.ArgumentParser) -> None:
                    help=f"local steps on 32 windows drawn from a reservoir of N (32-4096, default {EXPERIENCE}) "
                         "sampled over the whole mission; 0: on the last 32")
     p.add_argument("--ledger-peers", type=int, default=0, help="ledger peer processes (4-10; 0: none)")
+    p.add_argument("--secure", action="store_true",
+                   help="enrol every process (OUT/identity): mutual TLS on every link, access control at the "
+                        "routers (each process may send only in its own name), enrolled signing keys")
     p.add_argument("--ledger-forkers", type=int, default=0,
                    help="of them, this many Byzantine: each signs a second event on the same self-parent every "
                         "fifth event and gives it to one peer (fewer than a third of the peers)")
@@ -72,34 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/train", help="directory of metrics and the learning curve")
     t.add_argument("--checkpoint", default="", help="where to write the checkpoint (default: OUT/hfgat.pt)")
-    lp = sub.add_parser("ledger-peer", help="run one ledger peer (e.g. on another host)")
-    lp.add_argument("--run", required=True, help="run id (key-expression root)")
-    lp.add_argument("--connect", action="append", required=True, help="Zenoh router endpoint, e.g. tcp/10.0.0.2:7447")
-    lp.add_argument("--index", type=int, required=True, help="this peer's index in the membership")
-    lp.add_argument("--peers", type=int, required=True, help="number of members (4-10)")
-    lp.add_argument("--seed", type=int, default=0, help="run seed (the members' identities)")
-    lp.add_argument("--gossip-ms", type=finite_float, default=1000.0,
-                    help="gossip period while idle (default 1000, as in runs)")
-    lp.add_argument("--busy-gossip-ms", type=finite_float, default=5.0,
-                    help="gossip period while a decision waits for its order (default 5, as in runs)")
-    lp.add_argument("--gossip", default="relay", help="relay (default) or push (the baseline gossip)")
-    lp.add_argument("--relay-stall-ms", type=finite_float, default=10.0,
-                    help="relay: a busy peer that hears no event this long (x 1-2) bridges the chain")
-    lp.add_argument("--sth-interval-s", type=finite_float, default=None,
-                    help="seconds between this log's co-signed tree heads (default 1, as in runs)")
-    lp.add_argument("--out", default="", help="directory for the peer's results at exit")
-    lp.add_argument("--key-file", default="", help="this peer's Ed25519 private key (hfgat ledger-keys); default: "
-                                                   "derived from --seed, which lets whoever knows the seed sign as any peer")
-    lp.add_argument("--members", default="", help="with --key-file: JSON list of every member's public key (hex, "
-                                                  "index order), e.g. the members.json of hfgat ledger-keys")
-    lp.add_argument("--uav-keys", default="", help="JSON list of the UAVs' public keys (hex, by UAV id): a critical "
-                                                   "event is taken only if signed by its UAV's (hfgat run writes "
-                                                   "ledger/uavs.json); default: any key")
-    lp.add_argument("--authority-keys", default="", help="JSON list of the regions' public keys (hex): a decision is "
-                                                         "taken only if its region signed it; default: any decision")
-    lk = sub.add_parser("ledger-keys", help="make the Ed25519 keys of a ledger membership (for peers on several hosts)")
-    lk.add_argument("--peers", type=int, required=True, help="number of members (4-10)")
-    lk.add_argument("--out", required=True, help="directory for peer<I>.pem (mode 600) and members.json")
+    roles.add_parsers(sub)
     au = sub.add_parser("audit", help="audit records of critical events")
     aus = au.add_subparsers(dest="audit", required=True, parser_class=_Parser)
     av_ = aus.add_parser("verify", help="check a record offline: signature, proof, inclusion, co-signed tree head")
@@ -216,7 +193,7 @@ def _cmd_run(a) -> int:
                       fl=not a.no_fl, byzantine=a.byzantine, attack=a.attack, aggregation=a.aggregation, dp=a.dp,
                       privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers,
                       ledger_forkers=a.ledger_forkers, ledger_sth_interval=a.ledger_sth_interval,
-                      server_lr=a.server_lr,
+                      server_lr=a.server_lr, secure=a.secure,
                       fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
     launcher = Launcher(opts)
     res = launcher.run()
@@ -253,64 +230,6 @@ def _cmd_train(a) -> int:
                               "existing directory (or in --out)")
         check_out_dir(ck.parent, "--checkpoint")
     train(a.out, a.budget, a.seed, a.checkpoint or None)
-    return 0
-
-
-def _cmd_ledger_peer(a) -> int:
-    from ledger.peer import PeerConfig, main as peer_main, validate_config
-    from sim_world.spec import MAX_SEED
-
-    from .identity import key_list_file
-    from .keys import Keys
-    from .membership import LedgerMembership
-
-    Keys(a.run)
-    if a.gossip_ms <= 0 or a.busy_gossip_ms <= 0:
-        raise ConfigError(f"--gossip-ms and --busy-gossip-ms: expected > 0 (got {a.gossip_ms}, {a.busy_gossip_ms})")
-    for opt in ("gossip_ms", "busy_gossip_ms", "relay_stall_ms"):
-        # a period beyond an hour is no gossip at all (and sleeps of 1e300 s overflow)
-        check_number(getattr(a, opt), "--" + opt.replace("_", "-"), 0, 3_600_000, lo_open=True, what="milliseconds")
-    check_int(a.seed, "--seed", 0, MAX_SEED, "a seed")
-    if a.out:
-        check_out_dir(a.out)
-    ledger = LedgerMembership(a.peers, key_list_file(a.members, "--members") if a.members else (),
-                              key_list_file(a.authority_keys, "--authority-keys") if a.authority_keys else ())
-    cfg = PeerConfig(a.run, tuple(a.connect), a.index, ledger, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
-                     gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file, uav_keys=a.uav_keys,
-                     **({} if a.sth_interval_s is None else {"sth_interval_s": a.sth_interval_s}))
-    validate_config(cfg)
-    return peer_main(cfg)
-
-
-def _cmd_ledger_keys(a) -> int:
-    """Fresh keys for a membership: each peer's private key in its own file (PEM, readable
-    by its owner only), every public key in members.json (what the peers' --members, the
-    processes' ledger.peer_keys and hfgat audit --peers take)."""
-    import json
-    import os
-    from pathlib import Path
-
-    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
-    from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat
-
-    from .identity import public_bytes
-
-    if not 4 <= a.peers <= 10:
-        raise ConfigError(f"--peers: expected 4 to 10 (got {a.peers})")
-    out = Path(a.out)
-    check_out_dir(out)
-    if any((out / f"peer{i}.pem").exists() for i in range(a.peers)):
-        raise ConfigError(f"--out: {out} already holds peer keys; not overwritten")
-    out.mkdir(parents=True, exist_ok=True)
-    pubs = []
-    for i in range(a.peers):
-        key = Ed25519PrivateKey.generate()
-        fd = os.open(out / f"peer{i}.pem", os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "wb") as f:
-            f.write(key.private_bytes(Encoding.PEM, PrivateFormat.PKCS8, NoEncryption()))
-        pubs.append(public_bytes(key).hex())
-    (out / "members.json").write_text(json.dumps(pubs, indent=1) + "\n")
-    print(f"{a.peers} peer keys in {out} (peer0.pem .. peer{a.peers - 1}.pem), public keys in {out / 'members.json'}")
     return 0
 
 
@@ -570,13 +489,13 @@ def main(argv: list[str] | None = None) -> int:
 
     os.environ.pop(PARENT_ENV, None)     # ours to give our own children, not to inherit
     args = build_parser().parse_args(argv)
-    if args.cmd not in ("run", "ledger-peer"):
+    if args.cmd not in ("run", *roles.COMMANDS):
         # a benchmark stopped with SIGTERM closes its networks as on Ctrl-C (its finally
         # blocks run); run and ledger-peer handle both signals themselves
         signal.signal(signal.SIGTERM, _interrupted)
     try:
         return {"run": _cmd_run, "scenarios": _cmd_scenarios, "train": _cmd_train, "audit": _cmd_audit,
-                "ledger-peer": _cmd_ledger_peer, "ledger-keys": _cmd_ledger_keys, "bench": _cmd_bench}[args.cmd](args)
+                "bench": _cmd_bench, **roles.COMMANDS}[args.cmd](args)
     except ConfigError as exc:
         print(f"hfgat: error: {exc}", file=sys.stderr)
         return 2

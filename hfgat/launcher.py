@@ -24,17 +24,18 @@ from .errors import RunError, WireError
 from .guard import CallbackErrors
 from .config import to_dict
 from .keys import Keys
+from .enroll import enroll
 from .membership import LedgerMembership
+from .pki import ledger_cn, load_identity, region_cn, router_cn, uav_cn
+from .roles import agent_config, initial_head, server_config
 from .run_options import RunOptions
-from .regions import members as region_members, region_count, region_of
+from .regions import region_count
 from .proc import SignalRelay, child_env, cpu_s, pss_mb, send_signal
 from .progress import ProgressBar
 
 UAVS_PER_ROUTER = 250
 
 
-SPEED_LIMIT_FACTOR = 1.25
-"""the speed limit UAVs prove at critical events, times the airframe's speed cap"""
 
 
 @dataclass
@@ -110,6 +111,8 @@ class Launcher:
         self.malformed = 0
         """control messages and liveliness tokens dropped here (bad, unsigned or unknown)"""
         self.errors = CallbackErrors("launcher")
+        self.enrolled = None
+        """the run's deployment when --secure (hfgat.pki.Deployment; its identities under OUT/identity)"""
 
     # ------------------------------------------------------------ messages
     def _on_alive(self, sample) -> None:
@@ -171,8 +174,10 @@ class Launcher:
             if self.stop.is_set():
                 raise KeyboardInterrupt
             port = free_port()
-            ep = tcp_endpoint("127.0.0.1", port)
+            ep = tcp_endpoint("127.0.0.1", port, secure=self.enrolled is not None)
             args = ["-m", "hfgat.router", "--listen", ep, "--run", self.run_id, "--id", str(i)]
+            if self.enrolled is not None:
+                args += ["--identity", self._identity(router_cn(i))]
             if endpoints:
                 args += ["--connect", endpoints[0]]
             self._popen("router", i, args)
@@ -253,28 +258,23 @@ class Launcher:
 
     def _start_regional_servers(self, endpoints: list[str]) -> set[tuple[str, str]]:
         """An active and a standby server per region, each its own process."""
-        from agents.agent import DEFAULT_CHECKPOINT
-        from agents.tgat import HFGATModel
-
-        model, _ = HFGATModel.load(self.opts.checkpoint or DEFAULT_CHECKPOINT)
-        head = model.local.head[-1]
-        theta0 = [float(v) for v in list(head.weight.detach().ravel()) + list(head.bias.detach().ravel())]
-        rs = self.spec.world.region_size
+        theta0 = initial_head(self.opts.checkpoint)
         regions = self._regions
         tokens = set()
         for r in range(regions):
             for k in range(2):
-                cfg = {"run": self.run_id, "connect": endpoints[:1], "region": r, "index": k,
-                       "members": region_members(r, self.spec.uavs, rs),
-                       "theta0": theta0, "out": str(self.out / "regions"), "aggregation": self.opts.aggregation,
-                       "dp": self.opts.dp, "eta": self.opts.server_lr, "regions": regions, "ledger": to_dict(self._ledger),
-                       "seed": self.spec.seed, "control_pub": self.control.public_hex}
+                cfg = server_config(self.spec, self.opts, r, k, self.run_id, endpoints[:1], self._ledger, theta0,
+                                    str(self.out / "regions"), self.control.public_hex, self._identity(region_cn(r, k)))
                 path = self.out / f"region{r}.{k}.json"
                 path.write_text(json.dumps(cfg))
                 c = self._popen("region", r * 10 + k, ["-m", "regional_server", "--config", str(path)])
                 c.label = f"{r}.{k}"
                 tokens.add(("region", f"{r}.{k}"))
         return tokens
+
+    def _identity(self, cn: str) -> str:
+        """The identity directory of process ``cn`` ("" without --secure)."""
+        return str(self.out / "identity" / cn) if self.enrolled is not None else ""
 
     @property
     def _n_routers(self) -> int:
@@ -294,6 +294,8 @@ class Launcher:
         n, seed = self.opts.ledger_peers, self.spec.seed
         if not n:
             return LedgerMembership()
+        if self.enrolled is not None:
+            return LedgerMembership(n, tuple(self.enrolled.peer_keys()), self.enrolled.authorities)
         return LedgerMembership(n, tuple(public_bytes(peer_key(seed, i)).hex() for i in range(n)),
                                 tuple(public_bytes(region_key(seed, r)).hex() for r in range(self._regions)))
 
@@ -306,7 +308,8 @@ class Launcher:
         # the UAVs' keys: a peer takes a critical event only if signed by its UAV's key,
         # and hfgat audit verify checks a record's key against them
         uavs = self.out / "ledger" / "uavs.json"
-        uavs.write_text(json.dumps([public_bytes(uav_key(self.spec.seed, u)).hex() for u in range(self.spec.uavs)]))
+        uavs.write_text(json.dumps(self.enrolled.uav_keys() if self.enrolled is not None else
+                                   [public_bytes(uav_key(self.spec.seed, u)).hex() for u in range(self.spec.uavs)]))
         for i in range(self.opts.ledger_peers):
             path = self.out / f"ledger{i}.json"
             path.write_text(json.dumps({"run": self.run_id, "connect": endpoints[:1], "index": i,
@@ -314,7 +317,9 @@ class Launcher:
                                         "behaviour": "fork" if i in self._forkers() else "honest",
                                         **({} if self.opts.ledger_sth_interval is None
                                            else {"sth_interval_s": self.opts.ledger_sth_interval}),
-                                        "out": str(self.out / "ledger")}))
+                                        "out": str(self.out / "ledger"), "identity": self._identity(ledger_cn(i)),
+                                        **({"key_file": str(Path(self._identity(ledger_cn(i))) / "key.pem")}
+                                           if self.enrolled is not None else {})}))
             self._popen("ledger", i, ["-m", "ledger", "--config", str(path)])
             tokens.add(("ledger", str(i)))
         return tokens
@@ -358,8 +363,6 @@ class Launcher:
         import zenoh
 
         from agents import server
-        from agents.agent import AgentConfig
-        from agents.controller import ControllerParams
 
         from .zconf import client_config
 
@@ -378,7 +381,6 @@ class Launcher:
                 self.cond.notify_all()
 
         signals = SignalRelay(_interrupt)
-        rs = spec.world.region_size
         self.expected_tokens = ({("world", "0")} | {("uav", str(i)) for i in range(n)}
                                 | {("router", str(i)) for i in range(self._n_routers)}
                                 | {("ledger", str(i)) for i in range(opts.ledger_peers)}
@@ -386,14 +388,21 @@ class Launcher:
         try:
             self._say(f"hfgat run {self.run_id}: {spec.scenario}, {n} UAVs, {spec.duration:.0f} s, "
                       f"clock {opts.clock}, seed {spec.seed}, stack {opts.stack if opts.avoid else 'goal-seeking (no avoidance)'}")
+            if opts.secure:
+                self.enrolled = enroll(str(self.out / "identity"), self.run_id, n, self._regions, opts.ledger_peers,
+                                       self._n_routers)
+                self._say(f"  enrolled {len(self.enrolled.members)} identities under {self.out / 'identity'}: "
+                          f"mutual TLS and access control")
             endpoints = self._start_routers()
-            session = zenoh.open(client_config(endpoints[:1]))
+            operator = load_identity(self._identity("operator")) if opts.secure else None
+            session = zenoh.open(client_config(endpoints[:1], operator))
             g = self.errors.guard
             subs = [session.liveliness().declare_subscriber(self.keys.alive_all, g("alive", self._on_alive), history=True),
                     session.declare_subscriber(self.keys.ctl_progress, g("progress", self._on_ctl)),
                     session.declare_subscriber(self.keys.ctl_done, g("done", self._on_ctl))]
             world_cfg = {"run": self.run_id, "connect": endpoints[:1], "spec": spec.to_dict(), "out": str(self.out),
-                         "clock": opts.clock, "ledger": to_dict(self._ledger), "control_key": self.control.private_hex}
+                         "clock": opts.clock, "ledger": to_dict(self._ledger), "control_key": self.control.private_hex,
+                         "identity": self._identity("world")}
             _write_private(self.out / "world.json", json.dumps(world_cfg))
             self._write_state("starting", endpoints)
             self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
@@ -403,26 +412,13 @@ class Launcher:
             for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
                 os.environ.setdefault(var, "1")
             ctx = server.context()
-            cparams = ControllerParams(cruise_speed=sc.cruise_speed, v_max=spec.dynamics.v_max, planar=sc.planar)
-            boxes = tuple(tuple(float(v) for v in b) for b in sc.boxes)
             log_path = str(self.out / "logs" / "uavs.log")
             self._say(f"  starting {len(endpoints)} router(s), the world and {n} UAV processes")
             for i in range(n):
                 if self.stop.is_set():
                     raise KeyboardInterrupt
-                members = region_members(region_of(i, rs), n, rs)
-                cfg = AgentConfig(run=self.run_id, uav=i, connect=(endpoints[i % len(endpoints)],), seed=spec.seed,
-                                  boxes=boxes, controller=cparams, avoid=opts.avoid, stack=opts.stack, n_uavs=n,
-                                  region_size=rs, privacy_epsilon=opts.privacy_epsilon, checkpoint=opts.checkpoint,
-                                  decision_dt=1.0 / spec.world.decision_hz, fl=self.fl, dp=opts.dp,
-                                  privacy_budget=opts.privacy_budget, attack=opts.attack if i in self.byzantine else "",
-                                  byzantine_in_region=sum(1 for u in members if u in self.byzantine),
-                                  region_members=len(members),
-                                  ledger=self._ledger,
-                                  altitude_cap_m=spec.world.altitude_cap_m,
-                                  geofence_margin_m=spec.world.geofence_margin_m,
-                                  speed_limit_m_s=SPEED_LIMIT_FACTOR * spec.dynamics.v_max,
-                                  fl_pos_weight=opts.fl_pos_weight, fl_experience=opts.fl_experience)
+                cfg = agent_config(spec, opts, i, self.run_id, (endpoints[i % len(endpoints)],), self._ledger,
+                                   self._identity(uav_cn(i)), frozenset(self.byzantine), sc)
                 c = Child("uav", i, server.spawn(ctx, cfg, log_path))
                 self.children.append(c)
                 self.uav_children[i] = c

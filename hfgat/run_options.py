@@ -72,6 +72,9 @@ class RunOptions:
     """of them, Byzantine peers that fork (the last ones by index; fewer than a third)"""
     ledger_sth_interval: float | None = None
     """seconds between a ledger log's co-signed tree heads (None: ``PeerConfig``'s default)"""
+    secure: bool = False
+    """enrol every process of the run (``hfgat enroll``, under OUT/identity): mutual TLS on
+    every link, the routers' access control, and enrolled keys instead of seed-derived ones"""
 
     @property
     def learned(self) -> bool:

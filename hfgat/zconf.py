@@ -39,19 +39,35 @@ def lean_runtime() -> None:
     os.environ.setdefault("ZENOH_RUNTIME", LEAN_RUNTIME)
 
 
-def client_config(connect: list[str]) -> "zenoh.Config":
+def _secure(conf: "zenoh.Config", identity, listen: bool) -> None:
+    """Mutual TLS with ``identity`` (a ``hfgat.pki.Identity``) on every link, and no
+    other protocol: a process without the deployment's certificate cannot connect."""
+    conf.insert_json5("transport/link/tls", json.dumps(identity.tls(listen)))
+    conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+
+
+def client_config(connect: list[str], identity=None) -> "zenoh.Config":
     conf = _base("client")
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if identity is not None:
+        _secure(conf, identity, listen=False)
     return conf
 
 
-def router_config(listen: list[str], connect: list[str] = (), lease_ms: int | None = None) -> "zenoh.Config":
+def router_config(listen: list[str], connect: list[str] = (), lease_ms: int | None = None, identity=None,
+                  access_control: dict | None = None) -> "zenoh.Config":
+    """A router's config; with ``identity``, mutual TLS on every link and, with
+    ``access_control`` (``hfgat.acl``), Zenoh's access control on what its links send."""
     conf = _base("router")
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    if identity is not None:
+        _secure(conf, identity, listen=True)
+    if access_control is not None:
+        conf.insert_json5("access_control", json.dumps(access_control))
     return conf
 
 
@@ -62,8 +78,9 @@ def free_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def tcp_endpoint(host: str, port: int) -> str:
-    return f"tcp/{host}:{port}"
+def tcp_endpoint(host: str, port: int, secure: bool = False) -> str:
+    """A TCP endpoint, or with ``secure`` the TLS one on the same port."""
+    return f"{'tls' if secure else 'tcp'}/{host}:{port}"
 
 
 def wait_port(host: str, port: int, timeout: float) -> None:

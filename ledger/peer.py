@@ -29,6 +29,7 @@ from hfgat.fields import int_in
 from hfgat.identity import key_list_file, load_key, peer_key, public_bytes, public_keys
 from hfgat.keys import Keys
 from hfgat.membership import LedgerMembership
+from hfgat.pki import ledger_cn, load_identity
 from hfgat.proc import die_with_parent, install_stop_handlers
 
 from .chain_log import ChainLog
@@ -118,6 +119,8 @@ class PeerConfig:
     ledger/uavs.json): a critical event is taken only if signed by its UAV's key. "" :
     any key the submission carries (UAVs not known in advance; the record then proves
     only that its key's holder signed it)"""
+    identity: str = ""
+    """an enrolled identity's directory (hfgat enroll): mutual TLS on every link"""
     key_file: str = ""
     """this peer's Ed25519 private key (PEM or 32 raw bytes), with ``ledger.peer_keys``;
     "" : derived from ``seed``"""
@@ -324,7 +327,8 @@ def main(cfg: PeerConfig) -> int:
     die_with_parent()
     stop = install_stop_handlers()
     keys = Keys(cfg.run)
-    with zenoh.open(client_config(list(cfg.connect))) as session:
+    ident = load_identity(cfg.identity, cn=ledger_cn(cfg.index), run=cfg.run) if cfg.identity else None
+    with zenoh.open(client_config(list(cfg.connect), ident)) as session:
         peer = LedgerPeer(cfg, session, keys)
         worker = threading.Thread(target=peer.work, args=(stop,), name="ledger-worker", daemon=True)
         worker.start()
@@ -359,6 +363,8 @@ def validate_config(cfg: PeerConfig) -> None:
     if cfg.behaviour not in ("honest", "fork"):
         raise ConfigError(f"behaviour: expected honest or fork (got {cfg.behaviour!r})")
     identity(cfg)
+    if cfg.identity:
+        load_identity(cfg.identity, cn=ledger_cn(cfg.index), run=cfg.run)
     if cfg.uav_keys:
         key_list_file(cfg.uav_keys, "uav_keys")
 

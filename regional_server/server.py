@@ -35,6 +35,7 @@ from hfgat.decisions import region_uav, sign_decision, submit, submit_peers
 from hfgat.identity import load_key, public_bytes, region_key
 from hfgat.keys import Keys
 from hfgat.membership import LedgerMembership
+from hfgat.pki import load_identity, region_cn
 from hfgat.proc import die_with_parent, install_stop_handlers
 
 from fedmath.aggregate import AGGREGATIONS, SERVER_LR, sequence_loss, threat_score
@@ -87,6 +88,11 @@ class ServerConfig:
     seed: int = 0
     """run seed: this region's authority key is derived from it (local runs)"""
     authority_key_file: str = ""
+    exit_at_done: bool = False
+    """end when the world's signed done arrives (a server on its own host, ``hfgat
+    region``); otherwise its launcher stops it"""
+    identity: str = ""
+    """an enrolled identity's directory (hfgat enroll): mutual TLS on every link"""
     """instead, this region's authority key from a file (PEM or 32 raw bytes)"""
     control_pub: str = ""
     """the run's control key (public, hex; hfgat.control): only a ctl/done signed with it
@@ -151,7 +157,9 @@ class RegionalServer:
             # the region's coordinator: when its process goes, propose the next live member
             self.subs.append(session.liveliness().declare_subscriber(keys.alive("uav", "*"),
                                                                      g("uav_alive", self._on_uav_alive), history=True))
+        if cfg.ledger.enabled or cfg.exit_at_done:
             # once the mission is over the UAV processes are stopped: that is no failure
+            # (and a server on its own host ends)
             self.subs.append(session.declare_subscriber(keys.ctl_done, g("done", self._on_done)))
         self.ordered_seen: set[bytes] = set()
         self.unordered: dict[bytes, float] = {}
@@ -462,13 +470,14 @@ def main(cfg: ServerConfig) -> int:
     keys = Keys(cfg.run)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    with zenoh.open(client_config(list(cfg.connect))) as session:
+    ident = load_identity(cfg.identity, cn=region_cn(cfg.region, cfg.index), run=cfg.run) if cfg.identity else None
+    with zenoh.open(client_config(list(cfg.connect), ident)) as session:
         srv = RegionalServer(cfg, session, keys)
         token = session.liveliness().declare_token(keys.alive("region", f"{cfg.region}.{cfg.index}"))
         last = {"threat": 0.0, "global": time.monotonic()}
         try:
             srv._publish_model()  # the initial model, version 0
-            while not stop.wait(0.1):
+            while not stop.wait(0.1) and not (cfg.exit_at_done and srv.mission_over.is_set()):
                 srv.tick(last)
         finally:
             (out / f"{srv.name}.json").write_text(json.dumps(srv.results(), indent=1))
@@ -477,7 +486,7 @@ def main(cfg: ServerConfig) -> int:
     return 0
 
 
-def _validate(cfg: ServerConfig) -> None:
+def validate_config(cfg: ServerConfig) -> None:
     if cfg.aggregation not in AGGREGATIONS:
         raise ConfigError(f"aggregation: expected one of {', '.join(AGGREGATIONS)} (got {cfg.aggregation!r})")
     parse_dp(cfg.dp)
@@ -487,6 +496,8 @@ def _validate(cfg: ServerConfig) -> None:
         raise ConfigError(f"ledger.authority_keys: one per region, and region {cfg.region} has none")
     if stream is not None and public_bytes(_authority(cfg)) != stream.authorities[cfg.region]:
         raise ConfigError(f"authority key of region {cfg.region} is not the one in ledger.authority_keys")
+    if cfg.identity:
+        load_identity(cfg.identity, cn=region_cn(cfg.region, cfg.index), run=cfg.run)
 
 
 def _authority(cfg: ServerConfig):
@@ -497,5 +508,5 @@ def _authority(cfg: ServerConfig):
 
 
 def cli(argv: list[str] | None = None) -> int:
-    cfg = config_file_cli("regional_server", "HF-GAT regional server", ServerConfig, argv, _validate)
+    cfg = config_file_cli("regional_server", "HF-GAT regional server", ServerConfig, argv, validate_config)
     return cfg if isinstance(cfg, int) else main(cfg)

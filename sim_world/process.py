@@ -24,6 +24,7 @@ from hfgat.errors import ConfigError, WireError
 from hfgat.guard import CallbackErrors
 from hfgat.keys import Keys
 from hfgat.membership import LedgerMembership
+from hfgat.pki import load_identity
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc, precision_recall,
                            truth_labels)
 from hfgat.proc import die_with_parent, install_stop_handlers
@@ -50,6 +51,12 @@ class WorldConfig:
     ledger: LedgerMembership = LedgerMembership()
     """the run's ledger (none by default): its ordered decisions (a region's new
     coordinator) take effect here"""
+    identity: str = ""
+    """an enrolled identity's directory (hfgat enroll): mutual TLS on every link"""
+    self_start_s: float = 0.0
+    """0: wait for the launcher's signed start. More: start without one (``hfgat world``,
+    UAVs on other hosts), at tick 0 once every UAV's liveliness token is there, or after
+    this many seconds with the UAVs that are"""
     control_key: str = ""
     """the run's control key (private, hex; hfgat.control): the world takes only a start
     signed with it and signs its progress and done ("": a world started by hand, which
@@ -355,11 +362,14 @@ def main(cfg: WorldConfig) -> int:
     keys = Keys(cfg.run)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    with zenoh.open(client_config(list(cfg.connect))) as session:
+    ident = load_identity(cfg.identity, cn="world", run=cfg.run) if cfg.identity else None
+    with zenoh.open(client_config(list(cfg.connect), ident)) as session:
         control = ControlKey.from_private(keys.base, cfg.control_key) if cfg.control_key else None
         link = Link(session, keys, world, cfg.ledger, control)
         token = session.liveliness().declare_token(keys.alive("world", 0))
         try:
+            if cfg.self_start_s > 0:
+                _self_start(link, world, stop, cfg.self_start_s)
             give_up = time.monotonic() + cfg.start_timeout_s
             with link.cond:
                 while link.start is None and not stop.is_set() and time.monotonic() < give_up:
@@ -389,6 +399,21 @@ def main(cfg: WorldConfig) -> int:
             token.undeclare()
             link.close()
     return 0
+
+
+def _self_start(link: Link, world: World, stop, wait_s: float) -> None:
+    """Start with the UAVs whose tokens are live once all are, or after ``wait_s``."""
+    give_up, said = time.monotonic() + wait_s, -1
+    with link.cond:
+        while not stop.is_set() and len(link.live_tokens) < world.n and time.monotonic() < give_up:
+            if len(link.live_tokens) != said:
+                said = len(link.live_tokens)
+                print(f"world: {said} of {world.n} UAVs live; waiting up to {give_up - time.monotonic():.0f} s",
+                      file=sys.stderr, flush=True)
+            link.cond.wait(0.5)
+        if link.live_tokens and link.start is None:
+            link.start = wire.Start("world", tuple(sorted(link.live_tokens)))
+            print(f"world: starting with {len(link.live_tokens)} of {world.n} UAVs", file=sys.stderr, flush=True)
 
 
 def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float) -> dict:
@@ -463,14 +488,16 @@ def risk_accuracy(link: Link, world: World, regional: bool = False) -> dict | No
             "label": f"neighbour within {radius} m within {horizon} s (ground truth)", **pr}
 
 
-def _validate(cfg: WorldConfig) -> None:
+def validate_config(cfg: WorldConfig) -> None:
     if cfg.clock not in ("lockstep", "realtime"):
         raise ConfigError(f"clock: expected lockstep or realtime (got {cfg.clock!r})")
     cfg.ledger.check()
     if cfg.control_key:
         ControlKey.from_private("check", cfg.control_key)
+    if cfg.identity:
+        load_identity(cfg.identity, cn="world", run=cfg.run)
 
 
 def cli(argv: list[str] | None = None) -> int:
-    cfg = config_file_cli("sim_world", "HF-GAT world process", WorldConfig, argv, _validate)
+    cfg = config_file_cli("sim_world", "HF-GAT world process", WorldConfig, argv, validate_config)
     return cfg if isinstance(cfg, int) else main(cfg)

@@ -1,0 +1,56 @@
+"""A swarm of per-role processes (issue 20): ``hfgat enroll``, then ``hfgat router``,
+``world``, ``uav`` and ``region``, each started on its own as it would be on its own host,
+over mutual TLS with the routers' access control. The world starts once the enrolled
+UAVs are live (one joins late), and every process ends by itself when the mission does.
+"""
+
+import json
+import subprocess
+import time
+
+import pytest
+
+from conftest import ROOT, hfgat_cmd, wait_for
+
+pytestmark = pytest.mark.slow
+
+
+def _start(log, *args):
+    return subprocess.Popen(hfgat_cmd(*args), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def test_per_role_processes_fly_a_mission_and_end_with_it(tmp_path):
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import free_port, wait_port
+
+    dep, out = tmp_path / "dep", tmp_path / "out"
+    enrol = subprocess.run(hfgat_cmd("enroll", "--run", "edge", "--uavs", "6", "--regions", "1", "--out", str(dep)),
+                           cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert enrol.returncode == 0, enrol.stderr
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    log = open(tmp_path / "processes.log", "wb")
+    router = _start(log, "router", "--listen", ep, "--identity", str(dep / "router-0"))
+    procs = []
+    try:
+        wait_port("127.0.0.1", port, 20)
+        common = ["--connect", ep, "--scenario", "crossing"]
+        world = _start(log, "world", *common, "--identity", str(dep / "world"), "--duration", "15",
+                       "--out", str(out / "world"), "--wait-s", "90")
+        procs = [_start(log, "region", *common, "--region", "0", "--index", str(k), "--identity",
+                        str(dep / f"region-0-{k}"), "--out", str(out / "regions")) for k in (0, 1)]
+        procs += [_start(log, "uav", *common, "--id", str(i), "--identity", str(dep / f"uav-{i}")) for i in range(5)]
+        time.sleep(3.0)                 # UAV 5 joins a world that is already waiting
+        procs.append(_start(log, "uav", *common, "--id", "5", "--identity", str(dep / "uav-5")))
+        assert world.wait(240) == 0
+        wait_for(lambda: all(p.poll() is not None for p in procs), 30, "every UAV and server to end with the mission")
+        assert [p.returncode for p in procs] == [0] * len(procs)
+    finally:
+        stop_processes([router, *procs])
+        log.close()
+    res = json.loads((out / "world" / "world_results.json").read_text())
+    assert res["end_reason"] == "duration" and res["collision_rate"] == 0.0
+    assert res["observations_answered"] == res["observations_published"] == 6 * res["ticks"]
+    assert "starting with 6 of 6 UAVs" in (tmp_path / "processes.log").read_text()
+    server = json.loads((out / "regions" / "region0.0.json").read_text())
+    assert sum(server["accepted"].values()) > 0          # the UAVs' model updates reached their server
