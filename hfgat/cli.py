@@ -151,6 +151,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="results file name (NAME.json, NAME.png; default ledger-audit-peers, with "
                          "--sth-intervals ledger-audit-sth)")
     la.add_argument("--out", default="bench/results")
+    bo = bs.add_parser("boards", help="per-role processes across network namespaces (boards) with bandwidth "
+                                      "limits and loss on one board: each board's traffic (root)")
+    bo.add_argument("--boards", type=int, default=3)
+    bo.add_argument("--uavs-per-board", type=int, default=2)
+    bo.add_argument("--kbit", type=int, default=2000, help="each board's link, kbit/s each way (tbf)")
+    bo.add_argument("--loss", type=finite_float, default=5.0, help="percent of packets the last board loses")
+    bo.add_argument("--duration", type=finite_float, default=20.0)
+    bo.add_argument("--out", default="bench/results")
     ag = bs.add_parser("aggregate", help="trimmed mean of 50 x 100 000: compiled kernel vs numpy sort")
     ag.add_argument("--reps", type=int, default=50)
     ag.add_argument("--out", default="bench/results")
@@ -408,6 +416,18 @@ def _cmd_bench(a) -> int:
         from .bench.audit import ledger_audit_sweep
 
         ledger_audit_sweep(a.out, counts, a.events, a.repeats, a.name or "ledger-audit-peers")
+        return 0
+    if a.bench == "boards":
+        check_int(a.boards, "--boards", 3, 20, "boards")
+        check_int(a.uavs_per_board, "--uavs-per-board", 1, 50, "UAVs")
+        check_int(a.kbit, "--kbit", 64, 10_000_000, "kbit/s")
+        if not (0 <= a.loss <= 50 and 1 <= a.duration <= 3600):
+            raise ConfigError(f"bench boards: expected --loss 0-50 and --duration 1-3600 (got {a.loss}, {a.duration})")
+        from pathlib import Path
+
+        from .bench.boards import run_boards
+
+        run_boards(Path(a.out), a.boards, a.uavs_per_board, a.kbit, a.loss, a.duration)
         return 0
     if a.bench == "aggregate":
         if a.reps < 1:

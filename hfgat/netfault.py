@@ -9,6 +9,7 @@ Everything a context manager creates is removed when it exits, also on failure, 
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 import shutil
@@ -81,9 +82,37 @@ class Host:
     ns: str
     addr: str
     gateway: str
+    outer: str = ""
+    """the veth end in this namespace"""
+    inner: str = ""
+    """the veth end in the host's namespace"""
 
     def cmd(self, *argv: str) -> list[str]:
         return ["ip", "netns", "exec", self.ns, *argv]
+
+    def traffic(self) -> dict:
+        """Bytes and packets the host sent and received so far (its veth's counters)."""
+        p = _run("ip", "-s", "-j", "link", "show", self.outer)
+        stats = json.loads(p.stdout)[0]["stats64"]
+        # the outer end receives what the host sends
+        return {"sent_bytes": stats["rx"]["bytes"], "received_bytes": stats["tx"]["bytes"],
+                "sent_packets": stats["rx"]["packets"], "received_packets": stats["tx"]["packets"]}
+
+
+@contextmanager
+def rate_limit(h: Host, kbit: int, burst_kbit: int = 64, latency_ms: int = 100):
+    """A token-bucket limit (tbf) of ``kbit`` kbit/s each way on host ``h``'s link, as a
+    board's radio link would have; removed on exit."""
+    if not 8 <= kbit <= 10_000_000:
+        raise ValueError(f"kbit must be in [8, 10000000] (got {kbit})")
+    tbf = ["tbf", "rate", f"{kbit}kbit", "burst", f"{burst_kbit}kbit", "latency", f"{latency_ms}ms"]
+    _run("tc", "qdisc", "add", "dev", h.outer, "root", *tbf)
+    try:
+        _run("tc", "qdisc", "add", "dev", h.inner, "root", *tbf, ns=h.ns)
+        yield h
+    finally:
+        _run("tc", "qdisc", "del", "dev", h.outer, "root", check=False)
+        _run("tc", "qdisc", "del", "dev", h.inner, "root", ns=h.ns, check=False)
 
 
 @contextmanager
@@ -106,7 +135,7 @@ def host(index: int = 1):
         _run("ip", "addr", "add", f"{addr}/30", "dev", b, ns=ns)
         _run("ip", "link", "set", b, "up", ns=ns)
         _run("ip", "link", "set", "lo", "up", ns=ns)
-        yield Host(ns, addr, gw)
+        yield Host(ns, addr, gw, a, b)
     finally:
         if made_link:
             _run("ip", "link", "del", a, check=False)

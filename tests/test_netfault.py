@@ -103,3 +103,41 @@ def test_ingress_loss_rejects_a_bad_share():
     with pytest.raises(ValueError, match="percent"):
         with netfault.ingress_loss(120.0):
             pass
+
+
+def _links():
+    out = subprocess.run(["ip", "-o", "link", "show"], capture_output=True, text=True).stdout
+    return [line.split(":")[1].strip() for line in out.splitlines() if f" {netfault.PREFIX}a" in line]
+
+
+@needs_netfault
+@pytest.mark.slow
+def test_per_role_uavs_on_three_boards_fly_through_rate_limits_and_loss(tmp_path):
+    """Issue 20, item 5: the router, the world and the servers on the base station, one
+    UAV on each of three boards (network namespaces behind 2 Mbit/s token buckets, the
+    last also losing 5 % of what it receives), every process started alone with its
+    identity. The mission ends collision-free with every observation answered, each
+    board's traffic is in the results, and nothing of the network is left."""
+    from hfgat.bench.boards import run_boards
+
+    before = _ours(), _links()
+    doc = run_boards(tmp_path, boards=3, uavs_per_board=1, kbit=2000, loss_percent=5.0, duration=10.0)
+    assert doc["targets"] == {"collision_free": True, "every_observation_answered": True,
+                              "every_process_ended_by_itself": True}, doc
+    traffic = doc["board_traffic"]
+    assert [b["uavs"] for b in traffic] == [[0], [1], [2]]
+    assert all(b["sent_bytes"] > 10_000 and b["received_bytes"] > 10_000 for b in traffic)
+    assert (tmp_path / "boards.png").stat().st_size > 0
+    assert (_ours(), _links()) == before
+
+
+@needs_netfault
+def test_a_failed_board_run_leaves_no_namespace_or_rule(tmp_path):
+    """The world refuses a scenario it cannot load and exits at once: the run reports it,
+    and the namespaces, qdiscs and nftables tables are gone all the same."""
+    from hfgat.bench.boards import run_boards
+
+    before = _ours(), _links()
+    doc = run_boards(tmp_path, boards=3, uavs_per_board=1, duration=5.0, scenario="no-such-scenario")
+    assert doc["exit_codes"]["world"] == 2 and doc["targets"]["collision_free"] is False
+    assert (_ours(), _links()) == before
