@@ -159,6 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
     bo.add_argument("--loss", type=finite_float, default=5.0, help="percent of packets the last board loses")
     bo.add_argument("--duration", type=finite_float, default=20.0)
     bo.add_argument("--out", default="bench/results")
+    se = bs.add_parser("security", help="what mutual TLS and access control cost per message and per decision")
+    se.add_argument("--repeats", type=int, default=2)
+    se.add_argument("--uavs", type=int, default=10)
+    se.add_argument("--duration", type=finite_float, default=20.0)
+    se.add_argument("--out", default="bench/results")
     ag = bs.add_parser("aggregate", help="trimmed mean of 50 x 100 000: compiled kernel vs numpy sort")
     ag.add_argument("--reps", type=int, default=50)
     ag.add_argument("--out", default="bench/results")
@@ -428,6 +433,15 @@ def _cmd_bench(a) -> int:
         from .bench.boards import run_boards
 
         run_boards(Path(a.out), a.boards, a.uavs_per_board, a.kbit, a.loss, a.duration)
+        return 0
+    if a.bench == "security":
+        check_int(a.repeats, "--repeats", 1, 20, "repeats")
+        check_int(a.uavs, "--uavs", 2, 200, "UAVs")
+        if not 1 <= a.duration <= 3600:
+            raise ConfigError(f"bench security: expected --duration 1-3600 (got {a.duration})")
+        from .bench.security import security
+
+        security(a.out, repeats=a.repeats, uavs=a.uavs, duration=a.duration)
         return 0
     if a.bench == "aggregate":
         if a.reps < 1:

@@ -103,6 +103,8 @@ def add_parsers(sub) -> None:
     ro.add_argument("--identity", help="this router's directory from hfgat enroll")
     ro.add_argument("--run", help="run id (without --identity)")
     ro.add_argument("--id", type=int, default=0, help="router index (without --identity)")
+    ro.add_argument("--no-access-control", action="store_true",
+                    help="with --identity: mutual TLS only (to measure what access control costs; not for a deployment)")
     lp = sub.add_parser("ledger-peer", help="run one ledger peer (e.g. on another host)")
     lp.add_argument("--run", help="run id (key-expression root; with --identity: the deployment's)")
     lp.add_argument("--connect", action="append", required=True, help="Zenoh router endpoint, e.g. tcp/10.0.0.2:7447")

@@ -16,7 +16,7 @@ from .keys import Keys
 from .proc import die_with_parent, install_stop_handlers
 
 
-def main(listen: list[str], connect: list[str], run: str, ident: int, identity=None) -> int:
+def main(listen: list[str], connect: list[str], run: str, ident: int, identity=None, enforce: bool = True) -> int:
     import zenoh
 
     from .acl import access_control
@@ -25,7 +25,7 @@ def main(listen: list[str], connect: list[str], run: str, ident: int, identity=N
     die_with_parent()
     stop = install_stop_handlers()
     keys = Keys(run)
-    acl = access_control(identity.deployment) if identity is not None else None
+    acl = access_control(identity.deployment) if identity is not None and enforce else None
     with zenoh.open(router_config(listen, connect, identity=identity, access_control=acl)) as session:
         token = session.liveliness().declare_token(keys.alive("router", ident))
         try:
@@ -43,6 +43,9 @@ def cli(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", help="run id (with --identity: the deployment's)")
     ap.add_argument("--id", type=int, default=0, help="router index (with --identity: its enrolled one)")
     ap.add_argument("--identity", help="this router's directory from hfgat enroll: mutual TLS and access control")
+    ap.add_argument("--no-access-control", action="store_true",
+                    help="with --identity: mutual TLS only, every member may send anything (to measure what access "
+                         "control costs; not for a deployment)")
     args = ap.parse_args(argv)
     return cli_main(args, "hfgat.router")
 
@@ -67,7 +70,7 @@ def cli_main(args, prog: str) -> int:
     except ConfigError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
-    return main(args.listen, args.connect, args.run, args.id, identity)
+    return main(args.listen, args.connect, args.run, args.id, identity, not getattr(args, "no_access_control", False))
 
 
 if __name__ == "__main__":

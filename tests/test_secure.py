@@ -245,3 +245,14 @@ def test_bad_role_command_lines_get_one_line_and_exit_2(deployment, tmp_path, ar
     r = run_hfgat(*args, timeout=60)
     assert r.returncode == 2 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert sorted(p.name for p in d.iterdir()) == before and not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("mode", ["tcp", "tls", "tls+acl"])
+def test_the_security_benchmark_measures_every_transport_without_loss(deployment, mode):
+    """``hfgat bench security``'s message measurement: a UAV's action answered by the
+    world's observation through one router, on each transport; nothing is lost."""
+    from hfgat.bench.security import _messages
+
+    got = _messages(mode, deployment[0], rounds=50, burst=300, size=200)
+    assert got["lost_round_trips"] == 0 and got["burst_delivered"] == 300
+    assert got["round_trip_ms"]["n"] == 50 and got["round_trip_ms"]["p50"] > 0
