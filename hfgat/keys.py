@@ -71,6 +71,11 @@ class Keys:
     def ctl_done(self) -> str:
         return f"{self.base}/ctl/done"
 
+    @property
+    def ctl_stop(self) -> str:
+        """the operator's signed stop (``hfgat stop``) to the world"""
+        return f"{self.base}/ctl/stop"
+
     def grad(self, region: int, uav: int) -> str:
         return f"{self.base}/fl/{int(region)}/grad/{int(uav)}"
 

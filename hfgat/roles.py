@@ -135,6 +135,10 @@ def add_parsers(sub) -> None:
     lk = sub.add_parser("ledger-keys", help="make the Ed25519 keys of a ledger membership (for peers on several hosts)")
     lk.add_argument("--peers", type=int, required=True, help="number of members (4-10)")
     lk.add_argument("--out", required=True, help="directory for peer<I>.pem (mode 600) and members.json")
+    st = sub.add_parser("stop", help="as the operator, stop a deployment's mission (the world ends it and says done)")
+    st.add_argument("--connect", action="append", required=True, help="router endpoint, e.g. tls/10.0.0.2:7447")
+    st.add_argument("--identity", required=True, help="the operator's directory from hfgat enroll")
+    st.add_argument("--timeout-s", type=finite_float, default=30.0, help="how long to look for the world")
     for name, what in (("world", "the world: dynamics, sensing, radio; starts once the UAVs are live"),
                        ("uav", "one UAV process"), ("region", "one regional server")):
         p = sub.add_parser(name, help=what)
@@ -203,6 +207,7 @@ def cmd_world(a) -> int:
     key = ident.signing_key()
     cfg = WorldConfig(run=dep.run, connect=tuple(a.connect), spec=spec.to_dict(), out=out, clock=a.clock,
                       ledger=enrolled_membership(dep), identity=a.identity, self_start_s=a.wait_s,
+                      operator_pub=dep.members.get("operator", ""),
                       control_key=key.private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption()).hex())
     validate_config(cfg)
     return main(cfg)
@@ -245,6 +250,37 @@ def cmd_region(a) -> int:
     cfg = from_dict(ServerConfig, cfg, "region")
     validate_config(cfg)
     return main(cfg)
+
+
+def cmd_stop(a) -> int:
+    """Put the operator's signed stop once the world listens; 1 if no world is heard."""
+    import time
+
+    import zenoh
+    from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat
+
+    from . import wire
+    from .control import ControlKey
+    from .keys import Keys
+    from .zconf import client_config
+
+    ident = _identity(a, "operator", "operator")
+    check_number(a.timeout_s, "--timeout-s", 0, 3600, lo_open=True, what="seconds")
+    keys = Keys(ident.deployment.run)
+    key = ControlKey.from_private(keys.base, ident.signing_key().private_bytes(Encoding.Raw, PrivateFormat.Raw,
+                                                                                NoEncryption()).hex())
+    with zenoh.open(client_config(list(a.connect), ident)) as s:
+        pub = s.declare_publisher(keys.ctl_stop, congestion_control=zenoh.CongestionControl.BLOCK)
+        end = time.monotonic() + a.timeout_s
+        while not pub.matching_status.matching and time.monotonic() < end:
+            time.sleep(0.05)
+        if not pub.matching_status.matching:
+            print(f"hfgat stop: no world of run {keys.run} listens within {a.timeout_s:g} s", flush=True)
+            return 1
+        pub.put(wire.encode(wire.Done("operator", "stopped", ""), key))
+        time.sleep(0.2)
+    print(f"hfgat stop: stop sent to the world of run {keys.run}")
+    return 0
 
 
 def cmd_ledger_peer(a) -> int:
@@ -333,5 +369,5 @@ def _enrolled_peer(a) -> None:
     a.authority_keys = str(keys / "authorities.json") if dep.authorities else a.authority_keys
 
 
-COMMANDS = {"enroll": cmd_enroll, "ledger-peer": cmd_ledger_peer, "ledger-keys": cmd_ledger_keys, "router": cmd_router, "world": cmd_world, "uav": cmd_uav, "region": cmd_region}
+COMMANDS = {"enroll": cmd_enroll, "stop": cmd_stop, "ledger-peer": cmd_ledger_peer, "ledger-keys": cmd_ledger_keys, "router": cmd_router, "world": cmd_world, "uav": cmd_uav, "region": cmd_region}
 """the role commands (``hfgat <name>``); each raises ConfigError for bad input"""

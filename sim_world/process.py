@@ -53,6 +53,9 @@ class WorldConfig:
     coordinator) take effect here"""
     identity: str = ""
     """an enrolled identity's directory (hfgat enroll): mutual TLS on every link"""
+    operator_pub: str = ""
+    """the operator's public key (hex): its signed stop on ``ctl/stop`` (``hfgat stop``)
+    ends the mission early, as a stop signal to the world would ("" : none is taken)"""
     self_start_s: float = 0.0
     """0: wait for the launcher's signed start. More: start without one (``hfgat world``,
     UAVs on other hosts), at tick 0 once every UAV's liveliness token is there, or after
@@ -367,6 +370,10 @@ def main(cfg: WorldConfig) -> int:
         control = ControlKey.from_private(keys.base, cfg.control_key) if cfg.control_key else None
         link = Link(session, keys, world, cfg.ledger, control)
         token = session.liveliness().declare_token(keys.alive("world", 0))
+        if cfg.operator_pub:
+            operator = ControlKey(keys.base, cfg.operator_pub)
+            link.subs.append(session.declare_subscriber(keys.ctl_stop, link.errors.guard(
+                "stop", lambda s: _on_stop(s.payload.to_bytes(), operator, link, stop))))
         try:
             if cfg.self_start_s > 0:
                 _self_start(link, world, stop, cfg.self_start_s)
@@ -399,6 +406,19 @@ def main(cfg: WorldConfig) -> int:
             token.undeclare()
             link.close()
     return 0
+
+
+def _on_stop(raw: bytes, operator: ControlKey, link: Link, stop) -> None:
+    """The operator's signed stop ends the mission (its results are written as on a stop
+    signal); anything else on the key is counted."""
+    try:
+        wire.decode(raw, wire.Done, verify=operator)
+    except WireError:
+        with link.cond:
+            link.malformed += 1
+        return
+    print("world: the operator stopped the mission", file=sys.stderr, flush=True)
+    stop.set()
 
 
 def _self_start(link: Link, world: World, stop, wait_s: float) -> None:

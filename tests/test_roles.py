@@ -54,3 +54,65 @@ def test_per_role_processes_fly_a_mission_and_end_with_it(tmp_path):
     assert "starting with 6 of 6 UAVs" in (tmp_path / "processes.log").read_text()
     server = json.loads((out / "regions" / "region0.0.json").read_text())
     assert sum(server["accepted"].values()) > 0          # the UAVs' model updates reached their server
+
+
+def test_only_the_operator_stops_a_deployments_mission(tmp_path):
+    """``hfgat stop`` with the operator's identity ends a long mission early (the world
+    writes its results and its done ends the UAVs); the same stop from a UAV's identity is
+    refused at the router and the mission goes on."""
+    from hfgat.proc import stop_processes
+    from hfgat.zconf import free_port, wait_port
+
+    dep, out = tmp_path / "dep", tmp_path / "out"
+    assert subprocess.run(hfgat_cmd("enroll", "--run", "stoprun", "--uavs", "2", "--out", str(dep)), cwd=ROOT,
+                          capture_output=True, timeout=60).returncode == 0
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    log = open(tmp_path / "processes.log", "wb")
+    router = _start(log, "router", "--listen", ep, "--identity", str(dep / "router-0"))
+    procs = []
+    try:
+        wait_port("127.0.0.1", port, 20)
+        common = ["--connect", ep, "--scenario", "urban"]      # 1 km legs: far longer than the test
+        world = _start(log, "world", *common, "--identity", str(dep / "world"), "--duration", "600", "--clock",
+                       "realtime", "--out", str(out), "--wait-s", "90")
+        procs = [_start(log, "uav", *common, "--id", str(i), "--identity", str(dep / f"uav-{i}"), "--no-fl")
+                 for i in range(2)]
+        wait_for(lambda: "starting with 2 of 2" in (tmp_path / "processes.log").read_text(), 120, "the mission")
+        _forged_stop(dep, ep)
+        time.sleep(2.0)
+        assert world.poll() is None
+        stop = subprocess.run(hfgat_cmd("stop", "--connect", ep, "--identity", str(dep / "operator")), cwd=ROOT,
+                              capture_output=True, text=True, timeout=60)
+        assert stop.returncode == 0, stop.stdout + stop.stderr
+        assert world.wait(60) == 0
+        wait_for(lambda: all(p.poll() is not None for p in procs), 30, "the UAVs to end with the mission")
+    finally:
+        stop_processes([router, world, *procs] if procs else [router])
+        log.close()
+    res = json.loads((out / "world_results.json").read_text())
+    assert res["end_reason"] == "stopped" and res["sim_time_s"] < 300
+    assert "the operator stopped the mission" in (tmp_path / "processes.log").read_text()
+
+
+def _forged_stop(dep, ep):
+    """A stop signed with the operator's key, but put by UAV 0's session: the router's
+    access control refuses it (a UAV may not send on ctl/stop)."""
+    import zenoh
+    from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat
+
+    from hfgat import wire
+    from hfgat.control import ControlKey
+    from hfgat.keys import Keys
+    from hfgat.pki import load_identity
+    from hfgat.zconf import client_config
+
+    keys = Keys("stoprun")
+    raw = load_identity(dep / "operator").signing_key().private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption())
+    msg = wire.encode(wire.Done("operator", "stopped", ""), ControlKey.from_private(keys.base, raw.hex()))
+    with zenoh.open(client_config([ep], load_identity(dep / "uav-0"))) as s:
+        pub = s.declare_publisher(keys.ctl_stop)
+        time.sleep(0.5)
+        pub.put(msg)
+        s.put(keys.ctl_stop, msg)
+        time.sleep(0.3)
