@@ -48,7 +48,7 @@ def test_a_peer_behind_10_percent_ingress_loss_still_orders_with_the_rest(tmp_pa
                 inside = i == n - 1
                 ep = tcp_endpoint(h.gateway if inside else "127.0.0.1", port)
                 cfg = tmp_path / f"peer{i}.json"
-                cfg.write_text(json.dumps({"run": run, "connect": [ep], "index": i, "peers": n, "seed": 5,
+                cfg.write_text(json.dumps({"run": run, "connect": [ep], "index": i, "ledger": {"peers": n}, "seed": 5,
                                            "out": str(tmp_path)}))
                 argv = [sys.executable, "-m", "ledger", "--config", str(cfg)]
                 procs.append(subprocess.Popen(h.cmd(*argv) if inside else argv, cwd=ROOT, start_new_session=True,

@@ -206,16 +206,19 @@ def test_a_secure_run_flies_with_the_ledger_and_refuses_outsiders(tmp_path):
 
     from conftest import run_acting
 
-    p, _, _, err = run_acting(out, ["--secure", "--scenario", "crossing", "--uavs", "6", "--duration", "20",
+    # flying 10 m under a 60 m ceiling, every UAV has a critical event (a geofence approach) every 2 s
+    scenario = tmp_path / "low-ceiling.toml"
+    scenario.write_text('scenario = "swap"\n[params]\naltitude = 50.0\n[world]\naltitude_cap_m = 60.0\n')
+    p, _, _, err = run_acting(out, ["--secure", "--scenario", str(scenario), "--uavs", "6", "--duration", "20",
                                     "--ledger-peers", "4"], act, timeout=300)
     assert p.returncode == 0, err[-2000:]
     res = json.loads((out / "results.json").read_text())
     assert outsider == ["refused"]
     assert res["collision_rate"] == 0.0 and res["process_deaths"] == []
-    assert res["end_reason"] == "duration" and res["observations_answered"] == res["observations_published"]
+    assert res["end_reason"] in ("duration", "all-done") and res["observations_answered"] == res["observations_published"]
     assert all(v == 0 for k, v in res["malformed_messages"].items() if isinstance(v, int)), res["malformed_messages"]
     ce = res["ledger"]["critical_events"]
-    assert ce["proofs_received"] >= 1 and ce["proofs_rejected"] == 0
+    assert ce["proofs_received"] >= 6 and ce["proofs_rejected"] == 0
     dep = json.loads((out / "identity" / "deployment.json").read_text())
     assert json.loads((out / "ledger" / "uavs.json").read_text()) == [dep["members"][f"uav-{i}"] for i in range(6)]
 
