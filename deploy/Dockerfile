@@ -106,6 +106,9 @@ RUN --mount=type=cache,id=hfgat-wheelhouse,target=/wheelhouse \
         apt-get purge -y --auto-remove $cc && rm -rf /var/lib/apt/lists/*; \
     fi
 
+# the clients' start: wait for the router's listener, then exec the role (deploy/wait-for.py)
+COPY --chmod=0755 deploy/wait-for.py /usr/local/bin/hfgat-wait-for
+
 # the project last (pyproject.toml's packages: hfgat fedmath compliance agents sim_world
 # regional_server ledger), built with the venv's setuptools (>= 77, torch requires it)
 WORKDIR /src

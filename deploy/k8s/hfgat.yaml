@@ -14,7 +14,9 @@
 #          so each board holds its own identity, and the UAV's id is read from the CN
 #          (uav-<i>) of that identity's certificate.
 # The router is the Service "router" on 7447: the name that enroll's --router-hosts put in
-# its certificate (tls/router:7447 from inside the namespace).
+# its certificate (tls/router:7447 from inside the namespace). Clients start through
+# hfgat-wait-for (deploy/wait-for.py), which waits for the router's listener (a Zenoh
+# session does not retry), then execs the role.
 apiVersion: v1
 kind: Namespace
 metadata:
@@ -42,7 +44,9 @@ spec:
       port: 7447
       targetPort: zenoh-tls
 ---
-# the world's results (k3s's default local-path provisioner, on the base station's disk)
+# results: the world's in /data, each regional server's and ledger peer's in /data/<cn>
+# (k3s's default local-path provisioner, on the base station's disk; ReadWriteOnce is
+# enough, since every pod that mounts it runs on the base station)
 apiVersion: v1
 kind: PersistentVolumeClaim
 metadata:
@@ -117,8 +121,9 @@ spec:
         - name: region-0-0
           image: localhost/hfgat:local
           imagePullPolicy: IfNotPresent
+          command: ["/usr/bin/tini", "--", "hfgat-wait-for", "router:7447", "--timeout", "120", "--", "hfgat"]
           args: ["region", "--connect", "tls/router:7447", "--identity", "/id", "--scenario", "crossing", "--duration", "30",
-                 "--region", "0", "--index", "0"]
+                 "--out", "/data/region-0-0", "--region", "0", "--index", "0"]
           securityContext: *container-security
           resources: &server
             requests:
@@ -126,75 +131,95 @@ spec:
               memory: 512Mi
           volumeMounts:
             - {name: id-region-0-0, mountPath: /id, readOnly: true}
+            - {name: data, mountPath: /data}
             - {name: tmp, mountPath: /tmp}
         - name: region-0-1
           image: localhost/hfgat:local
           imagePullPolicy: IfNotPresent
+          command: ["/usr/bin/tini", "--", "hfgat-wait-for", "router:7447", "--timeout", "120", "--", "hfgat"]
           args: ["region", "--connect", "tls/router:7447", "--identity", "/id", "--scenario", "crossing", "--duration", "30",
-                 "--region", "0", "--index", "1"]
+                 "--out", "/data/region-0-1", "--region", "0", "--index", "1"]
           securityContext: *container-security
           resources: *server
           volumeMounts:
             - {name: id-region-0-1, mountPath: /id, readOnly: true}
+            - {name: data, mountPath: /data}
             - {name: tmp, mountPath: /tmp}
         - name: region-1-0
           image: localhost/hfgat:local
           imagePullPolicy: IfNotPresent
+          command: ["/usr/bin/tini", "--", "hfgat-wait-for", "router:7447", "--timeout", "120", "--", "hfgat"]
           args: ["region", "--connect", "tls/router:7447", "--identity", "/id", "--scenario", "crossing", "--duration", "30",
-                 "--region", "1", "--index", "0"]
+                 "--out", "/data/region-1-0", "--region", "1", "--index", "0"]
           securityContext: *container-security
           resources: *server
           volumeMounts:
             - {name: id-region-1-0, mountPath: /id, readOnly: true}
+            - {name: data, mountPath: /data}
             - {name: tmp, mountPath: /tmp}
         - name: region-1-1
           image: localhost/hfgat:local
           imagePullPolicy: IfNotPresent
+          command: ["/usr/bin/tini", "--", "hfgat-wait-for", "router:7447", "--timeout", "120", "--", "hfgat"]
           args: ["region", "--connect", "tls/router:7447", "--identity", "/id", "--scenario", "crossing", "--duration", "30",
-                 "--region", "1", "--index", "1"]
+                 "--out", "/data/region-1-1", "--region", "1", "--index", "1"]
           securityContext: *container-security
           resources: *server
           volumeMounts:
             - {name: id-region-1-1, mountPath: /id, readOnly: true}
+            - {name: data, mountPath: /data}
             - {name: tmp, mountPath: /tmp}
         - name: ledger-0
           image: localhost/hfgat:local
           imagePullPolicy: IfNotPresent
-          args: ["ledger-peer", "--connect", "tls/router:7447", "--identity", "/id", "--index", "0"]
+          command: ["/usr/bin/tini", "--", "hfgat-wait-for", "router:7447", "--timeout", "120", "--", "hfgat"]
+          args: ["ledger-peer", "--connect", "tls/router:7447", "--identity", "/id", "--out", "/data/ledger-0",
+                 "--index", "0"]
           securityContext: *container-security
           resources: *small
           volumeMounts:
             - {name: id-ledger-0, mountPath: /id, readOnly: true}
+            - {name: data, mountPath: /data}
             - {name: tmp, mountPath: /tmp}
         - name: ledger-1
           image: localhost/hfgat:local
           imagePullPolicy: IfNotPresent
-          args: ["ledger-peer", "--connect", "tls/router:7447", "--identity", "/id", "--index", "1"]
+          command: ["/usr/bin/tini", "--", "hfgat-wait-for", "router:7447", "--timeout", "120", "--", "hfgat"]
+          args: ["ledger-peer", "--connect", "tls/router:7447", "--identity", "/id", "--out", "/data/ledger-1",
+                 "--index", "1"]
           securityContext: *container-security
           resources: *small
           volumeMounts:
             - {name: id-ledger-1, mountPath: /id, readOnly: true}
+            - {name: data, mountPath: /data}
             - {name: tmp, mountPath: /tmp}
         - name: ledger-2
           image: localhost/hfgat:local
           imagePullPolicy: IfNotPresent
-          args: ["ledger-peer", "--connect", "tls/router:7447", "--identity", "/id", "--index", "2"]
+          command: ["/usr/bin/tini", "--", "hfgat-wait-for", "router:7447", "--timeout", "120", "--", "hfgat"]
+          args: ["ledger-peer", "--connect", "tls/router:7447", "--identity", "/id", "--out", "/data/ledger-2",
+                 "--index", "2"]
           securityContext: *container-security
           resources: *small
           volumeMounts:
             - {name: id-ledger-2, mountPath: /id, readOnly: true}
+            - {name: data, mountPath: /data}
             - {name: tmp, mountPath: /tmp}
         - name: ledger-3
           image: localhost/hfgat:local
           imagePullPolicy: IfNotPresent
-          args: ["ledger-peer", "--connect", "tls/router:7447", "--identity", "/id", "--index", "3"]
+          command: ["/usr/bin/tini", "--", "hfgat-wait-for", "router:7447", "--timeout", "120", "--", "hfgat"]
+          args: ["ledger-peer", "--connect", "tls/router:7447", "--identity", "/id", "--out", "/data/ledger-3",
+                 "--index", "3"]
           securityContext: *container-security
           resources: *small
           volumeMounts:
             - {name: id-ledger-3, mountPath: /id, readOnly: true}
+            - {name: data, mountPath: /data}
             - {name: tmp, mountPath: /tmp}
       volumes:
         - {name: tmp, emptyDir: {medium: Memory, sizeLimit: 64Mi}}
+        - {name: data, persistentVolumeClaim: {claimName: hfgat-data}}
         - {name: id-router-0, secret: {secretName: hfgat-id-router-0, defaultMode: 0440}}
         - {name: id-region-0-0, secret: {secretName: hfgat-id-region-0-0, defaultMode: 0440}}
         - {name: id-region-0-1, secret: {secretName: hfgat-id-region-0-1, defaultMode: 0440}}
@@ -239,6 +264,7 @@ spec:
         - name: world
           image: localhost/hfgat:local
           imagePullPolicy: IfNotPresent
+          command: ["/usr/bin/tini", "--", "hfgat-wait-for", "router:7447", "--timeout", "120", "--", "hfgat"]
           args: ["world", "--connect", "tls/router:7447", "--identity", "/id", "--scenario", "crossing",
                  "--duration", "30", "--out", "/data", "--wait-s", "120"]
           securityContext:
@@ -303,7 +329,7 @@ spec:
               c = x509.load_pem_x509_certificate(open("/id/cert.pem", "rb").read());
               cn = c.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)[0].value;
               assert cn.startswith("uav-"), cn; print(int(cn[4:]))')
-              && exec hfgat uav --id "$id" --connect tls/router:7447 --identity /id
+              && exec hfgat-wait-for router:7447 --timeout 120 -- hfgat uav --id "$id" --connect tls/router:7447 --identity /id
               --scenario crossing --duration 30
           securityContext:
             allowPrivilegeEscalation: false
