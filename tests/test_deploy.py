@@ -297,6 +297,7 @@ def _local_torch_wheel() -> Path | None:
     return None
 
 
+@pytest.mark.container
 @pytest.mark.timeout(2400)
 @pytest.mark.skipif(os.environ.get(CONTAINER_TESTS) != "1" or shutil.which("podman") is None,
                     reason=f"container build test: needs podman and {CONTAINER_TESTS}=1 (builds the base "
