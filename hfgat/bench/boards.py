@@ -31,13 +31,12 @@ def run_boards(out: Path, boards: int = 3, uavs_per_board: int = 2, kbit: int = 
     why = netfault.available()
     if why:
         raise netfault.NetFaultError(why)
-    n = boards * uavs_per_board
-    work = out / f"{name}-run"
-    if work.exists():
-        import shutil
+    import tempfile
 
-        shutil.rmtree(work)
-    work.mkdir(parents=True)
+    n = boards * uavs_per_board
+    # the enrolment (private keys among it) and the processes' files live only for the run
+    tmp = tempfile.TemporaryDirectory(prefix="hfgat-boards-")
+    work = Path(tmp.name)
     logs = open(work / "processes.log", "wb")
     procs: list[subprocess.Popen] = []
     with ExitStack() as stack:
@@ -88,6 +87,7 @@ def run_boards(out: Path, boards: int = 3, uavs_per_board: int = 2, kbit: int = 
             stop_processes(procs)
             logs.close()
     res = json.loads((work / "world" / "world_results.json").read_text()) if code == 0 else {}
+    tmp.cleanup()
     traffic = [{"board": b, "uavs": list(range(b * uavs_per_board, (b + 1) * uavs_per_board)),
                 "loss_percent": loss_percent if b == boards - 1 else 0.0, "rate_kbit": kbit,
                 **{k: after[b][k] - before[b][k] for k in after[b]},
