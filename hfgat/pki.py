@@ -27,9 +27,10 @@ from pathlib import Path
 from cryptography import x509
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
-from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
+from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat, PublicFormat
 from cryptography.x509.oid import NameOID
 
+from .control import ControlKey
 from .errors import ConfigError
 from .identity import _read_small, load_key
 from .keys import Keys
@@ -132,6 +133,12 @@ class Identity:
 
     def signing_key(self) -> Ed25519PrivateKey:
         return load_key(str(self.key_path), f"{self.dir.name}/key.pem")
+
+    def control_key(self) -> ControlKey:
+        """This identity's key as a control key of its run: the world signs progress and
+        done with it, the operator its stop."""
+        raw = self.signing_key().private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption())
+        return ControlKey.from_private(Keys(self.deployment.run).base, raw.hex())
 
     def authority_key(self) -> Ed25519PrivateKey:
         return load_key(str(self.dir / "authority.pem"), f"{self.dir.name}/authority.pem")

@@ -193,8 +193,6 @@ def cmd_router(a) -> int:
 
 
 def cmd_world(a) -> int:
-    from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat
-
     from sim_world.process import WorldConfig, main, validate_config
 
     ident = _identity(a, "world", "world")
@@ -204,11 +202,10 @@ def cmd_world(a) -> int:
     check_out_dir(out)
     check_number(a.wait_s, "--wait-s", 0, 86400, lo_open=True, what="seconds")
     # the world signs progress and done with its enrolled key; the servers check them against it
-    key = ident.signing_key()
     cfg = WorldConfig(run=dep.run, connect=tuple(a.connect), spec=spec.to_dict(), out=out, clock=a.clock,
                       ledger=enrolled_membership(dep), identity=a.identity, self_start_s=a.wait_s,
                       operator_pub=dep.members.get("operator", ""),
-                      control_key=key.private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption()).hex())
+                      control_key=ident.control_key().private_hex)
     validate_config(cfg)
     return main(cfg)
 
@@ -257,18 +254,15 @@ def cmd_stop(a) -> int:
     import time
 
     import zenoh
-    from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat
 
     from . import wire
-    from .control import ControlKey
     from .keys import Keys
     from .zconf import client_config
 
     ident = _identity(a, "operator", "operator")
     check_number(a.timeout_s, "--timeout-s", 0, 3600, lo_open=True, what="seconds")
     keys = Keys(ident.deployment.run)
-    key = ControlKey.from_private(keys.base, ident.signing_key().private_bytes(Encoding.Raw, PrivateFormat.Raw,
-                                                                                NoEncryption()).hex())
+    key = ident.control_key()
     with zenoh.open(client_config(list(a.connect), ident)) as s:
         pub = s.declare_publisher(keys.ctl_stop, congestion_control=zenoh.CongestionControl.BLOCK)
         end = time.monotonic() + a.timeout_s

@@ -19,21 +19,29 @@ def _start(log, *args):
     return subprocess.Popen(hfgat_cmd(*args), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 
 
-def test_per_role_processes_fly_a_mission_and_end_with_it(tmp_path):
-    from hfgat.proc import stop_processes
+def _enrol_and_route(tmp_path, run, *enrol):
+    """Enrol a deployment and start its router: (identities, endpoint, log, router)."""
     from hfgat.zconf import free_port, wait_port
 
-    dep, out = tmp_path / "dep", tmp_path / "out"
-    enrol = subprocess.run(hfgat_cmd("enroll", "--run", "edge", "--uavs", "6", "--regions", "1", "--out", str(dep)),
-                           cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert enrol.returncode == 0, enrol.stderr
+    dep = tmp_path / "dep"
+    r = subprocess.run(hfgat_cmd("enroll", "--run", run, *enrol, "--out", str(dep)), cwd=ROOT, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
     port = free_port()
     ep = f"tls/127.0.0.1:{port}"
     log = open(tmp_path / "processes.log", "wb")
     router = _start(log, "router", "--listen", ep, "--identity", str(dep / "router-0"))
+    wait_port("127.0.0.1", port, 20)
+    return dep, ep, log, router
+
+
+def test_per_role_processes_fly_a_mission_and_end_with_it(tmp_path):
+    from hfgat.proc import stop_processes
+
+    out = tmp_path / "out"
+    dep, ep, log, router = _enrol_and_route(tmp_path, "edge", "--uavs", "6", "--regions", "1")
     procs = []
     try:
-        wait_port("127.0.0.1", port, 20)
         common = ["--connect", ep, "--scenario", "crossing"]
         world = _start(log, "world", *common, "--identity", str(dep / "world"), "--duration", "15",
                        "--out", str(out / "world"), "--wait-s", "90")
@@ -61,18 +69,11 @@ def test_only_the_operator_stops_a_deployments_mission(tmp_path):
     writes its results and its done ends the UAVs); the same stop from a UAV's identity is
     refused at the router and the mission goes on."""
     from hfgat.proc import stop_processes
-    from hfgat.zconf import free_port, wait_port
 
-    dep, out = tmp_path / "dep", tmp_path / "out"
-    assert subprocess.run(hfgat_cmd("enroll", "--run", "stoprun", "--uavs", "2", "--out", str(dep)), cwd=ROOT,
-                          capture_output=True, timeout=60).returncode == 0
-    port = free_port()
-    ep = f"tls/127.0.0.1:{port}"
-    log = open(tmp_path / "processes.log", "wb")
-    router = _start(log, "router", "--listen", ep, "--identity", str(dep / "router-0"))
+    out = tmp_path / "out"
+    dep, ep, log, router = _enrol_and_route(tmp_path, "stoprun", "--uavs", "2")
     procs = []
     try:
-        wait_port("127.0.0.1", port, 20)
         common = ["--connect", ep, "--scenario", "urban"]      # 1 km legs: far longer than the test
         world = _start(log, "world", *common, "--identity", str(dep / "world"), "--duration", "600", "--clock",
                        "realtime", "--out", str(out), "--wait-s", "90")
@@ -99,17 +100,14 @@ def _forged_stop(dep, ep):
     """A stop signed with the operator's key, but put by UAV 0's session: the router's
     access control refuses it (a UAV may not send on ctl/stop)."""
     import zenoh
-    from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat
 
     from hfgat import wire
-    from hfgat.control import ControlKey
     from hfgat.keys import Keys
     from hfgat.pki import load_identity
     from hfgat.zconf import client_config
 
     keys = Keys("stoprun")
-    raw = load_identity(dep / "operator").signing_key().private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption())
-    msg = wire.encode(wire.Done("operator", "stopped", ""), ControlKey.from_private(keys.base, raw.hex()))
+    msg = wire.encode(wire.Done("operator", "stopped", ""), load_identity(dep / "operator").control_key())
     with zenoh.open(client_config([ep], load_identity(dep / "uav-0"))) as s:
         pub = s.declare_publisher(keys.ctl_stop)
         time.sleep(0.5)
