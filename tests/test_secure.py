@@ -259,3 +259,34 @@ def test_the_security_benchmark_measures_every_transport_without_loss(deployment
     got = _messages(mode, deployment[0], rounds=50, burst=300, size=200)
     assert got["lost_round_trips"] == 0 and got["burst_delivered"] == 300
     assert got["round_trip_ms"]["n"] == 50 and got["round_trip_ms"]["p50"] > 0
+
+
+def test_the_world_and_uavs_take_only_a_stop_or_done_signed_by_its_key():
+    """The receive paths of ``ctl/stop`` (the world) and ``ctl/done`` (a per-role UAV):
+    garbage, an unsigned message and one signed by another key are dropped and counted,
+    never raised, and do not stop; the right signature stops."""
+    import threading
+
+    from hfgat import wire
+    from hfgat.control import ControlKey
+    from sim_world.process import _on_stop
+    from agents.agent import _on_done
+
+    base = "hfgat/x"
+    right, other = ControlKey.generate(base), ControlKey.generate(base)
+    verifier = ControlKey(base, right.public_hex)
+    done = wire.Done("operator", "stopped", "")
+    bad = [b"\xc1", b"", wire.encode(done), wire.encode(done, other), wire.encode(wire.Start("x", (0,)), right)]
+
+    class Counter:
+        malformed = 0
+        cond = threading.Lock()
+
+    for receive in (lambda raw, c, stop: _on_stop(raw, verifier, c, stop),
+                    lambda raw, c, stop: _on_done(raw, verifier, stop, c)):
+        c, stop = Counter(), threading.Event()
+        for raw in bad:
+            receive(raw, c, stop)
+        assert c.malformed == len(bad) and not stop.is_set()
+        receive(wire.encode(done, right), c, stop)
+        assert stop.is_set()
