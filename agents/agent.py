@@ -7,7 +7,6 @@ import queue
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -20,17 +19,15 @@ from hfgat.keys import Keys
 from hfgat.regions import first_coordinator, region_of
 from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 
+from . import DEFAULT_CHECKPOINT, STACKS  # noqa: F401 - re-exported
 from .attacks import false_position
 from .controller import ControllerParams, choose_velocity, goal_velocity
 from .features import EXPERIENCE, POS_WEIGHT, Sample, TrackTable
-from .hierarchy import HierarchicalPolicy
 from .orca import orca_velocity
 from .privacy import POSITION_EPSILON, privatize
 
 
-STACKS = ("hfgat", "geometric", "monolithic", "orca")
 DISCREPANCY_M = 25.0
-DEFAULT_CHECKPOINT = Path(__file__).parent / "models" / "hfgat.pt"
 
 
 def tick_plausible(tick: int, last_tick: int, elapsed_s: float, decision_hz: float) -> bool:
@@ -119,6 +116,8 @@ class AgentConfig:
     control_pub: str = ""
     """the public key (hex) that signs the world's done: with it the UAV ends when the
     mission does (a UAV on its own host, ``hfgat uav``); without, its launcher stops it"""
+    report: bool = False
+    """with ``identity``: at the end, send its signed report to the world (``hfgat.report``)"""
     ledger: LedgerMembership = LedgerMembership()
     """the run's ledger (none by default): critical events go to peer uav mod its peers,
     and its ordered decisions (a region's new coordinator) take effect here"""
@@ -154,6 +153,8 @@ class Agent:
                 from .tgat import HFGATModel
 
                 model, _ = HFGATModel.load(cfg.checkpoint or DEFAULT_CHECKPOINT)
+            from .hierarchy import HierarchicalPolicy    # torch: only the learned stacks load it
+
             self.policy = HierarchicalPolicy(model, cfg.n_uavs, cfg.controller, self.boxes,
                                              dense_all=cfg.stack == "monolithic")
         self.critical: tuple[str, float, float, float] | None = None
@@ -272,6 +273,7 @@ def main(cfg: AgentConfig) -> int:
         pass
     import zenoh
 
+    from hfgat.report import send_report
     from hfgat.zconf import client_config
 
     keys = Keys(cfg.run)
@@ -383,6 +385,9 @@ def main(cfg: AgentConfig) -> int:
                     if upd is not None:
                         grad_pub.put(wire.encode(upd))
         finally:
+            if cfg.report and ident is not None:
+                send_report(session, keys, uav_cn(cfg.uav), {"uav": cfg.uav, "stack": cfg.stack,
+                                                             "malformed": agent.malformed}, ident.control_key())
             for s in subs:
                 s.undeclare()
             if grad_pub is not None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import norm
 
 GRADIENT_ATTACKS = ("signflip", "scale", "gaussian", "labelflip", "alie", "ipm")
 RADIO_ATTACKS = ("false-position",)
@@ -33,6 +32,8 @@ def gaussian(g: np.ndarray, rng: np.random.Generator, sigma: float = 10.0) -> np
 def alie_z(n: int, f: int) -> float:
     """Baruch et al. 2019, 'A little is enough': z_max with s = floor(n/2 + 1) - f
     supporters needed, z = Phi^-1((n - s) / n)."""
+    from scipy.stats import norm     # here: scipy.stats takes a second to load
+
     s = math.floor(n / 2 + 1) - f
     return float(norm.ppf((n - s) / n))
 

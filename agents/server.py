@@ -21,6 +21,13 @@ def context() -> mp.context.BaseContext:
     return ctx
 
 
+def start(ctx: mp.context.BaseContext) -> None:
+    """Start the fork server now (it preloads in its own process), not at the first UAV."""
+    from multiprocessing import forkserver
+
+    forkserver.ensure_running()
+
+
 def _release_forkserver() -> None:
     """In a UAV just forked by the forkserver: close the write end of the server's "alive"
     pipe that CPython hands every child (so that the server lives on while any process that
@@ -72,4 +79,4 @@ def stop_server() -> None:
         stopper()
 
 
-__all__ = ["context", "spawn", "stop_server"]
+__all__ = ["context", "start", "spawn", "stop_server"]

@@ -1,18 +1,11 @@
-import os
 import signal
 import sys
 
+from .proc import exit_interrupted
 
-def _interrupted_while_loading(signum, frame):  # noqa: ARG001
-    # Ctrl-C while the command's modules load (torch, zenoh): nothing has started yet, so
-    # end at once with the exit of a later Ctrl-C, without running a half-loaded
-    # interpreter's exit handlers
-    os.write(2, b"hfgat: interrupted\n")
-    os._exit(130)
-
-
-signal.signal(signal.SIGINT, _interrupted_while_loading)
+# Ctrl-C while the command's modules load (torch, zenoh) ends it at once with 130;
+# hfgat.cli.main installs the handler each command runs under
+signal.signal(signal.SIGINT, exit_interrupted)
 from .cli import main  # noqa: E402
 
-signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.exit(main())

@@ -7,6 +7,7 @@ run (subscribe, watch liveliness, take deliveries), and *sending* is granted per
 
 - ``uav-<i>``: its actions (``world/act/<i>``, which carry its broadcasts), its model
   updates (``fl/*/grad/<i>``), critical events to any ledger peer, its liveliness token;
+  like every UAV, server and peer, its own report at the end (``report/<its name>``);
 - ``world``: observations, progress and done;
 - ``region-<r>-<k>``: region r's model and threat scores, the global model, decisions
   submitted to the ledger;
@@ -40,15 +41,17 @@ def sends(deployment: Deployment) -> dict[str, dict[str, list[str]]]:
     send; routers are left out (they may do everything)."""
     out: dict[str, dict[str, list[str]]] = {}
     for i in range(deployment.uavs):
-        out[uav_cn(i)] = {"put": [f"world/act/{i}", f"fl/*/grad/{i}", "ledger/store/*"],
+        out[uav_cn(i)] = {"put": [f"world/act/{i}", f"fl/*/grad/{i}", "ledger/store/*", f"report/{uav_cn(i)}"],
                           "liveliness_token": [f"alive/uav/{i}"]}
     out["world"] = {"put": ["world/obs/*", "ctl/progress", "ctl/done"], "liveliness_token": ["alive/world/0"]}
     for r in range(deployment.regions):
         for k in (0, 1):
-            out[region_cn(r, k)] = {"put": [f"fl/{r}/model", f"fl/{r}/threat", "fl/-1/model", "ledger/submit/*"],
+            out[region_cn(r, k)] = {"put": [f"fl/{r}/model", f"fl/{r}/threat", "fl/-1/model", "ledger/submit/*",
+                                             f"report/{region_cn(r, k)}"],
                                     "liveliness_token": [f"alive/region/{r}.{k}"]}
     for i in range(deployment.ledger_peers):
-        out[ledger_cn(i)] = {"put": ["ledger/events", "ledger/sync/*", "ledger/sth/*", f"ledger/ordered/{i}"],
+        out[ledger_cn(i)] = {"put": ["ledger/events", "ledger/sync/*", "ledger/sth/*", f"ledger/ordered/{i}",
+                                     f"report/{ledger_cn(i)}"],
                              "liveliness_token": [f"alive/ledger/{i}"],
                              "query": ["dht/**"], "declare_queryable": ["dht/**"], "reply": ["dht/**"]}
     out["operator"] = {"put": ["ctl/start", "ctl/stop"], "liveliness_token": ["alive/launcher/*"]}

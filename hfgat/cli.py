@@ -370,7 +370,7 @@ def _cmd_bench(a) -> int:
 
     check_out_dir(a.out)
     if a.bench == "layers":
-        from agents.agent import DEFAULT_CHECKPOINT
+        from agents import DEFAULT_CHECKPOINT
 
         check_int(a.uavs, "--uavs", 1, MAX_UAVS)
         check_int(a.ticks, "--ticks", 1, 1_000_000)
@@ -519,10 +519,13 @@ def main(argv: list[str] | None = None) -> int:
     import os
     import signal
 
-    from .proc import PARENT_ENV
+    from .proc import PARENT_ENV, exit_interrupted
 
     os.environ.pop(PARENT_ENV, None)     # ours to give our own children, not to inherit
     args = build_parser().parse_args(argv)
+    # run: Ctrl-C ends it at once until its launcher relays signals to what it started;
+    # the other commands clean up on KeyboardInterrupt (their finally blocks)
+    signal.signal(signal.SIGINT, exit_interrupted if args.cmd == "run" else signal.default_int_handler)
     if args.cmd not in ("run", *roles.COMMANDS):
         # a benchmark stopped with SIGTERM closes its networks as on Ctrl-C (its finally
         # blocks run); run and ledger-peer handle both signals themselves

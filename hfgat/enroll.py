@@ -81,6 +81,8 @@ def check_request(out: str, run: str, uavs: int, regions: int, ledger_peers: int
         raise ConfigError(f"--regions: expected 0 to the number of UAVs (got {regions})")
     if ledger_peers and not 4 <= ledger_peers <= 10:
         raise ConfigError(f"--ledger-peers: expected 0 or 4 to 10 (got {ledger_peers})")
+    if ledger_peers and not regions:
+        raise ConfigError("--ledger-peers: the ledger orders the regions' decisions, so it needs --regions 1 or more")
     if not 1 <= routers <= 16:
         raise ConfigError(f"--routers: expected 1 to 16 (got {routers})")
     for h in router_hosts:

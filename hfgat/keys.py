@@ -16,6 +16,8 @@ fl/<region>/grad/<uav>     agent -> region  :class:`hfgat.wire.GradUpdate`
 fl/<region>/model          region -> agents :class:`hfgat.wire.ModelUpdate`
 fl/<region>/threat         region -> agents :class:`hfgat.wire.Threat`
 alive/<role>/<id>          liveliness       tokens: readiness and failure detection
+report/<common name>       each -> world    :class:`hfgat.wire.Report` (a deployment's
+                                            processes' results, at the mission's end)
 =========================  ===============  =========================================
 """
 
@@ -28,6 +30,7 @@ from .errors import ConfigError, WireError
 
 ROOT = "hfgat"
 _RUN_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_CN_RE = re.compile(r"^[a-z]{1,16}(-[0-9]{1,7}){0,2}$")
 ROLES = ("world", "uav", "router", "launcher", "region", "ledger", "dht")
 
 
@@ -133,6 +136,23 @@ class Keys:
         """The node id of a DHT node's key, or None for any other key."""
         ident = key[len(self.base) + 5:] if key.startswith(f"{self.base}/dht/") else ""
         return int(ident, 16) if len(ident) == 64 and all(c in "0123456789abcdef" for c in ident) else None
+
+    def report(self, cn: str) -> str:
+        """the results of the process enrolled as ``cn`` (``uav-3``, ``region-0-1``,
+        ``ledger-2``) at the end of a deployment's mission; ``hfgat world`` gathers them"""
+        if not _CN_RE.match(cn):
+            raise ValueError(f"expected an enrolled common name such as uav-3 (got {cn!r})")
+        return f"{self.base}/report/{cn}"
+
+    @property
+    def report_all(self) -> str:
+        return f"{self.base}/report/*"
+
+    def parse_report(self, key: str) -> str | None:
+        """The common name of a report's key, or None for any other key."""
+        prefix = f"{self.base}/report/"
+        cn = key[len(prefix):] if key.startswith(prefix) else ""
+        return cn if _CN_RE.match(cn) else None
 
     def alive(self, role: str, ident: int | str) -> str:
         if role not in ROLES:

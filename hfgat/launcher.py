@@ -329,10 +329,9 @@ class Launcher:
         return set(range(self.opts.ledger_peers - self.opts.ledger_forkers, self.opts.ledger_peers))
 
     def _terminate_all(self) -> None:
-        """SIGTERM everything (UAVs first, routers last), then SIGKILL what is left."""
-        order = ([c for c in self.children if c.role == "uav"], [c for c in self.children if c.role == "region"],
-                 [c for c in self.children if c.role == "ledger"], [c for c in self.children if c.role == "world"],
-                 [c for c in self.children if c.role == "router"])
+        """SIGTERM everything (the routers last), then SIGKILL what is left."""
+        # the routers last, so that the others close their sessions through them
+        order = ([c for c in self.children if c.role != "router"], [c for c in self.children if c.role == "router"])
         for group in order:
             for c in group:
                 if c.exitcode() is None:
@@ -393,6 +392,13 @@ class Launcher:
                                        self._n_routers)
                 self._say(f"  enrolled {len(self.enrolled.members)} identities under {self.out / 'identity'}: "
                           f"mutual TLS and access control")
+            # one thread per UAV process: BLAS and OpenMP pools would multiply by 500
+            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+                os.environ.setdefault(var, "1")
+            # the UAVs' fork server loads torch and the agent code while the routers and
+            # the world start
+            ctx = server.context()
+            server.start(ctx)
             endpoints = self._start_routers()
             operator = load_identity(self._identity("operator")) if opts.secure else None
             session = zenoh.open(client_config(endpoints[:1], operator))
@@ -408,10 +414,6 @@ class Launcher:
             self._popen("world", 0, ["-m", "sim_world", "--config", str(self.out / "world.json")])
             region_tokens = self._start_regional_servers(endpoints) if self.fl else set()
             region_tokens |= self._start_ledger_peers(endpoints)
-            # one thread per UAV process: BLAS and OpenMP pools would multiply by 500
-            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-                os.environ.setdefault(var, "1")
-            ctx = server.context()
             log_path = str(self.out / "logs" / "uavs.log")
             self._say(f"  starting {len(endpoints)} router(s), the world and {n} UAV processes")
             for i in range(n):
@@ -505,51 +507,21 @@ class Launcher:
             raise RunError(f"the world wrote no results ({path} missing); see {self.out / 'logs'}")
         else:
             world = results.partial_world(reason, self.progress, self.opts.clock, self.spec.uavs)
-        died = {d["uav"]: d for d in self.deaths if d["role"] == "uav"}
-        for u in world["uavs"]:
-            c = self.uav_children.get(u["id"])
-            u["pid"] = c.pid if c else None
-            u["pss_mb"] = round(self.pss[u["id"]], 2) if u["id"] in self.pss else None
-            u["process_died"] = died.get(u["id"])
-        pss = np.array([v for v in self.pss.values()]) if self.pss else np.zeros(0)
-        malformed, raised = results.drop_counts(self.out, world, self.malformed, self.errors.total)
+        procs = results.Processes(
+            uav_pids={u: c.pid for u, c in self.uav_children.items()}, uav_pss=dict(self.pss),
+            other_pss=dict(self.other_pss), cpu=dict(self.cpu),
+            cpu_basis="user + system CPU of each role's processes from the start message to the end of the mission",
+            deaths=self.deaths, killed_at_stop=self.killed_at_stop, malformed=self.malformed,
+            errors=self.errors.total, failure=self.failure)
         fl = results.fl_results(self.out, self.opts, self.byzantine, self.server_deaths) if self.fl else None
         ledger = (results.ledger_results(self.out, self.opts.ledger_peers, self._forkers(), self.deaths)
                   if self.opts.ledger_peers else None)
-        res = {
-            "run": self.run_id,
-            "scenario": self.spec.scenario,
-            "n_uavs": self.spec.uavs,
-            "seed": self.spec.seed,
-            "duration_s": self.spec.duration,
-            "avoidance": self.opts.avoid,
+        return results.compose(self.out, world, {
+            "run": self.run_id, "scenario": self.spec.scenario, "n_uavs": self.spec.uavs, "seed": self.spec.seed,
+            "duration_s": self.spec.duration, "avoidance": self.opts.avoid,
             "stack": self.opts.stack if self.opts.avoid else "goal-seeking",
-            "privacy_epsilon_per_m": self.opts.privacy_epsilon or None,
-            **{k: v for k, v in world.items() if k not in ("uavs", "world_cpu_s")},
-            "launcher_wall_s": round(wall, 2),
-            **({"end_reason": "failed", "world_end_reason": world.get("end_reason")} if self.failure else {}),
-            "failure": self.failure,
-            "process_deaths": self.deaths,
-            "processes_killed_at_stop": self.killed_at_stop,
-            "malformed_messages": malformed,
-            "callback_errors": raised,
-            "memory": {"uav_pss_mb": {"mean": round(float(pss.mean()), 2) if pss.size else None,
-                                      "max": round(float(pss.max()), 2) if pss.size else None},
-                       "uav_pss_total_mb": round(float(pss.sum()), 1),
-                       "other_pss_mb": {k: round(v, 1) for k, v in self.other_pss.items()},
-                       "total_pss_mb": round(float(pss.sum()) + sum(self.other_pss.values()), 1)},
-            "cpu_seconds": {**self.cpu, "world": world.get("world_cpu_s"), "basis": "user + system CPU of each role's processes from the start "
-                                                 "message to the end of the mission (this machine: "
-                                                 f"{os.cpu_count()} CPUs)"},
-            "uav_cpu_ms_per_decision": (round(1000.0 * self.cpu.get("uav", 0.0) / world["observations_answered"], 3)
-                                        if world.get("observations_answered") else None),
-            "distinct_uav_pids": len({u["pid"] for u in world["uavs"] if u["pid"]}),
-            "federated": fl,
-            "ledger": ledger,
-            "spec": self.spec.to_dict(),
-            "uavs": world["uavs"],
-        }
-        return res
+            "privacy_epsilon_per_m": self.opts.privacy_epsilon or None, "spec": self.spec.to_dict()},
+            procs, fl, ledger, wall)
 
 
 def _write_private(path: Path, text: str) -> None:

@@ -4,7 +4,14 @@ recall at a threshold. Pure numpy."""
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import rankdata
+
+
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """1-based ranks of ``x``, ties sharing their average rank (scipy's ``rankdata``, which
+    would cost the world a second to import)."""
+    _, inv, counts = np.unique(x, return_inverse=True, return_counts=True)
+    last = np.cumsum(counts)
+    return ((last - counts + 1 + last) / 2.0)[inv.reshape(-1)]
 
 
 def auc(labels: np.ndarray, scores: np.ndarray) -> float | None:
@@ -13,7 +20,7 @@ def auc(labels: np.ndarray, scores: np.ndarray) -> float | None:
     pos, neg = labels.sum(), (~labels).sum()
     if pos == 0 or neg == 0:
         return None
-    r = rankdata(scores)
+    r = average_ranks(scores)
     return float((r[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
 
 

@@ -5,6 +5,7 @@ that names the option, the problem and what is accepted (the CLI prints it, exit
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
 import os
 import secrets
@@ -151,6 +152,21 @@ def _checkpoint_structure(ck) -> str | None:
     return None
 
 
+def _is_shipped(p: Path) -> bool:
+    """Is ``p`` the checkpoint that ships with the package, unchanged? Its SHA-256 is kept
+    beside it (``hfgat.pt.sha256``; a test checks the two agree), so that every run need
+    not load torch only to check it again."""
+    from agents import DEFAULT_CHECKPOINT
+
+    try:
+        if p.resolve() != DEFAULT_CHECKPOINT.resolve():
+            return False
+        want = DEFAULT_CHECKPOINT.with_name(DEFAULT_CHECKPOINT.name + ".sha256").read_text().split()[0]
+        return hashlib.sha256(p.read_bytes()).hexdigest() == want
+    except (OSError, IndexError):
+        return False
+
+
 def check_checkpoint(path, opt: str = "--checkpoint") -> None:
     """Load the checkpoint at ``path`` the way the UAVs and regional servers do
     (``HFGATModel.load``), after checking its size and structure, and run each layer once
@@ -166,6 +182,8 @@ def check_checkpoint(path, opt: str = "--checkpoint") -> None:
     if st.st_size > MAX_CHECKPOINT_BYTES:
         raise ConfigError(f"{opt}: {p} is {st.st_size} bytes, more than {MAX_CHECKPOINT_BYTES}; "
                           f"{ACCEPTED_CHECKPOINT}")
+    if _is_shipped(p):
+        return
     import torch
 
     from agents.features import N_FEATURES, N_OWN

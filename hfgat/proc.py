@@ -97,6 +97,15 @@ def die_with_parent(sig: int = signal.SIGTERM) -> None:
         os.kill(os.getpid(), sig)
 
 
+def exit_interrupted(signum=None, frame=None) -> None:  # noqa: ARG001
+    """A SIGINT handler for while a command only loads and checks (nothing has started):
+    end at once with the exit of a later Ctrl-C, without running the exit handlers of an
+    interpreter whose imports the signal cut short (an import of torch interrupted by a
+    KeyboardInterrupt makes Python end by SIGINT, whatever the command returned)."""
+    os.write(2, b"hfgat: interrupted\n")
+    os._exit(130)
+
+
 def derive_seed(root: int, role: str, ident: int | str = 0) -> int:
     """A 63-bit seed for one process, from the run's root seed, its role and its id."""
     h = hashlib.blake2b(f"{int(root)}/{role}/{ident}".encode(), digest_size=8).digest()

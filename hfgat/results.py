@@ -6,11 +6,82 @@ lines ``hfgat run`` prints."""
 from __future__ import annotations
 
 import json
+import os
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .stats import percentiles
+
+
+@dataclass
+class Processes:
+    """What a run's supervisor knows of its processes: the launcher from watching its
+    children, or ``hfgat world`` from its deployment's reports."""
+
+    uav_pids: dict[int, int] = field(default_factory=dict)
+    uav_hosts: dict[int, str] = field(default_factory=dict)
+    """UAV id -> the host it ran on (a deployment's run; empty: one host)"""
+    uav_pss: dict[int, float] = field(default_factory=dict)
+    """UAV id -> proportional set size, MB"""
+    other_pss: dict[str, float] = field(default_factory=dict)
+    """role -> the PSS of its processes together, MB"""
+    cpu: dict[str, float] = field(default_factory=dict)
+    """role -> CPU seconds of its processes"""
+    cpu_basis: str = ""
+    deaths: list[dict] = field(default_factory=list)
+    killed_at_stop: list = field(default_factory=list)
+    malformed: int = 0
+    """messages the supervisor itself dropped"""
+    errors: int = 0
+    """exceptions its receive paths caught"""
+    failure: str | None = None
+    hosts: dict[str, list[str]] | None = None
+    """host -> the processes that reported from it (a deployment's run; None: one host)"""
+
+
+def compose(out: Path, world: dict, run: dict, procs: Processes, fl: dict | None, ledger: dict | None,
+            wall: float) -> dict:
+    """``results.json`` from the world's results, the run's description (``run``: run,
+    scenario, n_uavs, seed, duration_s, avoidance, stack, privacy_epsilon_per_m, spec),
+    what the supervisor knows of the processes, and the federated and ledger sections."""
+    died = {d["uav"]: d for d in procs.deaths if d["role"] == "uav"}
+    for u in world["uavs"]:
+        u["pid"] = procs.uav_pids.get(u["id"])
+        if procs.uav_hosts:
+            u["host"] = procs.uav_hosts.get(u["id"])
+        u["pss_mb"] = round(procs.uav_pss[u["id"]], 2) if procs.uav_pss.get(u["id"]) is not None else None
+        u["process_died"] = died.get(u["id"])
+    pss = np.array([v for v in procs.uav_pss.values() if v is not None])
+    malformed, raised = drop_counts(out, world, procs.malformed, procs.errors)
+    spec = run.pop("spec")
+    return {
+        **run,
+        **{k: v for k, v in world.items() if k not in ("uavs", "world_cpu_s")},
+        "launcher_wall_s": round(wall, 2),
+        **({"end_reason": "failed", "world_end_reason": world.get("end_reason")} if procs.failure else {}),
+        "failure": procs.failure,
+        "process_deaths": procs.deaths,
+        "processes_killed_at_stop": procs.killed_at_stop,
+        "malformed_messages": malformed,
+        "callback_errors": raised,
+        "memory": {"uav_pss_mb": {"mean": round(float(pss.mean()), 2) if pss.size else None,
+                                  "max": round(float(pss.max()), 2) if pss.size else None},
+                   "uav_pss_total_mb": round(float(pss.sum()), 1),
+                   "other_pss_mb": {k: round(v, 1) for k, v in procs.other_pss.items()},
+                   "total_pss_mb": round(float(pss.sum()) + sum(procs.other_pss.values()), 1)},
+        "cpu_seconds": {**procs.cpu, "world": world.get("world_cpu_s"),
+                        "basis": f"{procs.cpu_basis} (this machine: {os.cpu_count()} CPUs)"},
+        "uav_cpu_ms_per_decision": (round(1000.0 * procs.cpu.get("uav", 0.0) / world["observations_answered"], 3)
+                                    if world.get("observations_answered") else None),
+        "distinct_uav_pids": len({(u.get("host"), u["pid"]) for u in world["uavs"] if u["pid"]}),
+        **({"hosts": procs.hosts} if procs.hosts is not None else {}),
+        "federated": fl,
+        "ledger": ledger,
+        "spec": spec,
+        "uavs": world["uavs"],
+    }
 
 
 def ledger_results(out: Path, n_peers: int, forkers: set[int], deaths: list[dict]) -> dict | None:

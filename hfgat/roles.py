@@ -12,6 +12,7 @@ and speaks only mutual TLS; the routers then enforce the deployment's access con
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -152,6 +153,9 @@ def add_parsers(sub) -> None:
             p.add_argument("--clock", default="lockstep", choices=["realtime", "lockstep"])
             p.add_argument("--wait-s", type=finite_float, default=120.0,
                            help="start when every enrolled UAV is live, or after this many seconds with those that are")
+            p.add_argument("--collect-s", type=finite_float, default=30.0,
+                           help="after the mission, wait this long at most for the reports of the UAVs, servers and "
+                                "ledger peers it saw live (default 30)")
         if name == "uav":
             p.add_argument("--id", type=int, required=True, help="this UAV's id (its identity's)")
             p.add_argument("--stack", default="hfgat", choices=["hfgat", "geometric", "monolithic", "orca"])
@@ -193,7 +197,7 @@ def cmd_router(a) -> int:
 
 
 def cmd_world(a) -> int:
-    from sim_world.process import WorldConfig, main, validate_config
+    from sim_world.process import WorldConfig, validate_config
 
     ident = _identity(a, "world", "world")
     dep = ident.deployment
@@ -201,13 +205,48 @@ def cmd_world(a) -> int:
     out = a.out or "world-results"
     check_out_dir(out)
     check_number(a.wait_s, "--wait-s", 0, 86400, lo_open=True, what="seconds")
+    check_number(a.collect_s, "--collect-s", 0, 3600, what="seconds")
     # the world signs progress and done with its enrolled key; the servers check them against it
     cfg = WorldConfig(run=dep.run, connect=tuple(a.connect), spec=spec.to_dict(), out=out, clock=a.clock,
                       ledger=enrolled_membership(dep), identity=a.identity, self_start_s=a.wait_s,
                       operator_pub=dep.members.get("operator", ""),
                       control_key=ident.control_key().private_hex)
     validate_config(cfg)
-    return main(cfg)
+    return _world_and_results(a, cfg, ident, spec, Path(out))
+
+
+def _world_and_results(a, cfg, ident, spec, out: Path) -> int:
+    """Run the world, then gather the deployment's reports into ``out/results.json``."""
+    import time
+
+    import zenoh
+
+    from sim_world.process import main
+
+    from . import results
+    from .collect import Collector, write_results
+    from .keys import Keys
+    from .zconf import client_config
+
+    t0 = time.monotonic()
+    with zenoh.open(client_config(list(a.connect), ident)) as session:
+        col = Collector(session, Keys(cfg.run), ident.deployment)
+        try:
+            code = main(cfg)
+            if code != 0 or not (out / "world_results.json").exists():
+                return code
+            print(f"world: gathering the reports of {len(col.seen)} members (up to {a.collect_s:g} s)",
+                  file=sys.stderr, flush=True)
+            col.wait(a.collect_s)
+            res = write_results(out, col, _opts(a), spec, time.monotonic() - t0)
+        finally:
+            col.close()
+    rep = res["reports"]
+    for line in results.summary_lines(res):
+        print(line)
+    print(f"reports {rep['received']} of {rep['members_seen_live']} members seen live"
+          f"{'; missing ' + ', '.join(rep['missing']) if rep['missing'] else ''}; results in {out / 'results.json'}")
+    return code
 
 
 def _opts(a) -> RunOptions:
@@ -217,16 +256,15 @@ def _opts(a) -> RunOptions:
 
 
 def cmd_uav(a) -> int:
-    from agents.agent import main
-
     from .pki import uav_cn
 
     ident = _identity(a, "uav", uav_cn(a.id))
     dep = ident.deployment
     check_int(a.id, "--id", 0, dep.uavs - 1, "a UAV id of the deployment")
+    from agents.agent import main       # torch: only once the command line is good
     cfg = agent_config(_spec(a, dep.uavs), _opts(a), a.id, dep.run, tuple(a.connect), enrolled_membership(dep),
                        identity=a.identity)
-    return main(replace(cfg, control_pub=dep.members["world"]))
+    return main(replace(cfg, control_pub=dep.members["world"], report=True))
 
 
 def cmd_region(a) -> int:
@@ -243,7 +281,7 @@ def cmd_region(a) -> int:
     check_out_dir(out)
     cfg = server_config(spec, opts, a.region, a.index, dep.run, a.connect, enrolled_membership(dep),
                         initial_head(opts.checkpoint), out, dep.members["world"], identity=a.identity)
-    cfg["exit_at_done"] = True
+    cfg["exit_at_done"] = cfg["report"] = True
     cfg = from_dict(ServerConfig, cfg, "region")
     validate_config(cfg)
     return main(cfg)
@@ -302,7 +340,7 @@ def cmd_ledger_peer(a) -> int:
                               key_list_file(a.authority_keys, "--authority-keys") if a.authority_keys else ())
     cfg = PeerConfig(a.run, tuple(a.connect), a.index, ledger, a.seed, a.gossip_ms, a.busy_gossip_ms, a.out,
                      gossip=a.gossip, relay_stall_ms=a.relay_stall_ms, key_file=a.key_file, uav_keys=a.uav_keys,
-                     identity=a.identity,
+                     identity=a.identity, control_pub=getattr(a, "control_pub", ""), report=bool(a.identity),
                      **({} if a.sth_interval_s is None else {"sth_interval_s": a.sth_interval_s}))
     validate_config(cfg)
     return peer_main(cfg)
@@ -358,7 +396,8 @@ def _enrolled_peer(a) -> None:
     for name, values in (("members.json", dep.peer_keys()), ("uavs.json", dep.uav_keys()),
                          ("authorities.json", list(dep.authorities))):
         (keys / name).write_text(json.dumps(values))
-    a.run, a.peers, a.key_file = dep.run, dep.ledger_peers, str(ident.key_path)
+    # it ends with the mission, on the world's signed done, and reports its results to the world
+    a.run, a.peers, a.key_file, a.control_pub = dep.run, dep.ledger_peers, str(ident.key_path), dep.members["world"]
     a.members, a.uav_keys = str(keys / "members.json"), str(keys / "uavs.json")
     a.authority_keys = str(keys / "authorities.json") if dep.authorities else a.authority_keys
 

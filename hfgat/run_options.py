@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.agent import DEFAULT_CHECKPOINT, STACKS
+from agents import DEFAULT_CHECKPOINT, STACKS
 from agents.attacks import ATTACKS
 from agents.features import EXPERIENCE, POS_WEIGHT
 from agents.privacy import POSITION_EPSILON
@@ -130,6 +130,7 @@ class RunOptions:
         checked before any process starts."""
         if self.byzantine >= spec.uavs:
             raise ConfigError(f"--byzantine: expected 0 <= F < {spec.uavs} UAVs (got {self.byzantine})")
-        if self.learned:
-            check_checkpoint(self.checkpoint_path)   # as the UAVs and regional servers will load it
         check_out_dir(self.out or "runs")   # the default runs/<time>-<scenario>-<run> is made under runs/
+        if self.learned:
+            # as the UAVs and regional servers will load it (last: loading torch takes seconds)
+            check_checkpoint(self.checkpoint_path)

@@ -11,6 +11,7 @@ Reproducible from the seed.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import sys
@@ -216,6 +217,8 @@ def train(out_dir: str, budget_name: str = "default", seed: int = 0, checkpoint:
             "wall_s": round(time.monotonic() - t0, 1)}
     ck = Path(checkpoint) if checkpoint else out / "hfgat.pt"
     model.save(ck, meta)
+    # its hash beside it: where it replaces the shipped one, runs still skip re-checking it
+    ck.with_name(ck.name + ".sha256").write_text(f"{hashlib.sha256(ck.read_bytes()).hexdigest()}  {ck.name}\n")
     (out / "train_metrics.json").write_text(json.dumps({"meta": meta, "curve": curve}, indent=1))
     _curve_png(curve, out / "learning_curve.png")
     print(f"held-out risk AUC: layer 1 {_fmt(final['l1']['auc'])}, layer 2 {_fmt(final['l2']['auc'])}; "

@@ -11,6 +11,8 @@ Vectors travel as flat lists of floats; a list of neighbour rows travels flat to
 
 from __future__ import annotations
 
+import json
+import zlib
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -406,8 +408,52 @@ class Threat:
         return cls(src, _int(d, "region", k, hi=MAX_ID - 1), *vals)
 
 
+MAX_REPORT_BYTES = 16 << 20
+"""the most a report's results may take once inflated (a ledger peer's with its whole
+order is the largest, a few hundred kB)"""
+
+
+@dataclass(frozen=True)
+class Report:
+    """A deployment's process -> the world, once at the mission's end: its results (the
+    JSON document a local run's process writes to a file), deflated. Signed with the
+    sender's enrolled key; ``src`` is its common name."""
+
+    KIND: ClassVar[str] = "report"
+    src: str
+    packed: bytes
+
+    @classmethod
+    def of(cls, src: str, doc: dict) -> "Report":
+        return cls(src, zlib.compress(json.dumps(doc).encode(), 6))
+
+    def doc(self) -> dict:
+        """The results; WireError if they inflate beyond MAX_REPORT_BYTES or are not a JSON map."""
+        z = zlib.decompressobj()
+        try:
+            text = z.decompress(self.packed, MAX_REPORT_BYTES)
+            if z.unconsumed_tail or not z.eof:
+                raise WireError(f"Report: results beyond {MAX_REPORT_BYTES} bytes, or cut short")
+            doc = json.loads(text)
+        except (zlib.error, ValueError, RecursionError):
+            raise WireError("Report: results are not deflated JSON") from None
+        if not isinstance(doc, dict):
+            raise WireError("Report: results are not a JSON map")
+        return doc
+
+    def body(self) -> dict:
+        return {"packed": self.packed}
+
+    @classmethod
+    def from_body(cls, src: str, d: dict) -> "Report":
+        x = _get(d, "packed", "Report")
+        if not isinstance(x, bytes):
+            raise WireError("Report.packed: expected bytes")
+        return cls(src, x)
+
+
 MESSAGES: dict[str, type] = {c.KIND: c for c in (Observation, Action, Start, Progress, Done, GradUpdate, ModelUpdate,
-                                                 Threat)}
+                                                 Threat, Report)}
 
 
 def encode(msg: Any, signer: Any = None) -> bytes:
@@ -423,11 +469,11 @@ def encode(msg: Any, signer: Any = None) -> bytes:
     return msgpack.packb(env, use_bin_type=True)
 
 
-def _unpack(data: Any, what: str) -> Any:
+def _unpack(data: Any, what: str, limit: int = MAX_MESSAGE_BYTES) -> Any:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise WireError(f"{what}: expected bytes (got {type(data).__name__})")
-    if len(data) > MAX_MESSAGE_BYTES:
-        raise WireError(f"{what}: {len(data)} bytes exceed the {MAX_MESSAGE_BYTES} limit")
+    if len(data) > limit:
+        raise WireError(f"{what}: {len(data)} bytes exceed the {limit} limit")
     try:
         return msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types
@@ -437,8 +483,10 @@ def _unpack(data: Any, what: str) -> Any:
 def decode(data: bytes, expect: type | None = None, verify: Any = None) -> Any:
     """msgpack bytes -> message; WireError on anything malformed, foreign or unexpected.
     With ``verify`` (:class:`hfgat.control.ControlKey`) only a message signed with that
-    key is accepted."""
-    env = _unpack(data, "message")
+    key is accepted. Only a receiver that expects a Report takes one above
+    MAX_MESSAGE_BYTES (up to MAX_REPORT_BYTES: a long mission's ledger order)."""
+    limit = MAX_REPORT_BYTES if expect is Report else MAX_MESSAGE_BYTES
+    env = _unpack(data, "message", limit)
     if not isinstance(env, dict):
         raise WireError(f"expected a msgpack map envelope (got {type(env).__name__})")
     if env.get("v") != SCHEMA_VERSION:
@@ -458,7 +506,7 @@ def decode(data: bytes, expect: type | None = None, verify: Any = None) -> Any:
             raise WireError("envelope: expected bytes 'sb' and 'sig'")
         if verify is not None and not verify.verify(kind, src, sb, sig):
             raise WireError(f"{kind}: bad signature (not the run's control key)")
-        body = _unpack(sb, "envelope.sb")
+        body = _unpack(sb, "envelope.sb", limit)
     else:
         if verify is not None:
             raise WireError(f"{kind}: unsigned, and this receiver takes only messages signed with the run's control key")

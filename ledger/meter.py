@@ -19,7 +19,7 @@ class Meter:
         signature, wrong position): by key in malformed_by_key (the peer's results add the
         DHT's)"""
         self.malformed_by_key = {"events": 0, "sync": 0, "sth": 0, "store": 0, "submit": 0, "alive": 0,
-                                 "events_refused": 0}
+                                 "done": 0, "events_refused": 0}
         self.errors = CallbackErrors(f"ledger {index}")
         """unexpected exceptions caught on a receive path, by where and kind (a bug: the
         first few are printed); none should ever occur"""

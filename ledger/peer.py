@@ -23,7 +23,9 @@ from pathlib import Path
 import zenoh
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
+from hfgat import wire
 from hfgat.config import config_file_cli
+from hfgat.control import ControlKey
 from hfgat.errors import ConfigError, WireError
 from hfgat.fields import int_in
 from hfgat.identity import key_list_file, load_key, peer_key, public_bytes, public_keys
@@ -121,6 +123,11 @@ class PeerConfig:
     only that its key's holder signed it)"""
     identity: str = ""
     """an enrolled identity's directory (hfgat enroll): mutual TLS on every link"""
+    control_pub: str = ""
+    """the public key (hex) that signs the world's done: with it the peer ends when the
+    mission does (a peer on its own host); "" : it runs until stopped"""
+    report: bool = False
+    """with ``identity``: at the end, send its results as its signed report to the world"""
     key_file: str = ""
     """this peer's Ed25519 private key (PEM or 32 raw bytes), with ``ledger.peer_keys``;
     "" : derived from ``seed``"""
@@ -320,7 +327,18 @@ class LedgerPeer:
         self.dht.close()
 
 
+def _on_done(raw: bytes, control: ControlKey, stop: threading.Event, peer: "LedgerPeer") -> None:
+    """The world's signed done ends this peer; anything else on the key is counted."""
+    try:
+        wire.decode(raw, wire.Done, verify=control)
+    except WireError:
+        peer.meter.malformed_message("done")
+        return
+    stop.set()
+
+
 def main(cfg: PeerConfig) -> int:
+    from hfgat.report import send_report
     from hfgat.zconf import client_config, lean_runtime
 
     lean_runtime()
@@ -335,15 +353,23 @@ def main(cfg: PeerConfig) -> int:
         token = session.liveliness().declare_token(keys.alive("ledger", cfg.index))
         stopper = threading.Thread(target=lambda: (stop.wait(), peer.gossip.kick.set()), daemon=True)
         stopper.start()
+        done = (session.declare_subscriber(keys.ctl_done, peer.meter.errors.guard(
+            "done", lambda smp: _on_done(smp.payload.to_bytes(), ControlKey(keys.base, cfg.control_pub), stop, peer)))
+            if cfg.control_pub else None)
         try:
             peer.run(stop)
         finally:
             stop.set()
             worker.join(DRAIN_S + 5.0)
             peer.intake.drop_queued()
+            res = peer.results()
             if cfg.out:
                 Path(cfg.out).mkdir(parents=True, exist_ok=True)
-                (Path(cfg.out) / f"ledger-{cfg.index}.json").write_text(json.dumps(peer.results()))
+                (Path(cfg.out) / f"ledger-{cfg.index}.json").write_text(json.dumps(res))
+            if cfg.report and ident is not None:
+                send_report(session, keys, ledger_cn(cfg.index), res, ident.control_key())
+            if done is not None:
+                done.undeclare()
             token.undeclare()
             peer.close()
     return 0

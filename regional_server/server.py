@@ -88,12 +88,14 @@ class ServerConfig:
     seed: int = 0
     """run seed: this region's authority key is derived from it (local runs)"""
     authority_key_file: str = ""
+    """instead, this region's authority key from a file (PEM or 32 raw bytes)"""
     exit_at_done: bool = False
     """end when the world's signed done arrives (a server on its own host, ``hfgat
     region``); otherwise its launcher stops it"""
     identity: str = ""
     """an enrolled identity's directory (hfgat enroll): mutual TLS on every link"""
-    """instead, this region's authority key from a file (PEM or 32 raw bytes)"""
+    report: bool = False
+    """with ``identity``: at the end, send its results as its signed report to the world"""
     control_pub: str = ""
     """the run's control key (public, hex; hfgat.control): only a ctl/done signed with it
     ends the mission here ("": none, a server started by hand)"""
@@ -463,6 +465,7 @@ class RegionalServer:
 
 
 def main(cfg: ServerConfig) -> int:
+    from hfgat.report import send_report
     from hfgat.zconf import client_config
 
     die_with_parent()
@@ -480,7 +483,10 @@ def main(cfg: ServerConfig) -> int:
             while not stop.wait(0.1) and not (cfg.exit_at_done and srv.mission_over.is_set()):
                 srv.tick(last)
         finally:
-            (out / f"{srv.name}.json").write_text(json.dumps(srv.results(), indent=1))
+            res = srv.results()
+            (out / f"{srv.name}.json").write_text(json.dumps(res, indent=1))
+            if cfg.report and ident is not None:
+                send_report(session, keys, region_cn(cfg.region, cfg.index), res, ident.control_key())
             token.undeclare()
             srv.close()
     return 0

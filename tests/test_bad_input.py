@@ -268,3 +268,20 @@ def test_ledger_peer_key_files_that_are_fifos_or_huge_are_rejected(tmp_path, opt
     for path, needle in ((fifo, "not a regular file"), (huge, "more than a key file's")):
         rejected(run_hfgat(*base, *(x for o in opts for x in (o, str(path))), timeout=60), needle)
     assert time.monotonic() - t0 < 2 * QUICK_S
+
+
+def test_only_the_unchanged_shipped_checkpoint_skips_the_deep_check(tmp_path):
+    """The shipped checkpoint's SHA-256 beside it matches it (so runs need not load torch to
+    check it); a copy elsewhere, or a changed file, is checked in full."""
+    import hashlib
+    import shutil
+
+    from agents import DEFAULT_CHECKPOINT
+    from hfgat.options import _is_shipped
+
+    recorded = DEFAULT_CHECKPOINT.with_name("hfgat.pt.sha256").read_text().split()[0]
+    assert recorded == hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest()
+    assert _is_shipped(DEFAULT_CHECKPOINT)
+    copy = tmp_path / "hfgat.pt"
+    shutil.copy(DEFAULT_CHECKPOINT, copy)
+    assert not _is_shipped(copy)

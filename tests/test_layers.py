@@ -191,3 +191,16 @@ def test_balanced_accuracy_averages_the_recalls_of_the_classes_present():
     assert precision_recall(np.zeros(5), np.linspace(0, 1, 5), 0.8)["balanced_accuracy"] == pytest.approx(0.8)
     assert precision_recall(np.ones(5), np.linspace(0, 1, 5), 0.8)["balanced_accuracy"] == pytest.approx(0.2)
     assert precision_recall(np.zeros(0), np.zeros(0), 0.8)["balanced_accuracy"] is None
+
+
+def test_average_ranks_match_scipys_rankdata_with_ties():
+    from scipy.stats import rankdata
+
+    from hfgat.metrics import average_ranks
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 300):
+        x = rng.integers(0, 5, size=n).astype(float)
+        np.testing.assert_allclose(average_ranks(x), rankdata(x))
+    x = rng.random(500)
+    np.testing.assert_allclose(average_ranks(x), rankdata(x))

@@ -116,14 +116,15 @@ def test_per_role_uavs_on_three_boards_fly_through_rate_limits_and_loss(tmp_path
     """Issue 20, item 5: the router, the world and the servers on the base station, one
     UAV on each of three boards (network namespaces behind 2 Mbit/s token buckets, the
     last also losing 5 % of what it receives), every process started alone with its
-    identity. The mission ends collision-free with every observation answered, each
-    board's traffic is in the results, and nothing of the network is left."""
+    identity. The mission ends collision-free with every observation answered, the world
+    gathers every process's report over the bus, each board's traffic is in the results,
+    and nothing of the network is left."""
     from hfgat.bench.boards import run_boards
 
     before = _ours(), _links()
     doc = run_boards(tmp_path, boards=3, uavs_per_board=1, kbit=2000, loss_percent=5.0, duration=10.0)
     assert doc["targets"] == {"collision_free": True, "every_observation_answered": True,
-                              "every_process_ended_by_itself": True}, doc
+                              "every_process_ended_by_itself": True, "every_report_gathered": True}, doc
     traffic = doc["board_traffic"]
     assert [b["uavs"] for b in traffic] == [[0], [1], [2]]
     assert all(b["sent_bytes"] > 10_000 and b["received_bytes"] > 10_000 for b in traffic)

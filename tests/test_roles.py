@@ -62,6 +62,18 @@ def test_per_role_processes_fly_a_mission_and_end_with_it(tmp_path):
     assert "starting with 6 of 6 UAVs" in (tmp_path / "processes.log").read_text()
     server = json.loads((out / "regions" / "region0.0.json").read_text())
     assert sum(server["accepted"].values()) > 0          # the UAVs' model updates reached their server
+    # the world gathered every process's report into one results.json, as hfgat run writes
+    res = json.loads((out / "world" / "results.json").read_text())
+    assert res["reports"]["received"] == res["reports"]["members_seen_live"] == 8 and res["reports"]["missing"] == []
+    assert res["reports"]["malformed"] == 0 and res["process_deaths"] == []
+    assert res["collision_rate"] == 0.0 and res["stack"] == "hfgat" and res["distinct_uav_pids"] == 6
+    assert all(u["pid"] and u["pss_mb"] > 0 for u in res["uavs"]) and res["cpu_seconds"]["uav"] > 0
+    assert res["memory"]["other_pss_mb"]["region"] > 0 and res["uav_cpu_ms_per_decision"] > 0
+    region = res["federated"]["regions"][0]
+    assert region["region"] == 0 and sum(u["accepted"] for u in region["per_uav"]) > 0
+    assert json.loads((out / "world" / "regions" / "region0.0.json").read_text())["accepted"] == server["accepted"]
+    assert sorted(sum(res["hosts"].values(), [])) == sorted([f"uav-{i}" for i in range(6)] + ["region-0-0",
+                                                                                              "region-0-1"])
 
 
 def test_only_the_operator_stops_a_deployments_mission(tmp_path):
@@ -71,14 +83,19 @@ def test_only_the_operator_stops_a_deployments_mission(tmp_path):
     from hfgat.proc import stop_processes
 
     out = tmp_path / "out"
-    dep, ep, log, router = _enrol_and_route(tmp_path, "stoprun", "--uavs", "2")
+    dep, ep, log, router = _enrol_and_route(tmp_path, "stoprun", "--uavs", "2", "--regions", "1",
+                                            "--ledger-peers", "4")
     procs = []
     try:
         common = ["--connect", ep, "--scenario", "urban"]      # 1 km legs: far longer than the test
         world = _start(log, "world", *common, "--identity", str(dep / "world"), "--duration", "600", "--clock",
                        "realtime", "--out", str(out), "--wait-s", "90")
-        procs = [_start(log, "uav", *common, "--id", str(i), "--identity", str(dep / f"uav-{i}"), "--no-fl")
-                 for i in range(2)]
+        procs = [_start(log, "ledger-peer", "--connect", ep, "--index", str(i), "--identity", str(dep / f"ledger-{i}"),
+                        "--out", str(tmp_path / f"peer-{i}")) for i in range(4)]
+        procs += [_start(log, "region", *common, "--region", "0", "--index", str(k), "--identity",
+                         str(dep / f"region-0-{k}"), "--out", str(tmp_path / "regions"), "--no-fl") for k in (0, 1)]
+        procs += [_start(log, "uav", *common, "--id", str(i), "--identity", str(dep / f"uav-{i}"), "--no-fl")
+                  for i in range(2)]
         wait_for(lambda: "starting with 2 of 2" in (tmp_path / "processes.log").read_text(), 120, "the mission")
         _forged_stop(dep, ep)
         time.sleep(2.0)
@@ -87,13 +104,19 @@ def test_only_the_operator_stops_a_deployments_mission(tmp_path):
                               capture_output=True, text=True, timeout=60)
         assert stop.returncode == 0, stop.stdout + stop.stderr
         assert world.wait(60) == 0
-        wait_for(lambda: all(p.poll() is not None for p in procs), 30, "the UAVs to end with the mission")
+        wait_for(lambda: all(p.poll() is not None for p in procs), 30, "the UAVs and peers to end with the mission")
+        assert [p.returncode for p in procs] == [0] * len(procs)
     finally:
         stop_processes([router, world, *procs] if procs else [router])
         log.close()
     res = json.loads((out / "world_results.json").read_text())
     assert res["end_reason"] == "stopped" and res["sim_time_s"] < 300
     assert "the operator stopped the mission" in (tmp_path / "processes.log").read_text()
+    # the peers ended on the world's done too, and their reports made the ledger section
+    res = json.loads((out / "results.json").read_text())
+    assert res["reports"]["received"] == 8 and res["reports"]["missing"] == []
+    assert res["ledger"]["peers_reporting"] == [0, 1, 2, 3] and res["ledger"]["dead_peers"] == []
+    assert res["ledger"]["callback_errors"] == 0 and res["malformed_messages"]["ledger_peers"] == 0
 
 
 def _forged_stop(dep, ep):

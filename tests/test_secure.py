@@ -84,6 +84,7 @@ FORGERIES = [
     pytest.param("world", "world/act/2", "region-0-1", "world/act/*", "uav-2", id="world-as-a-uav"),
     pytest.param("region-0-0", "world/obs/1", "uav-1", "world/obs/1", "world", id="server-as-the-world"),
     pytest.param("ledger-1", "ledger/ordered/2", "uav-6", "ledger/ordered/*", "ledger-2", id="peer-as-another-peer"),
+    pytest.param("uav-3", "report/region-0-0", "world", "report/*", "region-0-0", id="report-as-the-server"),
 ]
 
 
@@ -111,6 +112,50 @@ def test_a_uav_may_send_on_its_own_keys(deployment, router):
         for key in ("world/act/3", "fl/0/grad/3", "ledger/store/0"):
             _publish(u, base + key, b"mine")
         wait_for(lambda: acts.got and grads.got and store.got, 10, "uav-3's own messages")
+
+
+def test_the_world_takes_each_members_report_only_signed_in_its_own_name(deployment, router):
+    """The world's collector (``hfgat.collect``) on the secure router: uav-3's own report
+    is taken; on its own key, a report signed with another member's key, one that names
+    another sender, garbage and a deflate bomb are dropped and counted; a repeat does not
+    replace the first; a member seen live that never reports is waited for only while its
+    token lives."""
+    import zlib
+
+    from hfgat import wire
+    from hfgat.collect import Collector
+    from hfgat.keys import Keys
+    from hfgat.pki import load_identity
+
+    d, dep = deployment
+    keys = Keys(RUN)
+    own, other = load_identity(d / "uav-3").control_key(), load_identity(d / "uav-4").control_key()
+    with session(deployment, router, "world") as w, session(deployment, router, "uav-3") as u, \
+            session(deployment, router, "uav-5") as quiet:
+        col = Collector(w, keys, dep)
+        token = u.liveliness().declare_token(keys.alive("uav", 3))
+        silent = quiet.liveliness().declare_token(keys.alive("uav", 5))
+        wait_for(lambda: col.seen == {"uav-3", "uav-5"}, 10, "the two UAVs' tokens")
+        bomb = zlib.compress(b" " * (wire.MAX_REPORT_BYTES + 10))
+        for msg in (wire.encode(wire.Report.of("uav-3", {"uav": 3, "x": "signed by uav-4"}), other),
+                    wire.encode(wire.Report.of("uav-4", {"uav": 4}), own), b"\x00garbage",
+                    wire.encode(wire.Report("uav-3", bomb), own),
+                    wire.encode(wire.Report.of("uav-3", {"uav": 3, "process": {"pid": 7}}), own),
+                    wire.encode(wire.Report.of("uav-3", {"uav": 3, "x": "a repeat"}), own)):
+            _publish(u, keys.report("uav-3"), msg)
+        wait_for(lambda: col.repeats >= 3, 10, "every report to arrive")
+        assert col.docs == {"uav-3": {"uav": 3, "process": {"pid": 7}}}
+        assert col.malformed == 2 * 4 and col.errors.total == 0       # each put twice by _publish
+        t0 = time.monotonic()
+        col.wait(1.0)                                                  # uav-5 is live and has not reported
+        assert time.monotonic() - t0 >= 0.9
+        silent.undeclare()
+        wait_for(lambda: "uav-5" not in col.live, 10, "uav-5's token to end")
+        t0 = time.monotonic()
+        col.wait(30.0)
+        assert time.monotonic() - t0 < 5.0
+        token.undeclare()
+        col.close()
 
 
 def test_a_liveliness_token_in_another_members_name_is_refused(deployment, router):
@@ -226,6 +271,7 @@ def test_a_secure_run_flies_with_the_ledger_and_refuses_outsiders(tmp_path):
 @pytest.mark.parametrize("args,says", [
     (["enroll", "--uavs", "0"], "--uavs: expected 1 to 2000"),
     (["enroll", "--uavs", "5", "--ledger-peers", "3"], "--ledger-peers: expected 0 or 4 to 10"),
+    (["enroll", "--uavs", "5", "--ledger-peers", "4"], "needs --regions 1 or more"),
     (["enroll", "--uavs", "5", "--router-hosts", "a b"], "--router-hosts: expected IP addresses or DNS names"),
     (["uav", "--id", "3", "--connect", "tls/127.0.0.1:9", "--identity", "{missing}"], "is not a directory"),
     (["uav", "--id", "4", "--connect", "tls/127.0.0.1:9", "--identity", "{dep}/uav-3"], "is 'uav-3', not 'uav-4'"),

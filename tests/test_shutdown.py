@@ -200,7 +200,7 @@ def test_a_killed_launcher_leaves_no_process(tmp_path, shm_before):
     assert set(os.listdir("/dev/shm")) - shm_before == set()
 
 
-@pytest.mark.parametrize("after_s", [0.3, 1.5, 3.0])
+@pytest.mark.parametrize("after_s", [0.3, 0.8, 1.5, 3.0])
 def test_sigint_during_start_up_stops_the_run_at_once_and_leaves_nothing(tmp_path, shm_before, after_s):
     """SIGINT while routers, the world, the servers and the UAVs are still starting: the
     run ends within seconds, with 130, and nothing of it is left (issue 18: a swarm of

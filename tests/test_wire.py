@@ -276,3 +276,42 @@ def test_a_world_that_ends_by_itself_after_its_done_is_no_death(tmp_path):
     la.done = None                                 # before its done it is a death, and ends the run
     la._check_children()
     assert la.deaths[0]["role"] == "world" and "exit code 0" in la.failure
+
+
+def test_a_report_carries_its_senders_results_and_refuses_bombs_and_non_maps():
+    import zlib
+
+    from hfgat.control import ControlKey
+
+    key = ControlKey.generate("hfgat/r")
+    doc = {"server": "region0.0", "accepted": {"3": 4}, "order": ["ab" * 32] * 500}
+    rep = wire.decode(wire.encode(wire.Report.of("region-0-0", doc), key), wire.Report, verify=key)
+    assert rep.src == "region-0-0" and rep.doc() == doc
+    for packed in (zlib.compress(b"[1, 2]"), zlib.compress(b"{not json"), b"not deflated",
+                   zlib.compress(b" " * (wire.MAX_REPORT_BYTES + 1)), zlib.compress(b"{}")[:-3]):
+        with pytest.raises(WireError):
+            wire.decode(wire.encode(wire.Report("uav-1", packed)), wire.Report).doc()
+    with pytest.raises(WireError):
+        wire.Report.from_body("uav-1", {"packed": "text"})
+    with pytest.raises(WireError):                      # signed, but by another key
+        wire.decode(wire.encode(wire.Report.of("uav-1", {}), ControlKey.generate("hfgat/r")), verify=key)
+
+
+def test_report_keys_name_one_enrolled_member():
+    k = Keys("r")
+    assert k.report("uav-3") == "hfgat/r/report/uav-3" and k.parse_report(k.report("region-0-1")) == "region-0-1"
+    for bad in ("uav/3", "*", "uav-3/x", "", "UAV-3", "uav-3-4-5"):
+        with pytest.raises(ValueError):
+            k.report(bad)
+    assert k.parse_report("hfgat/r/report/uav-3/x") is None and k.parse_report("hfgat/other/report/uav-3") is None
+
+
+def test_only_a_receiver_expecting_a_report_takes_one_above_the_message_limit():
+    import os
+
+    big = wire.encode(wire.Report("ledger-0", os.urandom(wire.MAX_MESSAGE_BYTES + 10)))
+    assert len(wire.decode(big, wire.Report).packed) == wire.MAX_MESSAGE_BYTES + 10
+    with pytest.raises(WireError):
+        wire.decode(big)
+    with pytest.raises(WireError):
+        wire.decode(wire.encode(wire.Report("ledger-0", os.urandom(wire.MAX_REPORT_BYTES + 10))), wire.Report)

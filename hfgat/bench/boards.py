@@ -79,14 +79,16 @@ def run_boards(out: Path, boards: int = 3, uavs_per_board: int = 2, kbit: int = 
             code = world.wait(timeout=600 + 30 * duration)
             wall = time.monotonic() - t0
             after = [h.traffic() for h in hosts]
-            ended = time.monotonic() + 30
+            # after a world that failed, the others wait for a mission that never comes
+            ended = time.monotonic() + (30 if code == 0 else 0)
             while time.monotonic() < ended and any(p.poll() is None for p in procs[1:]):
                 time.sleep(0.2)
             exits = {"world": code, "others": [p.poll() for p in procs[2:]]}
         finally:
             stop_processes(procs)
             logs.close()
-    res = json.loads((work / "world" / "world_results.json").read_text()) if code == 0 else {}
+    gathered = work / "world" / "results.json"
+    res = json.loads(gathered.read_text()) if code == 0 and gathered.exists() else {}
     tmp.cleanup()
     traffic = [{"board": b, "uavs": list(range(b * uavs_per_board, (b + 1) * uavs_per_board)),
                 "loss_percent": loss_percent if b == boards - 1 else 0.0, "rate_kbit": kbit,
@@ -98,11 +100,14 @@ def run_boards(out: Path, boards: int = 3, uavs_per_board: int = 2, kbit: int = 
            "wall_s": round(wall, 2), "exit_codes": exits, "board_traffic": traffic,
            "world": {k: res.get(k) for k in ("end_reason", "collision_rate", "success_rate", "ticks",
                                              "observations_published", "observations_answered",
-                                             "decision_latency_ms", "missed_deadlines")},
+                                             "decision_latency_ms", "missed_deadlines", "reports",
+                                             "uav_cpu_ms_per_decision")},
            "targets": {"collision_free": res.get("collision_rate") == 0.0,
                        "every_observation_answered": bool(res) and res.get("observations_answered")
                        == res.get("observations_published"),
-                       "every_process_ended_by_itself": code == 0 and all(c == 0 for c in exits["others"])},
+                       "every_process_ended_by_itself": code == 0 and all(c == 0 for c in exits["others"]),
+                       "every_report_gathered": bool(res) and res["reports"]["received"] == n + 2
+                       and not res["reports"]["missing"]},
            "method": "per-role processes (hfgat router/world/region on the base station, hfgat uav in each board's "
                      "network namespace), mutual TLS and access control; a board's traffic is its veth pair's "
                      "counters from before the UAVs started to the mission's end"}
