@@ -60,18 +60,27 @@ class TGATBlock(nn.Module):
         z, alpha, context = self.penultimate(feats, own, mask)
         return self.head[-1](z).squeeze(-1), alpha, context
 
-    def penultimate(self, feats: torch.Tensor, own: torch.Tensor, mask: torch.Tensor):
-        """The risk head's last hidden activations z (B, N, h), with alpha and the context;
-        the risk logit is head[-1](z) (the federated part is that last linear layer)."""
+    def embed(self, feats: torch.Tensor, own: torch.Tensor, mask: torch.Tensor):
+        """The neighbours' temporal embeddings h_j (B, N, h), the UAV's own h_i (B, h), the
+        attention alpha (B, N) of eq. 1 and the context (B, h); N may be 0."""
         B, N, T, F = feats.shape
+        h_i = self.own(own)                                      # (B, h)
+        if N == 0:
+            return feats.new_zeros(B, 0, self.cfg.hidden), h_i, feats.new_zeros(B, 0), feats.new_zeros(B, self.cfg.hidden)
         _, h_last = self.temporal(feats.reshape(B * N, T, F))
         h_j = h_last[-1].reshape(B, N, -1)                      # (B, N, h)
-        h_i = self.own(own)                                      # (B, h)
         logits = torch.einsum("bd,bnd->bn", self.W_q(h_i), self.W_k(h_j)) / math.sqrt(self.cfg.d_k)
         logits = logits.masked_fill(~mask, float("-inf"))
         alpha = torch.softmax(logits, dim=1)
         alpha = torch.nan_to_num(alpha, nan=0.0)                 # a row with no neighbour
         context = torch.einsum("bn,bnd->bd", alpha, self.W_v(h_j))
+        return h_j, h_i, alpha, context
+
+    def penultimate(self, feats: torch.Tensor, own: torch.Tensor, mask: torch.Tensor):
+        """The risk head's last hidden activations z (B, N, h), with alpha and the context;
+        the risk logit is head[-1](z) (the federated part is that last linear layer)."""
+        B, N = feats.shape[:2]
+        h_j, h_i, alpha, context = self.embed(feats, own, mask)
         x = torch.cat([h_j, context[:, None, :].expand(B, N, -1), h_i[:, None, :].expand(B, N, -1)], dim=-1)
         return self.head[:-1](x), alpha, context
 
