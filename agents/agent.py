@@ -25,6 +25,7 @@ from .controller import ControllerParams, choose_velocity, goal_velocity
 from .features import EXPERIENCE, POS_WEIGHT, Sample, TrackTable
 from .orca import orca_velocity
 from .privacy import POSITION_EPSILON, privatize
+from .shield import shield
 
 
 DISCREPANCY_M = 25.0
@@ -116,6 +117,8 @@ class AgentConfig:
     control_pub: str = ""
     """the public key (hex) that signs the world's done: with it the UAV ends when the
     mission does (a UAV on its own host, ``hfgat uav``); without, its launcher stops it"""
+    shield: bool = False
+    """the safety shield (``agents.shield``) checks every command of the avoiding stacks"""
     report: bool = False
     """with ``identity``: at the end, send its signed report to the world (``hfgat.report``)"""
     ledger: LedgerMembership = LedgerMembership()
@@ -220,7 +223,8 @@ class Agent:
             if len(d.regional_conflict):
                 rrisks = tuple(np.column_stack([d.regional_ids, d.regional_conflict]).ravel().tolist())
             if self.fed is not None:
-                self.fed.record(obs.t, d.local_ids, d.local_feats if d.local_feats is not None else np.zeros((0,)),
+                exp = d.local_z if self.fed.pairs else d.local_feats
+                self.fed.record(obs.t, d.local_ids, exp if exp is not None else np.zeros((0,)),
                                 d.own, d.neighbour_ids, d.neighbour_dist)
         else:
             _, npos, nvel, _ = self.tracks.current(obs.t)
@@ -230,6 +234,10 @@ class Agent:
                                      None if cp.planar else float(goal[2]))
             else:
                 vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, cp, self.cfg.avoid)
+        shielded = False
+        if self.cfg.shield and self.cfg.avoid:
+            _, npos, nvel, _ = self.tracks.current(obs.t)
+            vcmd, shielded = shield(np.asarray(vcmd, dtype=float), pos, vel, npos, nvel, self.boxes, cp)
         self.critical = None
         if self.cfg.ledger.enabled and obs.t - self._last_critical >= self.cfg.critical_min_interval_s:
             kind = "reflexive" if reflexive else (
@@ -247,7 +255,8 @@ class Agent:
         report = wire.RadioReport(self.cfg.uav, obs.t, tuple(shown.tolist()), tuple(vel.tolist()))
         ms = (time.thread_time() - t0) * 1000.0
         return wire.Action(f"uav/{self.cfg.uav}", obs.tick, self.cfg.uav, tuple(np.asarray(vcmd).tolist()), round(ms, 4),
-                           self.malformed, report, round(l1, 4), round(l2, 4), bool(reflexive), risks, rrisks)
+                           self.malformed, report, round(l1, 4), round(l2, 4), bool(reflexive), risks, rrisks,
+                           bool(shielded))
 
 
 def _on_done(raw: bytes, control, stop, agent: Agent) -> None:
@@ -387,6 +396,7 @@ def main(cfg: AgentConfig) -> int:
         finally:
             if cfg.report and ident is not None:
                 send_report(session, keys, uav_cn(cfg.uav), {"uav": cfg.uav, "stack": cfg.stack,
+                                                             "shield": cfg.shield and cfg.avoid,
                                                              "malformed": agent.malformed}, ident.control_key())
             for s in subs:
                 s.undeclare()

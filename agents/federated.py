@@ -81,7 +81,12 @@ class FederatedClient:
         self.n_byz = n_byzantine_region
         self.clip, self.delta, self.period = clip, delta, period_s
         self.pos_weight = pos_weight
-        self.head = model.local.head[-1]
+        self.pairs = model.policy is not None
+        """with a policy head the federated part is its danger network's last layer, and the
+        experience is the danger network's hidden layer for each neighbour under the
+        velocity the UAV flew (issue 21); otherwise the layer-1 risk head's last layer on
+        the neighbours' windows"""
+        self.head = model.policy.danger[-1] if self.pairs else model.local.head[-1]
         self.version = 0
         self.threat = 0.0
         self.labeler = SelfLabeler(radius=RISK_RADIUS_M, horizon=RISK_HORIZON_S)
@@ -150,6 +155,11 @@ class FederatedClient:
 
     def _gradient(self, flip: bool = False) -> np.ndarray:
         rows = self._batch()
+        if self.pairs:
+            z = np.concatenate([r[0] for r in rows]).astype(np.float32)
+            y = np.concatenate([attacks.flip_labels(r[2]) if flip else r[2] for r in rows])
+            w, b = self.head.weight.detach().numpy()[0], float(self.head.bias.detach()[0])
+            return head_gradient(z, z @ w + b, y, self.pos_weight)
         N = max(len(r[0]) for r in rows)
         T, F = rows[0][0].shape[1:]
         feats = np.zeros((len(rows), N, T, F), dtype=np.float32)

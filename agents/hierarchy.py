@@ -23,8 +23,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .controller import ControllerParams, choose_velocity, goal_velocity
+from .controller import ControllerParams, candidates, choose_velocity, goal_velocity
 from .features import TrackTable, own_features
+from .policy import FastHead, candidate_features, pair_geometry
 from .tgat import HFGATModel
 
 LOCAL_RADIUS = 100.0
@@ -83,6 +84,9 @@ class Decision:
     neighbour_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     """every tracked neighbour, and its distance now (the experience labeller observes them)"""
     neighbour_dist: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    local_z: np.ndarray | None = None
+    """with the policy head: its danger network's hidden layer for each local neighbour
+    under the chosen velocity (the federated part's input; experience for local training)"""
 
 
 class HierarchicalPolicy:
@@ -95,6 +99,8 @@ class HierarchicalPolicy:
         self.tau = tau_critical
         self.dense_all = dense_all
         self.align_gain = align_gain
+        self.fast = FastHead(model.policy) if model.policy is not None and not dense_all else None
+        """the policy head's numpy forward: with it, the networks choose the velocity"""
 
     def _infer(self, block, tracks: TrackTable, ids: np.ndarray, own: np.ndarray):
         feats = torch.from_numpy(tracks.features(ids))[None]
@@ -103,8 +109,63 @@ class HierarchicalPolicy:
             logit, alpha, _ = block(feats, torch.from_numpy(own)[None], mask)
         return torch.sigmoid(logit)[0].numpy(), alpha[0].numpy(), feats[0].numpy()
 
+    def _embed(self, block, tracks: TrackTable, ids: np.ndarray, own: np.ndarray):
+        feats = torch.from_numpy(tracks.features(ids))[None]
+        with torch.inference_mode():
+            h_j, h_i, _, ctx = block.embed(feats, torch.from_numpy(own)[None], torch.ones(1, len(ids), dtype=torch.bool))
+            risk = torch.sigmoid(block.risk_logits(h_j, h_i, ctx))[0].numpy()
+        return h_j[0].numpy(), h_i[0].numpy(), ctx[0].numpy(), risk, feats[0].numpy()
+
+    def learned_inputs(self, t, pos, vel, goal, tracks: TrackTable, coordinators=()) -> dict:
+        """What the policy head reads at one decision (also what its training records):
+        the local neighbours' embeddings and risks, the context (layer 2's, or layer 1's
+        when the risk calls for the reflexive manoeuvre), the candidates and their
+        features, and the pair geometry; ``l1_ms``: the CPU time of layer 1's part."""
+        c0 = time.thread_time()
+        ids, npos, nvel, _ = tracks.current(t)
+        gd = goal - pos
+        own = own_features(vel, gd / max(np.linalg.norm(gd), 1e-9))
+        dist = np.linalg.norm(npos - pos, axis=1) if len(ids) else np.zeros(0)
+        local = np.argsort(dist)[: MAX_LOCAL]
+        local = local[dist[local] < LOCAL_RADIUS]
+        h_j, h_i, ctx, risk, feats = self._embed(self.model.local, tracks, ids[local], own)
+        risk_local = float(risk.max()) if len(risk) else 0.0
+        v_pref = goal_velocity(pos, goal, self.boxes, self.ctrl)
+        cand = candidates(v_pref, vel, self.ctrl)
+        x = {"ids": ids, "dist": dist, "local": local, "own": own, "h_j": h_j, "h_i": h_i, "risk": risk,
+             "feats": feats, "risk_local": risk_local, "reflexive": risk_local > self.tau, "cand": cand,
+             "cfeat": candidate_features(pos, cand, v_pref, vel, self.boxes, self.ctrl),
+             "rel_p": npos[local] - pos, "nvel": nvel[local], "geom": pair_geometry(pos, cand, npos[local], nvel[local]),
+             "ctx": ctx, "regional": np.zeros(0, dtype=int), "conflict": np.zeros(0, dtype=np.float32),
+             "l1_ms": (time.thread_time() - c0) * 1e3}
+        if not x["reflexive"]:
+            reg = select_regional(ids, npos, nvel, pos, vel, self.k, coordinators)
+            x["regional"] = reg
+            if len(reg):
+                _, _, x["ctx"], x["conflict"], _ = self._embed(self.model.regional, tracks, ids[reg], own)
+        return x
+
+    def _decide_learned(self, t, pos, vel, goal, tracks: TrackTable, coordinators) -> Decision:
+        """Algorithm 2 with the policy head choosing the velocity (issue 21): layer 1's
+        risk above tau gives the candidate of least danger over the local neighbours;
+        otherwise the candidate of least cost, its preference read with layer 2's context."""
+        c0 = time.thread_time()
+        x = self.learned_inputs(t, pos, vel, goal, tracks, coordinators)
+        cost, _ = self.fast.cost(x["h_j"], x["h_i"], x["ctx"], x["geom"], x["cfeat"], reflexive=x["reflexive"])
+        k = int(np.argmin(cost))
+        z = self.fast.danger_hidden(x["h_j"], x["geom"][k:k + 1])[0] if len(x["local"]) else None
+        ms = (time.thread_time() - c0) * 1e3
+        ids, local = x["ids"], x["local"]
+        l1 = ms if x["reflexive"] else x["l1_ms"]
+        return Decision(x["cand"][k], x["reflexive"], x["risk_local"], ids[local], x["risk"],
+                        l1, None if x["reflexive"] else ms - l1, ids[x["regional"]],
+                        local_feats=x["feats"] if len(local) else None, own=x["own"],
+                        regional_conflict=x["conflict"], neighbour_ids=ids, neighbour_dist=x["dist"], local_z=z)
+
     def decide(self, t: float, pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, tracks: TrackTable,
                coordinators: tuple[int, ...] = ()) -> Decision:
+        if self.fast is not None:
+            return self._decide_learned(t, pos, vel, goal, tracks, coordinators)
         c0 = time.thread_time()
         ids, npos, nvel, _ = tracks.current(t)
         gd = goal - pos

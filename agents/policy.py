@@ -113,7 +113,8 @@ class FastHead:
 
     def __init__(self, head: PolicyHead) -> None:
         def w(m):
-            return m.weight.detach().numpy().astype(np.float32).T, m.bias.detach().numpy().astype(np.float32)
+            # views of the torch weights, not copies: a federated update (in place) shows here
+            return m.weight.detach().numpy().T, m.bias.detach().numpy()
 
         self.e = w(head.e_proj)
         self.d1, self.d2 = w(head.danger[0]), w(head.danger[2])

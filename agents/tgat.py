@@ -76,6 +76,12 @@ class TGATBlock(nn.Module):
         context = torch.einsum("bn,bnd->bd", alpha, self.W_v(h_j))
         return h_j, h_i, alpha, context
 
+    def risk_logits(self, h_j: torch.Tensor, h_i: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """The risk head on embeddings ``embed`` gave: (B, N) logits."""
+        B, N = h_j.shape[:2]
+        x = torch.cat([h_j, context[:, None, :].expand(B, N, -1), h_i[:, None, :].expand(B, N, -1)], dim=-1)
+        return self.head(x).squeeze(-1)
+
     def penultimate(self, feats: torch.Tensor, own: torch.Tensor, mask: torch.Tensor):
         """The risk head's last hidden activations z (B, N, h), with alpha and the context;
         the risk logit is head[-1](z) (the federated part is that last linear layer)."""
@@ -94,23 +100,30 @@ class SparseTGAT(TGATBlock):
 
 
 class HFGATModel(nn.Module):
-    """Both layers, saved and loaded together as one checkpoint."""
+    """Both layers, saved and loaded together as one checkpoint; with ``policy``, also the
+    policy head that scores the candidate velocities (``agents.policy``, issue 21)."""
 
-    def __init__(self, local: TGATConfig, regional: TGATConfig) -> None:
+    def __init__(self, local: TGATConfig, regional: TGATConfig, policy: bool = False) -> None:
         super().__init__()
         self.local_cfg, self.regional_cfg = local, regional
         self.local = DenseTGAT(local)
         self.regional = SparseTGAT(regional)
+        self.policy = None
+        if policy:
+            from .policy import PolicyHead
+
+            self.policy = PolicyHead(local.hidden)
 
     def save(self, path, meta: dict) -> None:
         torch.save({"local": asdict(self.local_cfg), "regional": asdict(self.regional_cfg),
+                    "policy": self.policy is not None,
                     "state": {k: v.half() if v.is_floating_point() else v for k, v in self.state_dict().items()},
                     "meta": meta}, path)
 
     @classmethod
     def load(cls, path) -> tuple["HFGATModel", dict]:
         ck = torch.load(path, map_location="cpu", weights_only=True)
-        m = cls(TGATConfig(**ck["local"]), TGATConfig(**ck["regional"]))
+        m = cls(TGATConfig(**ck["local"]), TGATConfig(**ck["regional"]), policy=ck.get("policy") is True)
         m.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ck["state"].items()})
         m.eval()
         return m, ck.get("meta", {})

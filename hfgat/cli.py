@@ -55,6 +55,10 @@ def _run_args(p: argparse.ArgumentParser) -> None:
                    help=f"local steps on 32 windows drawn from a reservoir of N (32-4096, default {EXPERIENCE}) "
                         "sampled over the whole mission; 0: on the last 32")
     p.add_argument("--ledger-peers", type=int, default=0, help="ledger peer processes (4-10; 0: none)")
+    p.add_argument("--shield", default="on", choices=["on", "off"],
+                   help="the safety shield: override only a command that would come within 2 m of another UAV or "
+                        "1 m of an obstacle within 1 s; the interventions are counted (default on; the benchmarks "
+                        "fly the paper's experiments with it off)")
     p.add_argument("--secure", action="store_true",
                    help="enrol every process (OUT/identity): mutual TLS on every link, access control at the "
                         "routers (each process may send only in its own name), enrolled signing keys")
@@ -206,7 +210,7 @@ def _cmd_run(a) -> int:
                       fl=not a.no_fl, byzantine=a.byzantine, attack=a.attack, aggregation=a.aggregation, dp=a.dp,
                       privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers,
                       ledger_forkers=a.ledger_forkers, ledger_sth_interval=a.ledger_sth_interval,
-                      server_lr=a.server_lr, secure=a.secure,
+                      server_lr=a.server_lr, secure=a.secure, shield=a.shield == "on",
                       fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
     launcher = Launcher(opts)
     res = launcher.run()

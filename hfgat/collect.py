@@ -163,7 +163,9 @@ def write_results(out: Path, col: Collector, opts, spec, wall: float) -> dict:
         "run": col.keys.run, "scenario": spec.scenario, "n_uavs": spec.uavs, "seed": spec.seed,
         "duration_s": spec.duration, "avoidance": opts.avoid,
         "stack": stacks[0] if len(stacks) == 1 else "mixed: " + ", ".join(stacks) if stacks else None,
-        "privacy_epsilon_per_m": opts.privacy_epsilon or None, "spec": spec.to_dict()}, procs, fl, ledger, wall)
+        "privacy_epsilon_per_m": opts.privacy_epsilon or None,
+        "shield": sorted({bool(d.get("shield")) for cn, d in docs.items() if cn.startswith("uav-")}) == [True],
+        "spec": spec.to_dict()}, procs, fl, ledger, wall)
     res["reports"] = {"members_seen_live": len(seen), "received": len(docs), "missing": sorted(seen - set(docs)),
                       "malformed": col.malformed, "repeats": col.repeats,
                       "basis": "every UAV, regional server and ledger peer whose liveliness token the world saw "

@@ -26,13 +26,13 @@ from agents.controller import ControllerParams, candidates, goal_velocity
 
 @dataclass(frozen=True)
 class ExpertParams:
-    horizon: float = 3.0
+    horizon: float = 4.0
     """lookahead, s"""
-    steps: int = 12
+    steps: int = 16
     """predicted instants within it"""
-    sep: float = 4.0
+    sep: float = 3.0
     """separation the expert keeps with margin, m (bodies touch at 1.0 m)"""
-    w_sep: float = 8.0
+    w_sep: float = 2.0
     margin: float = 3.0
     """clearance from buildings and the ground, m"""
     w_obs: float = 8.0

@@ -20,10 +20,9 @@ import numpy as np
 import torch
 
 from agents.agent import Agent, AgentConfig
-from agents.controller import ControllerParams, candidates, goal_velocity
-from agents.features import own_features
-from agents.hierarchy import LOCAL_RADIUS, MAX_LOCAL
-from agents.policy import HORIZON_S, FastHead, PolicyHead, candidate_features, pair_geometry
+from agents.controller import ControllerParams
+from agents.hierarchy import HierarchicalPolicy
+from agents.policy import HORIZON_S, PolicyHead
 from agents.tgat import HFGATModel
 from hfgat.expert import ExpertParams, plan
 from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M, truth_labels
@@ -49,28 +48,11 @@ class Sample:
     flown: int
 
 
-def inputs(agent: Agent, model: HFGATModel, t: float, pos, vel, goal, boxes, ctrl: ControllerParams):
-    """What the policy head reads at one decision, from the UAV's own tracks."""
-    ids, npos, nvel, _ = agent.tracks.current(t)
-    gd = goal - pos
-    own = own_features(vel, gd / max(np.linalg.norm(gd), 1e-9))
-    dist = np.linalg.norm(npos - pos, axis=1) if len(ids) else np.zeros(0)
-    local = np.argsort(dist)[:MAX_LOCAL]
-    local = local[dist[local] < LOCAL_RADIUS]
-    feats = torch.from_numpy(agent.tracks.features(ids[local]))[None]
-    with torch.inference_mode():
-        h_j, h_i, _, ctx = model.local.embed(feats, torch.from_numpy(own)[None],
-                                             torch.ones(1, len(local), dtype=torch.bool))
-    v_pref = goal_velocity(pos, goal, boxes, ctrl)
-    cand = candidates(v_pref, vel, ctrl)
-    return (ids[local], h_j[0].numpy(), h_i[0].numpy(), ctx[0].numpy(), npos[local] - pos, nvel[local], cand,
-            candidate_features(pos, cand, v_pref, vel, boxes, ctrl))
-
-
-def rollout(scenario: str, n: int, duration: float, params: dict, seed: int, model: HFGATModel,
-            head: PolicyHead | None, mix: float, every: int, expert: ExpertParams = ExpertParams()):
-    """One mission: (samples, the world's trajectory, per-UAV results). ``mix``: the
-    chance per decision that the expert's choice is flown instead of the policy's."""
+def rollout(scenario: str, n: int, duration: float, params: dict, seed: int, model: HFGATModel, mix: float,
+            every: int, expert: ExpertParams = ExpertParams()):
+    """One mission: (samples, the world's trajectory, per-UAV results, spec). The policy
+    is ``model.policy`` (None: the expert flies alone); ``mix``: the chance per decision
+    that the expert's choice is flown instead of the policy's."""
     from sim_world import spec as world_spec
     from sim_world.world import World
 
@@ -81,7 +63,7 @@ def rollout(scenario: str, n: int, duration: float, params: dict, seed: int, mod
     boxes = np.asarray(w.sc.boxes, dtype=float).reshape(-1, 6)
     agents = [Agent(AgentConfig(run="imitate", uav=i, connect=(), seed=seed, boxes=tuple(map(tuple, boxes)),
                                 controller=ctrl, stack="geometric", n_uavs=n)) for i in range(n)]
-    fast = FastHead(head) if head is not None else None
+    pol = HierarchicalPolicy(model, n, ctrl, boxes)
     samples: list[Sample] = []
     while not w.done():
         obs = w.observations()
@@ -89,21 +71,23 @@ def rollout(scenario: str, n: int, duration: float, params: dict, seed: int, mod
         for o in obs:
             a = agents[o.uav]
             a.perceive(o)
-            per[o.uav] = inputs(a, model, o.t, np.asarray(o.pos), np.asarray(o.vel), np.asarray(o.goal), boxes, ctrl)
+            per[o.uav] = pol.learned_inputs(o.t, np.asarray(o.pos), np.asarray(o.vel), np.asarray(o.goal), a.tracks,
+                                            a.coordinators)
         _, ranked = plan(w.pos, w.vel, w.sc.goals, w.alive, boxes, ctrl, expert,
-                         cands={i: v[6] for i, v in per.items()})
+                         cands={i: x["cand"] for i, x in per.items()})
         costs = {i: c for i, _, c in ranked}
         for o in obs:
-            ids, h_j, h_i, ctx, rel_p, nvel, cand, cfeat = per[o.uav]
-            if fast is None or rng.random() < mix:
+            x = per[o.uav]
+            if pol.fast is None or rng.random() < mix:
                 k = int(np.argmin(costs[o.uav]))
             else:
-                geom = pair_geometry(np.zeros(3), cand, rel_p, nvel)
-                k = int(np.argmin(fast.cost(h_j, h_i, ctx, geom, cfeat)[0]))
-            w.apply_action(Action("imitate", o.tick, o.uav, tuple(cand[k]), 0.0))
-            if w.tick % every == 0:
-                samples.append(Sample(w.tick, o.uav, ids, h_j.astype(np.float16), h_i, ctx, rel_p.astype(np.float32),
-                                      nvel.astype(np.float32), cand.astype(np.float32), cfeat, costs[o.uav], k))
+                k = int(np.argmin(pol.fast.cost(x["h_j"], x["h_i"], x["ctx"], x["geom"], x["cfeat"],
+                                                reflexive=x["reflexive"])[0]))
+            w.apply_action(Action("imitate", o.tick, o.uav, tuple(x["cand"][k]), 0.0))
+            if w.tick % every == 0 and not x["reflexive"]:
+                samples.append(Sample(w.tick, o.uav, x["ids"][x["local"]], x["h_j"].astype(np.float16), x["h_i"],
+                                      x["ctx"], x["rel_p"].astype(np.float32), x["nvel"].astype(np.float32),
+                                      x["cand"].astype(np.float32), x["cfeat"], costs[o.uav], k))
         w.advance_tick()
     return samples, np.asarray(w.trajectory), w.uav_results(), spec
 
@@ -201,6 +185,7 @@ def dagger(model: HFGATModel, runs, iterations: int, epochs: int, seed: int, eve
     """The DAgger loop over the training ``runs`` ((scenario, n, duration, params) each)."""
     head = PolicyHead(model.local_cfg.hidden)
     data: list[Sample] = []
+    model.policy = None                 # the first iteration: the expert alone
     labels: list[np.ndarray] = []
     history = []
     for it in range(iterations):
@@ -208,14 +193,14 @@ def dagger(model: HFGATModel, runs, iterations: int, epochs: int, seed: int, eve
         flown = []
         for r, (scenario, n, duration, params) in enumerate(runs):
             t0 = time.monotonic()
-            s, traj, res, spec = rollout(scenario, n, duration, params, seed * 1000 + 10 * it + r, model,
-                                         None if it == 0 else head, mix, every)
+            s, traj, res, spec = rollout(scenario, n, duration, params, seed * 1000 + 10 * it + r, model, mix, every)
             data += s
             labels += danger_labels(s, traj, 1.0 / spec.world.decision_hz)
             flown.append({"scenario": scenario, "uavs": n, **score(res), "wall_s": round(time.monotonic() - t0, 1)})
             print(f"  iteration {it} ({'expert' if it == 0 else f'policy, expert mix {mix:.2f}'}) {scenario} {n}: "
                   f"{flown[-1]}", file=log, flush=True)
         loss = fit(head, data, labels, epochs, seed + it)
+        model.policy = head.eval()
         history.append({"iteration": it, "mix": mix, "samples": len(data), "loss": loss, "flown": flown})
         print(f"  iteration {it}: {len(data)} samples, loss {loss[0]:.3f} -> {loss[-1]:.3f}", file=log, flush=True)
     return head, history

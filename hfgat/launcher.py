@@ -520,7 +520,8 @@ class Launcher:
             "run": self.run_id, "scenario": self.spec.scenario, "n_uavs": self.spec.uavs, "seed": self.spec.seed,
             "duration_s": self.spec.duration, "avoidance": self.opts.avoid,
             "stack": self.opts.stack if self.opts.avoid else "goal-seeking",
-            "privacy_epsilon_per_m": self.opts.privacy_epsilon or None, "spec": self.spec.to_dict()},
+            "privacy_epsilon_per_m": self.opts.privacy_epsilon or None,
+            "shield": self.opts.shield and self.opts.avoid, "spec": self.spec.to_dict()},
             procs, fl, ledger, wall)
 
 

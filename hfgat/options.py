@@ -149,6 +149,8 @@ def _checkpoint_structure(ck) -> str | None:
         return f"state: {bad[0]} holds nan or inf weights"
     if "meta" in ck and not isinstance(ck["meta"], dict):
         return "meta: expected a table"
+    if "policy" in ck and not isinstance(ck["policy"], bool):
+        return "policy: expected true or false"
     return None
 
 

@@ -273,7 +273,9 @@ def summary_lines(res: dict) -> list[str]:
         f"end: {res['end_reason']} at t = {res['sim_time_s']:.1f} s ({res['ticks']} ticks, {res['wall_s']:.1f} s wall, "
         f"{res['wall_s_per_sim_s']:.2f} wall s per sim s)",
         f"collision rate {res['collision_rate']:.3f}   success rate {res['success_rate']:.3f}   "
-        f"(collision < {res['collision']['collision_distance_m'] - res['collision']['tolerance_m']:.2f} m)",
+        f"(collision < {res['collision']['collision_distance_m'] - res['collision']['tolerance_m']:.2f} m)   "
+        f"shield {'on' if res.get('shield') else 'off'}"
+        + (f", {res.get('shield_interventions', {}).get('decisions', 0)} interventions" if res.get("shield") else ""),
         f"agent compute p50/p95/p99 {lat['agent_compute']['p50']}/{lat['agent_compute']['p95']}/{lat['agent_compute']['p99']} ms   "
         f"end-to-end p50/p95/p99 {lat['end_to_end']['p50']}/{lat['end_to_end']['p95']}/{lat['end_to_end']['p99']} ms",
         f"{res['messages_per_uav_per_s']} msg and {res['bytes_per_uav_per_s']:.0f} B per UAV per s; "

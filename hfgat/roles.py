@@ -47,7 +47,7 @@ def agent_config(spec, opts: RunOptions, uav: int, run: str, connect: tuple[str,
                        ledger=ledger, altitude_cap_m=spec.world.altitude_cap_m,
                        geofence_margin_m=spec.world.geofence_margin_m,
                        speed_limit_m_s=SPEED_LIMIT_FACTOR * spec.dynamics.v_max,
-                       fl_pos_weight=opts.fl_pos_weight, fl_experience=opts.fl_experience)
+                       fl_pos_weight=opts.fl_pos_weight, fl_experience=opts.fl_experience, shield=opts.shield)
 
 
 def initial_head(checkpoint: str) -> list[float]:
@@ -57,7 +57,7 @@ def initial_head(checkpoint: str) -> list[float]:
     from agents.tgat import HFGATModel
 
     model, _ = HFGATModel.load(checkpoint or DEFAULT_CHECKPOINT)
-    head = model.local.head[-1]
+    head = model.policy.danger[-1] if model.policy is not None else model.local.head[-1]
     return [float(v) for v in list(head.weight.detach().ravel()) + list(head.bias.detach().ravel())]
 
 
@@ -159,6 +159,9 @@ def add_parsers(sub) -> None:
         if name == "uav":
             p.add_argument("--id", type=int, required=True, help="this UAV's id (its identity's)")
             p.add_argument("--stack", default="hfgat", choices=["hfgat", "geometric", "monolithic", "orca"])
+            p.add_argument("--shield", default="on", choices=["on", "off"],
+                           help="the safety shield: override only a command that would come within 2 m of another "
+                                "UAV or 1 m of an obstacle within 1 s (default on)")
         if name == "region":
             p.add_argument("--region", type=int, required=True)
             p.add_argument("--index", type=int, required=True, help="0 or 1: the region's two servers")
@@ -250,7 +253,8 @@ def _world_and_results(a, cfg, ident, spec, out: Path) -> int:
 
 
 def _opts(a) -> RunOptions:
-    opts = RunOptions(a.scenario, fl=not getattr(a, "no_fl", False), stack=getattr(a, "stack", "hfgat"))
+    opts = RunOptions(a.scenario, fl=not getattr(a, "no_fl", False), stack=getattr(a, "stack", "hfgat"),
+                      shield=getattr(a, "shield", "on") == "on")
     opts.check()
     return opts
 

@@ -72,6 +72,10 @@ class RunOptions:
     """of them, Byzantine peers that fork (the last ones by index; fewer than a third)"""
     ledger_sth_interval: float | None = None
     """seconds between a ledger log's co-signed tree heads (None: ``PeerConfig``'s default)"""
+    shield: bool = False
+    """the safety shield on every UAV of an avoiding stack (``agents.shield``); off here,
+    as the paper's experiments and the benchmarks fly, and on by default on the command
+    line (``--shield on``)"""
     secure: bool = False
     """enrol every process of the run (``hfgat enroll``, under OUT/identity): mutual TLS on
     every link, the routers' access control, and enrolled keys instead of seed-derived ones"""

@@ -43,10 +43,16 @@ class Budget:
     every: int = 2
     """keep every n-th tick as a sample"""
     seeds_per_run: int = 1
+    policy_runs: tuple[tuple[str, int, float, dict], ...] = ()
+    """(scenario, uavs, duration, params) per DAgger rollout of the policy head (issue 21;
+    none: a checkpoint without one, whose UAVs avoid with the geometric controller)"""
+    policy_iterations: int = 0
+    policy_epochs: int = 0
 
 
 BUDGETS = {
-    "tiny": Budget(runs=(("swap", 8, 6.0, {}),), heldout=(("crossing", 8, 6.0, {}),), epochs=1, every=3),
+    "tiny": Budget(runs=(("swap", 8, 6.0, {}),), heldout=(("crossing", 8, 6.0, {}),), epochs=1, every=3,
+                   policy_runs=(("swap", 6, 6.0, {}),), policy_iterations=2, policy_epochs=1),
     "default": Budget(
         runs=(("swap", 20, 25.0, {}), ("swap", 30, 30.0, {"shape": "sphere"}), ("crossing", 24, 30.0, {}),
               ("urban", 40, 60.0, {"size": 400.0, "min_trip": 150.0, "buildings": 6}), ("swap", 40, 35.0, {})),
@@ -215,6 +221,12 @@ def train(out_dir: str, budget_name: str = "default", seed: int = 0, checkpoint:
             "labels": {"l1": {"radius_m": LOCAL.radius, "horizon_s": LOCAL.horizon},
                        "l2": {"radius_m": REGIONAL.radius, "horizon_s": REGIONAL.horizon}},
             "wall_s": round(time.monotonic() - t0, 1)}
+    if budget.policy_runs:
+        from .imitation import dagger
+
+        print("policy head: imitation of the expert (DAgger)", file=sys.stderr)
+        head, meta["policy"] = dagger(model, budget.policy_runs, budget.policy_iterations, budget.policy_epochs, seed)
+        model.policy = head.eval()
     ck = Path(checkpoint) if checkpoint else out / "hfgat.pt"
     model.save(ck, meta)
     # its hash beside it: where it replaces the shipped one, runs still skip re-checking it

@@ -216,27 +216,29 @@ class Action:
     risks: tuple[float, ...] = ()
     regional_risks: tuple[float, ...] = ()
     """layer 2's conflict probability per regional neighbour, flat [id, p, ...]"""
+    shielded: bool = False
+    """the safety shield replaced the command the decision chose (``agents.shield``)"""
 
     def body(self) -> dict:
         return {"tick": self.tick, "uav": self.uav, "vcmd": _vec(self.vcmd),
                 "compute_ms": self.compute_ms, "malformed": self.malformed,
                 "report": None if self.report is None else self.report.to_list(),
                 "l1_ms": self.l1_ms, "l2_ms": self.l2_ms, "reflexive": self.reflexive, "risks": _vec(self.risks),
-                "rrisks": _vec(self.regional_risks)}
+                "rrisks": _vec(self.regional_risks), "shielded": self.shielded}
 
     @classmethod
     def from_body(cls, src: str, d: dict) -> "Action":
         k = "Action"
         rep = _get(d, "report", k)
-        refl = d.get("reflexive", False)
-        if not isinstance(refl, bool):
-            raise WireError("Action.reflexive: expected true or false")
+        refl, shielded = d.get("reflexive", False), d.get("shielded", False)
+        if not isinstance(refl, bool) or not isinstance(shielded, bool):
+            raise WireError("Action.reflexive, Action.shielded: expected true or false")
         return cls(src, _int(d, "tick", k), _int(d, "uav", k, hi=MAX_ID - 1), _floats(d, "vcmd", k, 3),
                    _float(d, "compute_ms", k), _int(d, "malformed", k),
                    None if rep is None else RadioReport.from_list(rep),
                    _float(d, "l1_ms", k) if "l1_ms" in d else -1.0, _float(d, "l2_ms", k) if "l2_ms" in d else -1.0,
                    refl, _floats(d, "risks", k, multiple=2) if "risks" in d else (),
-                   _floats(d, "rrisks", k, multiple=2) if "rrisks" in d else ())
+                   _floats(d, "rrisks", k, multiple=2) if "rrisks" in d else (), shielded)
 
     def check_member(self, uav: int, n_uavs: int) -> None:
         """The run's membership: an action on UAV ``uav``'s key is that UAV's, broadcasts

@@ -223,7 +223,9 @@ def test_a_dead_ledger_peer_is_in_the_results_and_outside_the_order_judgement(tm
         return victim
 
     out = tmp_path / "run"
-    p, victim, _, stderr = run_acting(out, ("--scenario", "swap", "--uavs", "8", "--duration", "20", "--clock",
+    # crossing: nobody arrives within the 16 s, so the live peers gossip long enough after
+    # the kill to order events wherever it lands (a swap can end all-done in 8 s)
+    p, victim, _, stderr = run_acting(out, ("--scenario", "crossing", "--uavs", "8", "--duration", "16", "--clock",
                                             "realtime", "--ledger-peers", "4"), kill_peer_3)
     assert p.returncode == 0, stderr
     res = results(out)

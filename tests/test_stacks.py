@@ -29,6 +29,8 @@ def test_hfgat_stack_reports_layers_reflexive_share_and_risk_auc(tmp_path):
     assert ra["predictions"] > 100 and ra["positives"] > 0 and ra["auc"] is not None
     assert res["collision_rate"] == 0.0 and res["success_rate"] == 1.0
     assert res["privacy_epsilon_per_m"] == 0.5
+    # the command line's default: the shield checks every command, and counts what it replaced
+    assert res["shield"] is True and 0 <= res["shield_interventions"]["decisions"] <= res["observations_answered"]
 
 
 @pytest.mark.parametrize("stack", ["monolithic", "orca"])

@@ -315,3 +315,12 @@ def test_only_a_receiver_expecting_a_report_takes_one_above_the_message_limit():
         wire.decode(big)
     with pytest.raises(WireError):
         wire.decode(wire.encode(wire.Report("ledger-0", os.urandom(wire.MAX_REPORT_BYTES + 10))), wire.Report)
+
+
+def test_an_action_says_whether_the_shield_replaced_its_command():
+    a = wire.Action("uav/1", 3, 1, (1.0, 0.0, 0.0), 0.5, shielded=True)
+    assert wire.decode(wire.encode(a), wire.Action).shielded is True
+    body = msgpack.unpackb(wire.encode(a))
+    body["b"]["shielded"] = 1
+    with pytest.raises(WireError):
+        wire.decode(msgpack.packb(body), wire.Action)
