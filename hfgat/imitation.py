@@ -168,7 +168,7 @@ def fit(head: PolicyHead, samples: list[Sample], labels: list[np.ndarray], epoch
             opt.zero_grad()
             loss.backward()
             opt.step()
-            tot.append(float(loss))
+            tot.append(float(loss.detach()))
         losses.append(float(np.mean(tot)))
     return losses
 
