@@ -93,6 +93,8 @@ class Link:
         self.l2_ms: list[float] = []
         self.l12_ms: list[float] = []
         self.reflexive = 0
+        self.shielded = 0
+        """answers whose command the UAV's safety shield replaced"""
         self.layered = 0
         self.pred: list[np.ndarray] = []
         self.rpred: list[np.ndarray] = []
@@ -157,6 +159,7 @@ class Link:
                     self.late += 1  # a newer observation had gone out before this answer came
                 self.e2e_ms.append((now - t_sent) * 1000.0)
                 self.compute_ms.append(a.compute_ms)
+                self.shielded += a.shielded
                 if a.l1_ms >= 0:
                     self.l1_ms.append(a.l1_ms)
                     self.reflexive += a.reflexive
@@ -449,6 +452,8 @@ def collect(link: Link, world: World, cfg: WorldConfig, reason: str, wall: float
                                 "layer1": percentiles(link.l1_ms), "layer2": percentiles(link.l2_ms),
                                 "layers_1_and_2": percentiles(link.l12_ms)},
         "reflexive_share": round(link.reflexive / link.layered, 6) if link.layered else None,
+        "shield_interventions": {"decisions": link.shielded, "share": round(link.shielded / max(len(link.e2e_ms), 1), 6),
+                                 "basis": "answered decisions whose command the UAV's safety shield replaced"},
         "risk_accuracy": risk_accuracy(link, world),
         "regional_risk_accuracy": risk_accuracy(link, world, regional=True),
         "messages_per_uav_per_s": round(float(link.msgs.sum()) / n / sim, 3),
