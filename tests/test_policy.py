@@ -122,3 +122,24 @@ def test_the_expert_flies_a_swap_without_collision():
 
     res, _ = _fly("swap", 12, 3, 40.0, expert, False)
     assert sum(u["collided"] for u in res) == 0 and all(u["reached_goal"] for u in res)
+
+
+def test_with_a_policy_head_the_federated_part_is_the_danger_networks_last_layer():
+    """Its gradient on a UAV's self-labelled pairs (the danger network's hidden layer
+    under the flown velocity) is the mean BCE's, as autograd computes it."""
+    from agents.federated import FederatedClient
+    from agents.tgat import HFGATModel, TGATConfig
+
+    torch.manual_seed(0)
+    model = HFGATModel(TGATConfig(), TGATConfig(), policy=True)
+    fed = FederatedClient(model, 0, 0, 10, np.random.default_rng(0))
+    assert fed.pairs and fed.head is model.policy.danger[-1] and fed.params().size == 33
+    rng = np.random.default_rng(2)
+    fed.data.extend((rng.random((n, 32)).astype(np.float32), None, (rng.random(n) < 0.3).astype(np.float32))
+                    for n in (3, 1, 5))
+    z = torch.from_numpy(np.concatenate([r[0] for r in fed.data]))
+    y = torch.from_numpy(np.concatenate([r[2] for r in fed.data]))
+    head = model.policy.danger[-1]
+    loss = torch.nn.functional.binary_cross_entropy_with_logits(head(z).squeeze(-1), y)
+    gw, gb = torch.autograd.grad(loss, [head.weight, head.bias])
+    np.testing.assert_allclose(fed._gradient(), np.concatenate([gw.ravel().numpy(), gb.numpy()]), rtol=1e-4, atol=1e-6)
