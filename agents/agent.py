@@ -210,6 +210,7 @@ class Agent:
         t0 = time.thread_time()
         pos, vel, goal = np.asarray(obs.pos), np.asarray(obs.vel), np.asarray(obs.goal)
         self.perceive(obs)
+        ids, npos, nvel, _ = self.tracks.current(obs.t)     # the neighbours as known now, read once
         l1 = l2 = -1.0
         reflexive = False
         risks: tuple[float, ...] = ()
@@ -226,17 +227,14 @@ class Agent:
                 exp = d.local_z if self.fed.pairs else d.local_feats
                 self.fed.record(obs.t, d.local_ids, exp if exp is not None else np.zeros((0,)),
                                 d.own, d.neighbour_ids, d.neighbour_dist)
+        elif self.cfg.stack == "orca" and self.cfg.avoid:
+            vcmd = orca_velocity(pos, vel, goal_velocity(pos, goal, self.boxes, cp), npos, nvel,
+                                 cp.safety_radius / 2 + 0.25, cp.v_max, self.cfg.decision_dt, self.boxes,
+                                 None if cp.planar else float(goal[2]))
         else:
-            _, npos, nvel, _ = self.tracks.current(obs.t)
-            if self.cfg.stack == "orca" and self.cfg.avoid:
-                vcmd = orca_velocity(pos, vel, goal_velocity(pos, goal, self.boxes, cp), npos, nvel,
-                                     cp.safety_radius / 2 + 0.25, cp.v_max, self.cfg.decision_dt, self.boxes,
-                                     None if cp.planar else float(goal[2]))
-            else:
-                vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, cp, self.cfg.avoid)
+            vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, cp, self.cfg.avoid)
         shielded = False
         if self.cfg.shield and self.cfg.avoid:
-            _, npos, nvel, _ = self.tracks.current(obs.t)
             vcmd, shielded = shield(np.asarray(vcmd, dtype=float), pos, vel, npos, nvel, self.boxes, cp)
         self.critical = None
         if self.cfg.ledger.enabled and obs.t - self._last_critical >= self.cfg.critical_min_interval_s:
@@ -249,7 +247,6 @@ class Agent:
         shown = privatize(pos, self.rng, eps, cp.planar)
         if self.cfg.attack == "false-position":
             mode = ("offset", "jump", "ghost")[self.cfg.uav % 3]
-            ids, npos, _, _ = self.tracks.current(obs.t)
             target = npos[np.argmin(np.linalg.norm(npos - pos, axis=1))] if len(ids) else None
             shown = false_position(pos, obs.t, self.rng, mode, target)
         report = wire.RadioReport(self.cfg.uav, obs.t, tuple(shown.tolist()), tuple(vel.tolist()))

@@ -27,6 +27,9 @@ from .features import closest_approach
 
 N_GEOM = 6
 N_CAND = 10
+DEVIATION = 6
+"""the column of ``candidate_features`` that holds the size of the deviation from the
+preferred velocity (what the reflexive manoeuvre keeps of the goal)"""
 PROJ = 8
 HIDDEN = 32
 HORIZON_S = 6.0
@@ -100,7 +103,7 @@ class PolicyHead(nn.Module):
                        self.ctx_proj(context)[:, None].expand(-1, M, -1)], dim=-1)
         pref = self.pref(x).squeeze(-1)
         if reflexive:
-            pref = 0.05 * cand[..., 6]          # the goal nearly ignored: the deviation's size only
+            pref = 0.05 * cand[..., DEVIATION]      # the goal nearly ignored: the deviation's size only
         return pref + nn.functional.softplus(self.beta) * dmax, logit
 
 
@@ -137,7 +140,7 @@ class FastHead:
         else:
             danger, dmax = np.zeros((len(cand), 0), np.float32), np.zeros(len(cand), np.float32)
         if reflexive:
-            pref = 0.05 * cand[:, 6]
+            pref = 0.05 * cand[:, DEVIATION]
         else:
             own = h_i @ self.o[0] + self.o[1]
             ctx = context @ self.c[0] + self.c[1]

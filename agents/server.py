@@ -21,8 +21,9 @@ def context() -> mp.context.BaseContext:
     return ctx
 
 
-def start(ctx: mp.context.BaseContext) -> None:
-    """Start the fork server now (it preloads in its own process), not at the first UAV."""
+def start() -> None:
+    """Start the fork server of ``context()`` now (it preloads in its own process), not
+    at the first UAV."""
     from multiprocessing import forkserver
 
     forkserver.ensure_running()

@@ -38,12 +38,21 @@ def _times(p: ShieldParams) -> np.ndarray:
     return np.linspace(p.horizon / p.steps, p.horizon, p.steps)
 
 
-def predicted_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, p: ShieldParams) -> np.ndarray:
-    """Positions (m, s, 3) of the UAV at the ``s`` checked instants under each command of
-    ``cmds`` (m, 3): velocity relaxes to the command with time constant tau."""
-    t = _times(p)
-    lag = t - p.tau * (1.0 - np.exp(-t / p.tau))          # integral of (1 - exp(-t / tau))
+def lag_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:
+    """Positions (m, s, 3) at times ``t`` (s,) from ``pos``/``vel`` (3,) under each command
+    of ``cmds`` (m, 3), the velocity relaxing to it with time constant ``tau``."""
+    lag = t - tau * (1.0 - np.exp(-t / tau))            # integral of (1 - exp(-t / tau))
     return pos + vel * t[None, :, None] + (cmds - vel)[:, None, :] * lag[None, :, None]
+
+
+def obstacle_clearance(paths: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Per path (m,), the smallest distance to a building (0 inside) or the ground."""
+    clear = paths[..., 2].min(axis=1)
+    if len(boxes):
+        b = np.asarray(boxes, dtype=float).reshape(-1, 6)
+        gap = np.maximum(np.maximum(b[:, :3] - paths[:, :, None, :], paths[:, :, None, :] - b[:, 3:]), 0.0)
+        clear = np.minimum(clear, np.linalg.norm(gap, axis=-1).min(axis=(1, 2)))
+    return clear
 
 
 def clearance(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,
@@ -51,20 +60,13 @@ def clearance(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.nd
     """Per command (m,), the smallest margin it keeps within the horizon: min over
     neighbours of (distance - min_dist) and over buildings and the ground of (distance -
     obstacle_margin). Negative: the command breaks a distance."""
-    paths = predicted_paths(pos, vel, cmds, p)                           # (m, s, 3)
-    margin = np.full(len(cmds), np.inf)
+    t = _times(p)
+    paths = lag_paths(pos, vel, cmds, t, p.tau)                          # (m, s, 3)
+    margin = obstacle_clearance(paths, boxes) - p.obstacle_margin
     if len(nbr_pos):
-        t = _times(p)
         nbr = nbr_pos[:, None, :] + nbr_vel[:, None, :] * t[None, :, None]    # (k, s, 3)
         d = np.linalg.norm(paths[:, None, :, :] - nbr[None], axis=-1)        # (m, k, s)
         margin = np.minimum(margin, d.min(axis=(1, 2)) - p.min_dist)
-    margin = np.minimum(margin, paths[..., 2].min(axis=1) - p.obstacle_margin)
-    if len(boxes):
-        b = np.asarray(boxes, dtype=float).reshape(-1, 6)
-        lo, hi = b[:, :3], b[:, 3:]
-        # distance from each predicted point to each box (0 inside)
-        gap = np.maximum(np.maximum(lo - paths[:, :, None, :], paths[:, :, None, :] - hi), 0.0)
-        margin = np.minimum(margin, np.linalg.norm(gap, axis=-1).min(axis=(1, 2)) - p.obstacle_margin)
     return margin
 
 

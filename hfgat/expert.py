@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.controller import ControllerParams, candidates, goal_velocity
+from agents.shield import lag_paths, obstacle_clearance
 
 
 @dataclass(frozen=True)
@@ -40,23 +41,6 @@ class ExpertParams:
     """UAVs farther than this are ignored, m"""
     tau: float = 0.2
     """the autopilot's velocity time constant, s"""
-
-
-def lag_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:
-    """Positions (m, s, 3) at times ``t`` (s,) from ``pos``/``vel`` (3,) under each command
-    of ``cmds`` (m, 3), the velocity relaxing to it with time constant ``tau``."""
-    lag = t - tau * (1.0 - np.exp(-t / tau))
-    return pos + vel * t[None, :, None] + (cmds - vel)[:, None, :] * lag[None, :, None]
-
-
-def obstacle_clearance(paths: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """Per path (m,), the smallest distance to a building (0 inside) or the ground."""
-    clear = paths[..., 2].min(axis=1)
-    if len(boxes):
-        b = np.asarray(boxes, dtype=float).reshape(-1, 6)
-        gap = np.maximum(np.maximum(b[:, :3] - paths[:, :, None, :], paths[:, :, None, :] - b[:, 3:]), 0.0)
-        clear = np.minimum(clear, np.linalg.norm(gap, axis=-1).min(axis=(1, 2)))
-    return clear
 
 
 def plan(pos: np.ndarray, vel: np.ndarray, goals: np.ndarray, active: np.ndarray, boxes: np.ndarray,

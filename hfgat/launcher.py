@@ -398,7 +398,7 @@ class Launcher:
             # the UAVs' fork server loads torch and the agent code while the routers and
             # the world start
             ctx = server.context()
-            server.start(ctx)
+            server.start()
             endpoints = self._start_routers()
             operator = load_identity(self._identity("operator")) if opts.secure else None
             session = zenoh.open(client_config(endpoints[:1], operator))

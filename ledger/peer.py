@@ -353,9 +353,9 @@ def main(cfg: PeerConfig) -> int:
         token = session.liveliness().declare_token(keys.alive("ledger", cfg.index))
         stopper = threading.Thread(target=lambda: (stop.wait(), peer.gossip.kick.set()), daemon=True)
         stopper.start()
+        world = ControlKey(keys.base, cfg.control_pub) if cfg.control_pub else None
         done = (session.declare_subscriber(keys.ctl_done, peer.meter.errors.guard(
-            "done", lambda smp: _on_done(smp.payload.to_bytes(), ControlKey(keys.base, cfg.control_pub), stop, peer)))
-            if cfg.control_pub else None)
+            "done", lambda smp: _on_done(smp.payload.to_bytes(), world, stop, peer))) if world else None)
         try:
             peer.run(stop)
         finally:

@@ -148,6 +148,18 @@ def _nan_weights(p):
     torch.save(ck, p)
 
 
+def _policy_flag_not_a_bool(p):
+    ck = _shipped()
+    ck["policy"] = "yes"
+    torch.save(ck, p)
+
+
+def _policy_without_its_weights(p):
+    ck = _shipped()
+    ck["policy"] = True                 # says it has a policy head, holds none
+    torch.save(ck, p)
+
+
 @pytest.mark.parametrize("make,needle,fl", [
     (_random_bytes, "not a torch checkpoint", []),
     (_random_bytes, "not a torch checkpoint", ["--no-fl"]),     # every UAV died loading it; the launcher waited
@@ -157,7 +169,10 @@ def _nan_weights(p):
     (_wrong_shape, "size mismatch", ["--no-fl"]),
     (_huge_layers, "local.hidden", []),
     (_nan_weights, "nan or inf", []),
-], ids=["random", "random-no-fl", "truncated", "truncated-no-fl", "structure", "shape-no-fl", "huge", "nan"])
+    (_policy_flag_not_a_bool, "policy: expected true or false", []),
+    (_policy_without_its_weights, "not a usable model", ["--no-fl"]),
+], ids=["random", "random-no-fl", "truncated", "truncated-no-fl", "structure", "shape-no-fl", "huge", "nan",
+        "policy-flag", "policy-missing"])
 def test_a_bad_checkpoint_is_rejected_before_anything_starts(tmp_path, make, needle, fl):
     ck = tmp_path / "bad.pt"
     make(ck)

@@ -308,15 +308,18 @@ def test_the_security_benchmark_measures_every_transport_without_loss(deployment
 
 
 def test_the_world_and_uavs_take_only_a_stop_or_done_signed_by_its_key():
-    """The receive paths of ``ctl/stop`` (the world) and ``ctl/done`` (a per-role UAV):
+    """The receive paths of ``ctl/stop`` (the world) and ``ctl/done`` (a per-role UAV and
+    an enrolled ledger peer):
     garbage, an unsigned message and one signed by another key are dropped and counted,
     never raised, and do not stop; the right signature stops."""
     import threading
 
     from hfgat import wire
     from hfgat.control import ControlKey
-    from sim_world.process import _on_stop
     from agents.agent import _on_done
+    from ledger.meter import Meter
+    from ledger.peer import _on_done as peer_done
+    from sim_world.process import _on_stop
 
     base = "hfgat/x"
     right, other = ControlKey.generate(base), ControlKey.generate(base)
@@ -328,9 +331,18 @@ def test_the_world_and_uavs_take_only_a_stop_or_done_signed_by_its_key():
         malformed = 0
         cond = threading.Lock()
 
-    for receive in (lambda raw, c, stop: _on_stop(raw, verifier, c, stop),
-                    lambda raw, c, stop: _on_done(raw, verifier, stop, c)):
-        c, stop = Counter(), threading.Event()
+    class Peer:                          # what the ledger peer's receive path touches
+        def __init__(self):
+            self.meter = Meter(0, threading.Lock())
+
+        @property
+        def malformed(self):
+            return self.meter.malformed_by_key["done"]
+
+    for receive, make in ((lambda raw, c, stop: _on_stop(raw, verifier, c, stop), Counter),
+                          (lambda raw, c, stop: _on_done(raw, verifier, stop, c), Counter),
+                          (lambda raw, c, stop: peer_done(raw, verifier, stop, c), Peer)):
+        c, stop = make(), threading.Event()
         for raw in bad:
             receive(raw, c, stop)
         assert c.malformed == len(bad) and not stop.is_set()
