@@ -329,9 +329,10 @@ class Launcher:
         return set(range(self.opts.ledger_peers - self.opts.ledger_forkers, self.opts.ledger_peers))
 
     def _terminate_all(self) -> None:
-        """SIGTERM everything (the routers last), then SIGKILL what is left."""
-        # the routers last, so that the others close their sessions through them
-        order = ([c for c in self.children if c.role != "router"], [c for c in self.children if c.role == "router"])
+        """SIGTERM everything (UAVs first, routers last), then SIGKILL what is left."""
+        # one role at a time, the routers last: stopped all at once, the 2-core CI machine
+        # under a fuzzer's flood once took more than 8 s to close a UAV's session
+        order = [[c for c in self.children if c.role == role] for role in ("uav", "region", "ledger", "world", "router")]
         for group in order:
             for c in group:
                 if c.exitcode() is None:
