@@ -23,7 +23,7 @@ from . import DEFAULT_CHECKPOINT, STACKS  # noqa: F401 - re-exported
 from .attacks import false_position
 from .controller import ControllerParams, choose_velocity, goal_velocity
 from .features import EXPERIENCE, POS_WEIGHT, Sample, TrackTable
-from .orca import orca_velocity
+from .orca import OrcaParams, orca_velocity
 from .privacy import POSITION_EPSILON, privatize
 from .shield import shield
 
@@ -117,6 +117,8 @@ class AgentConfig:
     control_pub: str = ""
     """the public key (hex) that signs the world's done: with it the UAV ends when the
     mission does (a UAV on its own host, ``hfgat uav``); without, its launcher stops it"""
+    orca: OrcaParams = OrcaParams()
+    """the ORCA stack's settings"""
     shield: bool = False
     """the safety shield (``agents.shield``) checks every command of the avoiding stacks"""
     report: bool = False
@@ -228,9 +230,10 @@ class Agent:
                 self.fed.record(obs.t, d.local_ids, exp if exp is not None else np.zeros((0,)),
                                 d.own, d.neighbour_ids, d.neighbour_dist)
         elif self.cfg.stack == "orca" and self.cfg.avoid:
+            op = self.cfg.orca
             vcmd = orca_velocity(pos, vel, goal_velocity(pos, goal, self.boxes, cp), npos, nvel,
-                                 cp.safety_radius / 2 + 0.25, cp.v_max, self.cfg.decision_dt, self.boxes,
-                                 None if cp.planar else float(goal[2]))
+                                 cp.safety_radius / 2 + op.margin, cp.v_max, self.cfg.decision_dt, self.boxes,
+                                 None if cp.planar else float(goal[2]), time_horizon=op.time_horizon)
         else:
             vcmd, _ = choose_velocity(pos, vel, goal, npos, nvel, self.boxes, cp, self.cfg.avoid)
         shielded = False

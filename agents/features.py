@@ -144,11 +144,13 @@ class TrackTable:
 @dataclass
 class SelfLabeler:
     """Labels a UAV's own past windows from what it later observed: did that neighbour
-    come within ``radius`` within ``horizon`` seconds? (Used as training data for local
-    and federated learning.)"""
+    come within ``radius`` within ``horizon`` seconds? With ``soft``, the label is instead
+    the separation penalty relu(1 - d / soft)^2 of the closest distance d observed (the
+    policy head's danger target). (Training data for local and federated learning.)"""
 
     radius: float = 3.0
     horizon: float = 3.0
+    soft: float | None = None
     pending: deque = field(default_factory=deque)
     observed: dict[int, deque] = field(default_factory=dict)
 
@@ -167,6 +169,9 @@ class SelfLabeler:
             labels = np.zeros(len(ids), dtype=np.float32)
             for r, j in enumerate(ids.tolist()):
                 seen = [d for (tt, d) in self.observed.get(j, ()) if t0 < tt <= t0 + self.horizon + 1e-9]
-                labels[r] = float(bool(seen) and min(seen) < self.radius)
+                if not seen:
+                    continue
+                d = min(seen)
+                labels[r] = max(0.0, 1.0 - d / self.soft) ** 2 if self.soft else float(d < self.radius)
             out.append((feats, own, labels))
         return out

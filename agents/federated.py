@@ -29,6 +29,7 @@ from fedmath.privacy import (RELEASE_CLIP, RELEASE_DELTA, Accountant, clip as cl
 
 from . import attacks
 from .features import SelfLabeler
+from .policy import DANGER_SEP_M, HORIZON_S
 
 
 BATCH = 32
@@ -89,7 +90,9 @@ class FederatedClient:
         self.head = model.policy.danger[-1] if self.pairs else model.local.head[-1]
         self.version = 0
         self.threat = 0.0
-        self.labeler = SelfLabeler(radius=RISK_RADIUS_M, horizon=RISK_HORIZON_S)
+        # the policy head's danger is a soft separation penalty over its own horizon
+        self.labeler = (SelfLabeler(horizon=HORIZON_S, soft=DANGER_SEP_M) if self.pairs
+                        else SelfLabeler(radius=RISK_RADIUS_M, horizon=RISK_HORIZON_S))
         self.experience = experience
         self.data: deque | list = deque(maxlen=BATCH) if experience == 0 else []
         """the UAV's self-labelled windows: the last BATCH, or (``experience`` > 0) a

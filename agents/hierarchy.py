@@ -135,7 +135,7 @@ class HierarchicalPolicy:
         x = {"ids": ids, "dist": dist, "local": local, "own": own, "h_j": h_j, "h_i": h_i, "risk": risk,
              "feats": feats, "risk_local": risk_local, "reflexive": risk_local > self.tau, "cand": cand,
              "cfeat": candidate_features(pos, cand, v_pref, vel, self.boxes, self.ctrl),
-             "rel_p": npos[local] - pos, "nvel": nvel[local], "geom": pair_geometry(pos, cand, npos[local], nvel[local]),
+             "rel_p": npos[local] - pos, "nvel": nvel[local], "geom": pair_geometry(npos[local] - pos, vel, cand, nvel[local]),
              "ctx": ctx, "regional": np.zeros(0, dtype=int), "conflict": np.zeros(0, dtype=np.float32),
              "l1_ms": (time.thread_time() - c0) * 1e3}
         if not x["reflexive"]:

@@ -10,7 +10,20 @@ tracks the goal's altitude separately.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+
+@dataclass(frozen=True)
+class OrcaParams:
+    """The ORCA peer's settings for this world (``hfgat bench orca-sweep`` chooses them on
+    training seeds: the world's lag, acceleration limit and position noise)."""
+
+    margin: float = 0.25
+    """added to the body radius (half the controller's safety radius), m"""
+    time_horizon: float = 3.0
+    """how far ahead ORCA keeps velocities collision-free, s"""
 
 
 def orca_velocity(pos: np.ndarray, vel: np.ndarray, v_pref: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,

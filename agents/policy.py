@@ -1,19 +1,22 @@
 """The policy head of layers 1 and 2 (issue 21; docs/design-policy.md): the networks score
-the controller's candidate velocities, and the UAV flies the best.
+the controller's candidate velocities, and the UAV flies the cheapest.
 
-    cost(c) = pref(c, h_i, context) + softplus(beta) * max_j danger(e_j, g_jc)
+    cost(c) = pref(c, h_i, context) + W_SEP * sum_j danger(e_j, g_jc)
 
-- ``pair_geometry``: candidate c against neighbour j (closest approach of the relative
-  motion if the UAV flies c, the distance now, the closing speed), for all pairs at once;
-- ``danger``: the probability that j comes within the safety radius within the horizon
-  if the UAV flies c, from j's temporal embedding (the T-GAT block's GRU) and g_jc. Its
-  last linear layer is the federated part (trained on the UAV's own self-labels);
-- ``pref``: how much the UAV wants c (goal, buildings, ground), from the candidate in the
-  UAV's heading frame, its own embedding h_i and the attention context.
+- ``pair_geometry``: candidate c against neighbour j over the next HORIZON_S seconds,
+  the UAV through the autopilot's lag under c and j at its last velocity (the closest
+  approach and when, the distance now, the closing speed), for all pairs at once;
+- ``danger``: how close j comes if the UAV flies c, as the separation penalty
+  relu(1 - d / DANGER_SEP_M)^2 of the closest distance d in the next HORIZON_S seconds,
+  from j's temporal embedding (the T-GAT block's GRU: how j has been moving) and g_jc.
+  Trained offline on the world's hindsight truth, in flight on the UAV's own hindsight
+  (the distances it later observed); its last linear layer is the federated part;
+- ``pref``: how much the UAV wants c (the goal, buildings, the ground), from the
+  candidate in the UAV's heading frame, its own embedding h_i and the attention context.
 
 ``PolicyHead`` is the torch module (training); ``FastHead`` the same forward in numpy
 for the decision (one matrix product per layer for every pair, no module overhead).
-Shapes: M candidates, N neighbours, H the T-GAT embedding size.
+Shapes: M candidates, N neighbours, H the T-GAT embedding size, S predicted instants.
 """
 
 from __future__ import annotations
@@ -23,38 +26,64 @@ import torch
 from torch import nn
 
 from .controller import ControllerParams, ray_box_time
-from .features import closest_approach
+from .shield import lag_paths, obstacle_clearance
 
-N_GEOM = 6
-N_CAND = 10
+N_GEOM = 7
+N_CAND = 11
 DEVIATION = 6
 """the column of ``candidate_features`` that holds the size of the deviation from the
 preferred velocity (what the reflexive manoeuvre keeps of the goal)"""
+OBSTACLE = 10
+"""the column of ``candidate_features`` that holds the obstacle penalty under the lag"""
 PROJ = 8
 HIDDEN = 32
-HORIZON_S = 6.0
-"""how far ahead the pair geometry looks, s"""
+HORIZON_S = 4.0
+"""how far ahead the pair geometry and the danger look, s"""
+STEPS = 8
+"""predicted instants within the horizon"""
+TAU_S = 0.2
+"""the autopilot's velocity time constant (the world's dynamics), s"""
+DANGER_SEP_M = 4.0
+"""the separation the danger penalises below (bodies touch at 1.0 m), m"""
+W_SEP = 8.0
+"""the danger's weight in the cost, against the deviation from the goal (in v_max units)"""
+OBSTACLE_MARGIN_M = 3.0
+W_OBS = 8.0
+TIMES = np.linspace(HORIZON_S / STEPS, HORIZON_S, STEPS)
+_LAG = TIMES - TAU_S * (1.0 - np.exp(-TIMES / TAU_S))
 
 
-def pair_geometry(pos: np.ndarray, cand: np.ndarray, npos: np.ndarray, nvel: np.ndarray) -> np.ndarray:
-    """(M, N, N_GEOM) float32: per candidate and neighbour, the distance and time of
-    closest approach of the neighbour's motion relative to the UAV flying the candidate,
-    the distance now, the closing speed, and two near-field terms."""
-    rel_p = (npos - pos)[None]                                   # (1, N, 3)
-    rel_v = nvel[None] - cand[:, None]                           # (M, N, 3)
-    tc, dc = closest_approach(rel_p, rel_v, HORIZON_S)
-    dist = np.linalg.norm(rel_p, axis=-1)                        # (1, N)
-    closing = -np.sum(rel_p * rel_v, axis=-1) / np.maximum(dist, 1e-6)
-    dist = np.broadcast_to(dist, dc.shape)
-    return np.stack([dc / 10.0, tc / HORIZON_S, dist / 50.0, closing / 20.0, np.exp(-dc / 2.0), np.exp(-dist / 5.0)],
-                    axis=-1).astype(np.float32)
+def separation_penalty(d):
+    """relu(1 - d / DANGER_SEP_M)^2: the danger's target for a closest distance d."""
+    return np.maximum(0.0, 1.0 - d / DANGER_SEP_M) ** 2
+
+
+def pair_geometry(rel_p: np.ndarray, vel: np.ndarray, cand: np.ndarray, nvel: np.ndarray) -> np.ndarray:
+    """(..., M, N, N_GEOM) float32 from rel_p, nvel (..., N, 3) (neighbours relative to
+    the UAV, their velocities), vel (..., 3) (the UAV's) and cand (..., M, 3): the closest
+    distance and its time over the horizon (the UAV through the lag, the neighbour at
+    constant velocity), the distance at the horizon, the distance now, the closing speed
+    now, and two near-field terms. Leading dimensions broadcast (a training batch)."""
+    t, lag = TIMES, _LAG
+    drift = rel_p[..., None, :, None, :] + (nvel[..., None, :, :] - vel[..., None, None, :])[..., None, :] * t[:, None]
+    rel = drift - (cand - vel[..., None, :])[..., :, None, None, :] * lag[:, None]        # (..., M, N, S, 3)
+    d2 = (rel * rel).sum(-1)
+    k = d2.argmin(-1)
+    dmin = np.sqrt(np.take_along_axis(d2, k[..., None], -1)[..., 0])
+    dist = np.sqrt((rel_p * rel_p).sum(-1))[..., None, :]
+    rv = nvel[..., None, :, :] - cand[..., :, None, :]
+    closing = -(rel_p[..., None, :, :] * rv).sum(-1) / np.maximum(dist, 1e-6)
+    dist = np.broadcast_to(dist, dmin.shape)
+    return np.stack([dmin / 10.0, t[k] / HORIZON_S, np.sqrt(d2[..., -1]) / 50.0, dist / 50.0, closing / 20.0,
+                     np.exp(-dmin / 2.0), separation_penalty(dmin)], axis=-1).astype(np.float32)
 
 
 def candidate_features(pos: np.ndarray, cand: np.ndarray, v_pref: np.ndarray, vel: np.ndarray, boxes: np.ndarray,
                        ctrl: ControllerParams) -> np.ndarray:
     """(M, N_CAND) float32: the candidate and its deviation from the preferred velocity in
-    the UAV's heading frame, the deviation's size, the speed, and the times (over the
-    horizon) to the nearest building and to the ground under it."""
+    the UAV's heading frame, the deviation's size, the speed, the times (over the
+    horizon) to the nearest building and to the ground under it, and the obstacle
+    penalty of the path through the lag (relu(1 - clearance / margin)^2)."""
     h = v_pref if v_pref[0] ** 2 + v_pref[1] ** 2 > 1e-12 else vel
     yaw = np.arctan2(h[1], h[0])
     c, s = np.cos(yaw), np.sin(yaw)
@@ -63,18 +92,27 @@ def candidate_features(pos: np.ndarray, cand: np.ndarray, v_pref: np.ndarray, ve
     cf = cand @ rot.T / vm
     dv = (cand - v_pref) @ rot.T / vm
     t_obs = np.full(len(cand), np.inf)
+    paths = lag_paths(pos, vel, cand, TIMES, TAU_S)
+    near = np.zeros((0, 6))
     if len(boxes):
         b = np.asarray(boxes).reshape(-1, 6)
-        reach = vm * HORIZON_S + ctrl.obstacle_margin
-        near = np.all((pos >= b[:, :3] - reach) & (pos <= b[:, 3:] + reach), axis=1)
-        if near.any():
-            t_obs = ray_box_time(pos, cand, b[near, :3], b[near, 3:], ctrl.obstacle_margin).min(axis=1)
+        reach = vm * HORIZON_S + max(ctrl.obstacle_margin, OBSTACLE_MARGIN_M)
+        near = b[np.all((pos >= b[:, :3] - reach) & (pos <= b[:, 3:] + reach), axis=1)]
+        if len(near):
+            t_obs = ray_box_time(pos, cand, near[:, :3], near[:, 3:], ctrl.obstacle_margin).min(axis=1)
+    obstacle = np.maximum(0.0, 1.0 - obstacle_clearance(paths, near) / OBSTACLE_MARGIN_M) ** 2
     above = pos[2] - ctrl.ground_margin
     with np.errstate(divide="ignore"):
         t_ground = np.where(cand[:, 2] < 0, np.maximum(above, 0.0) / -cand[:, 2], np.inf)
     return np.column_stack([cf, dv, np.linalg.norm(dv, axis=1), np.linalg.norm(cand, axis=1) / vm,
                             np.minimum(t_obs, HORIZON_S) / HORIZON_S,
-                            np.minimum(t_ground, HORIZON_S) / HORIZON_S]).astype(np.float32)
+                            np.minimum(t_ground, HORIZON_S) / HORIZON_S, obstacle]).astype(np.float32)
+
+
+def pref_target(cfeat: np.ndarray) -> np.ndarray:
+    """What the preference learns offline (..., M): the deviation from the goal velocity
+    and the obstacle penalty, as the expert weighs them."""
+    return cfeat[..., DEVIATION] + W_OBS * cfeat[..., OBSTACLE]
 
 
 class PolicyHead(nn.Module):
@@ -85,7 +123,6 @@ class PolicyHead(nn.Module):
         self.own_proj = nn.Linear(embed, PROJ)
         self.ctx_proj = nn.Linear(embed, PROJ)
         self.pref = nn.Sequential(nn.Linear(N_CAND + 2 * PROJ, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, 1))
-        self.beta = nn.Parameter(torch.tensor(2.0))
 
     def danger_inputs(self, h_j: torch.Tensor, geom: torch.Tensor) -> torch.Tensor:
         """(B, M, N, PROJ + N_GEOM): what the danger network reads per pair."""
@@ -94,17 +131,16 @@ class PolicyHead(nn.Module):
 
     def forward(self, h_j, h_i, context, geom, cand, mask, reflexive: bool = False):
         """h_j (B, N, H), h_i (B, H), context (B, H), geom (B, M, N, G), cand (B, M, C),
-        mask (B, N) -> cost (B, M), danger logits (B, M, N)."""
+        mask (B, N) -> cost (B, M), danger logits (B, M, N), preference (B, M)."""
         logit = self.danger(self.danger_inputs(h_j, geom)).squeeze(-1)
-        danger = torch.sigmoid(logit).masked_fill(~mask[:, None, :], 0.0)
-        dmax = danger.max(dim=-1).values if danger.shape[-1] else torch.zeros(danger.shape[:2])
+        danger = torch.sigmoid(logit).masked_fill(~mask[:, None, :], 0.0).sum(dim=-1)
         M = cand.shape[1]
         x = torch.cat([cand, self.own_proj(h_i)[:, None].expand(-1, M, -1),
                        self.ctx_proj(context)[:, None].expand(-1, M, -1)], dim=-1)
         pref = self.pref(x).squeeze(-1)
         if reflexive:
             pref = 0.05 * cand[..., DEVIATION]      # the goal nearly ignored: the deviation's size only
-        return pref + nn.functional.softplus(self.beta) * dmax, logit
+        return pref + W_SEP * danger, logit, pref
 
 
 def _relu(x):
@@ -123,7 +159,6 @@ class FastHead:
         self.d1, self.d2 = w(head.danger[0]), w(head.danger[2])
         self.o, self.c = w(head.own_proj), w(head.ctx_proj)
         self.p1, self.p2 = w(head.pref[0]), w(head.pref[2])
-        self.beta = float(nn.functional.softplus(head.beta.detach()))
 
     def danger_hidden(self, h_j: np.ndarray, geom: np.ndarray) -> np.ndarray:
         """(M, N, HIDDEN): the danger network's last hidden layer (the federated part's input)."""
@@ -136,9 +171,8 @@ class FastHead:
         if len(h_j):
             logit = (self.danger_hidden(h_j, geom) @ self.d2[0] + self.d2[1])[..., 0]
             danger = 1.0 / (1.0 + np.exp(-np.clip(logit, -60, 60)))
-            dmax = danger.max(axis=1)
         else:
-            danger, dmax = np.zeros((len(cand), 0), np.float32), np.zeros(len(cand), np.float32)
+            danger = np.zeros((len(cand), 0), np.float32)
         if reflexive:
             pref = 0.05 * cand[:, DEVIATION]
         else:
@@ -147,4 +181,4 @@ class FastHead:
             x = np.concatenate([cand, np.broadcast_to(own, (len(cand), PROJ)), np.broadcast_to(ctx, (len(cand), PROJ))],
                                axis=1)
             pref = (_relu(x @ self.p1[0] + self.p1[1]) @ self.p2[0] + self.p2[1])[:, 0]
-        return pref + self.beta * dmax, danger
+        return pref + W_SEP * danger.sum(axis=1), danger

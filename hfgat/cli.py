@@ -116,6 +116,17 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--ticks", type=int, default=200)
     la.add_argument("--checkpoint", default="")
     la.add_argument("--out", default="bench/results")
+    po = bs.add_parser("policy", help="issue 21's cells: HF-GAT (shield off and on) vs geometric and ORCA, "
+                                      "multi-process lockstep runs, mean and se over unseen seeds")
+    po.add_argument("--cells", default="swap:30,crossing:30", help="scenario:uavs pairs (comma-separated)")
+    po.add_argument("--stacks", default="hfgat,hfgat+shield,geometric,orca")
+    po.add_argument("--seeds", default="901,902,903,904,905")
+    po.add_argument("--out", default="bench/results")
+    ow = bs.add_parser("orca-sweep", help="a fair ORCA: radius margin x time horizon on training seeds (in process)")
+    ow.add_argument("--margins", default="0.25,0.5,1.0,1.5", help="radius margins, m (comma-separated)")
+    ow.add_argument("--horizons", default="3,5,8", help="time horizons, s (comma-separated)")
+    ow.add_argument("--seeds", default="1,2", help="training seeds")
+    ow.add_argument("--out", default="bench/results")
     av = bs.add_parser("avoidance", help="collision/success: urban (clean, faults) and planar vs ORCA")
     av.add_argument("--uavs", type=int, default=100, help="UAVs of the urban runs")
     av.add_argument("--planar-uavs", type=int, default=30)
@@ -490,6 +501,32 @@ def _cmd_bench(a) -> int:
                   server_lr=a.server_lr, extras=not a.skip_extras, summarize_only=a.summarize_only,
                   privacy_seeds=seeds["privacy_seeds"], attack_seeds=seeds["attack_seeds"], resume=a.resume,
                   fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
+        return 0
+    if a.bench == "policy":
+        from .bench.policy import STACKS, policy
+
+        cells = []
+        for part in (x.strip() for x in a.cells.split(",") if x.strip()):
+            scen, _, n = part.partition(":")
+            if not n.isdecimal():
+                raise ConfigError(f"--cells: expected scenario:uavs pairs such as swap:30 (got {part[:40]!r})")
+            _bench_runs(scen, int(n), None)
+            cells.append((scen, int(n)))
+        stacks = tuple(x for x in a.stacks.split(",") if x)
+        if not cells or not stacks or any(x not in STACKS for x in stacks):
+            raise ConfigError(f"--cells/--stacks: expected at least one cell, and stacks from {', '.join(STACKS)} "
+                              f"(got {a.cells!r}, {a.stacks!r})")
+        policy(a.out, tuple(cells), stacks, _int_list(a.seeds, "--seeds"))
+        return 0
+    if a.bench == "orca-sweep":
+        margins, horizons = _float_list(a.margins, "--margins"), _float_list(a.horizons, "--horizons")
+        if not all(0 <= m <= 10 for m in margins) or not all(0 < h <= 30 for h in horizons):
+            raise ConfigError(f"--margins/--horizons: expected margins in [0, 10] m and horizons in (0, 30] s "
+                              f"(got {a.margins!r}, {a.horizons!r})")
+        seeds = _int_list(a.seeds, "--seeds")
+        from .bench.orca import orca_sweep
+
+        orca_sweep(a.out, margins, horizons, seeds)
         return 0
     if a.bench == "avoidance":
         seeds = _int_list(a.seeds, "--seeds")

@@ -1,13 +1,15 @@
-"""Training the policy head (issue 21) by imitation of the privileged expert, with DAgger:
-fly the current policy in the in-process world core (the world's dynamics, sensing and
-radio, and the UAVs' own track tables, as deployed), label every visited state with the
-expert's cost of each of the UAV's candidates, aggregate, retrain. The first iteration
-flies the expert itself; later ones the policy, mixed with the expert at a decaying rate.
+"""Training the policy head (issue 21) with DAgger on privileged hindsight: fly the current
+policy in the in-process world core (the world's dynamics, sensing and radio, and the
+UAVs' own track tables, as deployed), label every visited state from the world's ground
+truth, aggregate, retrain. The first iteration flies the privileged expert
+(``hfgat.expert``); later ones the policy, mixed with the expert at a decaying rate.
 
-The inputs are exactly what a UAV computes in flight (``agents.policy``); the labels use
-the world's true state (the expert) and the world's trajectory (the danger head's
-auxiliary labels: did that neighbour come within the radius within the horizon of the
-candidate the UAV flew).
+The inputs are exactly what a UAV computes in flight (``agents.policy``). The labels, for
+every candidate of every sample and every neighbour: the separation penalty of the
+closest distance the UAV would have come to that neighbour's *true* future path (the
+world's trajectory) flying the candidate through the autopilot's lag (the danger's
+target), and the expert's cost of the deviation and the obstacles (the preference's).
+In flight each UAV learns the same danger from its own hindsight (``agents.federated``).
 """
 
 from __future__ import annotations
@@ -22,14 +24,11 @@ import torch
 from agents.agent import Agent, AgentConfig
 from agents.controller import ControllerParams
 from agents.hierarchy import HierarchicalPolicy
-from agents.policy import HORIZON_S, PolicyHead
+from agents.policy import TAU_S, TIMES, PolicyHead, pair_geometry, pref_target, separation_penalty
+from agents.shield import lag_paths
 from agents.tgat import HFGATModel
 from hfgat.expert import ExpertParams, plan
-from hfgat.metrics import RISK_HORIZON_S, RISK_RADIUS_M, truth_labels
 from hfgat.wire import Action
-
-T_EXPERT = 0.05
-"""temperature of the expert's target distribution over candidates (its cost units)"""
 
 
 @dataclass
@@ -40,19 +39,23 @@ class Sample:
     h_j: np.ndarray          # (N, H) float16
     h_i: np.ndarray          # (H,)
     ctx: np.ndarray          # (H,)
-    rel_p: np.ndarray        # (N, 3)
-    nvel: np.ndarray         # (N, 3)
+    rel_p: np.ndarray        # (N, 3) as sensed
+    nvel: np.ndarray         # (N, 3) as sensed
+    vel: np.ndarray          # (3,) the UAV's, as it measures it
     cand: np.ndarray         # (M, 3)
     cfeat: np.ndarray        # (M, C)
-    cost: np.ndarray         # (M,) the expert's
-    flown: int
+    true_pos: np.ndarray     # (3,) the world's
+    true_vel: np.ndarray     # (3,)
+    true_nvel: np.ndarray    # (N, 3) the neighbours', the world's
+    danger: np.ndarray | None = None     # (M, N) float16, the target
 
 
 def rollout(scenario: str, n: int, duration: float, params: dict, seed: int, model: HFGATModel, mix: float,
             every: int, expert: ExpertParams = ExpertParams()):
-    """One mission: (samples, the world's trajectory, per-UAV results, spec). The policy
-    is ``model.policy`` (None: the expert flies alone); ``mix``: the chance per decision
-    that the expert's choice is flown instead of the policy's."""
+    """One mission: (samples, per-UAV results, spec). The policy is ``model.policy`` (None:
+    the expert flies alone); ``mix``: the chance per decision that the expert's command is
+    flown instead of the policy's. Every ``every``-th tick's decisions are samples, their
+    danger targets filled from the mission's trajectory."""
     from sim_world import spec as world_spec
     from sim_world.world import World
 
@@ -65,62 +68,59 @@ def rollout(scenario: str, n: int, duration: float, params: dict, seed: int, mod
                                 controller=ctrl, stack="geometric", n_uavs=n)) for i in range(n)]
     pol = HierarchicalPolicy(model, n, ctrl, boxes)
     samples: list[Sample] = []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)            # one small decision at a time: more threads only contend
+    try:
+        _fly(w, agents, pol, boxes, ctrl, expert, rng, mix, every, samples)
+    finally:
+        torch.set_num_threads(threads)
+    hindsight(samples, np.asarray(w.trajectory), spec.world.decision_hz)
+    return samples, w.uav_results(), spec
+
+
+def _fly(w, agents, pol, boxes, ctrl, expert, rng, mix, every, samples) -> None:
     while not w.done():
         obs = w.observations()
-        per = {}
+        cmds = plan(w.pos, w.vel, w.sc.goals, w.alive, boxes, ctrl, expert)[0] if mix > 0 else None
         for o in obs:
             a = agents[o.uav]
             a.perceive(o)
-            per[o.uav] = pol.learned_inputs(o.t, np.asarray(o.pos), np.asarray(o.vel), np.asarray(o.goal), a.tracks,
-                                            a.coordinators)
-        _, ranked = plan(w.pos, w.vel, w.sc.goals, w.alive, boxes, ctrl, expert,
-                         cands={i: x["cand"] for i, x in per.items()})
-        costs = {i: c for i, _, c in ranked}
-        for o in obs:
-            x = per[o.uav]
-            if pol.fast is None or rng.random() < mix:
-                k = int(np.argmin(costs[o.uav]))
+            x = pol.learned_inputs(o.t, np.asarray(o.pos), np.asarray(o.vel), np.asarray(o.goal), a.tracks,
+                                   a.coordinators)
+            if pol.fast is None or (mix > 0 and rng.random() < mix):
+                v = cmds[o.uav]
             else:
-                k = int(np.argmin(pol.fast.cost(x["h_j"], x["h_i"], x["ctx"], x["geom"], x["cfeat"],
-                                                reflexive=x["reflexive"])[0]))
-            w.apply_action(Action("imitate", o.tick, o.uav, tuple(x["cand"][k]), 0.0))
-            if w.tick % every == 0 and not x["reflexive"]:
+                v = x["cand"][int(np.argmin(pol.fast.cost(x["h_j"], x["h_i"], x["ctx"], x["geom"], x["cfeat"],
+                                                          reflexive=x["reflexive"])[0]))]
+            w.apply_action(Action("imitate", o.tick, o.uav, tuple(v), 0.0))
+            if w.tick % every == 0 and len(x["local"]):
                 samples.append(Sample(w.tick, o.uav, x["ids"][x["local"]], x["h_j"].astype(np.float16), x["h_i"],
                                       x["ctx"], x["rel_p"].astype(np.float32), x["nvel"].astype(np.float32),
-                                      x["cand"].astype(np.float32), x["cfeat"], costs[o.uav], k))
+                                      np.asarray(o.vel, np.float32), x["cand"].astype(np.float32), x["cfeat"],
+                                      w.pos[o.uav].copy(), w.vel[o.uav].copy(), w.vel[x["ids"][x["local"]]].copy()))
         w.advance_tick()
-    return samples, np.asarray(w.trajectory), w.uav_results(), spec
 
 
-def danger_labels(samples: list[Sample], traj: np.ndarray, dt: float) -> list[np.ndarray]:
-    """Per sample, per neighbour: did it come within the risk radius within the horizon?"""
-    k = np.concatenate([np.full(len(s.ids), s.tick) for s in samples]) if samples else np.zeros(0, int)
-    i = np.concatenate([np.full(len(s.ids), s.uav) for s in samples]) if samples else np.zeros(0, int)
-    j = np.concatenate([s.ids for s in samples]) if samples else np.zeros(0, int)
-    flat = truth_labels(traj, k.astype(int), i.astype(int), j.astype(int), int(round(RISK_HORIZON_S / dt)),
-                        RISK_RADIUS_M)
-    out, at = [], 0
+def hindsight(samples: list[Sample], traj: np.ndarray, hz: float) -> None:
+    """Fill each sample's danger target: per candidate and neighbour, the separation
+    penalty of the closest the UAV's true path through the lag under the candidate comes
+    to the neighbour, the worse of two futures of the neighbour: its true path (``traj``
+    (K, n, 3) per tick: what it did, reacting to the UAV as it did) and its true state
+    held at constant velocity (what it would do if it did not react). The second keeps
+    the danger from counting on a neighbour that will not give way."""
+    steps = np.round(TIMES * hz).astype(int)
     for s in samples:
-        out.append(flat[at:at + len(s.ids)])
-        at += len(s.ids)
-    return out
+        idx = np.minimum(s.tick + steps, len(traj) - 1)
+        did = traj[idx][:, s.ids].transpose(1, 0, 2)                            # (N, S, 3)
+        held = traj[s.tick, s.ids][:, None] + s.true_nvel[:, None] * TIMES[:, None]
+        own = lag_paths(s.true_pos, s.true_vel, s.cand.astype(float), TIMES, TAU_S)[:, None]   # (M, 1, S, 3)
+        d = np.minimum(np.linalg.norm(own - did[None], axis=-1).min(axis=2),
+                       np.linalg.norm(own - held[None], axis=-1).min(axis=2))   # (M, N)
+        s.danger = separation_penalty(d).astype(np.float16)
 
 
-def _geometry_t(rel_p: torch.Tensor, nvel: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
-    """``agents.policy.pair_geometry`` in torch, batched: (B, N, 3), (B, N, 3), (B, M, 3)
-    -> (B, M, N, 6)."""
-    rel_v = nvel[:, None] - cand[:, :, None]
-    rp = rel_p[:, None].expand_as(rel_v)
-    vv = (rel_v * rel_v).sum(-1)
-    t = torch.where(vv > 1e-9, -(rp * rel_v).sum(-1) / vv.clamp_min(1e-9), torch.zeros_like(vv)).clamp(0, HORIZON_S)
-    d = torch.linalg.norm(rp + rel_v * t[..., None], dim=-1)
-    dist = torch.linalg.norm(rel_p, dim=-1)[:, None].expand_as(d)
-    closing = -(rp * rel_v).sum(-1) / dist.clamp_min(1e-6)
-    return torch.stack([d / 10.0, t / HORIZON_S, dist / 50.0, closing / 20.0, torch.exp(-d / 2.0),
-                        torch.exp(-dist / 5.0)], dim=-1)
-
-
-def batch(samples: list[Sample], labels: list[np.ndarray], idx: np.ndarray) -> dict:
+def batch(samples: list[Sample], idx: np.ndarray) -> dict:
+    """Padded tensors of the samples ``idx``, the pair geometry computed as in flight."""
     B = len(idx)
     N = max(1, max(len(samples[q].ids) for q in idx))
     M = max(len(samples[q].cand) for q in idx)
@@ -128,25 +128,30 @@ def batch(samples: list[Sample], labels: list[np.ndarray], idx: np.ndarray) -> d
     C = samples[idx[0]].cfeat.shape[1]
     out = {"h_j": np.zeros((B, N, H), np.float32), "h_i": np.zeros((B, H), np.float32),
            "ctx": np.zeros((B, H), np.float32), "rel_p": np.full((B, N, 3), 1e3, np.float32),
-           "nvel": np.zeros((B, N, 3), np.float32), "cand": np.zeros((B, M, 3), np.float32),
-           "cfeat": np.zeros((B, M, C), np.float32), "cost": np.full((B, M), np.inf, np.float32),
-           "mask": np.zeros((B, N), bool), "cmask": np.zeros((B, M), bool), "flown": np.zeros(B, np.int64),
-           "y": np.zeros((B, N), np.float32)}
+           "nvel": np.zeros((B, N, 3), np.float32), "vel": np.zeros((B, 3), np.float32),
+           "cand": np.zeros((B, M, 3), np.float32), "cfeat": np.zeros((B, M, C), np.float32),
+           "mask": np.zeros((B, N), bool), "cmask": np.zeros((B, M), bool), "danger": np.zeros((B, M, N), np.float32)}
     for r, q in enumerate(idx):
         s, n, m = samples[q], len(samples[q].ids), len(samples[q].cand)
         out["h_j"][r, :n], out["h_i"][r], out["ctx"][r] = s.h_j, s.h_i, s.ctx
-        out["rel_p"][r, :n], out["nvel"][r, :n] = s.rel_p, s.nvel
-        out["cand"][r, :m], out["cfeat"][r, :m], out["cost"][r, :m] = s.cand, s.cfeat, s.cost
-        out["mask"][r, :n], out["cmask"][r, :m], out["flown"][r] = True, True, s.flown
-        out["y"][r, :n] = labels[q]
+        out["rel_p"][r, :n], out["nvel"][r, :n], out["vel"][r] = s.rel_p, s.nvel, s.vel
+        out["cand"][r, :m], out["cfeat"][r, :m] = s.cand, s.cfeat
+        out["mask"][r, :n], out["cmask"][r, :m], out["danger"][r, :m, :n] = True, True, s.danger
+    out["geom"] = pair_geometry(out["rel_p"], out["vel"], out["cand"], out["nvel"])
+    out["pref"] = pref_target(out["cfeat"])
     return {k: torch.from_numpy(v) for k, v in out.items()}
 
 
-def fit(head: PolicyHead, samples: list[Sample], labels: list[np.ndarray], epochs: int, seed: int,
-        batch_size: int = 128, lr: float = 3e-3) -> list[float]:
-    """Train ``head`` on the aggregated samples: cross entropy against the expert's
-    softmax over candidates, plus the danger head's BCE on the pairs of the flown
-    candidate. Returns the mean loss per epoch."""
+NEAR_WEIGHT = 0.0
+"""the weight of the pairs whose target penalty is not zero (rare, and the ones that matter)"""
+
+
+def fit(head: PolicyHead, samples: list[Sample], epochs: int, seed: int, batch_size: int = 64,
+        lr: float = 3e-3) -> list[float]:
+    """Train ``head`` on the aggregated samples: the danger's binary cross entropy against
+    the hindsight penalty (soft labels) over every candidate and neighbour, plus the
+    preference's squared error against the expert's deviation and obstacle cost. Returns
+    the mean loss per epoch."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     opt = torch.optim.Adam(head.parameters(), lr=lr)
@@ -155,16 +160,14 @@ def fit(head: PolicyHead, samples: list[Sample], labels: list[np.ndarray], epoch
         order = rng.permutation(len(samples))
         tot = []
         for b in range(0, len(order), batch_size):
-            x = batch(samples, labels, order[b:b + batch_size])
-            geom = _geometry_t(x["rel_p"], x["nvel"], x["cand"])
-            cost, logit = head(x["h_j"], x["h_i"], x["ctx"], geom, x["cfeat"], x["mask"])
-            cost = cost.masked_fill(~x["cmask"], 1e4)
-            target = torch.softmax(-(x["cost"].masked_fill(~x["cmask"], 1e4)) / T_EXPERT, dim=1)
-            ce = -(target * torch.log_softmax(-cost, dim=1)).sum(1).mean()
-            flown = logit[torch.arange(len(logit)), x["flown"]]                    # (B, N)
-            bce = torch.nn.functional.binary_cross_entropy_with_logits(flown, x["y"], reduction="none")
-            bce = (bce * x["mask"]).sum() / x["mask"].sum().clamp_min(1)
-            loss = ce + bce
+            x = batch(samples, order[b:b + batch_size])
+            _, logit, pref = head(x["h_j"], x["h_i"], x["ctx"], x["geom"], x["cfeat"], x["mask"])
+            pair = (x["cmask"][:, :, None] & x["mask"][:, None, :]).float()
+            wgt = pair * (1.0 + NEAR_WEIGHT * (x["danger"] > 0).float())
+            bce = torch.nn.functional.binary_cross_entropy_with_logits(logit, x["danger"], reduction="none")
+            bce = (bce * wgt).sum() / wgt.sum().clamp_min(1)
+            mse = (((pref - x["pref"]) ** 2) * x["cmask"]).sum() / x["cmask"].sum().clamp_min(1)
+            loss = bce + mse
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -186,20 +189,18 @@ def dagger(model: HFGATModel, runs, iterations: int, epochs: int, seed: int, eve
     head = PolicyHead(model.local_cfg.hidden)
     data: list[Sample] = []
     model.policy = None                 # the first iteration: the expert alone
-    labels: list[np.ndarray] = []
     history = []
     for it in range(iterations):
         mix = 1.0 if it == 0 else 0.5 ** it
         flown = []
         for r, (scenario, n, duration, params) in enumerate(runs):
             t0 = time.monotonic()
-            s, traj, res, spec = rollout(scenario, n, duration, params, seed * 1000 + 10 * it + r, model, mix, every)
+            s, res, spec = rollout(scenario, n, duration, params, seed * 1000 + 10 * it + r, model, mix, every)
             data += s
-            labels += danger_labels(s, traj, 1.0 / spec.world.decision_hz)
             flown.append({"scenario": scenario, "uavs": n, **score(res), "wall_s": round(time.monotonic() - t0, 1)})
             print(f"  iteration {it} ({'expert' if it == 0 else f'policy, expert mix {mix:.2f}'}) {scenario} {n}: "
                   f"{flown[-1]}", file=log, flush=True)
-        loss = fit(head, data, labels, epochs, seed + it)
+        loss = fit(head, data, epochs, seed + it)
         model.policy = head.eval()
         history.append({"iteration": it, "mix": mix, "samples": len(data), "loss": loss, "flown": flown})
         print(f"  iteration {it}: {len(data)} samples, loss {loss[0]:.3f} -> {loss[-1]:.3f}", file=log, flush=True)

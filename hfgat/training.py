@@ -58,7 +58,8 @@ BUDGETS = {
               ("urban", 40, 60.0, {"size": 400.0, "min_trip": 150.0, "buildings": 6}), ("swap", 40, 35.0, {})),
         heldout=(("crossing", 30, 30.0, {"flows": 3}), ("swap", 24, 25.0, {"shape": "sphere"}),
                  ("urban", 40, 50.0, {"size": 400.0, "min_trip": 150.0, "buildings": 6})),
-        epochs=10, every=2, seeds_per_run=2),
+        epochs=10, every=2, seeds_per_run=2,
+        policy_runs=(("swap", 30, 30.0, {}), ("crossing", 30, 35.0, {})), policy_iterations=3, policy_epochs=3),
 }
 
 
@@ -225,7 +226,8 @@ def train(out_dir: str, budget_name: str = "default", seed: int = 0, checkpoint:
         from .imitation import dagger
 
         print("policy head: imitation of the expert (DAgger)", file=sys.stderr)
-        head, meta["policy"] = dagger(model, budget.policy_runs, budget.policy_iterations, budget.policy_epochs, seed)
+        head, meta["policy"] = dagger(model, budget.policy_runs, budget.policy_iterations, budget.policy_epochs, seed,
+                                      every=budget.every)
         model.policy = head.eval()
     ck = Path(checkpoint) if checkpoint else out / "hfgat.pt"
     model.save(ck, meta)
@@ -233,6 +235,8 @@ def train(out_dir: str, budget_name: str = "default", seed: int = 0, checkpoint:
     ck.with_name(ck.name + ".sha256").write_text(f"{hashlib.sha256(ck.read_bytes()).hexdigest()}  {ck.name}\n")
     (out / "train_metrics.json").write_text(json.dumps({"meta": meta, "curve": curve}, indent=1))
     _curve_png(curve, out / "learning_curve.png")
+    if meta.get("policy"):
+        _policy_png(meta["policy"], out / "policy_curve.png")
     print(f"held-out risk AUC: layer 1 {_fmt(final['l1']['auc'])}, layer 2 {_fmt(final['l2']['auc'])}; "
           f"checkpoint {ck} ({ck.stat().st_size / 1024:.0f} KB)")
     return meta
@@ -252,6 +256,32 @@ def _curve_png(curve: list[dict], path: Path) -> None:
     ax[1].axhline(0.95, color="r", lw=0.8)
     for a in ax:
         a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _policy_png(history: list[dict], path: Path) -> None:
+    """The DAgger iterations: the head's training loss per epoch, and how the flights that
+    gathered each iteration's data went (the expert alone, then the policy mixed with it)."""
+    from hfgat.figures import pyplot
+
+    plt = pyplot()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    x = 0
+    for h in history:
+        ax[0].plot(range(x, x + len(h["loss"])), h["loss"], "o-", label=f"iteration {h['iteration']} ({h['samples']} samples)")
+        x += len(h["loss"])
+    ax[0].set(xlabel="epoch", ylabel="danger BCE + preference MSE", title="policy head: training loss")
+    runs = sorted({(f["scenario"], f["uavs"]) for h in history for f in h["flown"]})
+    for sc, n in runs:
+        rows = [(h["iteration"], f) for h in history for f in h["flown"] if (f["scenario"], f["uavs"]) == (sc, n)]
+        ax[1].plot([i for i, _ in rows], [f["collision_rate"] for _, f in rows], "o-", label=f"{sc} {n}: collisions")
+        ax[1].plot([i for i, _ in rows], [f["success_rate"] for _, f in rows], "s--", label=f"{sc} {n}: success")
+    ax[1].set(xlabel="DAgger iteration i (0: the expert; then the policy, the expert at 0.5^i)",
+              ylabel="rate", title="the flights that gathered the data", xticks=[h["iteration"] for h in history])
+    for a in ax:
+        a.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -157,6 +157,7 @@ def _policy_flag_not_a_bool(p):
 def _policy_without_its_weights(p):
     ck = _shipped()
     ck["policy"] = True                 # says it has a policy head, holds none
+    ck["state"] = {k: v for k, v in ck["state"].items() if not k.startswith("policy.")}
     torch.save(ck, p)
 
 
@@ -206,6 +207,12 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "layers", "--ticks", "0"], ["--ticks"]),
     (["bench", "avoidance", "--seeds", "99999999999999999999"], ["--seeds"]),
     (["bench", "avoidance", "--planar-uavs", "0"], ["--planar-uavs"]),
+    (["bench", "orca-sweep", "--margins", "0.5,x"], ["--margins", "numbers"]),
+    (["bench", "policy", "--cells", "swap"], ["--cells", "swap:30"]),
+    (["bench", "policy", "--cells", "nosuch:30"], ["unknown scenario"]),
+    (["bench", "policy", "--stacks", "hfgat,magic"], ["--stacks", "geometric"]),
+    (["bench", "orca-sweep", "--horizons", "0"], ["--horizons", "(0, 30]"]),
+    (["bench", "orca-sweep", "--seeds", "-1"], ["--seeds"]),
     (["bench", "federated", "--fl-pos-weight", "0"], ["--fl-pos-weight"]),
     (["bench", "federated", "--byzantine", "60"], ["--byzantine"]),
     (["bench", "federated", "--uavs", "5000"], ["at most 2000"]),

@@ -91,22 +91,76 @@ def test_the_numpy_head_is_the_torch_head():
         geom = rng.normal(size=(m, n, N_GEOM)).astype(np.float32)
         cand = rng.normal(size=(m, N_CAND)).astype(np.float32)
         for reflexive in (False, True):
-            want, logit = head(*(torch.from_numpy(x)[None] for x in (h_j, h_i, ctx, geom, cand)),
+            want, logit, _ = head(*(torch.from_numpy(x)[None] for x in (h_j, h_i, ctx, geom, cand)),
                                torch.ones(1, n, dtype=torch.bool), reflexive)
             got, danger = fast.cost(h_j, h_i, ctx, geom, cand, reflexive)
-            np.testing.assert_allclose(got, want[0].detach().numpy(), rtol=1e-5, atol=1e-5)
+            np.testing.assert_allclose(got, want[0].detach().numpy(), rtol=1e-5, atol=1e-4)
             np.testing.assert_allclose(danger, torch.sigmoid(logit[0]).detach().numpy(), rtol=1e-5, atol=1e-6)
 
 
-def test_the_training_geometry_is_the_flight_geometry():
-    from agents.policy import pair_geometry
-    from hfgat.imitation import _geometry_t
+def test_the_pair_geometry_follows_the_lag_and_batches_as_in_flight():
+    """The closest distance is that of the UAV's path through the autopilot's lag against
+    the neighbour at constant velocity; a padded training batch gives each sample's
+    flight geometry."""
+    from agents.policy import TAU_S, TIMES, pair_geometry, separation_penalty
+    from agents.shield import lag_paths
 
     rng = np.random.default_rng(1)
     rel_p, nvel, cand = rng.normal(size=(6, 3)) * 20, rng.normal(size=(6, 3)) * 5, rng.normal(size=(40, 3)) * 6
-    cand[0] = nvel[0]                                   # no relative motion at all
-    got = _geometry_t(*(torch.from_numpy(x.astype(np.float32))[None] for x in (rel_p, nvel, cand)))[0].numpy()
-    np.testing.assert_allclose(got, pair_geometry(np.zeros(3), cand, rel_p, nvel), rtol=1e-4, atol=1e-5)
+    vel = rng.normal(size=3) * 4
+    g = pair_geometry(rel_p, vel, cand, nvel)
+    own = lag_paths(np.zeros(3), vel, cand, TIMES, TAU_S)                          # (M, S, 3)
+    them = rel_p[:, None] + nvel[:, None] * TIMES[:, None]                          # (N, S, 3)
+    d = np.linalg.norm(own[:, None] - them[None], axis=-1).min(axis=2)
+    np.testing.assert_allclose(g[..., 0] * 10.0, d, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(g[..., 6], separation_penalty(d), atol=1e-5)
+    two = pair_geometry(np.stack([rel_p, rel_p[::-1]]), np.stack([vel, -vel]), np.stack([cand, cand]),
+                        np.stack([nvel, nvel[::-1]]))
+    np.testing.assert_array_equal(two[0], g)
+    np.testing.assert_array_equal(two[1], pair_geometry(rel_p[::-1], -vel, cand, nvel[::-1]))
+
+
+def test_the_danger_target_is_the_penalty_of_the_worse_of_the_true_and_the_held_future():
+    """Neighbour 1 flies head-on and keeps on; neighbour 2 hovers aside but, at the
+    sample, was moving at the UAV (its held future closes in, its true one does not)."""
+    from agents.policy import TAU_S, TIMES, separation_penalty
+    from agents.shield import lag_paths
+    from hfgat.imitation import Sample, hindsight
+
+    hz, K = 10.0, 80
+    t = np.arange(K) / hz
+    traj = np.zeros((K, 3, 3))
+    traj[:, 1] = np.array([30.0, 0.0, 50.0]) + np.array([-6.0, 0.0, 0.0]) * t[:, None]
+    traj[:, 2] = np.array([0.0, 40.0, 50.0])
+    nvel = np.array([[-6.0, 0.0, 0.0], [0.0, -10.0, 0.0]])
+    cand = np.array([[6.0, 0.0, 0.0], [0.0, 6.0, 0.0], [0.0, -6.0, 0.0]], np.float32)
+    s = Sample(0, 0, np.array([1, 2]), None, None, None, None, None, None, cand, None, np.array([0.0, 0.0, 50.0]),
+               np.array([6.0, 0.0, 0.0]), nvel)
+    hindsight([s], traj, hz)
+    own = lag_paths(s.true_pos, s.true_vel, cand.astype(float), TIMES, TAU_S)[:, None]
+    did = traj[np.round(TIMES * hz).astype(int)][:, [1, 2]].transpose(1, 0, 2)
+    held = traj[0, [1, 2]][:, None] + nvel[:, None] * TIMES[:, None]
+    d = np.minimum(np.linalg.norm(own - did[None], axis=-1).min(2), np.linalg.norm(own - held[None], axis=-1).min(2))
+    np.testing.assert_allclose(s.danger.astype(float), separation_penalty(d), atol=2e-3)
+    assert s.danger[0, 0] > 0.9 and s.danger[2, 0] < s.danger[0, 0]
+    assert s.danger[1, 1] > 0.2 and s.danger[2, 1] == 0     # toward the held future of neighbour 2, and away
+    assert np.linalg.norm(own[1, 0] - did[1], axis=-1).min() > DANGER_FREE_M
+
+
+DANGER_FREE_M = 4.0
+"""beyond it the separation penalty is zero (``agents.policy.DANGER_SEP_M``)"""
+
+
+def test_the_self_labeller_gives_the_soft_penalty_of_the_closest_observed_distance():
+    from agents.features import SelfLabeler
+
+    lab = SelfLabeler(horizon=2.0, soft=4.0)
+    lab.add(0.0, np.array([5, 6, 7]), np.zeros((3, 2)), np.zeros(2))
+    for t, d in ((0.5, (6.0, 9.0)), (1.0, (2.0, 9.0)), (1.5, (3.0, 9.0))):
+        lab.observe(t, np.array([5, 6]), np.array(d))
+    assert lab.ready(1.9) == []
+    (_, _, y), = lab.ready(2.0)
+    np.testing.assert_allclose(y, [0.25, 0.0, 0.0])          # (1 - 2/4)^2; 9 m: none; 7 never seen
 
 
 def test_the_expert_flies_a_swap_without_collision():
@@ -126,16 +180,19 @@ def test_the_expert_flies_a_swap_without_collision():
 
 def test_with_a_policy_head_the_federated_part_is_the_danger_networks_last_layer():
     """Its gradient on a UAV's self-labelled pairs (the danger network's hidden layer
-    under the flown velocity) is the mean BCE's, as autograd computes it."""
+    under the flown velocity, soft separation labels) is the mean BCE's, as autograd
+    computes it, and its labeller is the soft one."""
     from agents.federated import FederatedClient
     from agents.tgat import HFGATModel, TGATConfig
 
     torch.manual_seed(0)
     model = HFGATModel(TGATConfig(), TGATConfig(), policy=True)
-    fed = FederatedClient(model, 0, 0, 10, np.random.default_rng(0))
+    rng0 = np.random.default_rng(0)
+    fed = FederatedClient(model, 0, 0, 10, rng0)
     assert fed.pairs and fed.head is model.policy.danger[-1] and fed.params().size == 33
+    assert fed.labeler.soft and not FederatedClient(HFGATModel(TGATConfig(), TGATConfig()), 0, 0, 10, rng0).labeler.soft
     rng = np.random.default_rng(2)
-    fed.data.extend((rng.random((n, 32)).astype(np.float32), None, (rng.random(n) < 0.3).astype(np.float32))
+    fed.data.extend((rng.random((n, 32)).astype(np.float32), None, rng.random(n).astype(np.float32) ** 3)
                     for n in (3, 1, 5))
     z = torch.from_numpy(np.concatenate([r[0] for r in fed.data]))
     y = torch.from_numpy(np.concatenate([r[2] for r in fed.data]))

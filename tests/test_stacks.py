@@ -26,7 +26,9 @@ def test_hfgat_stack_reports_layers_reflexive_share_and_risk_auc(tmp_path):
     assert lat["layer2"]["n"] > 0 and lat["layers_1_and_2"]["n"] > 0
     assert 0.0 <= res["reflexive_share"] <= 1.0
     ra = res["risk_accuracy"]
-    assert ra["predictions"] > 100 and ra["positives"] > 0 and ra["auc"] is not None
+    # the learned policy keeps 4 m: a neighbour within 3 m (a positive) may never happen, and
+    # the AUC is then undefined
+    assert ra["predictions"] > 100 and (ra["auc"] is not None) == (ra["positives"] > 0)
     assert res["collision_rate"] == 0.0 and res["success_rate"] == 1.0
     assert res["privacy_epsilon_per_m"] == 0.5
     # the command line's default: the shield checks every command, and counts what it replaced
@@ -65,8 +67,47 @@ def test_train_with_a_tiny_budget_runs_end_to_end(tmp_path):
     r = run_hfgat("run", "--scenario", "swap", "--uavs", "6", "--duration", "5", "--checkpoint", str(ck),
                   "--out", str(out), "--no-figures", "--quiet")
     assert r.returncode == 0, r.stderr
+    # training is reproducible by seed: the same seed gives the same weights, policy head included
+    import torch
+
+    again = tmp_path / "again"
+    r = run_hfgat("train", "--budget", "tiny", "--seed", "3", "--out", str(again), "--checkpoint", str(again / "t.pt"))
+    assert r.returncode == 0, r.stderr
+    a, b = (torch.load(p, weights_only=True)["state"] for p in (ck, again / "t.pt"))
+    assert any(k.startswith("policy.") for k in a) and a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_a_missing_checkpoint_is_a_clear_error(tmp_path):
     r = run_hfgat("run", "--checkpoint", str(tmp_path / "nope.pt"), timeout=60)
     assert r.returncode == 2 and "no model checkpoint" in r.stderr
+
+
+def _flipped(src, dst):
+    """The checkpoint at ``src`` with its danger network's last layer negated: it finds
+    danger where there is none and none where there is."""
+    from agents.tgat import HFGATModel
+
+    model, meta = HFGATModel.load(src)
+    last = model.policy.danger[-1]
+    last.weight.data.neg_()
+    last.bias.data.neg_()
+    model.save(dst, meta)
+    return dst
+
+
+def test_a_worse_model_flies_worse(tmp_path):
+    """The learned layers decide: with the shield off, the shipped policy flies a swap
+    without collision and the same checkpoint with its danger sign-flipped collides."""
+    from agents import DEFAULT_CHECKPOINT
+
+    got = {}
+    for name, ck in (("shipped", DEFAULT_CHECKPOINT), ("flipped", _flipped(DEFAULT_CHECKPOINT, tmp_path / "f.pt"))):
+        out = tmp_path / name
+        r = run_hfgat("run", "--scenario", "swap", "--uavs", "12", "--duration", "20", "--seed", "4", "--shield", "off",
+                      "--checkpoint", str(ck), "--out", str(out), "--no-figures", "--quiet")
+        assert r.returncode == 0, r.stderr
+        got[name] = results(out)
+        assert got[name]["shield"] is False and got[name]["shield_interventions"]["decisions"] == 0
+    assert got["shipped"]["collision_rate"] == 0.0 and got["shipped"]["reached_rate"] >= 0.9
+    assert got["flipped"]["collision_rate"] >= 0.25

@@ -1,0 +1,121 @@
+"""``hfgat bench policy``: the learned decision path against the geometric controller and
+ORCA (issue 21), as real multi-process runs in lockstep: per cell (scenario, swarm size,
+stack) the mean and standard error over seeds training never saw, of the collision rate,
+the success rate and the mean time to goal. HF-GAT flies with the shield off (the model
+alone) and, optionally, on; no federated learning (the shipped model as trained)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..launcher import Launcher
+from ..run_options import RunOptions
+from .harness import write_results
+
+STACKS = ("hfgat", "hfgat+shield", "geometric", "orca")
+UNSEEN_SEEDS = (901, 902, 903, 904, 905)
+"""seeds the shipped checkpoint's training (``hfgat train --seed 0``) never flew: its
+missions use 10 000 and up (the T-GAT layers) and 0-21 (DAgger)"""
+
+
+def mean_se(values) -> dict:
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    if not len(v):
+        return {"mean": None, "se": None, "n": 0}
+    se = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else None
+    return {"mean": round(float(v.mean()), 4), "se": None if se is None else round(se, 4), "n": int(len(v))}
+
+
+def _mean_time_to_goal(uavs: list[dict]) -> float | None:
+    tg = [u["time_to_goal_s"] for u in uavs if u["time_to_goal_s"] is not None]
+    return round(float(np.mean(tg)), 3) if tg else None
+
+
+def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, seeds=UNSEEN_SEEDS,
+           duration: float | None = None) -> dict:
+    out = Path(out_dir)
+    runs_dir = out / "policy-runs"
+    rows = []
+    total = len(cells) * len(stacks) * len(seeds)
+    for scenario, n in cells:
+        for stack in stacks:
+            for seed in seeds:
+                name = f"{scenario}-{n}-{stack}-s{seed}"
+                print(f"bench policy [{len(rows) + 1}/{total}] {name} ...", file=sys.stderr, flush=True)
+                res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True, str(runs_dir / name),
+                                          quiet=True, figures=False, stack=stack.split("+")[0], fl=False,
+                                          shield=stack.endswith("+shield"))).run()
+                rows.append({"scenario": scenario, "uavs": n, "stack": stack, "seed": seed,
+                             "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],
+                             "mean_time_to_goal_s": _mean_time_to_goal(res["uavs"]),
+                             "shield_interventions": (res.get("shield_interventions") or {}).get("decisions", 0),
+                             "decision_p95_ms": res["decision_latency_ms"]["layers_1_and_2"]["p95"],
+                             "sim_s": res["sim_time_s"], "wall_s": res["wall_s"]})
+    summary = {}
+    for scenario, n in cells:
+        for stack in stacks:
+            rs = [r for r in rows if (r["scenario"], r["uavs"], r["stack"]) == (scenario, n, stack)]
+            summary[f"{scenario}-{n}-{stack}"] = {
+                k: mean_se(r[k] for r in rs) for k in ("collision_rate", "success_rate", "mean_time_to_goal_s")
+            } | {"shield_interventions": int(sum(r["shield_interventions"] for r in rs))}
+    doc = {"benchmark": "policy", "clock": "lockstep", "federated_learning": False, "seeds": list(seeds),
+           "cells": [{"scenario": s, "uavs": n} for s, n in cells], "stacks": list(stacks), "runs": rows,
+           "summary": summary, "targets": _targets(summary, cells, stacks)}
+    doc = write_results(doc, out, "policy", _figure)
+    print(json.dumps(summary, indent=1))
+    return doc
+
+
+def _targets(summary: dict, cells, stacks) -> dict:
+    """Issue 21's clean targets, for the cells run: HF-GAT with the shield off at most 1 %
+    collisions and at least 97 % success, its time to goal no worse than the geometric
+    controller's and ORCA's, and on swap at least 5 % below the geometric controller's;
+    with the shield on, at most 0.2 % collisions."""
+    t = {}
+    for scenario, n in cells:
+        cell = f"{scenario}-{n}"
+
+        def m(stack, key):
+            return summary.get(f"{cell}-{stack}", {}).get(key, {}).get("mean")
+
+        hf = m("hfgat", "collision_rate")
+        if hf is not None:
+            t[f"{cell}_collisions_at_most_0.01"] = hf <= 0.01
+            t[f"{cell}_success_at_least_0.97"] = m("hfgat", "success_rate") >= 0.97
+        tg = m("hfgat", "mean_time_to_goal_s")
+        for other in ("geometric", "orca"):
+            if tg is not None and m(other, "mean_time_to_goal_s") is not None:
+                t[f"{cell}_time_to_goal_no_worse_than_{other}"] = tg <= m(other, "mean_time_to_goal_s")
+        if scenario == "swap" and tg is not None and m("geometric", "mean_time_to_goal_s") is not None:
+            t[f"{cell}_time_to_goal_5pct_below_geometric"] = tg <= 0.95 * m("geometric", "mean_time_to_goal_s")
+        if "hfgat+shield" in stacks and m("hfgat+shield", "collision_rate") is not None:
+            t[f"{cell}_shield_on_collisions_at_most_0.002"] = m("hfgat+shield", "collision_rate") <= 0.002
+    return t
+
+
+def _figure(doc: dict, path: Path) -> None:
+    from ..figures import pyplot
+
+    plt = pyplot()
+    cells = [f"{c['scenario']}-{c['uavs']}" for c in doc["cells"]]
+    stacks = doc["stacks"]
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    width = 0.8 / len(stacks)
+    for a, key, title in zip(ax, ("collision_rate", "success_rate", "mean_time_to_goal_s"),
+                             ("collision rate", "success rate", "mean time to goal (s)")):
+        for k, stack in enumerate(stacks):
+            vals = [doc["summary"][f"{c}-{stack}"][key] for c in cells]
+            a.bar(np.arange(len(cells)) + k * width, [v["mean"] or 0 for v in vals], width,
+                  yerr=[v["se"] or 0 for v in vals], label=stack, capsize=2)
+        a.set(xticks=np.arange(len(cells)) + width * (len(stacks) - 1) / 2, xticklabels=cells, title=title)
+    ax[0].legend(fontsize=8)
+    fig.suptitle(f"lockstep, multi-process, seeds {doc['seeds']} (mean +- se); HF-GAT shield off unless +shield",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
