@@ -17,12 +17,13 @@ import numpy as np
 
 @dataclass(frozen=True)
 class OrcaParams:
-    """The ORCA peer's settings for this world (``hfgat bench orca-sweep`` chooses them on
-    training seeds: the world's lag, acceleration limit and position noise)."""
+    """The ORCA peer's settings for this world: the best of ``hfgat bench orca-sweep`` on
+    training seeds (``bench/results/orca-sweep.json``: the world's lag, acceleration limit
+    and position noise). RVO2's usual 3 s horizon collided on 9 % of the UAVs there."""
 
     margin: float = 0.25
     """added to the body radius (half the controller's safety radius), m"""
-    time_horizon: float = 3.0
+    time_horizon: float = 8.0
     """how far ahead ORCA keeps velocities collision-free, s"""
 
 
