@@ -32,8 +32,13 @@ def _run_beside(out, args, act) -> dict:
 
 def test_run_with_ledger_peers_logs_and_stores_verifiable_proofs(tmp_path):
     out = tmp_path / "run"
-    r = run_hfgat("run", "--uavs", "20", "--ledger-peers", "5", "--clock", "lockstep", "--duration", "14",
-                  "--seed", "3", "--quiet", "--no-figures", "--out", str(out), timeout=400)
+    # flying 10 m under the geofence ceiling, every UAV has critical events (geofence
+    # approaches) whatever its avoidance does: the learned policy may make no reflexive
+    # manoeuvre in a 14 s mission
+    scenario = tmp_path / "near-ceiling.toml"
+    scenario.write_text('scenario = "swap"\n[params]\naltitude = 50.0\n[world]\naltitude_cap_m = 60.0\n')
+    r = run_hfgat("run", "--scenario", str(scenario), "--uavs", "20", "--ledger-peers", "5", "--clock", "lockstep",
+                  "--duration", "14", "--seed", "3", "--quiet", "--no-figures", "--out", str(out), timeout=400)
     assert r.returncode == 0, r.stderr
     res = json.loads((out / "results.json").read_text())
     led = res["ledger"]

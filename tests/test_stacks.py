@@ -14,12 +14,27 @@ def results(out):
     return json.loads((out / "results.json").read_text())
 
 
-def test_hfgat_stack_reports_layers_reflexive_share_and_risk_auc(tmp_path):
-    out = tmp_path / "hfgat"
-    r = run_hfgat("run", "--scenario", "swap", "--uavs", "12", "--duration", "25", "--seed", "2",
-                  "--out", str(out), "--no-figures")
+SHIPPED_ALONE = ("run", "--scenario", "swap", "--uavs", "12", "--duration", "25", "--seed", "2", "--shield", "off",
+                 "--no-figures", "--quiet")
+"""the shipped model alone (the shield off), on a swap whose paths all cross the centre"""
+
+
+@pytest.fixture(scope="module")
+def shipped_alone(tmp_path_factory):
+    out = tmp_path_factory.mktemp("shipped") / "hfgat"
+    r = run_hfgat(*SHIPPED_ALONE, "--out", str(out))
     assert r.returncode == 0, r.stderr
-    res = results(out)
+    return results(out)
+
+
+def test_the_shield_is_on_by_default_on_the_command_line():
+    from hfgat.cli import build_parser
+
+    assert build_parser().parse_args(["run"]).shield == "on"
+
+
+def test_hfgat_stack_reports_layers_reflexive_share_and_risk_auc(shipped_alone):
+    res = shipped_alone
     assert res["stack"] == "hfgat"
     lat = res["decision_latency_ms"]
     assert lat["layer1"]["n"] > 0 and lat["layer1"]["p50"] > 0
@@ -31,8 +46,7 @@ def test_hfgat_stack_reports_layers_reflexive_share_and_risk_auc(tmp_path):
     assert ra["predictions"] > 100 and (ra["auc"] is not None) == (ra["positives"] > 0)
     assert res["collision_rate"] == 0.0 and res["success_rate"] == 1.0
     assert res["privacy_epsilon_per_m"] == 0.5
-    # the command line's default: the shield checks every command, and counts what it replaced
-    assert res["shield"] is True and 0 <= res["shield_interventions"]["decisions"] <= res["observations_answered"]
+    assert res["shield"] is False and res["shield_interventions"]["decisions"] == 0
 
 
 @pytest.mark.parametrize("stack", ["monolithic", "orca"])
@@ -96,18 +110,15 @@ def _flipped(src, dst):
     return dst
 
 
-def test_a_worse_model_flies_worse(tmp_path):
-    """The learned layers decide: with the shield off, the shipped policy flies a swap
+def test_a_worse_model_flies_worse(tmp_path, shipped_alone):
+    """The learned layers decide: with the shield off, the shipped policy flies the swap
     without collision and the same checkpoint with its danger sign-flipped collides."""
     from agents import DEFAULT_CHECKPOINT
 
-    got = {}
-    for name, ck in (("shipped", DEFAULT_CHECKPOINT), ("flipped", _flipped(DEFAULT_CHECKPOINT, tmp_path / "f.pt"))):
-        out = tmp_path / name
-        r = run_hfgat("run", "--scenario", "swap", "--uavs", "12", "--duration", "20", "--seed", "4", "--shield", "off",
-                      "--checkpoint", str(ck), "--out", str(out), "--no-figures", "--quiet")
-        assert r.returncode == 0, r.stderr
-        got[name] = results(out)
-        assert got[name]["shield"] is False and got[name]["shield_interventions"]["decisions"] == 0
-    assert got["shipped"]["collision_rate"] == 0.0 and got["shipped"]["reached_rate"] >= 0.9
-    assert got["flipped"]["collision_rate"] >= 0.25
+    out = tmp_path / "flipped"
+    r = run_hfgat(*SHIPPED_ALONE, "--checkpoint", str(_flipped(DEFAULT_CHECKPOINT, tmp_path / "f.pt")), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    flipped = results(out)
+    assert flipped["shield"] is False and flipped["shield_interventions"]["decisions"] == 0
+    assert shipped_alone["collision_rate"] == 0.0 and shipped_alone["reached_rate"] >= 0.9
+    assert flipped["collision_rate"] >= 0.25, flipped["collision_rate"]
