@@ -44,12 +44,9 @@ class ExpertParams:
 
 
 def plan(pos: np.ndarray, vel: np.ndarray, goals: np.ndarray, active: np.ndarray, boxes: np.ndarray,
-         ctrl: ControllerParams, p: ExpertParams = ExpertParams(),
-         cands: dict[int, np.ndarray] | None = None) -> tuple[np.ndarray, list]:
+         ctrl: ControllerParams, p: ExpertParams = ExpertParams()) -> tuple[np.ndarray, list]:
     """One tick of the centralised plan: (commands (n, 3), per planned UAV (i, candidates
-    (m, 3), costs (m,))). ``active``: the UAVs to plan (others hover in place).
-    ``cands``: per UAV, the candidates to score instead of its own (a learner's, built
-    from what it senses)."""
+    (m, 3), costs (m,))). ``active``: the UAVs to plan (others hover in place)."""
     n = len(pos)
     t = np.linspace(p.horizon / p.steps, p.horizon, p.steps)
     cmds = np.zeros((n, 3))
@@ -61,7 +58,7 @@ def plan(pos: np.ndarray, vel: np.ndarray, goals: np.ndarray, active: np.ndarray
         if not active[i]:
             continue
         v_pref = goal_velocity(pos[i], goals[i], boxes, ctrl)
-        cand = cands[i] if cands is not None and i in cands else candidates(v_pref, vel[i], ctrl)
+        cand = candidates(v_pref, vel[i], ctrl)
         paths = lag_paths(pos[i], vel[i], cand, t, p.tau)                    # (m, s, 3)
         cost = np.linalg.norm(cand - v_pref, axis=1) / ctrl.v_max
         near = np.nonzero((np.linalg.norm(pos - pos[i], axis=1) < p.reach) & (np.arange(n) != i))[0]

@@ -28,6 +28,7 @@ from agents.policy import TAU_S, TIMES, PolicyHead, pair_geometry, pref_target, 
 from agents.shield import lag_paths
 from agents.tgat import HFGATModel
 from hfgat.expert import ExpertParams, plan
+from hfgat.metrics import mission_score
 from hfgat.wire import Action
 
 
@@ -176,13 +177,6 @@ def fit(head: PolicyHead, samples: list[Sample], epochs: int, seed: int, batch_s
     return losses
 
 
-def score(results: list[dict]) -> dict:
-    tg = [u["time_to_goal_s"] for u in results if u["time_to_goal_s"] is not None]
-    return {"collision_rate": float(np.mean([u["collided"] for u in results])),
-            "success_rate": float(np.mean([u["success"] for u in results])),
-            "mean_time_to_goal_s": float(np.mean(tg)) if tg else None}
-
-
 def dagger(model: HFGATModel, runs, iterations: int, epochs: int, seed: int, every: int = 3,
            log=sys.stderr) -> tuple[PolicyHead, list[dict]]:
     """The DAgger loop over the training ``runs`` ((scenario, n, duration, params) each)."""
@@ -197,7 +191,7 @@ def dagger(model: HFGATModel, runs, iterations: int, epochs: int, seed: int, eve
             t0 = time.monotonic()
             s, res, spec = rollout(scenario, n, duration, params, seed * 1000 + 10 * it + r, model, mix, every)
             data += s
-            flown.append({"scenario": scenario, "uavs": n, **score(res), "wall_s": round(time.monotonic() - t0, 1)})
+            flown.append({"scenario": scenario, "uavs": n, **mission_score(res), "wall_s": round(time.monotonic() - t0, 1)})
             print(f"  iteration {it} ({'expert' if it == 0 else f'policy, expert mix {mix:.2f}'}) {scenario} {n}: "
                   f"{flown[-1]}", file=log, flush=True)
         loss = fit(head, data, epochs, seed + it)

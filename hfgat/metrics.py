@@ -69,3 +69,12 @@ def truth_labels(traj: np.ndarray, k: np.ndarray, i: np.ndarray, j: np.ndarray, 
         valid = (kk[:, None] + steps[None, :]) < K
         out[s:s + 20000] = np.any((d < radius) & valid, axis=1)
     return out
+
+
+def mission_score(uavs: list[dict]) -> dict:
+    """A mission's collision rate, success rate and mean time to goal (over the UAVs that
+    reached it; None if none did), from the world's per-UAV results."""
+    tg = [u["time_to_goal_s"] for u in uavs if u["time_to_goal_s"] is not None]
+    return {"collision_rate": float(np.mean([u["collided"] for u in uavs])),
+            "success_rate": float(np.mean([u["success"] for u in uavs])),
+            "mean_time_to_goal_s": float(np.mean(tg)) if tg else None}

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..metrics import mission_score
 from .harness import write_results
 
 SCENARIOS = (("swap", 30, 40.0), ("crossing", 30, 45.0))
@@ -40,13 +41,6 @@ def fly(scenario: str, n: int, duration: float, seed: int, configure) -> list[di
     return w.uav_results()
 
 
-def summary(results: list[dict]) -> dict:
-    tg = [u["time_to_goal_s"] for u in results if u["time_to_goal_s"] is not None]
-    return {"collision_rate": float(np.mean([u["collided"] for u in results])),
-            "success_rate": float(np.mean([u["success"] for u in results])),
-            "mean_time_to_goal_s": float(np.mean(tg)) if tg else None}
-
-
 def orca_sweep(out_dir: str, margins=(0.25, 0.5, 1.0, 1.5), horizons=(3.0, 5.0, 8.0), seeds=(1, 2),
                scenarios=SCENARIOS) -> dict:
     from agents.orca import OrcaParams
@@ -59,7 +53,7 @@ def orca_sweep(out_dir: str, margins=(0.25, 0.5, 1.0, 1.5), horizons=(3.0, 5.0, 
             t0 = time.monotonic()
             res = fly(scenario, n, duration, seed,
                       lambda c: replace(c, stack="orca", orca=OrcaParams(margin=m, time_horizon=h)))
-            cells.append({"scenario": scenario, "uavs": n, "seed": seed, **summary(res),
+            cells.append({"scenario": scenario, "uavs": n, "seed": seed, **mission_score(res),
                           "wall_s": round(time.monotonic() - t0, 1)})
         tg = [c["mean_time_to_goal_s"] for c in cells if c["mean_time_to_goal_s"] is not None]
         row = {"margin_m": m, "time_horizon_s": h, "cells": cells,

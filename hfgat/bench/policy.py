@@ -15,6 +15,7 @@ import numpy as np
 
 from ..launcher import Launcher
 from ..run_options import RunOptions
+from ..metrics import mission_score
 from .harness import write_results
 
 STACKS = ("hfgat", "hfgat+shield", "geometric", "orca")
@@ -29,11 +30,6 @@ def mean_se(values) -> dict:
         return {"mean": None, "se": None, "n": 0}
     se = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else None
     return {"mean": round(float(v.mean()), 4), "se": None if se is None else round(se, 4), "n": int(len(v))}
-
-
-def _mean_time_to_goal(uavs: list[dict]) -> float | None:
-    tg = [u["time_to_goal_s"] for u in uavs if u["time_to_goal_s"] is not None]
-    return round(float(np.mean(tg)), 3) if tg else None
 
 
 def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, seeds=UNSEEN_SEEDS,
@@ -52,7 +48,7 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
                                           shield=stack.endswith("+shield"))).run()
                 rows.append({"scenario": scenario, "uavs": n, "stack": stack, "seed": seed,
                              "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],
-                             "mean_time_to_goal_s": _mean_time_to_goal(res["uavs"]),
+                             "mean_time_to_goal_s": mission_score(res["uavs"])["mean_time_to_goal_s"],
                              "shield_interventions": (res.get("shield_interventions") or {}).get("decisions", 0),
                              "decision_p95_ms": res["decision_latency_ms"]["layers_1_and_2"]["p95"],
                              "sim_s": res["sim_time_s"], "wall_s": res["wall_s"]})
