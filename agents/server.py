@@ -11,7 +11,7 @@ import sys
 
 from .agent import AgentConfig
 
-PRELOAD = ["numpy", "scipy.spatial", "scipy.stats", "msgpack", "zenoh", "torch", "agents.agent", "agents.federated",
+PRELOAD = ["agents.server_guard", "numpy", "scipy.spatial", "scipy.stats", "msgpack", "zenoh", "torch", "agents.agent", "agents.federated",
            "compliance.entry", "agents.warm"]
 
 
@@ -23,10 +23,21 @@ def context() -> mp.context.BaseContext:
 
 def start() -> None:
     """Start the fork server of ``context()`` now (it preloads in its own process), not
-    at the first UAV."""
+    at the first UAV. It is given this process's pid under PARENT_ENV, so that its first
+    preloaded module (``agents.server_guard``) makes it end with this process."""
     from multiprocessing import forkserver
 
-    forkserver.ensure_running()
+    from hfgat.proc import PARENT_ENV
+
+    prev = os.environ.get(PARENT_ENV)
+    os.environ[PARENT_ENV] = str(os.getpid())
+    try:
+        forkserver.ensure_running()
+    finally:
+        if prev is None:
+            os.environ.pop(PARENT_ENV, None)
+        else:
+            os.environ[PARENT_ENV] = prev
 
 
 def _release_forkserver() -> None:

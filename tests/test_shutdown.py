@@ -10,12 +10,14 @@ import ctypes
 import json
 import os
 import signal
+import subprocess
+import sys
 import time
 from contextlib import contextmanager
 
 import pytest
 
-from conftest import alive, start_background, wait_started
+from conftest import ROOT, alive, start_background, wait_started
 
 pytestmark = pytest.mark.slow
 
@@ -214,3 +216,46 @@ def test_sigint_during_start_up_stops_the_run_at_once_and_leaves_nothing(tmp_pat
     assert took < 30, took
     assert not left, f"still running 5 s after hfgat run exited on SIGINT at {after_s} s:\n{_show(left)}"
     assert set(os.listdir("/dev/shm")) - shm_before == set()
+
+
+_HOLDING_LAUNCHER = """
+import subprocess, time
+from multiprocessing import forkserver
+from agents import server
+ctx = server.context()
+server.start()
+first = ctx.Process(target=time.sleep, args=(0,))   # the server has preloaded once it forked
+first.start()
+first.join()
+holder = subprocess.Popen(["sleep", "300"], pass_fds=[forkserver._forkserver._forkserver_alive_fd])
+print(forkserver._forkserver._forkserver_pid, holder.pid, flush=True)
+time.sleep(300)
+"""
+
+
+def test_the_uav_server_ends_with_its_launcher_whatever_holds_its_alive_pipe():
+    """The UAV process server ends when its launcher is killed even while another process
+    holds a write end of the server's "alive" pipe (here a sleep given it on purpose), which
+    alone would keep it waiting for EOF: it has a parent-death signal of its own
+    (agents.server_guard). The CI once found the server and the resource tracker still
+    running 15 s after the launcher's SIGKILL, with every UAV gone."""
+    before = set(descendants(os.getpid()))
+    with subreaper():
+        p = subprocess.Popen([sys.executable, "-c", _HOLDING_LAUNCHER], cwd=ROOT, stdout=subprocess.PIPE, text=True,
+                             start_new_session=True)
+        try:
+            server_pid, _holder = map(int, p.stdout.readline().split())
+            assert alive(server_pid)
+            os.kill(p.pid, signal.SIGKILL)
+            p.wait(timeout=10)
+            deadline = time.monotonic() + 10.0
+            while alive(server_pid) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert not alive(server_pid), "the UAV server outlived its killed launcher"
+        finally:
+            rest = {pid for pid in descendants(os.getpid()) if pid not in before}
+            for pid in rest | ({p.pid} if p.poll() is None else set()):
+                os.kill(pid, signal.SIGKILL)
+            time.sleep(0.2)
+            _reap(rest | {p.pid})
+            p.stdout.close()
