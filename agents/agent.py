@@ -205,6 +205,19 @@ class Agent:
                     self.fed.suspects.add(j)
         self.tracks.update(obs.t, np.asarray(obs.pos), np.asarray(obs.vel), det, radio)
 
+    def radio_report(self, t: float, pos: np.ndarray, vel: np.ndarray, npos: np.ndarray) -> wire.RadioReport:
+        """What this UAV broadcasts with its decision at ``t``: its position under the
+        privacy noise, or, for the false-position attack, a lie (``npos``: the neighbours
+        it knows, one of which a ghost sits on). The DAgger rollouts send it too, so that
+        training sees the same radio tracks as flight."""
+        eps = self.cfg.privacy_epsilon or None
+        shown = privatize(pos, self.rng, eps, self.cfg.controller.planar)
+        if self.cfg.attack == "false-position":
+            mode = ("offset", "jump", "ghost")[self.cfg.uav % 3]
+            target = npos[np.argmin(np.linalg.norm(npos - pos, axis=1))] if len(npos) else None
+            shown = false_position(pos, t, self.rng, mode, target)
+        return wire.RadioReport(self.cfg.uav, t, tuple(shown.tolist()), tuple(vel.tolist()))
+
     def decide(self, obs: wire.Observation) -> wire.Action:
         """The decision for one observation. ``compute_ms`` is the CPU time of this thread
         for the decision (what an edge board would spend; on a loaded host the wall time
@@ -246,13 +259,7 @@ class Agent:
             if kind:
                 self._last_critical = obs.t
                 self.critical = (kind, obs.t, float(pos[2]), float(np.linalg.norm(vel)))
-        eps = self.cfg.privacy_epsilon or None
-        shown = privatize(pos, self.rng, eps, cp.planar)
-        if self.cfg.attack == "false-position":
-            mode = ("offset", "jump", "ghost")[self.cfg.uav % 3]
-            target = npos[np.argmin(np.linalg.norm(npos - pos, axis=1))] if len(ids) else None
-            shown = false_position(pos, obs.t, self.rng, mode, target)
-        report = wire.RadioReport(self.cfg.uav, obs.t, tuple(shown.tolist()), tuple(vel.tolist()))
+        report = self.radio_report(obs.t, pos, vel, npos)
         ms = (time.thread_time() - t0) * 1000.0
         return wire.Action(f"uav/{self.cfg.uav}", obs.tick, self.cfg.uav, tuple(np.asarray(vcmd).tolist()), round(ms, 4),
                            self.malformed, report, round(l1, 4), round(l2, 4), bool(reflexive), risks, rrisks,

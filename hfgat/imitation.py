@@ -93,7 +93,9 @@ def _fly(w, agents, pol, boxes, ctrl, expert, rng, mix, every, samples) -> None:
             else:
                 v = x["cand"][int(np.argmin(pol.fast.cost(x["h_j"], x["h_i"], x["ctx"], x["geom"], x["cfeat"],
                                                           reflexive=x["reflexive"])[0]))]
-            w.apply_action(Action("imitate", o.tick, o.uav, tuple(v), 0.0))
+            pos, vel = np.asarray(o.pos), np.asarray(o.vel)
+            report = a.radio_report(o.t, pos, vel, pos + x["rel_p"])
+            w.apply_action(Action("imitate", o.tick, o.uav, tuple(v), 0.0, report=report))
             if w.tick % every == 0 and len(x["local"]):
                 samples.append(Sample(w.tick, o.uav, x["ids"][x["local"]], x["h_j"].astype(np.float16), x["h_i"],
                                       x["ctx"], x["rel_p"].astype(np.float32), x["nvel"].astype(np.float32),

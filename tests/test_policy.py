@@ -200,3 +200,35 @@ def test_with_a_policy_head_the_federated_part_is_the_danger_networks_last_layer
     loss = torch.nn.functional.binary_cross_entropy_with_logits(head(z).squeeze(-1), y)
     gw, gb = torch.autograd.grad(loss, [head.weight, head.bias])
     np.testing.assert_allclose(fed._gradient(), np.concatenate([gw.ravel().numpy(), gb.numpy()]), rtol=1e-4, atol=1e-6)
+
+
+def test_the_dagger_rollouts_broadcast_as_flight_does(monkeypatch):
+    """Training sees the radio tracks flight sees: each UAV of a DAgger rollout broadcasts
+    its position under the privacy noise with its action (``Agent.radio_report``), so its
+    neighbours hear it. (The rollouts once sent no broadcast, and the policy learned on
+    sensor-only tracks flew a swap 2 s slower in real runs, where the noisy radio tracks
+    are there.)"""
+    from agents.tgat import HFGATModel, TGATConfig
+    from hfgat import imitation
+    from sim_world.world import World
+
+    heard, sent = [], []
+    real_obs, real_act = World.observations, World.apply_action
+
+    def observations(self, *a, **k):
+        obs = real_obs(self, *a, **k)
+        heard.extend(r for o in obs for r in o.radio)
+        return obs
+
+    def apply_action(self, a):
+        sent.append((a.report, self.pos[a.uav].copy()))
+        return real_act(self, a)
+
+    monkeypatch.setattr(World, "observations", observations)
+    monkeypatch.setattr(World, "apply_action", apply_action)
+    samples, res, _ = imitation.rollout("swap", 6, 3.0, {}, 7, HFGATModel(TGATConfig(), TGATConfig()), 1.0, 5)
+    assert samples and len(res) == 6
+    assert all(r is not None for r, _ in sent)
+    assert len(heard) > 0.5 * 5 * len(sent), (len(heard), len(sent))   # each UAV hears most of the others
+    err = np.array([np.linalg.norm(np.asarray(r.pos)[:2] - p[:2]) for r, p in sent])
+    assert 0.3 < np.median(err) < 10.0, np.median(err)   # privatized: near the truth, never on it
