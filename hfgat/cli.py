@@ -503,7 +503,9 @@ def _cmd_bench(a) -> int:
                   fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
         return 0
     if a.bench == "policy":
-        from .bench.policy import STACKS, policy
+        from agents.attacks import ATTACKS
+
+        from .bench.policy import parse_stack, policy
 
         cells = []
         for part in (x.strip() for x in a.cells.split(",") if x.strip()):
@@ -513,9 +515,10 @@ def _cmd_bench(a) -> int:
             _bench_runs(scen, int(n), None)
             cells.append((scen, int(n)))
         stacks = tuple(x for x in a.stacks.split(",") if x)
-        if not cells or not stacks or any(x not in STACKS for x in stacks):
-            raise ConfigError(f"--cells/--stacks: expected at least one cell, and stacks from {', '.join(STACKS)} "
-                              f"(got {a.cells!r}, {a.stacks!r})")
+        if not cells or not stacks or any(parse_stack(x) is None for x in stacks):
+            raise ConfigError(f"--cells/--stacks: expected at least one cell, and stacks from hfgat, hfgat+shield, "
+                              f"geometric, orca, hfgat+fl, hfgat+fl+ATTACK/AGG (ATTACK one of {', '.join(ATTACKS)}, "
+                              f"AGG one of {', '.join(AGGREGATIONS)}) (got {a.cells!r}, {a.stacks!r})")
         policy(a.out, tuple(cells), stacks, _int_list(a.seeds, "--seeds"))
         return 0
     if a.bench == "orca-sweep":

@@ -211,6 +211,7 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "policy", "--cells", "swap"], ["--cells", "swap:30"]),
     (["bench", "policy", "--cells", "nosuch:30"], ["unknown scenario"]),
     (["bench", "policy", "--stacks", "hfgat,magic"], ["--stacks", "geometric"]),
+    (["bench", "policy", "--stacks", "hfgat+fl+signflip/median"], ["--stacks", "trimmed-mean, fedavg"]),
     (["bench", "orca-sweep", "--horizons", "0"], ["--horizons", "(0, 30]"]),
     (["bench", "orca-sweep", "--seeds", "-1"], ["--seeds"]),
     (["bench", "federated", "--fl-pos-weight", "0"], ["--fl-pos-weight"]),

@@ -2,7 +2,9 @@
 ORCA (issue 21), as real multi-process runs in lockstep: per cell (scenario, swarm size,
 stack) the mean and standard error over seeds training never saw, of the collision rate,
 the success rate and the mean time to goal. HF-GAT flies with the shield off (the model
-alone) and, optionally, on; no federated learning (the shipped model as trained)."""
+alone) and, optionally, on. Without federated learning HF-GAT flies the shipped model as
+trained; ``hfgat+fl`` runs Algorithm 1 during the mission, and ``hfgat+fl+ATTACK/AGG``
+with 30 % of the UAVs Byzantine running ATTACK against the aggregation AGG."""
 
 from __future__ import annotations
 
@@ -19,6 +21,26 @@ from ..metrics import mission_score
 from .harness import write_results
 
 STACKS = ("hfgat", "hfgat+shield", "geometric", "orca")
+BYZANTINE_SHARE = 0.3
+"""the share of the UAVs that attack in an ``hfgat+fl+ATTACK/AGG`` stack (issue 21's targets)"""
+
+
+def parse_stack(stack: str) -> dict | None:
+    """The run options of a stack name, or None if it is not one: ``hfgat``,
+    ``hfgat+shield``, ``geometric``, ``orca``, ``hfgat+fl`` (federated learning on, clean)
+    and ``hfgat+fl+ATTACK/AGG`` (an attack of agents.attacks.ATTACKS against an
+    aggregation of regional_server.AGGREGATIONS)."""
+    from agents.attacks import ATTACKS
+    from fedmath.aggregate import AGGREGATIONS
+
+    if stack in STACKS:
+        return {"stack": stack.split("+")[0], "fl": False, "shield": stack.endswith("+shield")}
+    if stack == "hfgat+fl":
+        return {"stack": "hfgat", "fl": True, "shield": False}
+    attack, sep, agg = stack.removeprefix("hfgat+fl+").partition("/")
+    if stack.startswith("hfgat+fl+") and sep and attack in ATTACKS and agg in AGGREGATIONS:
+        return {"stack": "hfgat", "fl": True, "shield": False, "attack": attack, "aggregation": agg}
+    return None
 UNSEEN_SEEDS = (901, 902, 903, 904, 905)
 """seeds the shipped checkpoint's training (``hfgat train --seed 0``) never flew: its
 missions use 10 000 and up (the T-GAT layers) and 0-21 (DAgger)"""
@@ -43,11 +65,18 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
             for seed in seeds:
                 name = f"{scenario}-{n}-{stack}-s{seed}"
                 print(f"bench policy [{len(rows) + 1}/{total}] {name} ...", file=sys.stderr, flush=True)
-                res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True, str(runs_dir / name),
-                                          quiet=True, figures=False, stack=stack.split("+")[0], fl=False,
-                                          shield=stack.endswith("+shield"))).run()
+                kw = parse_stack(stack)
+                if kw.get("attack"):
+                    kw["byzantine"] = max(1, round(BYZANTINE_SHARE * n))
+                res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True,
+                                          str(runs_dir / name.replace("/", "@")), quiet=True, figures=False,
+                                          **kw)).run()
+                byz = set((res.get("federated") or {}).get("byzantine_uavs", []))
+                honest = [u for u in res["uavs"] if u["id"] not in byz]
                 rows.append({"scenario": scenario, "uavs": n, "stack": stack, "seed": seed,
                              "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],
+                             "honest_collision_rate": round(sum(bool(u["collided"]) for u in honest) / len(honest), 4),
+                             "honest_success_rate": round(sum(bool(u["success"]) for u in honest) / len(honest), 4),
                              "mean_time_to_goal_s": mission_score(res["uavs"])["mean_time_to_goal_s"],
                              "shield_interventions": (res.get("shield_interventions") or {}).get("decisions", 0),
                              "decision_p95_ms": res["decision_latency_ms"]["layers_1_and_2"]["p95"],
@@ -57,9 +86,10 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
         for stack in stacks:
             rs = [r for r in rows if (r["scenario"], r["uavs"], r["stack"]) == (scenario, n, stack)]
             summary[f"{scenario}-{n}-{stack}"] = {
-                k: mean_se(r[k] for r in rs) for k in ("collision_rate", "success_rate", "mean_time_to_goal_s")
+                k: mean_se(r[k] for r in rs) for k in ("collision_rate", "success_rate", "mean_time_to_goal_s",
+                                                       "honest_collision_rate", "honest_success_rate")
             } | {"shield_interventions": int(sum(r["shield_interventions"] for r in rs))}
-    doc = {"benchmark": "policy", "clock": "lockstep", "federated_learning": False, "seeds": list(seeds),
+    doc = {"benchmark": "policy", "clock": "lockstep", "byzantine_share": BYZANTINE_SHARE, "seeds": list(seeds),
            "cells": [{"scenario": s, "uavs": n} for s, n in cells], "stacks": list(stacks), "runs": rows,
            "summary": summary, "targets": _targets(summary, cells, stacks)}
     doc = write_results(doc, out, "policy", _figure)
@@ -91,6 +121,19 @@ def _targets(summary: dict, cells, stacks) -> dict:
             t[f"{cell}_time_to_goal_5pct_below_geometric"] = tg <= 0.95 * m("geometric", "mean_time_to_goal_s")
         if "hfgat+shield" in stacks and m("hfgat+shield", "collision_rate") is not None:
             t[f"{cell}_shield_on_collisions_at_most_0.002"] = m("hfgat+shield", "collision_rate") <= 0.002
+        for stack in stacks:
+            kw = parse_stack(stack)
+            if not kw.get("attack") or m(stack, "collision_rate") is None:
+                continue
+            a = kw["attack"]
+            if kw["aggregation"] == "trimmed-mean":
+                t[f"{cell}_{a}_trimmed_mean_collisions_at_most_0.03"] = m(stack, "collision_rate") <= 0.03
+                t[f"{cell}_{a}_trimmed_mean_success_at_least_0.93"] = m(stack, "success_rate") >= 0.93
+            elif m(f"hfgat+fl+{a}/trimmed-mean", "collision_rate") is not None:
+                # FedAvg's damage: at least 5 times the trimmed mean's collisions (a run with
+                # none under the trimmed mean counts as one collision's rate, 1 / n)
+                floor = max(m(f"hfgat+fl+{a}/trimmed-mean", "collision_rate"), 1.0 / n)
+                t[f"{cell}_{a}_fedavg_collisions_at_least_5x_trimmed_mean"] = m(stack, "collision_rate") >= 5 * floor
     return t
 
 
