@@ -45,8 +45,10 @@ TAU_S = 0.2
 """the autopilot's velocity time constant (the world's dynamics), s"""
 DANGER_SEP_M = 4.0
 """the separation the danger penalises below (bodies touch at 1.0 m), m"""
-W_SEP = 8.0
-"""the danger's weight in the cost, against the deviation from the goal (in v_max units)"""
+W_SEP = 4.0
+"""the danger's weight in the cost, against the deviation from the goal (in v_max units);
+of 8, 4 and 2 on tuning seeds that neither training nor the benchmark use, the fastest
+without a collision (docs/design-policy.md)"""
 OBSTACLE_MARGIN_M = 3.0
 W_OBS = 8.0
 TIMES = np.linspace(HORIZON_S / STEPS, HORIZON_S, STEPS)
