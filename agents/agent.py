@@ -119,6 +119,9 @@ class AgentConfig:
     mission does (a UAV on its own host, ``hfgat uav``); without, its launcher stops it"""
     orca: OrcaParams = OrcaParams()
     """the ORCA stack's settings"""
+    danger_weight: float | None = None
+    """the learned cost's weight of the danger against the preference (None: the tuned
+    ``agents.policy.W_SEP``; ``hfgat bench weight-sweep`` tries others)"""
     shield: bool = False
     """the safety shield (``agents.shield``) checks every command of the avoiding stacks"""
     report: bool = False
@@ -161,7 +164,7 @@ class Agent:
             from .hierarchy import HierarchicalPolicy    # torch: only the learned stacks load it
 
             self.policy = HierarchicalPolicy(model, cfg.n_uavs, cfg.controller, self.boxes,
-                                             dense_all=cfg.stack == "monolithic")
+                                             dense_all=cfg.stack == "monolithic", w_sep=cfg.danger_weight)
         self.critical: tuple[str, float, float, float] | None = None
         """the critical event of the last decision, to prove after the action is sent"""
         self._last_critical = -math.inf

@@ -25,7 +25,7 @@ import torch
 
 from .controller import ControllerParams, candidates, choose_velocity, goal_velocity
 from .features import TrackTable, own_features
-from .policy import FastHead, candidate_features, pair_geometry
+from .policy import W_SEP, FastHead, candidate_features, pair_geometry
 from .tgat import HFGATModel
 
 LOCAL_RADIUS = 100.0
@@ -91,7 +91,8 @@ class Decision:
 
 class HierarchicalPolicy:
     def __init__(self, model: HFGATModel, n_uavs: int, ctrl: ControllerParams, boxes: np.ndarray,
-                 tau_critical: float = TAU_CRITICAL, dense_all: bool = False, align_gain: float = 0.15) -> None:
+                 tau_critical: float = TAU_CRITICAL, dense_all: bool = False, align_gain: float = 0.15,
+                 w_sep: float | None = None) -> None:
         self.model = model
         self.k = k_regional(n_uavs)
         self.ctrl = ctrl
@@ -99,7 +100,8 @@ class HierarchicalPolicy:
         self.tau = tau_critical
         self.dense_all = dense_all
         self.align_gain = align_gain
-        self.fast = FastHead(model.policy) if model.policy is not None and not dense_all else None
+        self.fast = (FastHead(model.policy, W_SEP if w_sep is None else w_sep)
+                     if model.policy is not None and not dense_all else None)
         """the policy head's numpy forward: with it, the networks choose the velocity"""
 
     def _infer(self, block, tracks: TrackTable, ids: np.ndarray, own: np.ndarray):

@@ -45,10 +45,10 @@ TAU_S = 0.2
 """the autopilot's velocity time constant (the world's dynamics), s"""
 DANGER_SEP_M = 4.0
 """the separation the danger penalises below (bodies touch at 1.0 m), m"""
-W_SEP = 4.0
-"""the danger's weight in the cost, against the deviation from the goal (in v_max units);
-of 8, 4 and 2 on tuning seeds that neither training nor the benchmark use, the fastest
-without a collision (docs/design-policy.md)"""
+W_SEP = 6.0
+"""the danger's weight in the cost, against the deviation from the goal (in v_max units):
+the smallest without a collision on tuning seeds that neither training nor the benchmark
+use (``hfgat bench weight-sweep``, bench/results/weight-sweep.json)"""
 OBSTACLE_MARGIN_M = 3.0
 W_OBS = 8.0
 TIMES = np.linspace(HORIZON_S / STEPS, HORIZON_S, STEPS)
@@ -152,7 +152,10 @@ def _relu(x):
 class FastHead:
     """``PolicyHead``'s forward in numpy, for one decision (B = 1)."""
 
-    def __init__(self, head: PolicyHead) -> None:
+    def __init__(self, head: PolicyHead, w_sep: float = W_SEP) -> None:
+        self.w_sep = w_sep
+        """the danger's weight in the cost (a flight parameter: ``hfgat bench weight-sweep``)"""
+
         def w(m):
             # views of the torch weights, not copies: a federated update (in place) shows here
             return m.weight.detach().numpy().T, m.bias.detach().numpy()
@@ -183,4 +186,4 @@ class FastHead:
             x = np.concatenate([cand, np.broadcast_to(own, (len(cand), PROJ)), np.broadcast_to(ctx, (len(cand), PROJ))],
                                axis=1)
             pref = (_relu(x @ self.p1[0] + self.p1[1]) @ self.p2[0] + self.p2[1])[:, 0]
-        return pref + W_SEP * danger.sum(axis=1), danger
+        return pref + self.w_sep * danger.sum(axis=1), danger

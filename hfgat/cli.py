@@ -127,6 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
     ow.add_argument("--horizons", default="3,5,8", help="time horizons, s (comma-separated)")
     ow.add_argument("--seeds", default="1,2", help="training seeds")
     ow.add_argument("--out", default="bench/results")
+    ws = bs.add_parser("weight-sweep", help="the learned cost's danger weight on tuning seeds (in process)")
+    ws.add_argument("--weights", default="8,4,2", help="danger weights (comma-separated)")
+    ws.add_argument("--seeds", default="3,4", help="tuning seeds (neither training's nor bench policy's)")
+    ws.add_argument("--out", default="bench/results")
     av = bs.add_parser("avoidance", help="collision/success: urban (clean, faults) and planar vs ORCA")
     av.add_argument("--uavs", type=int, default=100, help="UAVs of the urban runs")
     av.add_argument("--planar-uavs", type=int, default=30)
@@ -530,6 +534,15 @@ def _cmd_bench(a) -> int:
         from .bench.orca import orca_sweep
 
         orca_sweep(a.out, margins, horizons, seeds)
+        return 0
+    if a.bench == "weight-sweep":
+        weights = _float_list(a.weights, "--weights")
+        if not all(0 < w <= 100 for w in weights):
+            raise ConfigError(f"--weights: expected danger weights in (0, 100] (got {a.weights!r})")
+        seeds = _int_list(a.seeds, "--seeds")
+        from .bench.weight import weight_sweep
+
+        weight_sweep(a.out, weights, seeds)
         return 0
     if a.bench == "avoidance":
         seeds = _int_list(a.seeds, "--seeds")

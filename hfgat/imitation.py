@@ -32,6 +32,11 @@ from hfgat.metrics import mission_score
 from hfgat.wire import Action
 
 
+ROLLOUT_W_SEP = 4.0
+"""the danger's weight in the cost the DAgger iterations fly: bolder than flight's
+(``agents.policy.W_SEP``), so that training visits closer encounters than flight will"""
+
+
 @dataclass
 class Sample:
     tick: int
@@ -67,7 +72,7 @@ def rollout(scenario: str, n: int, duration: float, params: dict, seed: int, mod
     boxes = np.asarray(w.sc.boxes, dtype=float).reshape(-1, 6)
     agents = [Agent(AgentConfig(run="imitate", uav=i, connect=(), seed=seed, boxes=tuple(map(tuple, boxes)),
                                 controller=ctrl, stack="geometric", n_uavs=n)) for i in range(n)]
-    pol = HierarchicalPolicy(model, n, ctrl, boxes)
+    pol = HierarchicalPolicy(model, n, ctrl, boxes, w_sep=ROLLOUT_W_SEP)
     samples: list[Sample] = []
     threads = torch.get_num_threads()
     torch.set_num_threads(1)            # one small decision at a time: more threads only contend

@@ -213,6 +213,8 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "policy", "--stacks", "hfgat,magic"], ["--stacks", "geometric"]),
     (["bench", "policy", "--stacks", "hfgat+fl+signflip/median"], ["--stacks", "trimmed-mean, fedavg"]),
     (["bench", "orca-sweep", "--horizons", "0"], ["--horizons", "(0, 30]"]),
+    (["bench", "weight-sweep", "--weights", "4,-1"], ["--weights", "(0, 100]"]),
+    (["bench", "weight-sweep", "--seeds", "3,x"], ["--seeds"]),
     (["bench", "orca-sweep", "--seeds", "-1"], ["--seeds"]),
     (["bench", "federated", "--fl-pos-weight", "0"], ["--fl-pos-weight"]),
     (["bench", "federated", "--byzantine", "60"], ["--byzantine"]),

@@ -232,3 +232,21 @@ def test_the_dagger_rollouts_broadcast_as_flight_does(monkeypatch):
     assert len(heard) > 0.5 * 5 * len(sent), (len(heard), len(sent))   # each UAV hears most of the others
     err = np.array([np.linalg.norm(np.asarray(r.pos)[:2] - p[:2]) for r, p in sent])
     assert 0.3 < np.median(err) < 10.0, np.median(err)   # privatized: near the truth, never on it
+
+
+def test_a_uav_flies_the_danger_weight_it_is_configured_with():
+    """``AgentConfig.danger_weight`` reaches the cost the UAV minimises: cost = pref + W *
+    sum_j danger (the weight ``hfgat bench weight-sweep`` tunes); unset, the shipped W_SEP."""
+    from agents.agent import Agent, AgentConfig
+    from agents.policy import N_CAND, N_GEOM, W_SEP
+
+    rng = np.random.default_rng(1)
+    h_j, h_i, ctx = (rng.normal(size=s).astype(np.float32) for s in ((4, 32), (32,), (32,)))
+    geom = rng.normal(size=(9, 4, N_GEOM)).astype(np.float32)
+    cand = rng.normal(size=(9, N_CAND)).astype(np.float32)
+    costs = {}
+    for w in (None, 2.0, 7.5):
+        fast = Agent(AgentConfig(run="t", uav=0, connect=(), seed=0, n_uavs=8, danger_weight=w)).policy.fast
+        assert fast.w_sep == (W_SEP if w is None else w)
+        costs[w], danger = fast.cost(h_j, h_i, ctx, geom, cand)
+    np.testing.assert_allclose(costs[7.5] - costs[2.0], 5.5 * danger.sum(axis=1), rtol=1e-5, atol=1e-5)
