@@ -507,23 +507,10 @@ def _cmd_bench(a) -> int:
                   fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
         return 0
     if a.bench == "policy":
-        from agents.attacks import ATTACKS
+        from .bench.policy import parse_args, policy
 
-        from .bench.policy import parse_stack, policy
-
-        cells = []
-        for part in (x.strip() for x in a.cells.split(",") if x.strip()):
-            scen, _, n = part.partition(":")
-            if not n.isdecimal():
-                raise ConfigError(f"--cells: expected scenario:uavs pairs such as swap:30 (got {part[:40]!r})")
-            _bench_runs(scen, int(n), None)
-            cells.append((scen, int(n)))
-        stacks = tuple(x for x in a.stacks.split(",") if x)
-        if not cells or not stacks or any(parse_stack(x) is None for x in stacks):
-            raise ConfigError(f"--cells/--stacks: expected at least one cell, and stacks from hfgat, hfgat+shield, "
-                              f"geometric, orca, hfgat+fl, hfgat+fl+ATTACK/AGG (ATTACK one of {', '.join(ATTACKS)}, "
-                              f"AGG one of {', '.join(AGGREGATIONS)}) (got {a.cells!r}, {a.stacks!r})")
-        policy(a.out, tuple(cells), stacks, _int_list(a.seeds, "--seeds"))
+        cells, stacks = parse_args(a.cells, a.stacks, lambda scen, n: _bench_runs(scen, n, None))
+        policy(a.out, cells, stacks, _int_list(a.seeds, "--seeds"))
         return 0
     if a.bench == "orca-sweep":
         margins, horizons = _float_list(a.margins, "--margins"), _float_list(a.horizons, "--horizons")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..launcher import Launcher
 from ..run_options import RunOptions
 from ..metrics import mission_score
@@ -44,6 +45,27 @@ def parse_stack(stack: str) -> dict | None:
 UNSEEN_SEEDS = (901, 902, 903, 904, 905)
 """seeds the shipped checkpoint's training (``hfgat train --seed 0``) never flew: its
 missions use 10 000 and up (the T-GAT layers) and 0-21 (DAgger)"""
+
+
+def parse_args(cells_text: str, stacks_text: str, check_cell) -> tuple[tuple, tuple]:
+    """``--cells`` (scenario:uavs pairs, each passed to ``check_cell(scenario, uavs)``) and
+    ``--stacks`` (``parse_stack`` names), or a ConfigError saying what is accepted."""
+    from agents.attacks import ATTACKS
+    from fedmath.aggregate import AGGREGATIONS
+
+    cells = []
+    for part in (x.strip() for x in cells_text.split(",") if x.strip()):
+        scen, _, n = part.partition(":")
+        if not n.isdecimal():
+            raise ConfigError(f"--cells: expected scenario:uavs pairs such as swap:30 (got {part[:40]!r})")
+        check_cell(scen, int(n))
+        cells.append((scen, int(n)))
+    stacks = tuple(x for x in stacks_text.split(",") if x)
+    if not cells or not stacks or any(parse_stack(x) is None for x in stacks):
+        raise ConfigError(f"--cells/--stacks: expected at least one cell, and stacks from hfgat, hfgat+shield, "
+                          f"geometric, orca, hfgat+fl, hfgat+fl+ATTACK/AGG (ATTACK one of {', '.join(ATTACKS)}, "
+                          f"AGG one of {', '.join(AGGREGATIONS)}) (got {cells_text!r}, {stacks_text!r})")
+    return tuple(cells), stacks
 
 
 def mean_se(values) -> dict:
