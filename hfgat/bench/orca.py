@@ -41,6 +41,15 @@ def fly(scenario: str, n: int, duration: float, seed: int, configure) -> list[di
     return w.uav_results()
 
 
+def sweep_means(cells: list[dict]) -> dict:
+    """One setting of a sweep: its missions (``cells``) and their mean collision rate,
+    success rate and time to goal."""
+    tg = [c["mean_time_to_goal_s"] for c in cells if c["mean_time_to_goal_s"] is not None]
+    return {"cells": cells, "collision_rate": float(np.mean([c["collision_rate"] for c in cells])),
+            "success_rate": float(np.mean([c["success_rate"] for c in cells])),
+            "mean_time_to_goal_s": float(np.mean(tg)) if tg else None}
+
+
 def orca_sweep(out_dir: str, margins=(0.25, 0.5, 1.0, 1.5), horizons=(3.0, 5.0, 8.0), seeds=(1, 2),
                scenarios=SCENARIOS) -> dict:
     from agents.orca import OrcaParams
@@ -55,11 +64,7 @@ def orca_sweep(out_dir: str, margins=(0.25, 0.5, 1.0, 1.5), horizons=(3.0, 5.0, 
                       lambda c: replace(c, stack="orca", orca=OrcaParams(margin=m, time_horizon=h)))
             cells.append({"scenario": scenario, "uavs": n, "seed": seed, **mission_score(res),
                           "wall_s": round(time.monotonic() - t0, 1)})
-        tg = [c["mean_time_to_goal_s"] for c in cells if c["mean_time_to_goal_s"] is not None]
-        row = {"margin_m": m, "time_horizon_s": h, "cells": cells,
-               "collision_rate": float(np.mean([c["collision_rate"] for c in cells])),
-               "success_rate": float(np.mean([c["success_rate"] for c in cells])),
-               "mean_time_to_goal_s": float(np.mean(tg)) if tg else None}
+        row = {"margin_m": m, "time_horizon_s": h, **sweep_means(cells)}
         rows.append(row)
         print(f"bench orca-sweep [{k + 1}/{len(grid)}] margin {m} m, horizon {h} s: collisions "
               f"{row['collision_rate']:.3f}, success {row['success_rate']:.3f}, time to goal "

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..metrics import mission_score
 from .harness import write_results
-from .orca import fly
+from .orca import fly, sweep_means
 
 SCENARIOS = (("swap", 30, 30.0), ("crossing", 30, 40.0))
 TUNING_SEEDS = (3, 4)
@@ -39,11 +39,7 @@ def weight_sweep(out_dir: str, weights=(8.0, 4.0, 2.0), seeds=TUNING_SEEDS, scen
             res = fly(scenario, n, duration, seed, lambda c: replace(c, stack="hfgat", danger_weight=wt))
             cells.append({"scenario": scenario, "uavs": n, "seed": seed, **mission_score(res),
                           "wall_s": round(time.monotonic() - t0, 1)})
-        tg = [c["mean_time_to_goal_s"] for c in cells if c["mean_time_to_goal_s"] is not None]
-        row = {"danger_weight": wt, "cells": cells,
-               "collision_rate": float(np.mean([c["collision_rate"] for c in cells])),
-               "success_rate": float(np.mean([c["success_rate"] for c in cells])),
-               "mean_time_to_goal_s": float(np.mean(tg)) if tg else None}
+        row = {"danger_weight": wt, **sweep_means(cells)}
         rows.append(row)
         print(f"bench weight-sweep [{k + 1}/{len(weights)}] weight {wt}: collisions {row['collision_rate']:.3f}, "
               f"success {row['success_rate']:.3f}, time to goal {row['mean_time_to_goal_s']}", file=sys.stderr,
