@@ -3,7 +3,9 @@ command the learned layers chose, from what the UAV itself knows (its own state,
 tracked neighbours, the buildings).
 
 It predicts the next ``horizon`` seconds of the UAV under the command through the
-autopilot's first-order lag, and of each neighbour at its last known velocity. Only a
+autopilot's first-order lag with the airframe's acceleration limits (without them, a
+reversal at cruise speed looks done in a few tenths of a second when it takes two), and
+of each neighbour at its last known velocity. Only a
 command that would bring the UAV within ``min_dist`` of a neighbour, or within
 ``obstacle_margin`` of a building or the ground, is overridden: by the candidate closest
 to it that keeps every distance (minimal intervention), or, when none does, by the one
@@ -30,8 +32,18 @@ class ShieldParams:
     """the closest the UAV may come to a building or the ground, m"""
     tau: float = 0.2
     """the autopilot's velocity time constant (the world's dynamics), s"""
-    steps: int = 10
+    a_horizontal: float = 6.87
+    """the largest horizontal acceleration (the world's airframe: a 35 degree tilt), m/s^2"""
+    a_up: float = 9.81
+    """the largest upward acceleration (thrust to weight 2), m/s^2"""
+    a_down: float = 4.905
+    """the largest downward acceleration the autopilot commands, m/s^2"""
+    v_max: float = 12.0
+    """the world's speed cap: a faster command is flown at this speed, m/s"""
+    steps: int = 20
     """predicted instants within the horizon"""
+    brake_steps: int = 12
+    """predicted instants of the stop after it"""
 
 
 def _times(p: ShieldParams) -> np.ndarray:
@@ -43,6 +55,65 @@ def lag_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndarray,
     of ``cmds`` (m, 3), the velocity relaxing to it with time constant ``tau``."""
     lag = t - tau * (1.0 - np.exp(-t / tau))            # integral of (1 - exp(-t / tau))
     return pos + vel * t[None, :, None] + (cmds - vel)[:, None, :] * lag[None, :, None]
+
+
+def _gap(g0: np.ndarray, t: np.ndarray, tau: float, a) -> tuple[np.ndarray, np.ndarray]:
+    """(m, s) each: a velocity gap that starts at ``g0`` (m,) >= 0 and closes at
+    min(gap / tau, a) (``a`` a number or (m, 1)), at the limit until it is a * tau and
+    then exponentially: its value at the times ``t`` (s,) and its integral from 0 to them."""
+    g0 = g0[:, None]
+    t1 = np.maximum(g0 - a * tau, 0.0) / a              # how long the limit holds
+    tl = np.minimum(t, t1)
+    g1 = np.minimum(g0, a * tau)
+    decay = np.exp(-np.maximum(t - t1, 0.0) / tau)
+    return np.where(t <= t1, g0 - a * t, g1 * decay), g0 * tl - 0.5 * a * tl * tl + g1 * tau * (1.0 - decay)
+
+
+def limited_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndarray,
+                  p: "ShieldParams") -> tuple[np.ndarray, np.ndarray]:
+    """(positions, velocities), (m, s, 3) each, at times ``t`` (s,) from ``pos``/``vel``
+    ((3,) or (m, 3)) under each command of ``cmds`` (m, 3): the autopilot's lag, its
+    acceleration demand limited as the world limits it (the horizontal norm, and climb and
+    descent apart), drag left out. The horizontal gap to the command keeps its
+    direction, so the path has a closed form."""
+    norm = np.linalg.norm(cmds, axis=1, keepdims=True)
+    cmds = cmds * np.minimum(1.0, p.v_max / np.maximum(norm, 1e-12))
+    gap = cmds - vel
+    gh = np.linalg.norm(gap[:, :2], axis=1)
+    uh = (gap[:, :2] / np.maximum(gh, 1e-12)[:, None])[:, None, :]
+    h, H = _gap(gh, t, p.tau, p.a_horizontal)
+    up = gap[:, 2:3] >= 0
+    z, Z = _gap(np.abs(gap[:, 2]), t, p.tau, np.where(up, p.a_up, p.a_down))
+    sign = np.where(up, 1.0, -1.0)
+    pos_t = np.asarray(pos)[..., None, :] + cmds[:, None, :] * t[None, :, None]
+    vel_t = np.repeat(cmds[:, None, :], len(t), axis=1)
+    pos_t[..., :2] -= uh * H[..., None]
+    vel_t[..., :2] -= uh * h[..., None]
+    pos_t[..., 2] -= sign * Z
+    vel_t[..., 2] -= sign * z
+    return pos_t, vel_t
+
+
+def _brake_times(p: "ShieldParams") -> np.ndarray:
+    """Instants after the horizon at which a braking UAV is checked, up to its stop."""
+    stop = p.v_max / min(p.a_horizontal, p.a_down) + 3.0 * p.tau
+    return stop * (np.arange(1, p.brake_steps + 1) / p.brake_steps) ** 2     # densest while fastest
+
+
+def futures(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,
+            p: "ShieldParams") -> tuple[np.ndarray, np.ndarray]:
+    """(m, s + b, 3) and (k, s + b, 3): the UAV's path under each command over the
+    horizon, then braking to a stop as hard as the airframe allows (the end of the horizon
+    must leave it a way to stop short of what it would hit); and each neighbour's at its
+    last known velocity, then braking as a UAV of this swarm would (each UAV's shield
+    leaves itself the same room). One braking computation for both."""
+    t = _times(p)
+    paths, vels = limited_paths(pos, vel, cmds, t, p)
+    held = nbr_pos[:, None, :] + nbr_vel[:, None, :] * t[None, :, None]
+    ends = np.concatenate([paths[:, -1], held[:, -1]])
+    brake, _ = limited_paths(ends, np.concatenate([vels[:, -1], nbr_vel]), np.zeros_like(ends), _brake_times(p), p)
+    m = len(cmds)
+    return np.concatenate([paths, brake[:m]], axis=1), np.concatenate([held, brake[m:]], axis=1)
 
 
 def obstacle_clearance(paths: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -57,17 +128,25 @@ def obstacle_clearance(paths: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 def clearance(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,
               boxes: np.ndarray, p: ShieldParams) -> np.ndarray:
-    """Per command (m,), the smallest margin it keeps within the horizon: min over
-    neighbours of (distance - min_dist) and over buildings and the ground of (distance -
-    obstacle_margin). Negative: the command breaks a distance."""
-    t = _times(p)
-    paths = lag_paths(pos, vel, cmds, t, p.tau)                          # (m, s, 3)
+    """Per command (m,), the smallest margin it keeps over the horizon and the stop after
+    it: min over neighbours of (distance - min_dist) and over buildings and the ground of
+    (distance - obstacle_margin). Negative: the command breaks a distance."""
+    paths, nbr = futures(pos, vel, cmds, np.reshape(nbr_pos, (-1, 3)), np.reshape(nbr_vel, (-1, 3)), p)
     margin = obstacle_clearance(paths, boxes) - p.obstacle_margin
     if len(nbr_pos):
-        nbr = nbr_pos[:, None, :] + nbr_vel[:, None, :] * t[None, :, None]    # (k, s, 3)
-        d = np.linalg.norm(paths[:, None, :, :] - nbr[None], axis=-1)        # (m, k, s)
-        margin = np.minimum(margin, d.min(axis=(1, 2)) - p.min_dist)
+        rel = paths[:, None] - nbr[None]                                 # (m, k, s, 3)
+        rel = np.concatenate([np.broadcast_to((pos - nbr_pos)[None, :, None], rel[:, :, :1].shape), rel], axis=2)
+        margin = np.minimum(margin, closest(rel).min(axis=(1, 2)) - p.min_dist)
     return margin
+
+
+def closest(rel: np.ndarray) -> np.ndarray:
+    """(..., s - 1): the closest distance along each straight segment between consecutive
+    relative positions (..., s, 3), so that two UAVs that pass between two instants count."""
+    a, d = rel[..., :-1, :], np.diff(rel, axis=-2)
+    dd = (d * d).sum(-1)
+    u = np.clip(-(a * d).sum(-1) / np.maximum(dd, 1e-12), 0.0, 1.0)
+    return np.linalg.norm(a + u[..., None] * d, axis=-1)
 
 
 def shield(vcmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,

@@ -17,15 +17,66 @@ def test_a_safe_command_passes_and_a_head_on_one_is_replaced_by_the_nearest_safe
     far = (np.array([[60.0, 30.0, 50.0]]), np.array([[-8.0, 0.0, 0.0]]))
     v, hit = shield(vel, pos, vel, *far, np.zeros((0, 6)), CTRL)
     assert not hit and np.array_equal(v, vel)
-    head_on = (np.array([[12.0, 0.0, 50.0]]), np.array([[-8.0, 0.0, 0.0]]))
+    head_on = (np.array([[16.0, 0.0, 50.0]]), np.array([[-8.0, 0.0, 0.0]]))
     v, hit = shield(vel, pos, vel, *head_on, np.zeros((0, 6)), CTRL)
     assert hit and clearance(pos, vel, v[None], *head_on, np.zeros((0, 6)), ShieldParams())[0] >= 0
     assert v[2] == 0.0                                   # planar: it stays at its altitude
 
 
+def test_the_shields_prediction_is_the_worlds_dynamics_with_its_limits():
+    """The shield predicts a command's path as the world flies it (drag aside): the
+    autopilot's lag under the airframe's horizontal, climb and descent limits."""
+    from agents.shield import limited_paths
+    from sim_world.dynamics import MultirotorParams, derivative
+
+    mp = MultirotorParams(drag=0.0)
+    p = ShieldParams()
+    assert (p.tau, p.a_up, p.a_down, p.v_max) == (mp.tau, mp.a_up_max, mp.descent_accel, mp.v_max)
+    assert abs(p.a_horizontal - mp.a_horizontal_max) < 0.01
+    rng = np.random.default_rng(4)
+    t = np.linspace(0.1, 1.5, 15)
+    for _ in range(4):
+        vel, cmd = rng.normal(size=3) * 5, rng.normal(size=3) * 6      # some faster than v_max
+        pred = limited_paths(np.zeros(3), vel, cmd[None], t, p)[0][0]
+        pos, v, dt, got = np.zeros((1, 3)), vel[None].copy(), 1e-3, []
+        for k in range(1, 1501):
+            v = v + dt * derivative(v, cmd[None], np.zeros((1, 3)), np.zeros(3), mp)[1]
+            pos = pos + dt * v
+            if k % 100 == 0:
+                got.append(pos[0].copy())
+        np.testing.assert_allclose(pred, np.array(got), atol=0.02)
+
+
+def test_a_reversal_the_airframe_cannot_fly_in_time_is_overridden():
+    """Head-on at 6 m/s each, 12 m apart, the command reverses: through the lag alone it
+    looks done within a few tenths of a second, but at the airframe's 6.9 m/s^2 it takes
+    1.7 s, and the UAV closes on the neighbour first. The shield turns aside instead."""
+    pos, vel = np.array([0.0, 0.0, 50.0]), np.array([6.0, 0.0, 0.0])
+    head_on = (np.array([[12.0, 0.0, 50.0]]), np.array([[-6.0, 0.0, 0.0]]))
+    back = np.array([-6.0, 0.0, 0.0])
+    v, hit = shield(back, pos, vel, *head_on, np.zeros((0, 6)), CTRL)
+    assert hit and clearance(pos, vel, v[None], *head_on, np.zeros((0, 6)), ShieldParams())[0] >= 0
+
+
+def test_the_shield_leaves_room_to_stop_after_its_horizon():
+    """10 m/s at a wall 10 m ahead: slowing to 8 m/s keeps the margin for a second, but
+    then no stop short of the wall is left; the shield takes a command that leaves one.
+    And two UAVs that would pass through each other between two checked instants count."""
+    from agents.shield import closest
+
+    pos, vel, none = np.array([0.0, 0.0, 30.0]), np.array([10.0, 0.0, 0.0]), np.zeros((0, 3))
+    wall = np.array([[10.0, -20.0, 0.0, 20.0, 20.0, 80.0]])
+    slower = np.array([8.0, 0.0, 0.0])
+    assert clearance(pos, vel, slower[None], none, none, wall, ShieldParams())[0] < 0
+    v, hit = shield(slower, pos, vel, none, none, wall, ControllerParams())
+    assert hit and clearance(pos, vel, v[None], none, none, wall, ShieldParams())[0] >= 0
+    rel = np.array([[[3.0, 0.5, 0.0], [-3.0, 0.5, 0.0]]])
+    assert abs(closest(rel)[0, 0] - 0.5) < 1e-9
+
+
 def test_the_shield_keeps_off_buildings_and_the_ground():
     pos, vel = np.array([0.0, 0.0, 30.0]), np.array([10.0, 0.0, 0.0])
-    wall = np.array([[6.0, -20.0, 0.0, 20.0, 20.0, 80.0]])
+    wall = np.array([[14.0, -20.0, 0.0, 20.0, 20.0, 80.0]])    # 1.4 s ahead, inside the stopping distance
     none = np.zeros((0, 3))
     v, hit = shield(vel, pos, vel, none, none, wall, ControllerParams())
     assert hit and clearance(pos, vel, v[None], none, none, wall, ShieldParams())[0] >= 0
