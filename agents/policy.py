@@ -4,7 +4,8 @@ the controller's candidate velocities, and the UAV flies the cheapest.
     cost(c) = pref(c, h_i, context) + W_SEP * sum_j danger(e_j, g_jc)
 
 - ``pair_geometry``: candidate c against neighbour j over the next HORIZON_S seconds,
-  the UAV through the autopilot's lag under c and j at its last velocity (the closest
+  the UAV through the autopilot's lag and the airframe's acceleration limits under c
+  (``agents.shield.lag_offsets``) and j at its last velocity (the closest
   approach and when, the distance now, the closing speed), for all pairs at once;
 - ``danger``: how close j comes if the UAV flies c, as the separation penalty
   relu(1 - d / DANGER_SEP_M)^2 of the closest distance d in the next HORIZON_S seconds,
@@ -26,7 +27,7 @@ import torch
 from torch import nn
 
 from .controller import ControllerParams, ray_box_time
-from .shield import lag_paths, obstacle_clearance
+from .shield import lag_offsets, limited_paths, obstacle_clearance
 
 N_GEOM = 7
 N_CAND = 11
@@ -34,15 +35,13 @@ DEVIATION = 6
 """the column of ``candidate_features`` that holds the size of the deviation from the
 preferred velocity (what the reflexive manoeuvre keeps of the goal)"""
 OBSTACLE = 10
-"""the column of ``candidate_features`` that holds the obstacle penalty under the lag"""
+"""the column of ``candidate_features`` that holds the obstacle penalty under the limited lag"""
 PROJ = 8
 HIDDEN = 32
 HORIZON_S = 4.0
 """how far ahead the pair geometry and the danger look, s"""
 STEPS = 8
 """predicted instants within the horizon"""
-TAU_S = 0.2
-"""the autopilot's velocity time constant (the world's dynamics), s"""
 DANGER_SEP_M = 4.0
 """the separation the danger penalises below (bodies touch at 1.0 m), m"""
 W_SEP = 6.0
@@ -52,7 +51,6 @@ use (``hfgat bench weight-sweep``, bench/results/weight-sweep.json)"""
 OBSTACLE_MARGIN_M = 3.0
 W_OBS = 8.0
 TIMES = np.linspace(HORIZON_S / STEPS, HORIZON_S, STEPS)
-_LAG = TIMES - TAU_S * (1.0 - np.exp(-TIMES / TAU_S))
 
 
 def separation_penalty(d):
@@ -63,12 +61,12 @@ def separation_penalty(d):
 def pair_geometry(rel_p: np.ndarray, vel: np.ndarray, cand: np.ndarray, nvel: np.ndarray) -> np.ndarray:
     """(..., M, N, N_GEOM) float32 from rel_p, nvel (..., N, 3) (neighbours relative to
     the UAV, their velocities), vel (..., 3) (the UAV's) and cand (..., M, 3): the closest
-    distance and its time over the horizon (the UAV through the lag, the neighbour at
+    distance and its time over the horizon (the UAV through the limited lag, the neighbour at
     constant velocity), the distance at the horizon, the distance now, the closing speed
     now, and two near-field terms. Leading dimensions broadcast (a training batch)."""
-    t, lag = TIMES, _LAG
+    t = TIMES
     drift = rel_p[..., None, :, None, :] + (nvel[..., None, :, :] - vel[..., None, None, :])[..., None, :] * t[:, None]
-    rel = drift - (cand - vel[..., None, :])[..., :, None, None, :] * lag[:, None]        # (..., M, N, S, 3)
+    rel = drift - lag_offsets(cand - vel[..., None, :], t)[0][..., :, None, :, :]          # (..., M, N, S, 3)
     d2 = (rel * rel).sum(-1)
     k = d2.argmin(-1)
     dmin = np.sqrt(np.take_along_axis(d2, k[..., None], -1)[..., 0])
@@ -85,7 +83,7 @@ def candidate_features(pos: np.ndarray, cand: np.ndarray, v_pref: np.ndarray, ve
     """(M, N_CAND) float32: the candidate and its deviation from the preferred velocity in
     the UAV's heading frame, the deviation's size, the speed, the times (over the
     horizon) to the nearest building and to the ground under it, and the obstacle
-    penalty of the path through the lag (relu(1 - clearance / margin)^2)."""
+    penalty of the path through the limited lag (relu(1 - clearance / margin)^2)."""
     h = v_pref if v_pref[0] ** 2 + v_pref[1] ** 2 > 1e-12 else vel
     yaw = np.arctan2(h[1], h[0])
     c, s = np.cos(yaw), np.sin(yaw)
@@ -94,7 +92,7 @@ def candidate_features(pos: np.ndarray, cand: np.ndarray, v_pref: np.ndarray, ve
     cf = cand @ rot.T / vm
     dv = (cand - v_pref) @ rot.T / vm
     t_obs = np.full(len(cand), np.inf)
-    paths = lag_paths(pos, vel, cand, TIMES, TAU_S)
+    paths = limited_paths(pos, vel, cand, TIMES)[0]
     near = np.zeros((0, 6))
     if len(boxes):
         b = np.asarray(boxes).reshape(-1, 6)

@@ -23,6 +23,25 @@ from .controller import ControllerParams, candidates
 
 
 @dataclass(frozen=True)
+class Airframe:
+    """What the world's airframe can do (``sim_world.dynamics.MultirotorParams``; a test
+    checks that they agree): the shield and the policy's geometry predict with it."""
+    tau: float = 0.2
+    """the autopilot's velocity time constant, s"""
+    a_horizontal: float = 6.87
+    """the largest horizontal acceleration (a 35 degree tilt), m/s^2"""
+    a_up: float = 9.81
+    """the largest upward acceleration (thrust to weight 2), m/s^2"""
+    a_down: float = 4.905
+    """the largest downward acceleration the autopilot commands, m/s^2"""
+    v_max: float = 12.0
+    """the speed cap: a faster command is flown at this speed, m/s"""
+
+
+AIRFRAME = Airframe()
+
+
+@dataclass(frozen=True)
 class ShieldParams:
     horizon: float = 1.0
     """how far ahead a command is checked, s"""
@@ -30,16 +49,7 @@ class ShieldParams:
     """the closest two UAVs may come (their bodies touch at 1.0 m), m"""
     obstacle_margin: float = 1.0
     """the closest the UAV may come to a building or the ground, m"""
-    tau: float = 0.2
-    """the autopilot's velocity time constant (the world's dynamics), s"""
-    a_horizontal: float = 6.87
-    """the largest horizontal acceleration (the world's airframe: a 35 degree tilt), m/s^2"""
-    a_up: float = 9.81
-    """the largest upward acceleration (thrust to weight 2), m/s^2"""
-    a_down: float = 4.905
-    """the largest downward acceleration the autopilot commands, m/s^2"""
-    v_max: float = 12.0
-    """the world's speed cap: a faster command is flown at this speed, m/s"""
+    airframe: Airframe = AIRFRAME
     steps: int = 20
     """predicted instants within the horizon"""
     brake_steps: int = 12
@@ -58,10 +68,10 @@ def lag_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndarray,
 
 
 def _gap(g0: np.ndarray, t: np.ndarray, tau: float, a) -> tuple[np.ndarray, np.ndarray]:
-    """(m, s) each: a velocity gap that starts at ``g0`` (m,) >= 0 and closes at
-    min(gap / tau, a) (``a`` a number or (m, 1)), at the limit until it is a * tau and
+    """(..., s) each: a velocity gap that starts at ``g0`` (...) >= 0 and closes at
+    min(gap / tau, a) (``a`` a number or (..., 1)), at the limit until it is a * tau and
     then exponentially: its value at the times ``t`` (s,) and its integral from 0 to them."""
-    g0 = g0[:, None]
+    g0 = g0[..., None]
     t1 = np.maximum(g0 - a * tau, 0.0) / a              # how long the limit holds
     tl = np.minimum(t, t1)
     g1 = np.minimum(g0, a * tau)
@@ -69,34 +79,43 @@ def _gap(g0: np.ndarray, t: np.ndarray, tau: float, a) -> tuple[np.ndarray, np.n
     return np.where(t <= t1, g0 - a * t, g1 * decay), g0 * tl - 0.5 * a * tl * tl + g1 * tau * (1.0 - decay)
 
 
-def limited_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndarray,
-                  p: "ShieldParams") -> tuple[np.ndarray, np.ndarray]:
-    """(positions, velocities), (m, s, 3) each, at times ``t`` (s,) from ``pos``/``vel``
-    ((3,) or (m, 3)) under each command of ``cmds`` (m, 3): the autopilot's lag, its
-    acceleration demand limited as the world limits it (the horizontal norm, and climb and
-    descent apart), drag left out. The horizontal gap to the command keeps its
-    direction, so the path has a closed form."""
-    norm = np.linalg.norm(cmds, axis=1, keepdims=True)
-    cmds = cmds * np.minimum(1.0, p.v_max / np.maximum(norm, 1e-12))
-    gap = cmds - vel
-    gh = np.linalg.norm(gap[:, :2], axis=1)
-    uh = (gap[:, :2] / np.maximum(gh, 1e-12)[:, None])[:, None, :]
-    h, H = _gap(gh, t, p.tau, p.a_horizontal)
-    up = gap[:, 2:3] >= 0
-    z, Z = _gap(np.abs(gap[:, 2]), t, p.tau, np.where(up, p.a_up, p.a_down))
+def lag_offsets(gap: np.ndarray, t: np.ndarray, air: Airframe = AIRFRAME) -> tuple[np.ndarray, np.ndarray]:
+    """(position, velocity) offsets (..., s, 3) at times ``t`` (s,) from flying on at the
+    current velocity, for a command that differs from it by ``gap`` (..., 3): the
+    autopilot's lag with its acceleration demand limited as the world limits it (the
+    horizontal norm, and climb and descent apart), drag left out. The horizontal gap keeps
+    its direction as it closes, so both have a closed form."""
+    gh = np.linalg.norm(gap[..., :2], axis=-1)
+    uh = (gap[..., :2] / np.maximum(gh, 1e-12)[..., None])[..., None, :]
+    h, H = _gap(gh, t, air.tau, air.a_horizontal)
+    up = gap[..., 2:3] >= 0
+    z, Z = _gap(np.abs(gap[..., 2]), t, air.tau, np.where(up, air.a_up, air.a_down))
     sign = np.where(up, 1.0, -1.0)
-    pos_t = np.asarray(pos)[..., None, :] + cmds[:, None, :] * t[None, :, None]
-    vel_t = np.repeat(cmds[:, None, :], len(t), axis=1)
-    pos_t[..., :2] -= uh * H[..., None]
-    vel_t[..., :2] -= uh * h[..., None]
-    pos_t[..., 2] -= sign * Z
-    vel_t[..., 2] -= sign * z
-    return pos_t, vel_t
+    dp = gap[..., None, :] * t[:, None]
+    dv = np.repeat(gap[..., None, :], len(t), axis=-2)
+    dp[..., :2] -= uh * H[..., None]
+    dv[..., :2] -= uh * h[..., None]
+    dp[..., 2] -= sign * Z
+    dv[..., 2] -= sign * z
+    return dp, dv
+
+
+def limited_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndarray,
+                  air: Airframe = AIRFRAME) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, velocities), (m, s, 3) each, at times ``t`` (s,) from ``pos``/``vel``
+    ((3,) or (m, 3)) under each command of ``cmds`` (m, 3), capped at the airframe's
+    speed (``lag_offsets``)."""
+    norm = np.linalg.norm(cmds, axis=1, keepdims=True)
+    cmds = cmds * np.minimum(1.0, air.v_max / np.maximum(norm, 1e-12))
+    vel = np.broadcast_to(vel, cmds.shape)
+    dp, dv = lag_offsets(cmds - vel, t, air)
+    return np.asarray(pos)[..., None, :] + vel[:, None, :] * t[None, :, None] + dp, vel[:, None, :] + dv
 
 
 def _brake_times(p: "ShieldParams") -> np.ndarray:
     """Instants after the horizon at which a braking UAV is checked, up to its stop."""
-    stop = p.v_max / min(p.a_horizontal, p.a_down) + 3.0 * p.tau
+    a = p.airframe
+    stop = a.v_max / min(a.a_horizontal, a.a_down) + 3.0 * a.tau
     return stop * (np.arange(1, p.brake_steps + 1) / p.brake_steps) ** 2     # densest while fastest
 
 
@@ -108,10 +127,10 @@ def futures(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.ndar
     last known velocity, then braking as a UAV of this swarm would (each UAV's shield
     leaves itself the same room). One braking computation for both."""
     t = _times(p)
-    paths, vels = limited_paths(pos, vel, cmds, t, p)
+    paths, vels = limited_paths(pos, vel, cmds, t, p.airframe)
     held = nbr_pos[:, None, :] + nbr_vel[:, None, :] * t[None, :, None]
     ends = np.concatenate([paths[:, -1], held[:, -1]])
-    brake, _ = limited_paths(ends, np.concatenate([vels[:, -1], nbr_vel]), np.zeros_like(ends), _brake_times(p), p)
+    brake, _ = limited_paths(ends, np.concatenate([vels[:, -1], nbr_vel]), np.zeros_like(ends), _brake_times(p), p.airframe)
     m = len(cmds)
     return np.concatenate([paths, brake[:m]], axis=1), np.concatenate([held, brake[m:]], axis=1)
 

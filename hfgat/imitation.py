@@ -24,8 +24,8 @@ import torch
 from agents.agent import Agent, AgentConfig
 from agents.controller import ControllerParams
 from agents.hierarchy import HierarchicalPolicy
-from agents.policy import TAU_S, TIMES, PolicyHead, pair_geometry, pref_target, separation_penalty
-from agents.shield import lag_paths
+from agents.policy import TIMES, PolicyHead, pair_geometry, pref_target, separation_penalty
+from agents.shield import limited_paths
 from agents.tgat import HFGATModel
 from hfgat.expert import ExpertParams, plan
 from hfgat.metrics import mission_score
@@ -111,7 +111,7 @@ def _fly(w, agents, pol, boxes, ctrl, expert, rng, mix, every, samples) -> None:
 
 def hindsight(samples: list[Sample], traj: np.ndarray, hz: float) -> None:
     """Fill each sample's danger target: per candidate and neighbour, the separation
-    penalty of the closest the UAV's true path through the lag under the candidate comes
+    penalty of the closest the UAV's true path through the limited lag under the candidate comes
     to the neighbour, the worse of two futures of the neighbour: its true path (``traj``
     (K, n, 3) per tick: what it did, reacting to the UAV as it did) and its true state
     held at constant velocity (what it would do if it did not react). The second keeps
@@ -121,7 +121,7 @@ def hindsight(samples: list[Sample], traj: np.ndarray, hz: float) -> None:
         idx = np.minimum(s.tick + steps, len(traj) - 1)
         did = traj[idx][:, s.ids].transpose(1, 0, 2)                            # (N, S, 3)
         held = traj[s.tick, s.ids][:, None] + s.true_nvel[:, None] * TIMES[:, None]
-        own = lag_paths(s.true_pos, s.true_vel, s.cand.astype(float), TIMES, TAU_S)[:, None]   # (M, 1, S, 3)
+        own = limited_paths(s.true_pos, s.true_vel, s.cand.astype(float), TIMES)[0][:, None]   # (M, 1, S, 3)
         d = np.minimum(np.linalg.norm(own - did[None], axis=-1).min(axis=2),
                        np.linalg.norm(own - held[None], axis=-1).min(axis=2))   # (M, N)
         s.danger = separation_penalty(d).astype(np.float16)

@@ -26,11 +26,10 @@ def test_a_safe_command_passes_and_a_head_on_one_is_replaced_by_the_nearest_safe
 def test_the_shields_prediction_is_the_worlds_dynamics_with_its_limits():
     """The shield predicts a command's path as the world flies it (drag aside): the
     autopilot's lag under the airframe's horizontal, climb and descent limits."""
-    from agents.shield import limited_paths
+    from agents.shield import AIRFRAME as p, limited_paths
     from sim_world.dynamics import MultirotorParams, derivative
 
     mp = MultirotorParams(drag=0.0)
-    p = ShieldParams()
     assert (p.tau, p.a_up, p.a_down, p.v_max) == (mp.tau, mp.a_up_max, mp.descent_accel, mp.v_max)
     assert abs(p.a_horizontal - mp.a_horizontal_max) < 0.01
     rng = np.random.default_rng(4)
@@ -149,18 +148,19 @@ def test_the_numpy_head_is_the_torch_head():
             np.testing.assert_allclose(danger, torch.sigmoid(logit[0]).detach().numpy(), rtol=1e-5, atol=1e-6)
 
 
-def test_the_pair_geometry_follows_the_lag_and_batches_as_in_flight():
-    """The closest distance is that of the UAV's path through the autopilot's lag against
+def test_the_pair_geometry_follows_the_limited_lag_and_batches_as_in_flight():
+    """The closest distance is that of the UAV's path through the autopilot's limited lag against
     the neighbour at constant velocity; a padded training batch gives each sample's
     flight geometry."""
-    from agents.policy import TAU_S, TIMES, pair_geometry, separation_penalty
-    from agents.shield import lag_paths
+    from agents.policy import TIMES, pair_geometry, separation_penalty
+    from agents.shield import limited_paths
 
     rng = np.random.default_rng(1)
     rel_p, nvel, cand = rng.normal(size=(6, 3)) * 20, rng.normal(size=(6, 3)) * 5, rng.normal(size=(40, 3)) * 6
+    cand *= np.minimum(1.0, 12.0 / np.linalg.norm(cand, axis=1, keepdims=True))      # as the candidates: at most v_max
     vel = rng.normal(size=3) * 4
     g = pair_geometry(rel_p, vel, cand, nvel)
-    own = lag_paths(np.zeros(3), vel, cand, TIMES, TAU_S)                          # (M, S, 3)
+    own = limited_paths(np.zeros(3), vel, cand, TIMES)[0]                           # (M, S, 3)
     them = rel_p[:, None] + nvel[:, None] * TIMES[:, None]                          # (N, S, 3)
     d = np.linalg.norm(own[:, None] - them[None], axis=-1).min(axis=2)
     np.testing.assert_allclose(g[..., 0] * 10.0, d, rtol=1e-5, atol=1e-4)
@@ -174,21 +174,21 @@ def test_the_pair_geometry_follows_the_lag_and_batches_as_in_flight():
 def test_the_danger_target_is_the_penalty_of_the_worse_of_the_true_and_the_held_future():
     """Neighbour 1 flies head-on and keeps on; neighbour 2 hovers aside but, at the
     sample, was moving at the UAV (its held future closes in, its true one does not)."""
-    from agents.policy import TAU_S, TIMES, separation_penalty
-    from agents.shield import lag_paths
+    from agents.policy import TIMES, separation_penalty
+    from agents.shield import limited_paths
     from hfgat.imitation import Sample, hindsight
 
     hz, K = 10.0, 80
     t = np.arange(K) / hz
     traj = np.zeros((K, 3, 3))
     traj[:, 1] = np.array([30.0, 0.0, 50.0]) + np.array([-6.0, 0.0, 0.0]) * t[:, None]
-    traj[:, 2] = np.array([0.0, 40.0, 50.0])
+    traj[:, 2] = np.array([4.0, 35.0, 50.0])
     nvel = np.array([[-6.0, 0.0, 0.0], [0.0, -10.0, 0.0]])
     cand = np.array([[6.0, 0.0, 0.0], [0.0, 6.0, 0.0], [0.0, -6.0, 0.0]], np.float32)
     s = Sample(0, 0, np.array([1, 2]), None, None, None, None, None, None, cand, None, np.array([0.0, 0.0, 50.0]),
                np.array([6.0, 0.0, 0.0]), nvel)
     hindsight([s], traj, hz)
-    own = lag_paths(s.true_pos, s.true_vel, cand.astype(float), TIMES, TAU_S)[:, None]
+    own = limited_paths(s.true_pos, s.true_vel, cand.astype(float), TIMES)[0][:, None]
     did = traj[np.round(TIMES * hz).astype(int)][:, [1, 2]].transpose(1, 0, 2)
     held = traj[0, [1, 2]][:, None] + nvel[:, None] * TIMES[:, None]
     d = np.minimum(np.linalg.norm(own - did[None], axis=-1).min(2), np.linalg.norm(own - held[None], axis=-1).min(2))
