@@ -5,8 +5,9 @@ tracked neighbours, the buildings).
 It predicts the next ``horizon`` seconds of the UAV under the command through the
 autopilot's first-order lag with the airframe's acceleration limits (without them, a
 reversal at cruise speed looks done in a few tenths of a second when it takes two), and
-of each neighbour at its last known velocity. Only a
-command that would bring the UAV within ``min_dist`` of a neighbour, or within
+of each neighbour at its last known velocity; then both braking to a stop as hard as
+the airframe allows, so that the end of the horizon leaves room to stop. Only a command
+that would bring the UAV within ``min_dist`` of a neighbour, or within
 ``obstacle_margin`` of a building or the ground, is overridden: by the candidate closest
 to it that keeps every distance (minimal intervention), or, when none does, by the one
 that keeps the most. Every other command passes untouched, so with the shield on the
