@@ -80,12 +80,14 @@ def _gap(g0: np.ndarray, t: np.ndarray, tau: float, a) -> tuple[np.ndarray, np.n
     return np.where(t <= t1, g0 - a * t, g1 * decay), g0 * tl - 0.5 * a * tl * tl + g1 * tau * (1.0 - decay)
 
 
-def lag_offsets(gap: np.ndarray, t: np.ndarray, air: Airframe = AIRFRAME) -> tuple[np.ndarray, np.ndarray]:
+def lag_offsets(gap: np.ndarray, t: np.ndarray, air: Airframe = AIRFRAME,
+                velocity: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
     """(position, velocity) offsets (..., s, 3) at times ``t`` (s,) from flying on at the
     current velocity, for a command that differs from it by ``gap`` (..., 3): the
     autopilot's lag with its acceleration demand limited as the world limits it (the
     horizontal norm, and climb and descent apart), drag left out. The horizontal gap keeps
-    its direction as it closes, so both have a closed form."""
+    its direction as it closes, so both have a closed form. The velocity offsets only
+    when ``velocity`` is asked for (None otherwise: the policy's hot path needs none)."""
     gh = np.linalg.norm(gap[..., :2], axis=-1)
     uh = (gap[..., :2] / np.maximum(gh, 1e-12)[..., None])[..., None, :]
     h, H = _gap(gh, t, air.tau, air.a_horizontal)
@@ -93,24 +95,26 @@ def lag_offsets(gap: np.ndarray, t: np.ndarray, air: Airframe = AIRFRAME) -> tup
     z, Z = _gap(np.abs(gap[..., 2]), t, air.tau, np.where(up, air.a_up, air.a_down))
     sign = np.where(up, 1.0, -1.0)
     dp = gap[..., None, :] * t[:, None]
-    dv = np.repeat(gap[..., None, :], len(t), axis=-2)
     dp[..., :2] -= uh * H[..., None]
-    dv[..., :2] -= uh * h[..., None]
     dp[..., 2] -= sign * Z
+    if not velocity:
+        return dp, None
+    dv = np.repeat(gap[..., None, :], len(t), axis=-2)
+    dv[..., :2] -= uh * h[..., None]
     dv[..., 2] -= sign * z
     return dp, dv
 
 
 def limited_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndarray,
-                  air: Airframe = AIRFRAME) -> tuple[np.ndarray, np.ndarray]:
+                  air: Airframe = AIRFRAME, velocity: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
     """(positions, velocities), (m, s, 3) each, at times ``t`` (s,) from ``pos``/``vel``
     ((3,) or (m, 3)) under each command of ``cmds`` (m, 3), capped at the airframe's
-    speed (``lag_offsets``)."""
+    speed (``lag_offsets``; the velocities only when asked for)."""
     norm = np.linalg.norm(cmds, axis=1, keepdims=True)
     cmds = cmds * np.minimum(1.0, air.v_max / np.maximum(norm, 1e-12))
     vel = np.broadcast_to(vel, cmds.shape)
-    dp, dv = lag_offsets(cmds - vel, t, air)
-    return np.asarray(pos)[..., None, :] + vel[:, None, :] * t[None, :, None] + dp, vel[:, None, :] + dv
+    dp, dv = lag_offsets(cmds - vel, t, air, velocity)
+    return np.asarray(pos)[..., None, :] + vel[:, None, :] * t[None, :, None] + dp, None if dv is None else vel[:, None, :] + dv
 
 
 def _brake_times(p: "ShieldParams") -> np.ndarray:
@@ -128,7 +132,7 @@ def futures(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.ndar
     last known velocity, then braking as a UAV of this swarm would (each UAV's shield
     leaves itself the same room). One braking computation for both."""
     t = _times(p)
-    paths, vels = limited_paths(pos, vel, cmds, t, p.airframe)
+    paths, vels = limited_paths(pos, vel, cmds, t, p.airframe, velocity=True)
     held = nbr_pos[:, None, :] + nbr_vel[:, None, :] * t[None, :, None]
     ends = np.concatenate([paths[:, -1], held[:, -1]])
     brake, _ = limited_paths(ends, np.concatenate([vels[:, -1], nbr_vel]), np.zeros_like(ends), _brake_times(p), p.airframe)

@@ -36,14 +36,17 @@ def test_the_shields_prediction_is_the_worlds_dynamics_with_its_limits():
     t = np.linspace(0.1, 1.5, 15)
     for _ in range(4):
         vel, cmd = rng.normal(size=3) * 5, rng.normal(size=3) * 6      # some faster than v_max
-        pred = limited_paths(np.zeros(3), vel, cmd[None], t, p)[0][0]
-        pos, v, dt, got = np.zeros((1, 3)), vel[None].copy(), 1e-3, []
+        pred, pred_v = (x[0] for x in limited_paths(np.zeros(3), vel, cmd[None], t, p, velocity=True))
+        pos, v, dt, got, got_v = np.zeros((1, 3)), vel[None].copy(), 1e-3, [], []
         for k in range(1, 1501):
             v = v + dt * derivative(v, cmd[None], np.zeros((1, 3)), np.zeros(3), mp)[1]
             pos = pos + dt * v
             if k % 100 == 0:
                 got.append(pos[0].copy())
+                got_v.append(v[0].copy())
         np.testing.assert_allclose(pred, np.array(got), atol=0.02)
+        np.testing.assert_allclose(pred_v, np.array(got_v), atol=0.05)
+        assert limited_paths(np.zeros(3), vel, cmd[None], t, p)[1] is None
 
 
 def test_a_reversal_the_airframe_cannot_fly_in_time_is_overridden():
