@@ -119,9 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
     po = bs.add_parser("policy", help="issue 21's cells: HF-GAT (shield off and on) vs geometric and ORCA, "
                                       "multi-process lockstep runs, mean and se over unseen seeds")
     po.add_argument("--cells", default="swap:30,crossing:30", help="scenario:uavs pairs (comma-separated)")
-    po.add_argument("--stacks", default="hfgat,hfgat+shield,geometric,orca")
-    po.add_argument("--seeds", default="901,902,903,904,905")
-    po.add_argument("--out", default="bench/results")
+    po.add_argument("--stacks", default="hfgat,hfgat+shield,geometric,orca",
+                    help="hfgat, hfgat+shield, geometric, orca, hfgat+fl (federated learning, clean) or "
+                         "hfgat+fl+ATTACK/AGG (30 %% Byzantine, e.g. hfgat+fl+alie/fedavg), comma-separated")
+    po.add_argument("--seeds", default="901,902,903,904,905", help="mission seeds (training never flew these)")
+    po.add_argument("--out", default="bench/results", help="folder for policy.json, policy.png and the runs")
     ow = bs.add_parser("orca-sweep", help="a fair ORCA: radius margin x time horizon on training seeds (in process)")
     ow.add_argument("--margins", default="0.25,0.5,1.0,1.5", help="radius margins, m (comma-separated)")
     ow.add_argument("--horizons", default="3,5,8", help="time horizons, s (comma-separated)")
