@@ -124,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "hfgat+fl+ATTACK/AGG (30 %% Byzantine, e.g. hfgat+fl+alie/fedavg), comma-separated")
     po.add_argument("--seeds", default="901,902,903,904,905", help="mission seeds (training never flew these)")
     po.add_argument("--out", default="bench/results", help="folder for policy.json, policy.png and the runs")
+    pr = bs.add_parser("probe", help="what federated learning left in the danger network: each federated run "
+                                     "of a bench policy folder, on a head-on and a harmless encounter")
+    pr.add_argument("--out", default="bench/results", help="a bench policy folder (with policy-runs/); writes probe.json")
     ow = bs.add_parser("orca-sweep", help="a fair ORCA: radius margin x time horizon on training seeds (in process)")
     ow.add_argument("--margins", default="0.25,0.5,1.0,1.5", help="radius margins, m (comma-separated)")
     ow.add_argument("--horizons", default="3,5,8", help="time horizons, s (comma-separated)")
@@ -513,6 +516,16 @@ def _cmd_bench(a) -> int:
 
         cells, stacks = parse_args(a.cells, a.stacks, lambda scen, n: _bench_runs(scen, n, None))
         policy(a.out, cells, stacks, _int_list(a.seeds, "--seeds"))
+        return 0
+    if a.bench == "probe":
+        from pathlib import Path
+
+        from .bench.probe import probe_runs
+
+        if not (Path(a.out) / "policy-runs").is_dir():
+            raise ConfigError(f"--out: expected a hfgat bench policy folder holding policy-runs/ (got {a.out!r})")
+        if probe_runs(a.out) is None:
+            raise ConfigError(f"--out: no federated run under {a.out}/policy-runs (bench policy stacks hfgat+fl...)")
         return 0
     if a.bench == "orca-sweep":
         margins, horizons = _float_list(a.margins, "--margins"), _float_list(a.horizons, "--horizons")

@@ -161,19 +161,38 @@ def _policy_without_its_weights(p):
     torch.save(ck, p)
 
 
+BAD_CHECKPOINTS = [
+    (_random_bytes, "not a torch checkpoint"),
+    (_truncated, "not a torch checkpoint"),
+    (_wrong_structure, "no 'local' table"),
+    (_wrong_shape, "size mismatch"),
+    (_huge_layers, "local.hidden"),
+    (_nan_weights, "nan or inf"),
+    (_policy_flag_not_a_bool, "policy: expected true or false"),
+    (_policy_without_its_weights, "not a usable model"),
+]
+
+
+@pytest.mark.parametrize("make,needle", BAD_CHECKPOINTS, ids=["random", "truncated", "structure", "shape", "huge",
+                                                             "nan", "policy-flag", "policy-missing"])
+def test_the_checkpoint_check_names_what_is_wrong_with_each_bad_file(tmp_path, make, needle):
+    """The check the command line runs (in this process: each case costs a torch load, not a
+    fresh interpreter); the next test runs the real command on a few of them."""
+    from hfgat.errors import ConfigError
+    from hfgat.options import check_checkpoint
+
+    ck = tmp_path / "bad.pt"
+    make(ck)
+    with pytest.raises(ConfigError) as exc:
+        check_checkpoint(ck)
+    assert "\n" not in str(exc.value) and needle in str(exc.value) and "hfgat train" in str(exc.value)
+
+
 @pytest.mark.parametrize("make,needle,fl", [
     (_random_bytes, "not a torch checkpoint", []),
     (_random_bytes, "not a torch checkpoint", ["--no-fl"]),     # every UAV died loading it; the launcher waited
-    (_truncated, "not a torch checkpoint", []),
-    (_truncated, "not a torch checkpoint", ["--no-fl"]),
-    (_wrong_structure, "no 'local' table", []),
-    (_wrong_shape, "size mismatch", ["--no-fl"]),
-    (_huge_layers, "local.hidden", []),
-    (_nan_weights, "nan or inf", []),
-    (_policy_flag_not_a_bool, "policy: expected true or false", []),
     (_policy_without_its_weights, "not a usable model", ["--no-fl"]),
-], ids=["random", "random-no-fl", "truncated", "truncated-no-fl", "structure", "shape-no-fl", "huge", "nan",
-        "policy-flag", "policy-missing"])
+], ids=["random", "random-no-fl", "policy-missing-no-fl"])
 def test_a_bad_checkpoint_is_rejected_before_anything_starts(tmp_path, make, needle, fl):
     ck = tmp_path / "bad.pt"
     make(ck)
@@ -212,6 +231,7 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "policy", "--cells", "nosuch:30"], ["unknown scenario"]),
     (["bench", "policy", "--stacks", "hfgat,magic"], ["--stacks", "geometric"]),
     (["bench", "policy", "--stacks", "hfgat+fl+signflip/median"], ["--stacks", "trimmed-mean, fedavg"]),
+    (["bench", "probe", "--out", "/nonexistent-folder"], ["--out", "policy-runs"]),
     (["bench", "orca-sweep", "--horizons", "0"], ["--horizons", "(0, 30]"]),
     (["bench", "weight-sweep", "--weights", "4,-1"], ["--weights", "(0, 100]"]),
     (["bench", "weight-sweep", "--seeds", "3,x"], ["--seeds"]),

@@ -116,6 +116,10 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
            "summary": summary, "targets": _targets(summary, cells, stacks)}
     doc = write_results(doc, out, "policy", _figure)
     print(json.dumps(summary, indent=1))
+    if any(parse_stack(s)["fl"] for s in stacks):
+        from .probe import probe_runs
+
+        probe_runs(out)
     return doc
 
 
