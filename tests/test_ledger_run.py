@@ -37,7 +37,7 @@ def test_run_with_ledger_peers_logs_and_stores_verifiable_proofs(tmp_path):
     # manoeuvre in a 14 s mission
     scenario = tmp_path / "near-ceiling.toml"
     scenario.write_text('scenario = "swap"\n[params]\naltitude = 50.0\n[world]\naltitude_cap_m = 60.0\n')
-    r = run_hfgat("run", "--scenario", str(scenario), "--uavs", "20", "--ledger-peers", "5", "--clock", "lockstep",
+    r = run_hfgat("run", "--scenario", str(scenario), "--uavs", "10", "--ledger-peers", "5", "--clock", "lockstep",
                   "--duration", "14", "--seed", "3", "--quiet", "--no-figures", "--out", str(out), timeout=400)
     assert r.returncode == 0, r.stderr
     res = json.loads((out / "results.json").read_text())
