@@ -120,8 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
                                       "multi-process lockstep runs, mean and se over unseen seeds")
     po.add_argument("--cells", default="swap:30,crossing:30", help="scenario:uavs pairs (comma-separated)")
     po.add_argument("--stacks", default="hfgat,hfgat+shield,geometric,orca",
-                    help="hfgat, hfgat+shield, geometric, orca, hfgat+fl (federated learning, clean) or "
-                         "hfgat+fl+ATTACK/AGG (30 %% Byzantine, e.g. hfgat+fl+alie/fedavg), comma-separated")
+                    help="hfgat, hfgat+shield, geometric, orca, hfgat+fl (federated learning, clean, adaptive "
+                         "privacy), hfgat+fl+dp=static:EPS|off (clean, another privacy) or hfgat+fl+ATTACK/AGG "
+                         "(30 %% Byzantine, e.g. hfgat+fl+alie/fedavg), comma-separated")
     po.add_argument("--seeds", default="901,902,903,904,905", help="mission seeds (training never flew these)")
     po.add_argument("--out", default="bench/results", help="folder for policy.json, policy.png and the runs")
     pr = bs.add_parser("probe", help="what federated learning left in the danger network: each federated run "

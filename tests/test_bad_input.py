@@ -231,6 +231,7 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "policy", "--cells", "nosuch:30"], ["unknown scenario"]),
     (["bench", "policy", "--stacks", "hfgat,magic"], ["--stacks", "geometric"]),
     (["bench", "policy", "--stacks", "hfgat+fl+signflip/median"], ["--stacks", "trimmed-mean, fedavg"]),
+    (["bench", "policy", "--stacks", "hfgat+fl+dp=static:-1"], ["--stacks", "hfgat+fl+dp=static:EPS|off"]),
     (["bench", "probe", "--out", "/nonexistent-folder"], ["--out", "policy-runs"]),
     (["bench", "orca-sweep", "--horizons", "0"], ["--horizons", "(0, 30]"]),
     (["bench", "weight-sweep", "--weights", "4,-1"], ["--weights", "(0, 100]"]),

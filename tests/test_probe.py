@@ -31,14 +31,48 @@ def test_a_blind_or_a_fearful_federated_part_shows_on_the_encounters():
 def test_probe_runs_reads_each_federated_runs_final_part(tmp_path):
     theta = Prober().shipped.copy()
     theta[-1] = 60.0
-    for name, attack in (("a-s1", "alie"), ("b-s1", None)):
+    for name, attack, dp in (("a-s1", "alie", "adaptive"), ("b-s1", None, "adaptive"), ("c-s1", None, "static:0.1")):
         run = tmp_path / "policy-runs" / name
         run.mkdir(parents=True)
-        run.joinpath("results.json").write_text(json.dumps({"seed": 1, "federated": {
-            "attack": attack, "aggregation": "fedavg", "regions": [{"region": 0, "model_version": 3,
-                                                                     "theta": theta.tolist()}]}}))
-    (tmp_path / "policy-runs" / "c-s1").mkdir()          # a run without results is skipped
-    doc = probe_runs(tmp_path)
-    assert sorted(doc["summary"]) == ["hfgat+fl", "hfgat+fl+alie/fedavg"]
-    assert doc["summary"]["hfgat+fl+alie/fedavg"]["abeam"]["danger_least"] > 0.99
+        run.joinpath("results.json").write_text(json.dumps({"seed": 1, "scenario": "swap", "n_uavs": 30, "federated": {
+            "attack": attack, "aggregation": "fedavg", "dp": dp, "regions": [{"region": 0, "model_version": 3,
+                                                                               "theta": theta.tolist()}]}}))
+    (tmp_path / "policy-runs" / "d-s1").mkdir()          # a run without results is skipped
+    doc = probe_runs(tmp_path, heldout=("swap", 8, 6.0, 950))
+    assert sorted(doc["summary"]) == ["swap-30-hfgat+fl", "swap-30-hfgat+fl+alie/fedavg", "swap-30-hfgat+fl+dp=static:0.1"]
+    assert doc["summary"]["swap-30-hfgat+fl+alie/fedavg"]["abeam"]["danger_least"] > 0.99
     assert json.loads((tmp_path / "probe.json").read_text())["rows"][0]["model_version"] == 3
+    assert doc["summary"]["swap-30-hfgat+fl"]["heldout"]["balanced_accuracy"]["mean"] == 0.5       # danger 1 everywhere
+    assert doc["shipped"]["heldout"]["balanced_accuracy"] > 0.6
+    # adaptive and static 0.1 read the same: 0 points apart, not the 12 the target asks
+    assert doc["targets"] == {"swap-30_adaptive_heldout_balanced_accuracy_12_points_above_static_0.1": False}
+
+
+def test_the_privacy_targets_compare_adaptive_with_both_static_epsilons():
+    from hfgat.bench.policy import _targets
+
+    def cell(ad, hi, lo):
+        return {f"swap-30-{s}": {"success_rate": {"mean": v}} for s, v in
+                (("hfgat+fl", ad), ("hfgat+fl+dp=static:1.0", hi), ("hfgat+fl+dp=static:0.1", lo))}
+
+    stacks = ["hfgat+fl", "hfgat+fl+dp=static:1.0", "hfgat+fl+dp=static:0.1"]
+    met = _targets(cell(0.99, 1.0, 0.85), [("swap", 30)], stacks)
+    assert met == {"swap-30_adaptive_success_within_2_points_of_static_1.0": True,
+                   "swap-30_adaptive_success_12_points_above_static_0.1": True}
+    assert not any(_targets(cell(0.95, 1.0, 0.9), [("swap", 30)], stacks).values())
+
+
+def test_the_held_out_accuracy_ranks_the_shipped_part_and_sees_a_constant_one_as_chance(tmp_path):
+    from agents.policy import DANGER_SEP_M, separation_penalty
+    from hfgat.bench.probe import LEVEL, NEAR_M
+
+    assert LEVEL == separation_penalty(NEAR_M) and DANGER_SEP_M == 4.0
+    pr = Prober(cache_dir=tmp_path, heldout=("swap", 8, 6.0, 950))        # a small mission: seconds
+    got = pr.accuracy()
+    assert got["dangerous"] > 0 and got["auc"] > 0.9 and got["balanced_accuracy"] > 0.6
+    fearful = pr.shipped.copy()
+    fearful[-1] = 60.0
+    assert pr.accuracy(fearful)["balanced_accuracy"] == 0.5
+    assert "error" in pr.accuracy(np.zeros(4))
+    again = Prober(cache_dir=tmp_path, heldout=("swap", 8, 6.0, 950))       # from the cached pairs
+    assert again.accuracy() == got and len(list(tmp_path.glob("probe-heldout-*.npz"))) == 1

@@ -28,9 +28,10 @@ BYZANTINE_SHARE = 0.3
 
 def parse_stack(stack: str) -> dict | None:
     """The run options of a stack name, or None if it is not one: ``hfgat``,
-    ``hfgat+shield``, ``geometric``, ``orca``, ``hfgat+fl`` (federated learning on, clean)
-    and ``hfgat+fl+ATTACK/AGG`` (an attack of agents.attacks.ATTACKS against an
-    aggregation of regional_server.AGGREGATIONS)."""
+    ``hfgat+shield``, ``geometric``, ``orca``, ``hfgat+fl`` (federated learning on, clean,
+    adaptive privacy), ``hfgat+fl+dp=MODE`` (clean, privacy ``static:EPS`` or ``off``) and
+    ``hfgat+fl+ATTACK/AGG`` (an attack of agents.attacks.ATTACKS against an aggregation of
+    regional_server.AGGREGATIONS)."""
     from agents.attacks import ATTACKS
     from fedmath.aggregate import AGGREGATIONS
 
@@ -38,6 +39,14 @@ def parse_stack(stack: str) -> dict | None:
         return {"stack": stack.split("+")[0], "fl": False, "shield": stack.endswith("+shield")}
     if stack == "hfgat+fl":
         return {"stack": "hfgat", "fl": True, "shield": False}
+    if stack.startswith("hfgat+fl+dp="):
+        from fedmath.privacy import parse_dp
+
+        try:
+            parse_dp(stack.removeprefix("hfgat+fl+dp="))
+        except ConfigError:
+            return None
+        return {"stack": "hfgat", "fl": True, "shield": False, "dp": stack.removeprefix("hfgat+fl+dp=")}
     attack, sep, agg = stack.removeprefix("hfgat+fl+").partition("/")
     if stack.startswith("hfgat+fl+") and sep and attack in ATTACKS and agg in AGGREGATIONS:
         return {"stack": "hfgat", "fl": True, "shield": False, "attack": attack, "aggregation": agg}
@@ -63,7 +72,8 @@ def parse_args(cells_text: str, stacks_text: str, check_cell) -> tuple[tuple, tu
     stacks = tuple(x for x in stacks_text.split(",") if x)
     if not cells or not stacks or any(parse_stack(x) is None for x in stacks):
         raise ConfigError(f"--cells/--stacks: expected at least one cell, and stacks from hfgat, hfgat+shield, "
-                          f"geometric, orca, hfgat+fl, hfgat+fl+ATTACK/AGG (ATTACK one of {', '.join(ATTACKS)}, "
+                          f"geometric, orca, hfgat+fl, hfgat+fl+dp=static:EPS|off, hfgat+fl+ATTACK/AGG "
+                          f"(ATTACK one of {', '.join(ATTACKS)}, "
                           f"AGG one of {', '.join(AGGREGATIONS)}) (got {cells_text!r}, {stacks_text!r})")
     return tuple(cells), stacks
 
@@ -160,6 +170,9 @@ def _targets(summary: dict, cells, stacks) -> dict:
                 # none under the trimmed mean counts as one collision's rate, 1 / n)
                 floor = max(m(f"hfgat+fl+{a}/trimmed-mean", "collision_rate"), 1.0 / n)
                 t[f"{cell}_{a}_fedavg_collisions_at_least_5x_trimmed_mean"] = m(stack, "collision_rate") >= 5 * floor
+    from .probe import privacy_targets
+
+    t.update(privacy_targets(summary, lambda s: s.get("success_rate", {}).get("mean"), "success"))
     return t
 
 
