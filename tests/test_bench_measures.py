@@ -4,6 +4,7 @@ import shutil
 import socket
 import time
 
+import numpy as np
 import pytest
 
 from hfgat.bench.harness import tcp_bytes_at_port
@@ -230,3 +231,45 @@ def test_a_process_whose_main_thread_never_polls_the_stop_event_ends_after_the_g
     finally:
         if p.poll() is None:
             p.kill()
+
+
+def test_a_mission_benchmark_stopped_with_sigterm_says_interrupted_and_writes_nothing(tmp_path):
+    """bench policy read the results of a mission that SIGTERM had stopped (KeyError 'uavs',
+    a traceback); it now stops as an interrupted command does (exit 130, one line)."""
+    import signal
+    import subprocess
+
+    from conftest import ROOT, alive, hfgat_cmd, wait_for
+
+    p = subprocess.Popen(hfgat_cmd("bench", "policy", "--cells", "swap:6", "--stacks", "geometric", "--seeds", "1,2",
+                                   "--out", str(tmp_path)), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True)
+    try:
+        kids = wait_for(lambda: (lambda k: k if len(k) >= 4 else None)(_children(p.pid)), 90, "the run's processes")
+        time.sleep(1.0)
+        kids |= _children(p.pid)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 130 and "Traceback" not in err, err
+        assert err.strip().splitlines()[-1] == "hfgat: interrupted", err
+        wait_for(lambda: not any(alive(k) for k in kids), 20, "every child gone")
+        assert not (tmp_path / "policy.json").exists()
+    finally:
+        if p.poll() is None:
+            import os
+            os.killpg(p.pid, signal.SIGKILL)
+
+
+def test_bigger_cells_get_missions_long_enough_for_their_longer_trips():
+    """A 100-UAV swap's UAVs start 255 m from their goals at 6 m/s: its file's 30 s left
+    none a way to arrive. Up to 30 UAVs a cell keeps the file's duration."""
+    from hfgat.bench.policy import cell_duration
+
+    assert cell_duration("swap", 30, 901) == 30.0 and cell_duration("crossing", 20, 901) == 40.0
+    assert cell_duration("swap", 50, 901) == 50.0
+    for scenario, cruise in (("swap", 6.0), ("crossing", 8.0)):
+        from sim_world import spec as world_spec
+
+        sc = world_spec.load(scenario, {"uavs": 100, "seed": 901}).build()
+        longest = np.linalg.norm(sc.goals - sc.starts, axis=1).max()
+        assert cell_duration(scenario, 100, 901) > longest / cruise

@@ -8,9 +8,8 @@ import sys
 from pathlib import Path
 
 from ..figures import pyplot
-from ..launcher import Launcher
 from ..run_options import RunOptions
-from .harness import save_json
+from .harness import fly, save_json
 
 
 AVOIDANCE_FAULTS = {"radio": {"base_loss": 0.10, "latency_ms": 50.0, "jitter_ms": 0.0}}
@@ -28,8 +27,8 @@ def avoidance(out_dir: str, n_urban: int = 100, seeds: tuple[int, ...] = (1, 2),
     def one(scenario, n, stack, seed, duration=None, overrides=None, tag=""):
         name = f"{scenario}-{n}-{stack}-s{seed}{tag}"
         print(f"bench avoidance: {name} ...", file=sys.stderr, flush=True)
-        res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True, str(runs_dir / name), quiet=True,
-                                  figures=False, stack=stack, overrides=overrides, fl=False)).run()
+        res = fly(RunOptions(scenario, n, duration, seed, "lockstep", True, str(runs_dir / name), quiet=True,
+                                  figures=False, stack=stack, overrides=overrides, fl=False))
         ra = res.get("risk_accuracy") or {}
         return {"scenario": scenario, "uavs": n, "stack": stack, "seed": seed, "faults": bool(overrides),
                 "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],

@@ -18,10 +18,9 @@ from fedmath.aggregate import byzantine_bound, trimmed_mean
 
 from ..errors import ConfigError
 from ..figures import pyplot
-from ..launcher import Launcher
 from ..metrics import balanced_accuracy
 from ..run_options import RunOptions
-from .harness import mean_of, save_json
+from .harness import fly, mean_of, save_json
 from .privacy import features, score
 
 
@@ -63,9 +62,9 @@ def federated(out_dir: str, n: int = 50, f: int = 15, duration: float = 40.0, se
                 raise ConfigError(f"bench federated --summarize-only: no {path} (run the benchmark first)")
             return _federated_row(tag, json.loads(path.read_text()), held)
         print(f"bench federated: {tag} ...", file=sys.stderr, flush=True)
-        res = Launcher(RunOptions(scenario, n, duration, run_seed, "lockstep", True, str(runs_dir / tag), quiet=True,
+        res = fly(RunOptions(scenario, n, duration, run_seed, "lockstep", True, str(runs_dir / tag), quiet=True,
                                   figures=False, server_lr=server_lr, fl_pos_weight=fl_pos_weight,
-                                  fl_experience=fl_experience, **kw)).run()
+                                  fl_experience=fl_experience, **kw))
         return _federated_row(tag, res, held)
 
     def tagged(base, s):

@@ -53,6 +53,18 @@ def save_json(doc: dict, out: Path, name: str) -> Path:
     return path
 
 
+def fly(opts) -> dict:
+    """One mission of a benchmark (``hfgat run`` with ``opts``, a RunOptions): its results.
+    A mission stopped by SIGINT or SIGTERM stops the benchmark (KeyboardInterrupt: the CLI
+    says "interrupted" and exits 130) rather than leave it to read results it has not."""
+    from ..launcher import Launcher
+
+    res = Launcher(opts).run()
+    if res.get("end_reason") == "interrupted":
+        raise KeyboardInterrupt
+    return res
+
+
 def write_results(doc: dict, out: Path, name: str, figure) -> dict:
     """NAME.json and NAME.png under ``out`` (with ``provenance``); the targets on the terminal."""
     doc = dict(doc)

@@ -16,10 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
-from ..launcher import Launcher
 from ..run_options import RunOptions
 from ..metrics import mission_score
-from .harness import write_results
+from .harness import fly, write_results
 
 STACKS = ("hfgat", "hfgat+shield", "geometric", "orca")
 BYZANTINE_SHARE = 0.3
@@ -51,6 +50,31 @@ def parse_stack(stack: str) -> dict | None:
     if stack.startswith("hfgat+fl+") and sep and attack in ATTACKS and agg in AGGREGATIONS:
         return {"stack": "hfgat", "fl": True, "shield": False, "attack": attack, "aggregation": agg}
     return None
+REFERENCE_UAVS = 30
+"""the swarm size whose missions last the scenario's own duration (issue 21's first cells)"""
+
+
+def cell_duration(scenario: str, n: int, seed: int) -> float:
+    """A cell's mission length, s: the scenario's own duration up to REFERENCE_UAVS UAVs;
+    beyond, stretched in proportion to the longest start-goal distance, so that a bigger
+    swarm (a wider swap circle, longer crossing lanes) has the time per metre of trip that
+    the 30-UAV cells have. (The files' fixed durations leave a 100-UAV swap's UAVs, 255 m
+    from their goals at 6 m/s, no way to arrive in its 30 s.)"""
+    from sim_world import spec as world_spec
+
+    def spec(k):
+        return world_spec.load(scenario, {"uavs": k, "seed": seed})
+
+    def longest(sp):
+        sc = sp.build()
+        return float(np.linalg.norm(sc.goals - sc.starts, axis=1).max())
+
+    own = spec(n)
+    if n <= REFERENCE_UAVS:
+        return own.duration
+    return round(own.duration * max(1.0, longest(own) / longest(spec(REFERENCE_UAVS))), 1)
+
+
 UNSEEN_SEEDS = (901, 902, 903, 904, 905)
 """seeds the shipped checkpoint's training (``hfgat train --seed 0``) never flew: its
 missions use 10 000 and up (the T-GAT layers) and 0-21 (DAgger)"""
@@ -100,9 +124,8 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
                 kw = parse_stack(stack)
                 if kw.get("attack"):
                     kw["byzantine"] = max(1, round(BYZANTINE_SHARE * n))
-                res = Launcher(RunOptions(scenario, n, duration, seed, "lockstep", True,
-                                          str(runs_dir / name.replace("/", "@")), quiet=True, figures=False,
-                                          **kw)).run()
+                res = fly(RunOptions(scenario, n, duration or cell_duration(scenario, n, seed), seed, "lockstep",
+                                     True, str(runs_dir / name.replace("/", "@")), quiet=True, figures=False, **kw))
                 byz = set((res.get("federated") or {}).get("byzantine_uavs", []))
                 honest = [u for u in res["uavs"] if u["id"] not in byz]
                 rows.append({"scenario": scenario, "uavs": n, "stack": stack, "seed": seed,
@@ -112,7 +135,7 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
                              "mean_time_to_goal_s": mission_score(res["uavs"])["mean_time_to_goal_s"],
                              "shield_interventions": (res.get("shield_interventions") or {}).get("decisions", 0),
                              "decision_p95_ms": res["decision_latency_ms"]["layers_1_and_2"]["p95"],
-                             "sim_s": res["sim_time_s"], "wall_s": res["wall_s"]})
+                             "duration_s": res["duration_s"], "sim_s": res["sim_time_s"], "wall_s": res["wall_s"]})
     summary = {}
     for scenario, n in cells:
         for stack in stacks:

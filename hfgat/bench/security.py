@@ -19,7 +19,7 @@ from ..proc import child_env, stop_processes
 from ..run_options import RunOptions
 from ..stats import percentiles
 from ..zconf import client_config, free_port, wait_port
-from .harness import ROOT, write_results
+from .harness import ROOT, fly, write_results
 
 MODES = ("tcp", "tls", "tls+acl")
 
@@ -79,11 +79,9 @@ def _messages(mode: str, dep: Path, rounds: int, burst: int, size: int) -> dict:
 
 
 def _mission(secure: bool, tmp: Path, i: int, uavs: int, duration: float) -> dict:
-    from ..launcher import Launcher
-
     out = tmp / f"mission-{'secure' if secure else 'open'}-{i}"
-    res = Launcher(RunOptions("crossing", uavs, duration, 1, "lockstep", True, str(out), quiet=True, figures=False,
-                              secure=secure)).run()
+    res = fly(RunOptions("crossing", uavs, duration, 1, "lockstep", True, str(out), quiet=True, figures=False,
+                              secure=secure))
     lat = res["decision_latency_ms"]
     return {"secure": secure, "uav_cpu_ms_per_decision": res.get("uav_cpu_ms_per_decision"),
             "agent_compute_ms": lat["agent_compute"], "end_to_end_ms": lat["end_to_end"],

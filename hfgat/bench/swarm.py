@@ -22,18 +22,17 @@ from sim_world import spec as world_spec
 from sim_world.world import World
 
 from ..figures import pyplot
-from ..launcher import Launcher
 from ..proc import child_env
 from ..run_options import RunOptions
 from ..stats import percentiles
 from ..zconf import client_config
-from .harness import save_json, write_results
+from .harness import fly, save_json, write_results
 
 
 def _run(tmp: Path, scenario: str, n: int, duration: float, clock: str, seed: int = 1, stack: str = "hfgat") -> dict:
     out = tmp / f"{scenario}-{n}-{clock}-{stack}"
-    res = Launcher(RunOptions(scenario, n, duration, seed, clock, True, str(out), quiet=True, figures=False,
-                              stack=stack)).run()
+    res = fly(RunOptions(scenario, n, duration, seed, clock, True, str(out), quiet=True, figures=False,
+                              stack=stack))
     return {
         "uavs": n,
         "clock": clock,
