@@ -26,7 +26,7 @@ import torch
 from .controller import ControllerParams, candidates, choose_velocity, goal_velocity
 from .features import TrackTable, own_features
 from .policy import W_SEP, FastHead, candidate_features, pair_geometry
-from .tgat import HFGATModel
+from .tgat import FastBlock, HFGATModel
 
 LOCAL_RADIUS = 100.0
 TAU_CRITICAL = 0.8
@@ -92,7 +92,7 @@ class Decision:
 class HierarchicalPolicy:
     def __init__(self, model: HFGATModel, n_uavs: int, ctrl: ControllerParams, boxes: np.ndarray,
                  tau_critical: float = TAU_CRITICAL, dense_all: bool = False, align_gain: float = 0.15,
-                 w_sep: float | None = None) -> None:
+                 w_sep: float | None = None, fast_blocks: bool = True) -> None:
         self.model = model
         self.k = k_regional(n_uavs)
         self.ctrl = ctrl
@@ -103,6 +103,10 @@ class HierarchicalPolicy:
         self.fast = (FastHead(model.policy, W_SEP if w_sep is None else w_sep)
                      if model.policy is not None and not dense_all else None)
         """the policy head's numpy forward: with it, the networks choose the velocity"""
+        self.blocks = ({id(b): FastBlock(b) for b in (model.local, model.regional)}
+                       if self.fast is not None and fast_blocks else {})
+        """layers 1 and 2 in numpy for the decision (``fast_blocks``; a test bounds their
+        difference from torch's); training keeps torch's, so that it reproduces by seed"""
 
     def _infer(self, block, tracks: TrackTable, ids: np.ndarray, own: np.ndarray):
         feats = torch.from_numpy(tracks.features(ids))[None]
@@ -112,6 +116,12 @@ class HierarchicalPolicy:
         return torch.sigmoid(logit)[0].numpy(), alpha[0].numpy(), feats[0].numpy()
 
     def _embed(self, block, tracks: TrackTable, ids: np.ndarray, own: np.ndarray):
+        fast = self.blocks.get(id(block))
+        if fast is not None:
+            feats = tracks.features(ids)
+            h_j, h_i, _, ctx = fast.embed(feats, own)
+            risk = 1.0 / (1.0 + np.exp(-fast.risk_logits(h_j, h_i, ctx))) if len(ids) else np.zeros(0, np.float32)
+            return h_j, h_i, ctx, risk, feats
         feats = torch.from_numpy(tracks.features(ids))[None]
         with torch.inference_mode():
             h_j, h_i, _, ctx = block.embed(feats, torch.from_numpy(own)[None], torch.ones(1, len(ids), dtype=torch.bool))

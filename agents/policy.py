@@ -108,7 +108,7 @@ def candidate_features(pos: np.ndarray, cand: np.ndarray, v_pref: np.ndarray, ve
             t_obs = ray_box_time(pos, cand, near[:, :3], near[:, 3:], ctrl.obstacle_margin).min(axis=1)
     obstacle = np.maximum(0.0, 1.0 - obstacle_clearance(paths, near) / OBSTACLE_MARGIN_M) ** 2
     above = pos[2] - ctrl.ground_margin
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):      # 0 / 0 on the ground: not chosen by where
         t_ground = np.where(cand[:, 2] < 0, np.maximum(above, 0.0) / -cand[:, 2], np.inf)
     return np.column_stack([cf, dv, np.linalg.norm(dv, axis=1), np.linalg.norm(cand, axis=1) / vm,
                             np.minimum(t_obs, HORIZON_S) / HORIZON_S,

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -127,3 +128,56 @@ class HFGATModel(nn.Module):
         m.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ck["state"].items()})
         m.eval()
         return m, ck.get("meta", {})
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+class FastBlock:
+    """``TGATBlock.embed`` and ``risk_logits`` in numpy for one UAV's decision (B = 1, every
+    neighbour real): the same float32 arithmetic without torch's per-module and per-call
+    overhead, which was half of a decision's CPU time (docs/design-policy.md). The arrays
+    are views of the torch weights, so a federated update made in place shows here."""
+
+    def __init__(self, block: TGATBlock) -> None:
+        def w(m):
+            return m.weight.detach().numpy()
+
+        gru = block.temporal
+        self.h = block.cfg.hidden
+        self.w_ih, self.w_hh = gru.weight_ih_l0.detach().numpy().T, gru.weight_hh_l0.detach().numpy().T
+        self.b_ih, self.b_hh = gru.bias_ih_l0.detach().numpy(), gru.bias_hh_l0.detach().numpy()
+        self.own1, self.own1_b = w(block.own[0]).T, block.own[0].bias.detach().numpy()
+        self.own2, self.own2_b = w(block.own[2]).T, block.own[2].bias.detach().numpy()
+        self.wq, self.wk, self.wv = w(block.W_q).T, w(block.W_k).T, w(block.W_v).T
+        self.scale = np.float32(1.0 / math.sqrt(block.cfg.d_k))
+        head1 = w(block.head[0]).T                                      # (3h, h): rows for [h_j, context, h_i]
+        self.head_j, self.head_c, self.head_i = head1[:self.h], head1[self.h:2 * self.h], head1[2 * self.h:]
+        self.head1_b = block.head[0].bias.detach().numpy()
+        self.head2, self.head2_b = w(block.head[2]).T, block.head[2].bias.detach().numpy()
+
+    def embed(self, feats: np.ndarray, own: np.ndarray):
+        """feats (N, T, F), own (N_OWN,) -> h_j (N, h), h_i (h,), alpha (N,), context (h,)."""
+        h_i = np.maximum(own @ self.own1 + self.own1_b, 0.0) @ self.own2 + self.own2_b
+        n, H = len(feats), self.h
+        if n == 0:
+            z = np.zeros(0, np.float32)
+            return np.zeros((0, H), np.float32), h_i, z, np.zeros(H, np.float32)
+        gi = np.swapaxes(feats @ self.w_ih + self.b_ih, 0, 1)           # (T, N, 3h): r, z, n gates
+        h = np.zeros((n, H), np.float32)
+        for g in gi:
+            gh = h @ self.w_hh + self.b_hh
+            ru = _sigmoid(g[:, :2 * H] + gh[:, :2 * H])                 # the reset and update gates at once
+            c = np.tanh(g[:, 2 * H:] + ru[:, :H] * gh[:, 2 * H:])
+            u = ru[:, H:]
+            h = (1.0 - u) * c + u * h
+        logits = (h @ self.wk) @ (h_i @ self.wq) * self.scale
+        e = np.exp(logits - logits.max())
+        alpha = e / e.sum()
+        return h, h_i, alpha, alpha @ (h @ self.wv)
+
+    def risk_logits(self, h_j: np.ndarray, h_i: np.ndarray, context: np.ndarray) -> np.ndarray:
+        """(N,) the risk head's logits on ``embed``'s output."""
+        x = np.maximum(h_j @ self.head_j + (context @ self.head_c + h_i @ self.head_i + self.head1_b), 0.0)
+        return (x @ self.head2 + self.head2_b)[:, 0]

@@ -72,7 +72,7 @@ def rollout(scenario: str, n: int, duration: float, params: dict, seed: int, mod
     boxes = np.asarray(w.sc.boxes, dtype=float).reshape(-1, 6)
     agents = [Agent(AgentConfig(run="imitate", uav=i, connect=(), seed=seed, boxes=tuple(map(tuple, boxes)),
                                 controller=ctrl, stack="geometric", n_uavs=n)) for i in range(n)]
-    pol = HierarchicalPolicy(model, n, ctrl, boxes, w_sep=ROLLOUT_W_SEP)
+    pol = HierarchicalPolicy(model, n, ctrl, boxes, w_sep=ROLLOUT_W_SEP, fast_blocks=False)
     samples: list[Sample] = []
     threads = torch.get_num_threads()
     torch.set_num_threads(1)            # one small decision at a time: more threads only contend

@@ -204,3 +204,68 @@ def test_average_ranks_match_scipys_rankdata_with_ties():
         np.testing.assert_allclose(average_ranks(x), rankdata(x))
     x = rng.random(500)
     np.testing.assert_allclose(average_ranks(x), rankdata(x))
+
+
+@pytest.mark.parametrize("which", ["random", "shipped"])
+def test_the_numpy_layers_match_torch_within_1e_4(which):
+    """The decision's numpy T-GAT (``FastBlock``) against torch's, on random inputs of every
+    neighbour count the decision sees, for a random model and the shipped checkpoint."""
+    from agents.tgat import FastBlock
+
+    torch.manual_seed(3)
+    model = HFGATModel.load(DEFAULT_CHECKPOINT)[0] if which == "shipped" else HFGATModel(TGATConfig(), TGATConfig())
+    rng = np.random.default_rng(4)
+    for block in (model.local, model.regional):
+        fast = FastBlock(block)
+        for n in list(range(0, 17)) * 3:
+            feats = (rng.normal(size=(n, 8, N_FEATURES)) * rng.choice([0.1, 1.0, 3.0])).astype(np.float32)
+            own = rng.normal(size=N_OWN).astype(np.float32)
+            with torch.inference_mode():
+                want = block.embed(torch.from_numpy(feats)[None], torch.from_numpy(own)[None],
+                                   torch.ones(1, n, dtype=torch.bool))
+                logit = block.risk_logits(*want[:2], want[3])[0].numpy()
+            got = fast.embed(feats, own)
+            for g, w in zip(got, want):
+                assert g.dtype == np.float32 and g.shape == w[0].shape
+                np.testing.assert_allclose(g, w[0].numpy(), atol=1e-4, rtol=1e-4)
+            if n:
+                np.testing.assert_allclose(fast.risk_logits(got[0], got[1], got[3]), logit, atol=1e-4, rtol=1e-4)
+
+
+def test_the_numpy_layers_follow_a_federated_update_made_in_place():
+    from agents.tgat import FastBlock
+
+    model = HFGATModel.load(DEFAULT_CHECKPOINT)[0]
+    fast = FastBlock(model.local)
+    feats, own = np.ones((3, 8, N_FEATURES), np.float32) * 0.1, np.ones(N_OWN, np.float32) * 0.2
+    before = fast.risk_logits(*fast.embed(feats, own)[:2], fast.embed(feats, own)[3])
+    with torch.no_grad():
+        model.local.head[-1].bias.add_(1.5)              # as FederatedClient.set_params does
+    after = fast.risk_logits(*fast.embed(feats, own)[:2], fast.embed(feats, own)[3])
+    np.testing.assert_allclose(after - before, 1.5, atol=1e-5)
+
+
+def test_a_decision_with_the_numpy_layers_flies_the_command_torchs_would():
+    """The policy's decisions with both implementations, on crowded random neighbourhoods:
+    the same command, and risks within 1e-5."""
+    model = HFGATModel.load(DEFAULT_CHECKPOINT)[0]
+    ctrl = ControllerParams(planar=True)
+    fast = HierarchicalPolicy(model, 30, ctrl, np.zeros((0, 6)))
+    ref = HierarchicalPolicy(model, 30, ctrl, np.zeros((0, 6)), fast_blocks=False)
+    assert fast.blocks and not ref.blocks
+    rng = np.random.default_rng(5)
+    reflexive = 0
+    for _ in range(40):
+        n = int(rng.integers(1, 20))
+        tracks, vel = TrackTable(), np.array([5.0, 0.0, 0.0])
+        p0, v = rng.normal(0, 12, (n, 3)), rng.normal(0, 4, (n, 3))
+        p0[:, 2] = v[:, 2] = 0.0
+        for k in range(8):
+            t = 0.1 * k
+            tracks.update(t, vel * t, vel, {j: Sample(t, p0[j] + v[j] * t, v[j], 0) for j in range(n)}, {})
+        a, b = (pol.decide(0.7, vel * 0.7, vel, np.array([100.0, 0.0, 0.0]), tracks) for pol in (fast, ref))
+        np.testing.assert_array_equal(a.vcmd, b.vcmd)
+        np.testing.assert_allclose(a.local_risk, b.local_risk, atol=1e-5)
+        assert a.reflexive == b.reflexive
+        reflexive += a.reflexive
+    assert 0 < reflexive < 40                  # both branches of Algorithm 2 were taken
