@@ -18,7 +18,7 @@ from conftest import ROOT
 
 CORE = {"errors", "wire", "keys", "config", "identity", "ed25519", "proc", "stats", "control", "guard", "zconf", "regions",
         "progress", "decisions", "metrics", "membership", "fields", "records", "dht_wire", "ledger_wire", "pki", "acl", "report"}
-ROOF = {"cli", "__main__", "launcher", "run_options", "results", "options", "training", "bench", "figures", "netfault",
+ROOF = {"cli", "cli_bench", "__main__", "launcher", "run_options", "results", "options", "training", "bench", "figures", "netfault",
         "roles", "enroll", "collect", "expert", "imitation"}
 PACKAGES = ("hfgat", "fedmath", "compliance", "agents", "sim_world", "regional_server", "ledger")
 

@@ -269,3 +269,14 @@ def test_a_decision_with_the_numpy_layers_flies_the_command_torchs_would():
         assert a.reflexive == b.reflexive
         reflexive += a.reflexive
     assert 0 < reflexive < 40                  # both branches of Algorithm 2 were taken
+
+
+def test_bench_decision_flies_one_mission_both_ways_and_writes_its_figures(tmp_path):
+    from hfgat.bench.decision import decision
+
+    doc = decision(str(tmp_path), cells=(("swap", 6),), seed=3)
+    row = doc["rows"][0]
+    assert row["identical_trajectories"] and row["max_position_difference_m"] == 0.0
+    assert row["numpy"]["cpu_ms_per_decision"]["n"] == row["torch"]["cpu_ms_per_decision"]["n"] > 0
+    assert row["numpy"]["collision_rate"] == row["torch"]["collision_rate"]
+    assert (tmp_path / "decision.json").is_file() and (tmp_path / "decision.png").stat().st_size > 1000

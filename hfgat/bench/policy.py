@@ -9,7 +9,6 @@ with 30 % of the UAVs Byzantine running ATTACK against the aggregation AGG."""
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..run_options import RunOptions
 from ..metrics import mission_score
+from ..stats import mean_se
 from .harness import fly, write_results
 
 STACKS = ("hfgat", "hfgat+shield", "geometric", "orca")
@@ -100,14 +100,6 @@ def parse_args(cells_text: str, stacks_text: str, check_cell) -> tuple[tuple, tu
                           f"(ATTACK one of {', '.join(ATTACKS)}, "
                           f"AGG one of {', '.join(AGGREGATIONS)}) (got {cells_text!r}, {stacks_text!r})")
     return tuple(cells), stacks
-
-
-def mean_se(values) -> dict:
-    v = np.asarray([x for x in values if x is not None], dtype=float)
-    if not len(v):
-        return {"mean": None, "se": None, "n": 0}
-    se = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else None
-    return {"mean": round(float(v.mean()), 4), "se": None if se is None else round(se, 4), "n": int(len(v))}
 
 
 def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, seeds=UNSEEN_SEEDS,

@@ -158,7 +158,7 @@ def probe_runs(out_dir, heldout=HELDOUT) -> dict | None:
     under ``policy-runs/`` (its regions' final federated parts) and of the shipped model,
     with per-stack means; None if no run there learned."""
     from .harness import save_json
-    from .policy import mean_se
+    from ..stats import mean_se
 
     out = Path(out_dir)
     rows = []
