@@ -3,8 +3,11 @@ ORCA (issue 21), as real multi-process runs in lockstep: per cell (scenario, swa
 stack) the mean and standard error over seeds training never saw, of the collision rate,
 the success rate and the mean time to goal. HF-GAT flies with the shield off (the model
 alone) and, optionally, on. Without federated learning HF-GAT flies the shipped model as
-trained; ``hfgat+fl`` runs Algorithm 1 during the mission, and ``hfgat+fl+ATTACK/AGG``
-with 30 % of the UAVs Byzantine running ATTACK against the aggregation AGG."""
+trained; ``hfgat+fl`` runs Algorithm 1 during the mission, ``hfgat+fl+dp=MODE`` with
+another privacy mode, and ``hfgat+fl+ATTACK/AGG`` with 30 % of the UAVs Byzantine running
+ATTACK against the aggregation AGG. Missions above 30 UAVs are stretched with their
+longer trips (``cell_duration``); after federated stacks ``hfgat bench probe`` reads what
+learning left in each run's model."""
 
 from __future__ import annotations
 
