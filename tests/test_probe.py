@@ -38,8 +38,14 @@ def test_probe_runs_reads_each_federated_runs_final_part(tmp_path):
             "attack": attack, "aggregation": "fedavg", "dp": dp, "regions": [{"region": 0, "model_version": 3,
                                                                                "theta": theta.tolist()}]}}))
     (tmp_path / "policy-runs" / "d-s1").mkdir()          # a run without results is skipped
+    for name, text in (("e-s1", "[1, 2]"), ("f-s1", '{"federated": {"regions": [7, {"theta": "x"}]}}')):
+        (tmp_path / "policy-runs" / name).mkdir()          # results of another shape: skipped or an error row
+        (tmp_path / "policy-runs" / name / "results.json").write_text(text)
     doc = probe_runs(tmp_path, heldout=("swap", 8, 6.0, 950))
-    assert sorted(doc["summary"]) == ["swap-30-hfgat+fl", "swap-30-hfgat+fl+alie/fedavg", "swap-30-hfgat+fl+dp=static:0.1"]
+    assert sorted(doc["summary"]) == ["None-None-hfgat+fl", "swap-30-hfgat+fl", "swap-30-hfgat+fl+alie/fedavg",
+                                      "swap-30-hfgat+fl+dp=static:0.1"]
+    bad = [r for r in doc["rows"] if r["run"] == "f-s1"][0]
+    assert "not a list of numbers" in bad["probe"]["error"] and "error" in bad["heldout"]
     assert doc["summary"]["swap-30-hfgat+fl+alie/fedavg"]["abeam"]["danger_least"] > 0.99
     assert json.loads((tmp_path / "probe.json").read_text())["rows"][0]["model_version"] == 3
     assert doc["summary"]["swap-30-hfgat+fl"]["heldout"]["balanced_accuracy"]["mean"] == 0.5       # danger 1 everywhere

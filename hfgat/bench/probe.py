@@ -59,6 +59,7 @@ class Prober:
         self.model, _ = HFGATModel.load(path)
         sha = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
         self.heldout = heldout
+        self._held = None
         self.cache = None if cache_dir is None else Path(cache_dir) / f"probe-heldout-{sha}-{'-'.join(map(str, heldout))}.npz"
         head = self.model.policy.danger[-1]
         self.shipped = np.concatenate([head.weight.detach().numpy().ravel(), head.bias.detach().numpy()])
@@ -77,10 +78,10 @@ class Prober:
     def _heldout(self) -> tuple[np.ndarray, np.ndarray]:
         """(hidden (P, HIDDEN) float32, dangerous (P,) bool) of the held-out pairs, built once
         (and kept in ``cache``, a file named by the checkpoint's hash, when one is given)."""
-        if getattr(self, "_held", None) is None and self.cache is not None and self.cache.is_file():
+        if self._held is None and self.cache is not None and self.cache.is_file():
             with np.load(self.cache) as f:
                 self._held = (f["z"], f["y"])
-        if getattr(self, "_held", None) is None:
+        if self._held is None:
             from ..imitation import rollout
             from agents.policy import HIDDEN, pair_geometry
 
@@ -109,10 +110,11 @@ class Prober:
         as a test of "within NEAR_M"."""
         from ..metrics import auc, balanced_accuracy
 
+        th = self._theta(theta)
+        if isinstance(th, str):
+            return {"error": th}
         z, y = self._heldout()
-        th = self.shipped if theta is None else np.asarray(theta, dtype=np.float64)
-        if th.shape != self.shipped.shape or not np.isfinite(th).all():
-            return {"error": f"theta of shape {th.shape}, expected {self.shipped.shape} finite values"}
+        th = th.astype(np.float64)
         logit = z.astype(np.float64) @ th[:-1] + th[-1]
         pred = logit > np.log(LEVEL / (1.0 - LEVEL))            # the danger above its value at NEAR_M
         tp, fp = int((pred & y).sum()), int((pred & ~y).sum())
@@ -121,15 +123,28 @@ class Prober:
         return {"auc": None if a is None else round(a, 4), "balanced_accuracy": None if ba is None else round(ba, 4),
                 "pairs": int(len(y)), "dangerous": int(y.sum())}
 
+    def _theta(self, theta) -> np.ndarray | str:
+        """``theta`` as float32 values of the federated part's shape (None: the shipped
+        part), or what is wrong with it (a run's results are read back from files)."""
+        if theta is None:
+            return self.shipped
+        try:
+            th = np.asarray(theta, dtype=np.float32)
+        except (TypeError, ValueError):
+            return f"theta is not a list of numbers, expected {self.shipped.size}"
+        if th.shape != self.shipped.shape or not np.isfinite(th).all():
+            return f"theta of shape {th.shape}, expected {self.shipped.shape} finite values"
+        return th
+
     def probe(self, theta=None) -> dict:
         """Per encounter: danger of flying straight on, the least danger, the command's speed
         and sideways component; ``theta`` None: the shipped federated part."""
         import torch
 
         head = self.model.policy.danger[-1]
-        th = self.shipped if theta is None else np.asarray(theta, dtype=np.float32)
-        if th.shape != self.shipped.shape or not np.isfinite(th).all():
-            return {"error": f"theta of shape {th.shape}, expected {self.shipped.shape} finite values"}
+        th = self._theta(theta)
+        if isinstance(th, str):
+            return {"error": th}
         with torch.no_grad():
             head.weight.copy_(torch.from_numpy(np.array(th[:-1], dtype=np.float32)).reshape(head.weight.shape))
             head.bias.copy_(torch.from_numpy(np.array(th[-1:], dtype=np.float32)))
@@ -168,9 +183,10 @@ def probe_runs(out_dir, heldout=HELDOUT) -> dict | None:
             res = json.loads(res_path.read_text())
         except (OSError, ValueError):
             continue
-        fed = res.get("federated") or {}
-        for region in fed.get("regions") or []:
-            if region.get("theta") is None:
+        fed = res.get("federated") if isinstance(res, dict) else None
+        regions = fed.get("regions") if isinstance(fed, dict) else None
+        for region in regions if isinstance(regions, list) else []:
+            if not isinstance(region, dict) or region.get("theta") is None:
                 continue
             prober = prober or Prober(cache_dir=out / "policy-runs", heldout=heldout)
             rows.append({"run": res_path.parent.name, "cell": f"{res.get('scenario')}-{res.get('n_uavs')}",
