@@ -79,61 +79,97 @@ class TrackTable:
     (rows [t_sample, pos, vel, source]); the UAV's own state per tick beside them. Every
     track gets a row every tick (the last known state is carried while it is younger
     than ``max_age``), so row k from the end of a track lines up with row k from the end
-    of the own history."""
+    of the own history.
+
+    The rows live in one ring buffer, (slots, window, 8), whose write column every track
+    shares: a tick's update and the window of any set of neighbours are a few array
+    operations, not a Python loop over per-neighbour queues."""
 
     window: int = 8
     max_age: float = 2.0
-    tracks: dict[int, deque] = field(default_factory=dict)
-    own: deque = field(default_factory=deque)
+
+    def __post_init__(self) -> None:
+        T = self.window
+        self._slot: dict[int, int] = {}
+        """neighbour id -> its row of the buffer, in the order the tracks began"""
+        self._free: list[int] = []
+        self._rows = np.zeros((0, T, 8))
+        self._len = np.zeros(0, dtype=np.int64)
+        """rows each slot's track has, at most ``window``"""
+        self._own = np.zeros((T, 7))
+        self._own_len = 0
+        self._col = -1
+        """the column written last (tick count modulo ``window``)"""
+
+    def __len__(self) -> int:
+        return len(self._slot)
+
+    def _alloc(self) -> int:
+        if not self._free:
+            n = len(self._rows)
+            m = max(16, 2 * n)
+            self._rows = np.concatenate([self._rows, np.zeros((m - n, self.window, 8))])
+            self._len = np.concatenate([self._len, np.zeros(m - n, dtype=np.int64)])
+            self._free = list(range(m - 1, n - 1, -1))
+        s = self._free.pop()
+        self._len[s] = 0
+        return s
 
     def update(self, t: float, own_p: np.ndarray, own_v: np.ndarray, sensed: dict[int, Sample], radio: dict[int, Sample]) -> None:
         """Record this tick. A sensor detection wins over a radio report of the same id;
         a radio report carries its own timestamp (its age grows with latency)."""
-        self.own.append(np.array([t, *own_p, *own_v]))
-        while len(self.own) > self.window:
-            self.own.popleft()
+        T = self.window
+        prev, col = self._col, (self._col + 1) % T
+        self._col = col
+        self._own[col] = np.array([t, *own_p, *own_v])
+        self._own_len = min(self._own_len + 1, T)
         latest = dict(radio)
         latest.update(sensed)
-        for j, s in latest.items():
-            q = self.tracks.get(j)
-            if q is None:
-                q = self.tracks[j] = deque(maxlen=self.window)
-            q.append(np.array([s.t, *s.pos, *s.vel, s.source], dtype=float))
-        for j in [j for j in self.tracks if j not in latest]:
-            q = self.tracks[j]
-            if t - q[-1][0] > self.max_age:
-                del self.tracks[j]
-            else:
-                q.append(q[-1])
+        if latest:
+            for j in latest:
+                if j not in self._slot:
+                    self._slot[j] = self._alloc()
+            got = np.array([self._slot[j] for j in latest])
+            self._rows[got, col] = np.array([[s.t, *s.pos, *s.vel, s.source] for s in latest.values()], dtype=float)
+            self._len[got] = np.minimum(self._len[got] + 1, T)
+        others = [j for j in self._slot if j not in latest]
+        if others:
+            so = np.array([self._slot[j] for j in others])
+            stale = t - self._rows[so, prev, 0] > self.max_age
+            for j, s in zip(np.asarray(others)[stale].tolist(), so[stale].tolist()):
+                del self._slot[j]
+                self._free.append(s)
+            keep = so[~stale]
+            self._rows[keep, col] = self._rows[keep, prev]
+            self._len[keep] = np.minimum(self._len[keep] + 1, T)
 
     def current(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """ids (k,), positions extrapolated to t (k, 3), velocities (k, 3), sources (k,)."""
-        ids = np.fromiter(self.tracks.keys(), dtype=np.int64, count=len(self.tracks))
-        if not len(ids):
+        k = len(self._slot)
+        ids = np.fromiter(self._slot.keys(), dtype=np.int64, count=k)
+        if not k:
             z = np.zeros((0, 3))
             return ids, z, z, np.zeros(0)
-        last = np.array([self.tracks[j][-1] for j in ids.tolist()])
+        last = self._rows[np.fromiter(self._slot.values(), dtype=np.int64, count=k), self._col]
         pos = last[:, 1:4] + last[:, 4:7] * (t - last[:, 0:1])
         return ids, pos, last[:, 4:7], last[:, 7]
 
     def features(self, ids: np.ndarray) -> np.ndarray:
         """(len(ids), window, N_FEATURES) for the given neighbour ids, newest tick last;
-        ticks before a track began are zero (presence flag 0). One vectorized pass."""
+        ticks before a track began are zero (presence flag 0)."""
         T = self.window
         n = len(ids)
         if n == 0:
             return np.zeros((0, T, N_FEATURES), dtype=np.float32)
-        own = np.zeros((T, 7))
-        o = np.asarray(self.own)
-        own[T - len(o):] = o
-        rows = np.zeros((n, T, 8))
-        present = np.zeros((n, T), dtype=bool)
-        for r, j in enumerate(ids.tolist()):
-            q = self.tracks.get(j)
-            if q:
-                L = min(len(q), len(o))
-                rows[r, T - L:] = np.asarray(q)[-L:]
-                present[r, T - L:] = True
+        order = (np.arange(1, T + 1) + self._col) % T                 # the columns, oldest first
+        own = self._own[order]
+        own[:T - self._own_len] = 0.0
+        sl = np.array([self._slot.get(j, -1) for j in ids.tolist()])
+        known = sl >= 0
+        rows = self._rows[np.where(known, sl, 0)][:, order]
+        span = np.where(known, np.minimum(self._len[np.where(known, sl, 0)], self._own_len), 0)
+        present = np.arange(T)[None, :] >= (T - span)[:, None]
+        rows[~present] = 0.0
         age = own[None, :, 0] - rows[:, :, 0]
         p = rows[:, :, 1:4] + rows[:, :, 4:7] * age[..., None]
         out = pair_features(own[None, :, 1:4], own[None, :, 4:7], p, rows[:, :, 4:7], age, rows[:, :, 7])

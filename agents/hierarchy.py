@@ -25,7 +25,8 @@ import torch
 
 from .controller import ControllerParams, candidates, choose_velocity, goal_velocity
 from .features import TrackTable, own_features
-from .policy import W_SEP, FastHead, candidate_features, pair_geometry
+from .policy import TIMES, W_SEP, FastHead, candidate_features, pair_geometry
+from .shield import lag_offsets
 from .tgat import FastBlock, HFGATModel
 
 LOCAL_RADIUS = 100.0
@@ -144,10 +145,12 @@ class HierarchicalPolicy:
         risk_local = float(risk.max()) if len(risk) else 0.0
         v_pref = goal_velocity(pos, goal, self.boxes, self.ctrl)
         cand = candidates(v_pref, vel, self.ctrl)
+        off = lag_offsets(cand - vel, TIMES)[0]             # the UAV's lag under each candidate, for both uses
         x = {"ids": ids, "dist": dist, "local": local, "own": own, "h_j": h_j, "h_i": h_i, "risk": risk,
              "feats": feats, "risk_local": risk_local, "reflexive": risk_local > self.tau, "cand": cand,
-             "cfeat": candidate_features(pos, cand, v_pref, vel, self.boxes, self.ctrl),
-             "rel_p": npos[local] - pos, "nvel": nvel[local], "geom": pair_geometry(npos[local] - pos, vel, cand, nvel[local]),
+             "cfeat": candidate_features(pos, cand, v_pref, vel, self.boxes, self.ctrl, offsets=off),
+             "rel_p": npos[local] - pos, "nvel": nvel[local],
+             "geom": pair_geometry(npos[local] - pos, vel, cand, nvel[local], offsets=off),
              "ctx": ctx, "regional": np.zeros(0, dtype=int), "conflict": np.zeros(0, dtype=np.float32),
              "l1_ms": (time.thread_time() - c0) * 1e3}
         if not x["reflexive"]:

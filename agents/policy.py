@@ -58,7 +58,8 @@ def separation_penalty(d):
     return np.maximum(0.0, 1.0 - d / DANGER_SEP_M) ** 2
 
 
-def pair_geometry(rel_p: np.ndarray, vel: np.ndarray, cand: np.ndarray, nvel: np.ndarray) -> np.ndarray:
+def pair_geometry(rel_p: np.ndarray, vel: np.ndarray, cand: np.ndarray, nvel: np.ndarray,
+                  offsets: np.ndarray | None = None) -> np.ndarray:
     """(..., M, N, N_GEOM) float32 from rel_p, nvel (..., N, 3) (neighbours relative to
     the UAV, their velocities), vel (..., 3) (the UAV's) and cand (..., M, 3): the closest
     distance and its time over the horizon (the UAV through the limited lag, the neighbour at
@@ -67,10 +68,13 @@ def pair_geometry(rel_p: np.ndarray, vel: np.ndarray, cand: np.ndarray, nvel: np
 
     The squared distance |a - b|^2 of the neighbour's drift a (N per instant) and the
     UAV's offset b (M per instant) is |a|^2 - 2 a.b + |b|^2, one matrix product per
-    instant, rather than an (M, N, S, 3) difference (a third of the time)."""
+    instant, rather than an (M, N, S, 3) difference (a third of the time). ``offsets``:
+    ``lag_offsets(cand - vel, TIMES)[0]`` when the caller has them."""
     t = TIMES
     drift = rel_p[..., None, :, :] + (nvel - vel[..., None, :])[..., None, :, :] * t[:, None, None]   # (..., S, N, 3)
-    off = np.swapaxes(lag_offsets(cand - vel[..., None, :], t)[0], -2, -3)                       # (..., S, M, 3)
+    if offsets is None:
+        offsets = lag_offsets(cand - vel[..., None, :], t)[0]
+    off = np.swapaxes(offsets, -2, -3)                                                          # (..., S, M, 3)
     d2 = ((drift * drift).sum(-1)[..., None, :] + (off * off).sum(-1)[..., :, None]
           - 2.0 * (off @ np.swapaxes(drift, -1, -2)))                                              # (..., S, M, N)
     np.maximum(d2, 0.0, out=d2)
@@ -85,11 +89,12 @@ def pair_geometry(rel_p: np.ndarray, vel: np.ndarray, cand: np.ndarray, nvel: np
 
 
 def candidate_features(pos: np.ndarray, cand: np.ndarray, v_pref: np.ndarray, vel: np.ndarray, boxes: np.ndarray,
-                       ctrl: ControllerParams) -> np.ndarray:
+                       ctrl: ControllerParams, offsets: np.ndarray | None = None) -> np.ndarray:
     """(M, N_CAND) float32: the candidate and its deviation from the preferred velocity in
     the UAV's heading frame, the deviation's size, the speed, the times (over the
     horizon) to the nearest building and to the ground under it, and the obstacle
-    penalty of the path through the limited lag (relu(1 - clearance / margin)^2)."""
+    penalty of the path through the limited lag (relu(1 - clearance / margin)^2).
+    ``offsets``: as for ``pair_geometry``."""
     h = v_pref if v_pref[0] ** 2 + v_pref[1] ** 2 > 1e-12 else vel
     yaw = np.arctan2(h[1], h[0])
     c, s = np.cos(yaw), np.sin(yaw)
@@ -98,7 +103,7 @@ def candidate_features(pos: np.ndarray, cand: np.ndarray, v_pref: np.ndarray, ve
     cf = cand @ rot.T / vm
     dv = (cand - v_pref) @ rot.T / vm
     t_obs = np.full(len(cand), np.inf)
-    paths = limited_paths(pos, vel, cand, TIMES)[0]
+    paths = limited_paths(pos, vel, cand, TIMES, offsets=offsets)[0]
     near = np.zeros((0, 6))
     if len(boxes):
         b = np.asarray(boxes).reshape(-1, 6)

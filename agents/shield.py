@@ -106,14 +106,22 @@ def lag_offsets(gap: np.ndarray, t: np.ndarray, air: Airframe = AIRFRAME,
 
 
 def limited_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndarray,
-                  air: Airframe = AIRFRAME, velocity: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+                  air: Airframe = AIRFRAME, velocity: bool = False,
+                  offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """(positions, velocities), (m, s, 3) each, at times ``t`` (s,) from ``pos``/``vel``
     ((3,) or (m, 3)) under each command of ``cmds`` (m, 3), capped at the airframe's
-    speed (``lag_offsets``; the velocities only when asked for)."""
+    speed (``lag_offsets``; the velocities only when asked for). ``offsets``: the
+    caller's ``lag_offsets(cmds - vel, t)`` position offsets, used when no command is
+    capped (the decision computes them once for the pair geometry and the obstacles)."""
     norm = np.linalg.norm(cmds, axis=1, keepdims=True)
-    cmds = cmds * np.minimum(1.0, air.v_max / np.maximum(norm, 1e-12))
+    cap = np.minimum(1.0, air.v_max / np.maximum(norm, 1e-12))
+    uncapped = bool(np.all(cap == 1.0))
+    cmds = cmds * cap
     vel = np.broadcast_to(vel, cmds.shape)
-    dp, dv = lag_offsets(cmds - vel, t, air, velocity)
+    if offsets is not None and uncapped and not velocity:
+        dp, dv = offsets, None
+    else:
+        dp, dv = lag_offsets(cmds - vel, t, air, velocity)
     return np.asarray(pos)[..., None, :] + vel[:, None, :] * t[None, :, None] + dp, None if dv is None else vel[:, None, :] + dv
 
 

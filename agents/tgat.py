@@ -165,13 +165,14 @@ class FastBlock:
             z = np.zeros(0, np.float32)
             return np.zeros((0, H), np.float32), h_i, z, np.zeros(H, np.float32)
         gi = np.swapaxes(feats @ self.w_ih + self.b_ih, 0, 1)           # (T, N, 3h): r, z, n gates
-        h = np.zeros((n, H), np.float32)
+        h = None
         for g in gi:
-            gh = h @ self.w_hh + self.b_hh
-            ru = _sigmoid(g[:, :2 * H] + gh[:, :2 * H])                 # the reset and update gates at once
-            c = np.tanh(g[:, 2 * H:] + ru[:, :H] * gh[:, 2 * H:])
+            # from h = 0 the first step's hidden product is the bias and u * h vanishes, exactly
+            gh = self.b_hh if h is None else h @ self.w_hh + self.b_hh
+            ru = _sigmoid(g[:, :2 * H] + gh[..., :2 * H])                # the reset and update gates at once
+            c = np.tanh(g[:, 2 * H:] + ru[:, :H] * gh[..., 2 * H:])
             u = ru[:, H:]
-            h = (1.0 - u) * c + u * h
+            h = (1.0 - u) * c if h is None else (1.0 - u) * c + u * h
         logits = (h @ self.wk) @ (h_i @ self.wq) * self.scale
         e = np.exp(logits - logits.max())
         alpha = e / e.sum()

@@ -1,6 +1,7 @@
 """Layers 1 and 2: attention, features, Algorithm 2, neighbour selection, labels."""
 
 import math
+from collections import deque
 
 import numpy as np
 import pytest
@@ -8,7 +9,8 @@ import torch
 
 from agents.agent import DEFAULT_CHECKPOINT
 from agents.controller import ControllerParams
-from agents.features import N_FEATURES, N_OWN, Sample, SelfLabeler, TrackTable, closest_approach, own_features
+from agents.features import (N_FEATURES, N_OWN, Sample, SelfLabeler, TrackTable, closest_approach, own_features,
+                             pair_features)
 from agents.hierarchy import HierarchicalPolicy, k_regional, select_regional
 from agents.privacy import laplace_noise
 from agents.tgat import HFGATModel, TGATConfig
@@ -182,6 +184,72 @@ def test_features_mark_missing_ticks_and_age():
     assert f[1, -1, 9] == pytest.approx(0.3 / 2.0)              # age of the radio report
     assert f[1, -1, 10] == 1.0 and f[0, -1, 10] == 0.0           # source flags
     assert f[0, -1, 6] == pytest.approx(10.0 / 100.0)           # distance
+
+
+class QueueTracks:
+    """The track table as per-neighbour queues (the layout before the ring buffer): the
+    reference that the ring buffer must reproduce exactly."""
+
+    def __init__(self, window=8, max_age=2.0):
+        self.window, self.max_age, self.tracks, self.own = window, max_age, {}, deque(maxlen=window)
+
+    def update(self, t, own_p, own_v, sensed, radio):
+        self.own.append(np.array([t, *own_p, *own_v]))
+        latest = dict(radio)
+        latest.update(sensed)
+        for j, s in latest.items():
+            self.tracks.setdefault(j, deque(maxlen=self.window)).append(
+                np.array([s.t, *s.pos, *s.vel, s.source], dtype=float))
+        for j in [j for j in self.tracks if j not in latest]:
+            q = self.tracks[j]
+            if t - q[-1][0] > self.max_age:
+                del self.tracks[j]
+            else:
+                q.append(q[-1])
+
+    def current(self, t):
+        ids = np.array(list(self.tracks), dtype=np.int64)
+        last = np.array([self.tracks[j][-1] for j in ids.tolist()]).reshape(-1, 8)
+        return ids, last[:, 1:4] + last[:, 4:7] * (t - last[:, 0:1]), last[:, 4:7], last[:, 7]
+
+    def features(self, ids):
+        T, o = self.window, np.asarray(self.own)
+        own = np.zeros((T, 7))
+        own[T - len(o):] = o
+        rows, present = np.zeros((len(ids), T, 8)), np.zeros((len(ids), T), dtype=bool)
+        for r, j in enumerate(ids.tolist()):
+            if j in self.tracks:
+                L = min(len(self.tracks[j]), len(o))
+                rows[r, T - L:] = np.asarray(self.tracks[j])[-L:]
+                present[r, T - L:] = True
+        age = own[None, :, 0] - rows[:, :, 0]
+        p = rows[:, :, 1:4] + rows[:, :, 4:7] * age[..., None]
+        out = pair_features(own[None, :, 1:4], own[None, :, 4:7], p, rows[:, :, 4:7], age, rows[:, :, 7])
+        out[~present] = 0.0
+        return out
+
+
+def test_the_ring_buffer_track_table_reproduces_per_neighbour_queues_exactly():
+    """Neighbours appear, fall silent, expire after max_age and come back, heard by the
+    sensor or the radio (whose reports are late); the windows asked for include unknown
+    ids. Every tick, what the decision reads is bit-identical."""
+    rng = np.random.default_rng(3)
+    ring, ref = TrackTable(window=8, max_age=0.5), QueueTracks(window=8, max_age=0.5)
+    for k in range(300):
+        t = k * 0.1
+        own_p, own_v = rng.normal(size=3) * 50, rng.normal(size=3)
+        sensed = {int(j): Sample(t, rng.normal(size=3) * 50, rng.normal(size=3), 0)
+                  for j in rng.choice(60, size=rng.integers(0, 12), replace=False)}
+        radio = {int(j): Sample(t - rng.uniform(0, 0.4), rng.normal(size=3) * 50, rng.normal(size=3), 1)
+                 for j in rng.choice(60, size=rng.integers(0, 25), replace=False)}
+        ring.update(t, own_p, own_v, sensed, radio)
+        ref.update(t, own_p, own_v, sensed, radio)
+        got, want = ring.current(t), ref.current(t)
+        assert len(ring) == len(want[0])
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+        ask = np.concatenate([rng.permutation(got[0])[:16], [999]])
+        np.testing.assert_array_equal(ring.features(ask), ref.features(ask))
 
 
 def test_balanced_accuracy_averages_the_recalls_of_the_classes_present():
