@@ -22,7 +22,7 @@ from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
 from . import DEFAULT_CHECKPOINT, STACKS  # noqa: F401 - re-exported
 from .attacks import false_position
 from .controller import ControllerParams, choose_velocity, goal_velocity
-from .features import EXPERIENCE, POS_WEIGHT, Sample, TrackTable
+from .features import EXPERIENCE, POS_WEIGHT, TrackTable
 from .orca import OrcaParams, orca_velocity
 from .privacy import POSITION_EPSILON, privatize
 from .shield import shield
@@ -196,17 +196,26 @@ class Agent:
                 self.coordinators = (uav,)
 
     def perceive(self, obs: wire.Observation) -> None:
+        """This tick's detections and radio reports into the track table, as rows
+        [t, pos, vel, source]; a detection wins over a report of the same UAV."""
+        me = self.cfg.uav
         sensed = np.asarray(obs.sensed).reshape(-1, wire.SENSED_WIDTH)
-        det = {int(r[0]): Sample(obs.t, r[1:4], r[4:7], 0) for r in sensed if int(r[0]) != self.cfg.uav}
-        radio = {r.sender: Sample(r.t, np.asarray(r.pos), np.asarray(r.vel), 1) for r in obs.radio if r.sender != self.cfg.uav}
+        sensed = sensed[sensed[:, 0] != me]
+        radio = [r for r in obs.radio if r.sender != me]
+        rows = np.concatenate([np.array([(r.t, *r.pos, *r.vel, 1.0) for r in radio]).reshape(-1, 8),
+                               np.column_stack([np.full(len(sensed), obs.t), sensed[:, 1:7], np.zeros(len(sensed))])])
+        at = {r.sender: i for i, r in enumerate(radio)}         # the last report of each sender
+        det = {j: len(radio) + i for i, j in enumerate(sensed[:, 0].astype(np.int64).tolist())}
         if self.fed is not None:
             # cross-check: a report far from what our own sensor sees of that UAV is a lie
             # (beyond the privacy noise: P(|Laplace noise| > 25 m) < 1e-3 at epsilon 0.5)
-            for j, s in radio.items():
-                d = det.get(j)
-                if d is not None and np.linalg.norm(s.pos + s.vel * (obs.t - s.t) - d.pos) > DISCREPANCY_M:
-                    self.fed.suspects.add(j)
-        self.tracks.update(obs.t, np.asarray(obs.pos), np.asarray(obs.vel), det, radio)
+            both = [j for j in at if j in det]
+            if both:
+                r, d = rows[[at[j] for j in both]], rows[[det[j] for j in both]]
+                far = np.linalg.norm(r[:, 1:4] + r[:, 4:7] * (obs.t - r[:, 0:1]) - d[:, 1:4], axis=1) > DISCREPANCY_M
+                self.fed.suspects.update(np.asarray(both)[far].tolist())
+        at.update(det)
+        self.tracks.update_rows(obs.t, np.asarray(obs.pos), np.asarray(obs.vel), list(at), rows[list(at.values())])
 
     def radio_report(self, t: float, pos: np.ndarray, vel: np.ndarray, npos: np.ndarray) -> wire.RadioReport:
         """What this UAV broadcasts with its decision at ``t``: its position under the

@@ -118,20 +118,27 @@ class TrackTable:
     def update(self, t: float, own_p: np.ndarray, own_v: np.ndarray, sensed: dict[int, Sample], radio: dict[int, Sample]) -> None:
         """Record this tick. A sensor detection wins over a radio report of the same id;
         a radio report carries its own timestamp (its age grows with latency)."""
+        latest = dict(radio)
+        latest.update(sensed)
+        rows = np.array([[s.t, *s.pos, *s.vel, s.source] for s in latest.values()], dtype=float).reshape(-1, 8)
+        self.update_rows(t, own_p, own_v, list(latest), rows)
+
+    def update_rows(self, t: float, own_p: np.ndarray, own_v: np.ndarray, ids: list[int], rows: np.ndarray) -> None:
+        """``update`` with this tick's states already merged: distinct ``ids`` (new tracks
+        begin in their order) and their rows (k, 8) [t_sample, pos, vel, source]."""
         T = self.window
         prev, col = self._col, (self._col + 1) % T
         self._col = col
         self._own[col] = np.array([t, *own_p, *own_v])
         self._own_len = min(self._own_len + 1, T)
-        latest = dict(radio)
-        latest.update(sensed)
-        if latest:
-            for j in latest:
+        if ids:
+            for j in ids:
                 if j not in self._slot:
                     self._slot[j] = self._alloc()
-            got = np.array([self._slot[j] for j in latest])
-            self._rows[got, col] = np.array([[s.t, *s.pos, *s.vel, s.source] for s in latest.values()], dtype=float)
+            got = np.array([self._slot[j] for j in ids])
+            self._rows[got, col] = rows
             self._len[got] = np.minimum(self._len[got] + 1, T)
+        latest = set(ids)
         others = [j for j in self._slot if j not in latest]
         if others:
             so = np.array([self._slot[j] for j in others])

@@ -252,6 +252,26 @@ def test_the_ring_buffer_track_table_reproduces_per_neighbour_queues_exactly():
         np.testing.assert_array_equal(ring.features(ask), ref.features(ask))
 
 
+def test_perception_keeps_detections_over_reports_and_flags_a_report_far_from_the_sensor():
+    """One observation: UAV 5 sensed and reported 30 m away from where it is sensed (a
+    lie), UAV 6 sensed and reported where it is, UAV 7 only reported (late), and the UAV
+    itself in both. The table holds the detections of 5 and 6, the report of 7, not the
+    UAV; the federated client suspects 5 alone."""
+    from agents.agent import Agent, AgentConfig
+    from hfgat.wire import Observation, RadioReport
+
+    a = Agent(AgentConfig(run="t", uav=0, connect=(), seed=0, n_uavs=8, fl=True))
+    sensed = (0, 0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 5, 10.0, 0.0, 50.0, 1.0, 0.0, 0.0, 6, 0.0, 20.0, 50.0, 0.0, 1.0, 0.0)
+    radio = (RadioReport(5, 0.9, (40.0, 0.0, 50.0), (1.0, 0.0, 0.0)), RadioReport(6, 1.0, (0.0, 20.0, 50.0), (0.0, 1.0, 0.0)),
+             RadioReport(7, 0.8, (0.0, -30.0, 50.0), (2.0, 0.0, 0.0)), RadioReport(0, 1.0, (0.0, 0.0, 50.0), (0.0, 0.0, 0.0)))
+    a.perceive(Observation("world", 10, 1.0, 0, (0.0, 0.0, 50.0), (0.0, 0.0, 0.0), (100.0, 0.0, 50.0), sensed, radio))
+    ids, pos, vel, src = a.tracks.current(1.0)
+    assert ids.tolist() == [5, 6, 7]                    # the reports' order, then detections of the unreported
+    np.testing.assert_allclose(pos, [[10.0, 0.0, 50.0], [0.0, 20.0, 50.0], [0.4, -30.0, 50.0]])
+    assert src.tolist() == [0.0, 0.0, 1.0]
+    assert a.fed.suspects == {5}
+
+
 def test_balanced_accuracy_averages_the_recalls_of_the_classes_present():
     y, s = np.array([0, 0, 1, 1]), np.array([0.9, 0.1, 0.95, 0.2])
     assert precision_recall(y, s, 0.8)["balanced_accuracy"] == pytest.approx(0.5)
