@@ -47,6 +47,8 @@ def add_bench_parser(sub, parser_class) -> None:
                          "(30 %% Byzantine, e.g. hfgat+fl+alie/fedavg), comma-separated")
     po.add_argument("--seeds", default="901,902,903,904,905", help="mission seeds (training never flew these)")
     po.add_argument("--out", default="bench/results", help="folder for policy.json, policy.png and the runs")
+    po.add_argument("--summarize-only", action="store_true",
+                    help="rebuild policy.json and policy.png from the runs already under --out (nothing flies)")
     pr = bs.add_parser("probe", help="what federated learning left in the danger network: each federated run "
                                      "of a bench policy folder, on a head-on and a harmless encounter")
     pr.add_argument("--out", default="bench/results", help="a bench policy folder (with policy-runs/); writes probe.json")
@@ -301,7 +303,7 @@ def cmd_bench(a) -> int:
         from .bench.policy import parse_args, policy
 
         cells, stacks = parse_args(a.cells, a.stacks, lambda scen, n: _bench_runs(scen, n, None))
-        policy(a.out, cells, stacks, _int_list(a.seeds, "--seeds"))
+        policy(a.out, cells, stacks, _int_list(a.seeds, "--seeds"), summarize_only=a.summarize_only)
         return 0
     if a.bench == "decision":
         from .bench.decision import decision

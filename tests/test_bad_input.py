@@ -233,6 +233,7 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "policy", "--stacks", "hfgat+fl+signflip/median"], ["--stacks", "trimmed-mean, fedavg"]),
     (["bench", "policy", "--stacks", "hfgat+fl+dp=static:-1"], ["--stacks", "hfgat+fl+dp=static:EPS|off"]),
     (["bench", "probe", "--out", "/nonexistent-folder"], ["--out", "policy-runs"]),
+    (["bench", "policy", "--summarize-only", "--cells", "swap:6"], ["--summarize-only", "missing 20"]),
     (["bench", "decision", "--cells", "swap:x"], ["--cells", "swap:30"]),
     (["bench", "decision", "--seed", "-3"], ["--seed"]),
     (["bench", "orca-sweep", "--horizons", "0"], ["--horizons", "(0, 30]"]),

@@ -273,3 +273,40 @@ def test_bigger_cells_get_missions_long_enough_for_their_longer_trips():
         sc = world_spec.load(scenario, {"uavs": 100, "seed": 901}).build()
         longest = np.linalg.norm(sc.goals - sc.starts, axis=1).max()
         assert cell_duration(scenario, 100, 901) > longest / cruise
+
+
+def _mission(times, n=4):
+    """The results.json fields bench policy reads, for UAVs with these times to goal
+    (None: did not arrive)."""
+    uavs = [{"id": i, "collided": False, "success": t is not None, "reached_goal": t is not None, "time_to_goal_s": t}
+            for i, t in enumerate(times)]
+    return {"uavs": uavs, "collision_rate": 0.0, "success_rate": sum(t is not None for t in times) / n,
+            "decision_latency_ms": {"layers_1_and_2": {"p95": 1.0}}, "duration_s": 30.0, "sim_time_s": 30.0,
+            "wall_s": 1.0}
+
+
+def test_time_to_goal_is_also_compared_on_the_trips_both_stacks_completed(tmp_path):
+    """A stack that loses its long trips has the lower mean over its own arrivals; on the
+    trips both completed it is the slower. --summarize-only rebuilds policy.json from the
+    runs' files and says what is missing before reading any."""
+    import json
+
+    from hfgat.bench.policy import policy
+    from hfgat.errors import ConfigError
+
+    runs = tmp_path / "policy-runs"
+    for seed, (hf, geo) in {1: ([10.0, 20.0, 40.0, 80.0], [9.0, 19.0, None, None]),
+                            2: ([10.0, 20.0, 40.0, None], [9.5, 19.5, 39.0, None])}.items():
+        for stack, times in (("hfgat", hf), ("geometric", geo)):
+            (runs / f"swap-4-{stack}-s{seed}").mkdir(parents=True)
+            (runs / f"swap-4-{stack}-s{seed}" / "results.json").write_text(json.dumps(_mission(times)))
+    doc = policy(str(tmp_path), (("swap", 4),), ("hfgat", "geometric"), (1, 2), summarize_only=True)
+    s = doc["summary"]
+    assert s["swap-4-hfgat"]["mean_time_to_goal_s"]["mean"] > s["swap-4-geometric"]["mean_time_to_goal_s"]["mean"] * 1.5
+    paired = s["swap-4-geometric"]["hfgat_time_on_common_arrivals"]
+    assert paired["trips"] == 5 and paired["mean_s"] == [20.0, 19.2] and paired["no_worse"] is False
+    assert paired["relative_difference"]["mean"] == pytest.approx(((15 / 14 - 1) + (70 / 68 - 1)) / 2, abs=1e-4)
+    assert doc["targets"]["swap-4_time_on_common_arrivals_no_worse_than_geometric"] is False
+    assert json.loads((tmp_path / "policy.json").read_text())["summary"] == json.loads(json.dumps(s))
+    with pytest.raises(ConfigError, match="missing 1, e.g. swap-4-geometric-s3"):
+        policy(str(tmp_path), (("swap", 4),), ("geometric",), (1, 3), summarize_only=True)

@@ -53,6 +53,8 @@ def parse_stack(stack: str) -> dict | None:
     if stack.startswith("hfgat+fl+") and sep and attack in ATTACKS and agg in AGGREGATIONS:
         return {"stack": "hfgat", "fl": True, "shield": False, "attack": attack, "aggregation": agg}
     return None
+
+
 REFERENCE_UAVS = 30
 """the swarm size whose missions last the scenario's own duration (issue 21's first cells)"""
 
@@ -105,32 +107,76 @@ def parse_args(cells_text: str, stacks_text: str, check_cell) -> tuple[tuple, tu
     return tuple(cells), stacks
 
 
+def _row(scenario: str, n: int, stack: str, seed: int, res: dict) -> dict:
+    """One run's line of policy.json, from its results; ``uav_times``: each UAV's time to
+    goal if it succeeded (None if not), by id, for the paired comparison."""
+    byz = set((res.get("federated") or {}).get("byzantine_uavs", []))
+    honest = [u for u in res["uavs"] if u["id"] not in byz]
+    return {"scenario": scenario, "uavs": n, "stack": stack, "seed": seed,
+            "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],
+            "honest_collision_rate": round(sum(bool(u["collided"]) for u in honest) / len(honest), 4),
+            "honest_success_rate": round(sum(bool(u["success"]) for u in honest) / len(honest), 4),
+            "mean_time_to_goal_s": mission_score(res["uavs"])["mean_time_to_goal_s"],
+            "shield_interventions": (res.get("shield_interventions") or {}).get("decisions", 0),
+            "decision_p95_ms": res["decision_latency_ms"]["layers_1_and_2"]["p95"],
+            "duration_s": res["duration_s"], "sim_s": res["sim_time_s"], "wall_s": res["wall_s"],
+            "uav_times": [u["time_to_goal_s"] if u["success"] else None for u in sorted(res["uavs"], key=lambda u: u["id"])]}
+
+
+def paired_time(rows: list[dict], scenario: str, n: int, stack: str, other: str) -> dict | None:
+    """``stack``'s time to goal against ``other``'s on the UAVs that succeeded under both
+    (same seed, same UAV: the same trip), so that a stack that loses its long trips does
+    not look fast: per seed, the relative difference of the two means over those UAVs,
+    its mean and se over the seeds; over all those trips, each stack's mean time and
+    whether ``stack``'s is no worse (unrounded); how many trips it compares. None without
+    a common arrival."""
+    def by_seed(st):
+        return {r["seed"]: r.get("uav_times") for r in rows if (r["scenario"], r["uavs"], r["stack"]) == (scenario, n, st)}
+
+    mine, theirs = by_seed(stack), by_seed(other)
+    rel, pooled = [], []
+    for seed in sorted(set(mine) & set(theirs)):
+        a, b = mine[seed], theirs[seed]
+        if a is None or b is None or len(a) != len(b):
+            continue
+        both = [(x, y) for x, y in zip(a, b) if x is not None and y is not None]
+        if both:
+            x, y = np.mean(both, axis=0)
+            rel.append(float(x / y - 1.0))
+            pooled += both
+    if not rel:
+        return None
+    x, y = np.sum(pooled, axis=0)
+    return {"relative_difference": mean_se(rel), "trips": len(pooled),
+            "mean_s": [round(float(x) / len(pooled), 3), round(float(y) / len(pooled), 3)], "no_worse": bool(x <= y)}
+
+
 def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, seeds=UNSEEN_SEEDS,
-           duration: float | None = None) -> dict:
+           duration: float | None = None, summarize_only: bool = False) -> dict:
+    """Fly every (cell, stack, seed) and write policy.json and policy.png; with
+    ``summarize_only``, read the runs already under ``out_dir``/policy-runs instead (a
+    ConfigError, before anything is read, if one is missing)."""
     out = Path(out_dir)
     runs_dir = out / "policy-runs"
+    names = [(scenario, n, stack, seed, f"{scenario}-{n}-{stack}-s{seed}".replace("/", "@"))
+             for scenario, n in cells for stack in stacks for seed in seeds]
+    if summarize_only:
+        missing = [name for *_, name in names if not (runs_dir / name / "results.json").is_file()]
+        if missing:
+            raise ConfigError(f"--summarize-only: expected the runs of every cell, stack and seed under {runs_dir} "
+                              f"(missing {len(missing)}, e.g. {missing[0]})")
     rows = []
-    total = len(cells) * len(stacks) * len(seeds)
-    for scenario, n in cells:
-        for stack in stacks:
-            for seed in seeds:
-                name = f"{scenario}-{n}-{stack}-s{seed}"
-                print(f"bench policy [{len(rows) + 1}/{total}] {name} ...", file=sys.stderr, flush=True)
-                kw = parse_stack(stack)
-                if kw.get("attack"):
-                    kw["byzantine"] = max(1, round(BYZANTINE_SHARE * n))
-                res = fly(RunOptions(scenario, n, duration or cell_duration(scenario, n, seed), seed, "lockstep",
-                                     True, str(runs_dir / name.replace("/", "@")), quiet=True, figures=False, **kw))
-                byz = set((res.get("federated") or {}).get("byzantine_uavs", []))
-                honest = [u for u in res["uavs"] if u["id"] not in byz]
-                rows.append({"scenario": scenario, "uavs": n, "stack": stack, "seed": seed,
-                             "collision_rate": res["collision_rate"], "success_rate": res["success_rate"],
-                             "honest_collision_rate": round(sum(bool(u["collided"]) for u in honest) / len(honest), 4),
-                             "honest_success_rate": round(sum(bool(u["success"]) for u in honest) / len(honest), 4),
-                             "mean_time_to_goal_s": mission_score(res["uavs"])["mean_time_to_goal_s"],
-                             "shield_interventions": (res.get("shield_interventions") or {}).get("decisions", 0),
-                             "decision_p95_ms": res["decision_latency_ms"]["layers_1_and_2"]["p95"],
-                             "duration_s": res["duration_s"], "sim_s": res["sim_time_s"], "wall_s": res["wall_s"]})
+    for scenario, n, stack, seed, name in names:
+        if summarize_only:
+            res = json.loads((runs_dir / name / "results.json").read_text())
+        else:
+            print(f"bench policy [{len(rows) + 1}/{len(names)}] {name} ...", file=sys.stderr, flush=True)
+            kw = parse_stack(stack)
+            if kw.get("attack"):
+                kw["byzantine"] = max(1, round(BYZANTINE_SHARE * n))
+            res = fly(RunOptions(scenario, n, duration or cell_duration(scenario, n, seed), seed, "lockstep",
+                                 True, str(runs_dir / name), quiet=True, figures=False, **kw))
+        rows.append(_row(scenario, n, stack, seed, res))
     summary = {}
     for scenario, n in cells:
         for stack in stacks:
@@ -139,12 +185,22 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
                 k: mean_se(r[k] for r in rs) for k in ("collision_rate", "success_rate", "mean_time_to_goal_s",
                                                        "honest_collision_rate", "honest_success_rate")
             } | {"shield_interventions": int(sum(r["shield_interventions"] for r in rs))}
+            if stack != "hfgat" and "hfgat" in stacks:
+                summary[f"{scenario}-{n}-{stack}"]["hfgat_time_on_common_arrivals"] = paired_time(
+                    rows, scenario, n, "hfgat", stack)
     doc = {"benchmark": "policy", "clock": "lockstep", "byzantine_share": BYZANTINE_SHARE, "seeds": list(seeds),
            "cells": [{"scenario": s, "uavs": n} for s, n in cells], "stacks": list(stacks), "runs": rows,
            "summary": summary, "targets": _targets(summary, cells, stacks)}
+    if summarize_only:
+        # the runs were flown by the code of the policy.json they came with (when there is one)
+        try:
+            before = json.loads((out / "policy.json").read_text())
+            doc["runs_provenance"] = before.get("runs_provenance") or before["provenance"]
+        except (OSError, ValueError, KeyError, AttributeError, TypeError):
+            doc["runs_provenance"] = "unknown (no earlier policy.json)"
     doc = write_results(doc, out, "policy", _figure)
     print(json.dumps(summary, indent=1))
-    if any(parse_stack(s)["fl"] for s in stacks):
+    if any(parse_stack(s)["fl"] for s in stacks) and not summarize_only:
         from .probe import probe_runs
 
         probe_runs(out)
@@ -154,8 +210,9 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
 def _targets(summary: dict, cells, stacks) -> dict:
     """Issue 21's clean targets, for the cells run: HF-GAT with the shield off at most 1 %
     collisions and at least 97 % success, its time to goal no worse than the geometric
-    controller's and ORCA's, and on swap at least 5 % below the geometric controller's;
-    with the shield on, at most 0.2 % collisions."""
+    controller's and ORCA's (over each stack's own arrivals, and on the trips both
+    completed), and on swap at least 5 % below the geometric controller's; with the
+    shield on, at most 0.2 % collisions."""
     t = {}
     for scenario, n in cells:
         cell = f"{scenario}-{n}"
@@ -171,6 +228,10 @@ def _targets(summary: dict, cells, stacks) -> dict:
         for other in ("geometric", "orca"):
             if tg is not None and m(other, "mean_time_to_goal_s") is not None:
                 t[f"{cell}_time_to_goal_no_worse_than_{other}"] = tg <= m(other, "mean_time_to_goal_s")
+            paired = summary.get(f"{cell}-{other}", {}).get("hfgat_time_on_common_arrivals")
+            if paired:
+                # the same, on the trips both stacks completed (the mean above is over each one's own arrivals)
+                t[f"{cell}_time_on_common_arrivals_no_worse_than_{other}"] = paired["no_worse"]
         if scenario == "swap" and tg is not None and m("geometric", "mean_time_to_goal_s") is not None:
             t[f"{cell}_time_to_goal_5pct_below_geometric"] = tg <= 0.95 * m("geometric", "mean_time_to_goal_s")
         if "hfgat+shield" in stacks and m("hfgat+shield", "collision_rate") is not None:
