@@ -12,6 +12,7 @@ head, the radio report), p50/p95/p99; and whether the two trajectories are ident
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,28 +26,17 @@ def _fly(scenario: str, n: int, seed: int, fast: bool) -> tuple[np.ndarray, dict
     """(trajectory (ticks, n, 3), mission score, CPU ms per decision) of one mission."""
     import torch
 
-    from agents.agent import Agent, AgentConfig
-    from agents.controller import ControllerParams
-    from sim_world import spec as world_spec
-    from sim_world.world import World
+    from .orca import fly_world
 
     torch.set_num_threads(1)
-    spec = world_spec.load(scenario, {"uavs": n, "seed": seed})
-    w = World(spec)
-    cp = ControllerParams(cruise_speed=w.sc.cruise_speed, v_max=spec.dynamics.v_max, planar=w.sc.planar)
-    boxes = tuple(map(tuple, w.sc.boxes))
-    agents = [Agent(AgentConfig(run="bench-decision", uav=i, connect=(), seed=seed, boxes=boxes, controller=cp,
-                                n_uavs=n, stack="hfgat")) for i in range(n)]
-    for a in agents:
-        if not fast:
+    cpu: list[float] = []
+
+    def torch_layers(agents):
+        for a in agents:
             a.policy.blocks = {}            # torch's layers, as training uses them
-    cpu = []
-    while not w.done():
-        for o in w.observations():
-            act = agents[o.uav].decide(o)
-            cpu.append(act.compute_ms)
-            w.apply_action(act)
-        w.advance_tick()
+
+    w = fly_world(scenario, n, seed, lambda c: replace(c, run="bench-decision", stack="hfgat"),
+                  prepare=None if fast else torch_layers, on_action=lambda act: cpu.append(act.compute_ms))
     return np.asarray(w.trajectory), mission_score(w.uav_results()), cpu
 
 

@@ -20,25 +20,38 @@ from .harness import write_results
 SCENARIOS = (("swap", 30, 40.0), ("crossing", 30, 45.0))
 
 
-def fly(scenario: str, n: int, duration: float, seed: int, configure) -> list[dict]:
+def fly_world(scenario: str, n: int, seed: int, configure, duration: float | None = None, prepare=None,
+              on_action=None):
     """One mission in process, every UAV an ``agents.agent.Agent`` whose config
-    ``configure(AgentConfig) -> AgentConfig`` sets; the world's per-UAV results."""
+    ``configure(AgentConfig) -> AgentConfig`` sets (the scenario file's duration unless
+    ``duration``); ``prepare(agents)`` before the first tick, ``on_action(action)`` after
+    each decision. The world at the mission's end (its results and trajectory)."""
     from agents.agent import Agent, AgentConfig
     from agents.controller import ControllerParams
     from sim_world import spec as world_spec
     from sim_world.world import World
 
-    spec = world_spec.load(scenario, {"uavs": n, "duration": duration, "seed": seed})
+    spec = world_spec.load(scenario, {"uavs": n, "seed": seed} | ({} if duration is None else {"duration": duration}))
     w = World(spec)
     cp = ControllerParams(cruise_speed=w.sc.cruise_speed, v_max=spec.dynamics.v_max, planar=w.sc.planar)
     boxes = tuple(map(tuple, w.sc.boxes))
     agents = [Agent(configure(AgentConfig(run="sweep", uav=i, connect=(), seed=seed, boxes=boxes, controller=cp,
                                           n_uavs=n))) for i in range(n)]
+    if prepare is not None:
+        prepare(agents)
     while not w.done():
         for o in w.observations():
-            w.apply_action(agents[o.uav].decide(o))
+            act = agents[o.uav].decide(o)
+            if on_action is not None:
+                on_action(act)
+            w.apply_action(act)
         w.advance_tick()
-    return w.uav_results()
+    return w
+
+
+def fly(scenario: str, n: int, duration: float, seed: int, configure) -> list[dict]:
+    """``fly_world`` for ``duration`` s: the world's per-UAV results."""
+    return fly_world(scenario, n, seed, configure, duration).uav_results()
 
 
 def sweep_means(cells: list[dict]) -> dict:
