@@ -92,9 +92,9 @@ class TrackTable:
         T = self.window
         self._slot: dict[int, int] = {}
         """neighbour id -> its row of the buffer, in the order the tracks began"""
-        self._free: list[int] = []
-        self._rows = np.zeros((0, T, 8))
-        self._len = np.zeros(0, dtype=np.int64)
+        self._free: list[int] = list(range(15, -1, -1))
+        self._rows = np.zeros((16, T, 8))
+        self._len = np.zeros(16, dtype=np.int64)
         """rows each slot's track has, at most ``window``"""
         self._own = np.zeros((T, 7))
         self._own_len = 0
@@ -107,7 +107,7 @@ class TrackTable:
     def _alloc(self) -> int:
         if not self._free:
             n = len(self._rows)
-            m = max(16, 2 * n)
+            m = 2 * n
             self._rows = np.concatenate([self._rows, np.zeros((m - n, self.window, 8))])
             self._len = np.concatenate([self._len, np.zeros(m - n, dtype=np.int64)])
             self._free = list(range(m - 1, n - 1, -1))

@@ -111,15 +111,19 @@ def limited_paths(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, t: np.ndar
     """(positions, velocities), (m, s, 3) each, at times ``t`` (s,) from ``pos``/``vel``
     ((3,) or (m, 3)) under each command of ``cmds`` (m, 3), capped at the airframe's
     speed (``lag_offsets``; the velocities only when asked for). ``offsets``: the
-    caller's ``lag_offsets(cmds - vel, t)`` position offsets, used when no command is
-    capped (the decision computes them once for the pair geometry and the obstacles)."""
+    caller's ``lag_offsets(cmds - vel, t)`` position offsets, used for the commands that
+    are not capped (the decision computes them once for the pair geometry and the obstacles)."""
     norm = np.linalg.norm(cmds, axis=1, keepdims=True)
     cap = np.minimum(1.0, air.v_max / np.maximum(norm, 1e-12))
-    uncapped = bool(np.all(cap == 1.0))
     cmds = cmds * cap
     vel = np.broadcast_to(vel, cmds.shape)
-    if offsets is not None and uncapped and not velocity:
+    if offsets is not None and not velocity:
+        # lag_offsets works row by row: the capped commands' rows computed anew, spliced in
+        capped = np.nonzero(cap[:, 0] != 1.0)[0]
         dp, dv = offsets, None
+        if len(capped):
+            dp = offsets.copy()
+            dp[capped] = lag_offsets(cmds[capped] - vel[capped], t, air)[0]
     else:
         dp, dv = lag_offsets(cmds - vel, t, air, velocity)
     return np.asarray(pos)[..., None, :] + vel[:, None, :] * t[None, :, None] + dp, None if dv is None else vel[:, None, :] + dv

@@ -235,6 +235,10 @@ def test_the_ring_buffer_track_table_reproduces_per_neighbour_queues_exactly():
     ids. Every tick, what the decision reads is bit-identical."""
     rng = np.random.default_rng(3)
     ring, ref = TrackTable(window=8, max_age=0.5), QueueTracks(window=8, max_age=0.5)
+    assert not ring.features(np.array([4])).any()                                            # before any tick
+    ring.update(0.0, np.zeros(3), np.zeros(3), {}, {})
+    ref.update(0.0, np.zeros(3), np.zeros(3), {}, {})
+    np.testing.assert_array_equal(ring.features(np.array([4])), ref.features(np.array([4])))   # no track yet
     for k in range(300):
         t = k * 0.1
         own_p, own_v = rng.normal(size=3) * 50, rng.normal(size=3)
@@ -254,21 +258,24 @@ def test_the_ring_buffer_track_table_reproduces_per_neighbour_queues_exactly():
 
 def test_perception_keeps_detections_over_reports_and_flags_a_report_far_from_the_sensor():
     """One observation: UAV 5 sensed and reported 30 m away from where it is sensed (a
-    lie), UAV 6 sensed and reported where it is, UAV 7 only reported (late), and the UAV
-    itself in both. The table holds the detections of 5 and 6, the report of 7, not the
-    UAV; the federated client suspects 5 alone."""
+    lie), UAV 6 sensed and reported where it is, UAV 7 only reported (twice, late), UAV 3
+    only sensed, and the UAV itself in both. The table holds the detections of 5, 6 and 3,
+    7's last report, not the UAV; the federated client suspects 5 alone."""
     from agents.agent import Agent, AgentConfig
     from hfgat.wire import Observation, RadioReport
 
     a = Agent(AgentConfig(run="t", uav=0, connect=(), seed=0, n_uavs=8, fl=True))
-    sensed = (0, 0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 5, 10.0, 0.0, 50.0, 1.0, 0.0, 0.0, 6, 0.0, 20.0, 50.0, 0.0, 1.0, 0.0)
+    sensed = (0, 0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 5, 10.0, 0.0, 50.0, 1.0, 0.0, 0.0, 6, 0.0, 20.0, 50.0, 0.0, 1.0, 0.0,
+              3, -9.0, 0.0, 50.0, 0.0, 0.0, 0.0)
     radio = (RadioReport(5, 0.9, (40.0, 0.0, 50.0), (1.0, 0.0, 0.0)), RadioReport(6, 1.0, (0.0, 20.0, 50.0), (0.0, 1.0, 0.0)),
-             RadioReport(7, 0.8, (0.0, -30.0, 50.0), (2.0, 0.0, 0.0)), RadioReport(0, 1.0, (0.0, 0.0, 50.0), (0.0, 0.0, 0.0)))
+             RadioReport(7, 0.7, (9.0, 9.0, 50.0), (0.0, 0.0, 0.0)), RadioReport(0, 1.0, (0.0, 0.0, 50.0), (0.0, 0.0, 0.0)),
+             RadioReport(7, 0.8, (0.0, -30.0, 50.0), (2.0, 0.0, 0.0)))
     a.perceive(Observation("world", 10, 1.0, 0, (0.0, 0.0, 50.0), (0.0, 0.0, 0.0), (100.0, 0.0, 50.0), sensed, radio))
     ids, pos, vel, src = a.tracks.current(1.0)
-    assert ids.tolist() == [5, 6, 7]                    # the reports' order, then detections of the unreported
-    np.testing.assert_allclose(pos, [[10.0, 0.0, 50.0], [0.0, 20.0, 50.0], [0.4, -30.0, 50.0]])
-    assert src.tolist() == [0.0, 0.0, 1.0]
+    assert ids.tolist() == [5, 6, 7, 3]                 # the reports' order, then detections of the unreported
+    # a sender's last report counts (7); a detection wins over a report (5, 6)
+    np.testing.assert_allclose(pos, [[10.0, 0.0, 50.0], [0.0, 20.0, 50.0], [0.4, -30.0, 50.0], [-9.0, 0.0, 50.0]])
+    assert src.tolist() == [0.0, 0.0, 1.0, 0.0]
     assert a.fed.suspects == {5}
 
 

@@ -176,18 +176,18 @@ def test_the_pair_geometry_follows_the_limited_lag_and_batches_as_in_flight():
 
 def test_the_lag_offsets_computed_once_give_the_same_geometry_and_obstacle_features():
     """The decision computes the candidates' lag offsets once for the pair geometry and the
-    obstacle features: bit-identical to computing them in each; a command above the
-    airframe's speed (capped for the obstacles) makes the obstacle features compute their own."""
+    obstacle features: bit-identical to computing them in each. A command above the
+    airframe's speed is capped for the obstacles, and its offsets are computed anew."""
     from agents.policy import TIMES, candidate_features, pair_geometry
-    from agents.shield import lag_offsets, limited_paths
+    from agents.shield import AIRFRAME, lag_offsets, limited_paths
 
     rng = np.random.default_rng(2)
     ctrl = ControllerParams()
     boxes = np.array([[10.0, -5.0, 0.0, 30.0, 5.0, 80.0]])
     pos, vel = np.array([0.0, 0.0, 40.0]), rng.normal(size=3) * 4
     rel_p, nvel = rng.normal(size=(5, 3)) * 20, rng.normal(size=(5, 3)) * 5
-    for top in (ctrl.v_max, 2.0 * ctrl.v_max):
-        cand = rng.normal(size=(30, 3)) * 6
+    for top in (1.5 * ctrl.v_max, 2.0 * ctrl.v_max):
+        cand = rng.normal(size=(30, 3)) * 8
         cand *= np.minimum(1.0, top / np.linalg.norm(cand, axis=1, keepdims=True))
         off = lag_offsets(cand - vel, TIMES)[0]
         np.testing.assert_array_equal(limited_paths(pos, vel, cand, TIMES, offsets=off)[0],
@@ -196,6 +196,12 @@ def test_the_lag_offsets_computed_once_give_the_same_geometry_and_obstacle_featu
                                       pair_geometry(rel_p, vel, cand, nvel))
         np.testing.assert_array_equal(candidate_features(pos, cand, cand[0], vel, boxes, ctrl, offsets=off),
                                       candidate_features(pos, cand, cand[0], vel, boxes, ctrl))
+        # the caller's offsets are used for the commands within the airframe's speed, and only for them
+        moved, true = limited_paths(pos, vel, cand, TIMES, offsets=off + 1.0)[0], limited_paths(pos, vel, cand, TIMES)[0]
+        capped = np.linalg.norm(cand, axis=1) * (1 - 1e-9) > AIRFRAME.v_max
+        assert capped.any() and (~capped).any()
+        np.testing.assert_array_equal(moved[capped], true[capped])
+        np.testing.assert_allclose(moved[~capped], true[~capped] + 1.0)
 
 
 def test_the_danger_target_is_the_penalty_of_the_worse_of_the_true_and_the_held_future():

@@ -195,7 +195,9 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
         # the runs were flown by the code of the policy.json they came with (when there is one)
         try:
             before = json.loads((out / "policy.json").read_text())
-            doc["runs_provenance"] = before.get("runs_provenance") or before["provenance"]
+            same = all(before.get(k) == doc[k] for k in ("cells", "stacks", "seeds"))
+            doc["runs_provenance"] = ((before.get("runs_provenance") or before["provenance"]) if same else
+                                      "unknown (the earlier policy.json was of other cells, stacks or seeds)")
         except (OSError, ValueError, KeyError, AttributeError, TypeError):
             doc["runs_provenance"] = "unknown (no earlier policy.json)"
     doc = write_results(doc, out, "policy", _figure)
