@@ -116,14 +116,16 @@ class HierarchicalPolicy:
             logit, alpha, _ = block(feats, torch.from_numpy(own)[None], mask)
         return torch.sigmoid(logit)[0].numpy(), alpha[0].numpy(), feats[0].numpy()
 
-    def _embed(self, block, tracks: TrackTable, ids: np.ndarray, own: np.ndarray):
+    def _embed(self, block, tracks: TrackTable, ids: np.ndarray, own: np.ndarray, feats: np.ndarray | None = None):
+        """(h_j, h_i, context, risk, windows) of ``block`` over ``ids`` (their windows
+        ``feats`` when the caller has them)."""
         fast = self.blocks.get(id(block))
         if fast is not None:
-            feats = tracks.features(ids)
+            feats = tracks.features(ids) if feats is None else feats
             h_j, h_i, _, ctx = fast.embed(feats, own)
             risk = 1.0 / (1.0 + np.exp(-fast.risk_logits(h_j, h_i, ctx))) if len(ids) else np.zeros(0, np.float32)
             return h_j, h_i, ctx, risk, feats
-        feats = torch.from_numpy(tracks.features(ids))[None]
+        feats = torch.from_numpy(tracks.features(ids) if feats is None else feats)[None]
         with torch.inference_mode():
             h_j, h_i, _, ctx = block.embed(feats, torch.from_numpy(own)[None], torch.ones(1, len(ids), dtype=torch.bool))
             risk = torch.sigmoid(block.risk_logits(h_j, h_i, ctx))[0].numpy()
@@ -157,7 +159,12 @@ class HierarchicalPolicy:
             reg = select_regional(ids, npos, nvel, pos, vel, self.k, coordinators)
             x["regional"] = reg
             if len(reg):
-                _, _, x["ctx"], x["conflict"], _ = self._embed(self.model.regional, tracks, ids[reg], own)
+                # a window depends on its neighbour alone: those of the local neighbours are reused
+                at = np.full(len(ids), -1)
+                at[local] = np.arange(len(local))
+                w = at[reg]
+                rfeats = feats[w] if (w >= 0).all() else None
+                _, _, x["ctx"], x["conflict"], _ = self._embed(self.model.regional, tracks, ids[reg], own, rfeats)
         return x
 
     def _decide_learned(self, t, pos, vel, goal, tracks: TrackTable, coordinators) -> Decision:

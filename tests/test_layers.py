@@ -340,6 +340,29 @@ def test_the_numpy_layers_follow_a_federated_update_made_in_place():
     np.testing.assert_allclose(after - before, 1.5, atol=1e-5)
 
 
+def test_layer_2_reuses_the_local_windows_and_reads_what_it_would_compute_afresh():
+    """Layer 2's windows are taken from layer 1's when every regional neighbour is local:
+    its context and conflicts are bit-identical to those from windows built anew, also
+    when some regional neighbour lies beyond the local radius (windows built for it)."""
+    model = HFGATModel.load(DEFAULT_CHECKPOINT)[0]
+    pol = HierarchicalPolicy(model, 1000, ControllerParams(planar=True), np.zeros((0, 6)))
+    rng = np.random.default_rng(8)
+    for n, spread in ((14, 25.0), (24, 150.0)):
+        tracks, vel = TrackTable(), np.array([5.0, 0.0, 0.0])
+        p0, v = rng.normal(0, spread, (n, 3)), vel + rng.normal(0, 0.3, (n, 3))     # a flock: no risk
+        p0[:, 2] = v[:, 2] = 0.0
+        for k in range(8):
+            t = 0.1 * k
+            tracks.update(t, vel * t, vel, {j: Sample(t, p0[j] + v[j] * t, v[j], 0) for j in range(n)}, {})
+        x = pol.learned_inputs(0.7, vel * 0.7, vel, np.array([100.0, 0.0, 0.0]), tracks)
+        assert not x["reflexive"] and len(x["regional"]) == pol.k == 10
+        beyond = ~np.isin(x["regional"], x["local"])
+        assert beyond.any() == (spread > 100)
+        _, _, ctx, conflict, _ = pol._embed(model.regional, tracks, x["ids"][x["regional"]], x["own"])
+        np.testing.assert_array_equal(x["ctx"], ctx)
+        np.testing.assert_array_equal(x["conflict"], conflict)
+
+
 def test_a_decision_with_the_numpy_layers_flies_the_command_torchs_would():
     """The policy's decisions with both implementations, on crowded random neighbourhoods:
     the same command, and risks within 1e-5."""
