@@ -173,8 +173,9 @@ class TrackTable:
         own[:T - self._own_len] = 0.0
         sl = np.array([self._slot.get(j, -1) for j in ids.tolist()])
         known = sl >= 0
-        rows = self._rows[np.where(known, sl, 0)][:, order]
-        span = np.where(known, np.minimum(self._len[np.where(known, sl, 0)], self._own_len), 0)
+        slot = np.where(known, sl, 0)                                 # unknown ids read slot 0, then masked
+        rows = self._rows[slot][:, order]
+        span = np.where(known, np.minimum(self._len[slot], self._own_len), 0)
         present = np.arange(T)[None, :] >= (T - span)[:, None]
         rows[~present] = 0.0
         age = own[None, :, 0] - rows[:, :, 0]
