@@ -17,7 +17,7 @@ from hfgat.membership import LedgerMembership
 from hfgat.pki import load_identity, uav_cn
 from hfgat.keys import Keys
 from hfgat.regions import first_coordinator, region_of
-from hfgat.proc import derive_seed, die_with_parent, install_stop_handlers
+from hfgat.proc import derive_seed, die_with_parent, inbox as new_inbox, install_stop_handlers
 
 from . import DEFAULT_CHECKPOINT, STACKS  # noqa: F401 - re-exported
 from .attacks import false_position
@@ -312,13 +312,13 @@ def main(cfg: AgentConfig) -> int:
 
     ident = load_identity(cfg.identity, cn=uav_cn(cfg.uav), run=cfg.run) if cfg.identity else None
     ukey = ident.signing_key() if ident is not None else uav_key(cfg.seed, cfg.uav)
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    inbox: queue.Queue = new_inbox()
     with zenoh.open(client_config(list(cfg.connect), ident)) as session:
         sub = session.declare_subscriber(keys.obs(cfg.uav), lambda s: inbox.put(s.payload.to_bytes()))
         pub = session.declare_publisher(keys.act(cfg.uav), congestion_control=zenoh.CongestionControl.BLOCK)
         token = session.liveliness().declare_token(keys.alive("uav", cfg.uav))
         subs, grad_pub = [], None
-        fl_inbox: queue.SimpleQueue = queue.SimpleQueue()
+        fl_inbox: queue.Queue = new_inbox()
         if agent.fed is not None:
             def _on_fl(sample, kind):
                 # applied by the main loop between decisions (the model is not thread-safe)
@@ -328,7 +328,7 @@ def main(cfg: AgentConfig) -> int:
                        session.declare_subscriber(keys.threat(agent.region), lambda s: _on_fl(s, wire.Threat))]
             grad_pub = session.declare_publisher(keys.grad(agent.region, cfg.uav),
                                                  congestion_control=zenoh.CongestionControl.BLOCK)
-        ledger_inbox: queue.SimpleQueue = queue.SimpleQueue()
+        ledger_inbox: queue.Queue = new_inbox()
         if agent.ordered is not None:
             # ordered decisions that concern this UAV: its region's coordinator
             subs.append(session.declare_subscriber(keys.ledger_ordered("*"),

@@ -98,6 +98,8 @@ class Launcher:
         """why the run had to end early (its router or world died)"""
         self.killed_at_stop: list[str] = []
         """processes that did not stop on SIGTERM within the grace period"""
+        self.stop_s: dict[str, float] = {}
+        """role -> the longest any of its processes took from SIGTERM to exit, s"""
         self.expected_tokens: set[tuple[str, str]] = set()
         self.control = ControlKey.generate(self.keys.base)
         """the run's control key: signs ctl/start; the world gets it to sign progress and done"""
@@ -330,18 +332,23 @@ class Launcher:
 
     def _terminate_all(self) -> None:
         """SIGTERM everything (UAVs first, routers last), then SIGKILL what is left."""
-        # one role at a time, the routers last: stopped all at once, the 2-core CI machine
-        # under a fuzzer's flood once took more than 8 s to close a UAV's session
+        # one role at a time, the routers last, so every session closes while its router
+        # still carries it; a process still there after 8 s dumps its stacks to its log
         order = [[c for c in self.children if c.role == role] for role in ("uav", "region", "ledger", "world", "router")]
         for group in order:
-            for c in group:
-                if c.exitcode() is None:
-                    send_signal(c.pid, signal.SIGTERM)
-            deadline = time.monotonic() + 8.0
+            signalled = [c for c in group if c.exitcode() is None]
+            for c in signalled:
+                send_signal(c.pid, signal.SIGTERM)
+            t0 = time.monotonic()
+            deadline = t0 + 8.0
             for c in group:
                 while c.exitcode() is None and time.monotonic() < deadline:
                     time.sleep(0.02)
+                if c in signalled:
+                    self.stop_s[c.role] = round(max(self.stop_s.get(c.role, 0.0), time.monotonic() - t0), 2)
                 if c.exitcode() is None:
+                    send_signal(c.pid, signal.SIGUSR1)      # its stacks to its log (install_stop_handlers)
+                    time.sleep(0.3)
                     send_signal(c.pid, signal.SIGKILL)
                     self.killed_at_stop.append(f"{c.role} {c.label or c.ident} (pid {c.pid})")
             for c in group:
@@ -512,7 +519,7 @@ class Launcher:
             uav_pids={u: c.pid for u, c in self.uav_children.items()}, uav_pss=dict(self.pss),
             other_pss=dict(self.other_pss), cpu=dict(self.cpu),
             cpu_basis="user + system CPU of each role's processes from the start message to the end of the mission",
-            deaths=self.deaths, killed_at_stop=self.killed_at_stop, malformed=self.malformed,
+            deaths=self.deaths, killed_at_stop=self.killed_at_stop, stop_s=dict(self.stop_s), malformed=self.malformed,
             errors=self.errors.total, failure=self.failure)
         fl = results.fl_results(self.out, self.opts, self.byzantine, self.server_deaths) if self.fl else None
         ledger = (results.ledger_results(self.out, self.opts.ledger_peers, self._forkers(), self.deaths)

@@ -4,8 +4,10 @@ per-process seeds, PSS readings."""
 from __future__ import annotations
 
 import ctypes
+import faulthandler
 import hashlib
 import os
+import queue
 import signal
 import threading
 
@@ -52,6 +54,15 @@ class SignalRelay:
         os.close(self._w)
 
 
+def inbox() -> queue.Queue:
+    """A queue that Zenoh callbacks fill and a main loop drains, waiting with a timeout.
+    Not ``queue.SimpleQueue``: on CPython 3.11 its ``get(timeout=...)``, interrupted by a
+    signal whose handler ends past the deadline, retries with a negative timeout, which
+    waits forever; a UAV sent SIGTERM near the end of its 0.2 s wait then never saw its
+    stop event. ``queue.Queue`` waits on a lock whose timed acquire handles that case."""
+    return queue.Queue()
+
+
 STOP_GRACE_S = 30.0
 """after a stop signal, a process still running this much later exits at once: a main
 thread stuck in one long computation never polls the stop event, and nobody SIGKILLs a
@@ -62,6 +73,9 @@ def install_stop_handlers(grace_s: float = STOP_GRACE_S) -> threading.Event:
     """SIGINT and SIGTERM set the returned event (from ``SignalRelay``'s thread); the main
     loop polls it and exits cleanly, or is ended ``grace_s`` later (exit code 143)."""
     stop = threading.Event()
+    # a process still running at the end of its grace period is sent SIGUSR1 before its
+    # SIGKILL: its Python stacks go to its log, so the hang can be read afterwards
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
 
     def _stop(signum):  # noqa: ARG001
         if not stop.is_set():

@@ -32,6 +32,8 @@ class Processes:
     cpu_basis: str = ""
     deaths: list[dict] = field(default_factory=list)
     killed_at_stop: list = field(default_factory=list)
+    stop_s: dict[str, float] = field(default_factory=dict)
+    """role -> the longest any of its processes took from SIGTERM to exit, s"""
     malformed: int = 0
     """messages the supervisor itself dropped"""
     errors: int = 0
@@ -64,6 +66,7 @@ def compose(out: Path, world: dict, run: dict, procs: Processes, fl: dict | None
         "failure": procs.failure,
         "process_deaths": procs.deaths,
         "processes_killed_at_stop": procs.killed_at_stop,
+        "stop_seconds": procs.stop_s,
         "malformed_messages": malformed,
         "callback_errors": raised,
         "memory": {"uav_pss_mb": {"mean": round(float(pss.mean()), 2) if pss.size else None,

@@ -208,6 +208,37 @@ def test_stop_handlers_survive_a_flood_of_signals_and_the_process_ends_cleanly()
         assert p.returncode == 0 and out.strip() == "stopped" and err == "", err[-2000:]
 
 
+def test_an_inbox_wait_returns_by_its_deadline_when_a_signal_handler_runs_past_it():
+    """A UAV sent SIGTERM at the end of a mission sometimes never stopped (killed after the
+    8 s grace, 1 run in 20 here): on CPython 3.11, ``SimpleQueue.get(timeout=0.2)``
+    interrupted by a signal whose handling ended past the deadline retried with a negative
+    timeout, which waits forever, and the world had stopped sending. The handler here
+    stands for a main thread that got the GIL back late."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    code = ("import queue, signal, time\nfrom hfgat.proc import inbox\nq = inbox()\n"
+            "signal.signal(signal.SIGALRM, lambda s, f: time.sleep(0.3))\n"
+            "signal.setitimer(signal.ITIMER_REAL, 0.1)\nt = time.monotonic()\n"
+            "try:\n    q.get(timeout=0.2)\nexcept queue.Empty:\n    print(round(time.monotonic() - t, 2))\n")
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=20)
+    assert p.returncode == 0 and p.stderr == "", p.stderr[-2000:]
+    assert 0.3 <= float(p.stdout) < 5.0
+
+
+def test_no_receive_loop_waits_on_a_simple_queue():
+    """Every inbox comes from ``hfgat.proc.inbox`` (see the test above): a
+    ``queue.SimpleQueue`` anywhere in the project's code is the hang coming back."""
+    from conftest import ROOT
+
+    offenders = [str(p.relative_to(ROOT)) for d in ("agents", "hfgat", "sim_world", "regional_server", "ledger",
+                                                    "compliance", "deploy")
+                 for p in (ROOT / d).rglob("*.py") if "SimpleQueue(" in p.read_text()]
+    assert offenders == []
+
+
 def test_a_process_whose_main_thread_never_polls_the_stop_event_ends_after_the_grace_period():
     """A world stuck in one long computation (a scenario of a million physics steps per
     decision, say) never looked at its stop event: orphaned when its launcher died, it

@@ -36,6 +36,7 @@ def test_swap_with_avoidance_has_no_collision_and_every_uav_arrives(tmp_path):
     assert all(u["pss_mb"] and u["pss_mb"] > 1 for u in res["uavs"])
     assert res["decision_latency_ms"]["end_to_end"]["n"] > 0
     assert res["malformed_messages"]["total"] == 0
+    assert res["processes_killed_at_stop"] == [] and {"uav", "router"} <= set(res["stop_seconds"])
     assert (out / "trajectory.npz").exists()
 
 

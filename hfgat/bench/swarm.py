@@ -122,10 +122,10 @@ def _figure(doc: dict, path: Path) -> None:
 _ECHO = r"""
 import os, queue, sys, time, zenoh
 from hfgat.zconf import client_config
-from hfgat.proc import cpu_s
+from hfgat.proc import cpu_s, inbox
 ep, n = sys.argv[1], int(sys.argv[2])
 with zenoh.open(client_config([ep])) as s:
-    q = queue.SimpleQueue()
+    q = inbox()                 # what a UAV's receive loop pays per message
     sub = s.declare_subscriber("probe/obs", lambda x: q.put(x.payload.to_bytes()))
     pub = s.declare_publisher("probe/act", congestion_control=zenoh.CongestionControl.BLOCK)
     tok = s.liveliness().declare_token("probe/alive")
