@@ -9,7 +9,6 @@ convex function of s (distance to a convex set), minimised by golden-section sea
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def segment_min_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
@@ -84,6 +83,7 @@ class CollisionMonitor:
     def check(self, p0: np.ndarray, p1: np.ndarray, t: float) -> None:
         """Check the step p0 -> p1 (n, 3) that ended at time t."""
         step = float(np.max(np.linalg.norm(p1 - p0, axis=1))) if self.n else 0.0
+        from scipy.spatial import cKDTree     # here: a command that only checks its options never loads scipy
         tree = cKDTree(p1)
         if self.n > 1:
             dist, _ = tree.query(p1, k=2)

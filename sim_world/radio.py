@@ -14,7 +14,6 @@ import heapq
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from hfgat.config import require
 
@@ -155,6 +154,7 @@ class Channel:
         if len(listeners) == 0:
             return
         senders = np.asarray(senders)
+        from scipy.spatial import cKDTree     # here: a command that only checks its options never loads scipy
         tree = cKDTree(positions[senders])
         kq = min(self.p.max_neighbours + 1, len(senders))
         dist, idx = tree.query(positions[listeners], k=kq, distance_upper_bound=self.p.range_m)

@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from hfgat.config import require
 
@@ -49,6 +48,7 @@ def sense(pos: np.ndarray, vel: np.ndarray, observers: np.ndarray, visible: np.n
     cand = np.nonzero(visible)[0]
     if len(cand) == 0 or p.max_detections == 0 or m == 0:
         return own_p, own_v, det
+    from scipy.spatial import cKDTree     # here: a command that only checks its options never loads scipy
     tree = cKDTree(pos[cand])
     k = min(p.max_detections + 1, len(cand))
     dist, idx = tree.query(pos[observers], k=k, distance_upper_bound=p.range_m)
