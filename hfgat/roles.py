@@ -52,13 +52,28 @@ def agent_config(spec, opts: RunOptions, uav: int, run: str, connect: tuple[str,
 
 def initial_head(checkpoint: str) -> list[float]:
     """The federated head's weights in ``checkpoint`` (the shipped one if ""): the
-    regional servers' starting model."""
-    from agents.agent import DEFAULT_CHECKPOINT
-    from agents.tgat import HFGATModel
+    regional servers' starting model, the last layer of the policy's danger network (of
+    layer 1's risk head in a checkpoint without a policy), as ``HFGATModel.load`` gives
+    them. Read without torch (``agents.ptfile``)."""
+    import numpy as np
 
-    model, _ = HFGATModel.load(checkpoint or DEFAULT_CHECKPOINT)
-    head = model.policy.danger[-1] if model.policy is not None else model.local.head[-1]
-    return [float(v) for v in list(head.weight.detach().ravel()) + list(head.bias.detach().ravel())]
+    from agents import DEFAULT_CHECKPOINT
+    from agents.ptfile import CheckpointError, read_checkpoint
+
+    path = checkpoint or DEFAULT_CHECKPOINT
+    try:
+        ck = read_checkpoint(path)
+    except CheckpointError:             # a tensor type the reader does not know: torch reads it
+        from agents.tgat import HFGATModel
+
+        model, _ = HFGATModel.load(path)
+        head = model.policy.danger[-1] if model.policy is not None else model.local.head[-1]
+        return [float(v) for v in list(head.weight.detach().ravel()) + list(head.bias.detach().ravel())]
+    state = ck["state"]
+    part = "policy.danger" if ck.get("policy") is True else "local.head"
+    last = max(int(k.split(".")[2]) for k in state if k.startswith(part + ".") and k.endswith(".weight"))
+    w, b = (np.asarray(state[f"{part}.{last}.{name}"], np.float32) for name in ("weight", "bias"))
+    return [float(v) for v in np.concatenate([w.ravel(), b.ravel()])]
 
 
 def server_config(spec, opts: RunOptions, region: int, index: int, run: str, connect: list[str], ledger,
