@@ -9,6 +9,7 @@ flipped labels). Radio attacks change what the UAV broadcasts about itself.
 from __future__ import annotations
 
 import math
+import statistics
 
 import numpy as np
 
@@ -32,10 +33,13 @@ def gaussian(g: np.ndarray, rng: np.random.Generator, sigma: float = 10.0) -> np
 def alie_z(n: int, f: int) -> float:
     """Baruch et al. 2019, 'A little is enough': z_max with s = floor(n/2 + 1) - f
     supporters needed, z = Phi^-1((n - s) / n)."""
-    from scipy.stats import norm     # here: scipy.stats takes a second to load
-
     s = math.floor(n / 2 + 1) - f
-    return float(norm.ppf((n - s) / n))
+    q = (n - s) / n
+    if not 0.0 < q < 1.0:               # no supporters needed, or more than n
+        return math.inf if q >= 1.0 else -math.inf
+    # the standard library's normal quantile (within 1e-15 of scipy's), so that no UAV
+    # process loads scipy.stats (0.9 s of every run's start)
+    return statistics.NormalDist().inv_cdf(q)
 
 
 def alie(honest: np.ndarray, n: int, f: int) -> np.ndarray:

@@ -11,8 +11,10 @@ import sys
 
 from .agent import AgentConfig
 
-PRELOAD = ["agents.server_guard", "numpy", "scipy.spatial", "scipy.stats", "msgpack", "zenoh", "torch", "agents.agent", "agents.federated",
-           "compliance.entry", "agents.warm"]
+PRELOAD = ["agents.server_guard", "numpy", "msgpack", "zenoh", "torch", "agents.agent", "agents.federated", "compliance.entry",
+           "agents.warm"]
+"""what every UAV imports, loaded once before the forks (a UAV never imports scipy: 1.3 s of
+a run's start)"""
 
 
 def context() -> mp.context.BaseContext:

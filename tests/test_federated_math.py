@@ -1,5 +1,7 @@
 """Pure maths of layer-2 learning: eq. 4-6, Algorithm 1 pieces, DP accounting, attacks."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -108,7 +110,9 @@ def test_attacks_produce_their_defining_statistics():
     gs = attacks.gaussian(g, rng, 10.0)
     assert gs.std() == pytest.approx(10.0, rel=0.15)
     z = attacks.alie_z(50, 15)
-    assert z == pytest.approx(-0.0 + float(__import__("scipy").stats.norm.ppf((50 - (26 - 15)) / 50)))
+    assert z == pytest.approx(float(__import__("scipy").stats.norm.ppf((50 - (26 - 15)) / 50)), rel=1e-12, abs=1e-15)
+    assert attacks.alie_z(10, 0) == pytest.approx(float(__import__("scipy").stats.norm.ppf(4 / 10)), rel=1e-12)
+    assert attacks.alie_z(4, 3) == math.inf         # s <= 0: no supporter needed
     a = attacks.alie(honest, 50, 15)
     np.testing.assert_allclose(a, honest.mean(0) - z * honest.std(0))
     ip = attacks.ipm(honest, 0.5)

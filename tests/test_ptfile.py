@@ -92,3 +92,12 @@ def test_anything_but_plain_tensors_is_refused(tmp_path, make):
                 z.writestr(n, data)
     with pytest.raises(CheckpointError):
         read_checkpoint(path)
+
+
+def test_what_the_uavs_fork_server_preloads_pulls_in_no_scipy():
+    """scipy.spatial and scipy.stats were preloaded for every UAV though none used them:
+    1.3 s of the 4.2 s every run's start waits for."""
+    code = ("import importlib, sys\nfrom agents.server import PRELOAD\nfor m in PRELOAD:\n    importlib.import_module(m)\n"
+            "from agents import attacks\nattacks.alie_z(30, 9)\nprint(sorted(k for k in sys.modules if k.startswith('scipy'))[:3])")
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stdout.strip() == "[]", (p.stdout, p.stderr[-2000:])
