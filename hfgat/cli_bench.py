@@ -61,6 +61,12 @@ def add_bench_parser(sub, parser_class) -> None:
     ws.add_argument("--weights", default="8,4,2", help="danger weights (comma-separated)")
     ws.add_argument("--seeds", default="3,4", help="tuning seeds (neither training's nor bench policy's)")
     ws.add_argument("--out", default="bench/results")
+    fs = bs.add_parser("fear-sweep", help="the shipped model made uniformly more fearful (its federated part's "
+                                          "bias raised), shield off: what the probe reads and how it flies (in process)")
+    fs.add_argument("--shifts", default="0,1,2", help="bias shifts of the danger logit (comma-separated)")
+    fs.add_argument("--seeds", default="901,902,903", help="mission seeds")
+    fs.add_argument("--cells", default="crossing:30", help="scenario:uavs pairs (comma-separated)")
+    fs.add_argument("--out", default="bench/results", help="folder for fear-sweep.json and fear-sweep.png")
     av = bs.add_parser("avoidance", help="collision/success: urban (clean, faults) and planar vs ORCA")
     av.add_argument("--uavs", type=int, default=100, help="UAVs of the urban runs")
     av.add_argument("--planar-uavs", type=int, default=30)
@@ -341,6 +347,18 @@ def cmd_bench(a) -> int:
         from .bench.weight import weight_sweep
 
         weight_sweep(a.out, weights, seeds)
+        return 0
+    if a.bench == "fear-sweep":
+        shifts = _float_list(a.shifts, "--shifts")
+        if not all(-10 <= d <= 10 for d in shifts):
+            raise ConfigError(f"--shifts: expected bias shifts in [-10, 10] (got {a.shifts!r})")
+        seeds = _int_list(a.seeds, "--seeds")
+        from .bench.policy import parse_args
+
+        cells, _ = parse_args(a.cells, "hfgat", lambda scen, n: _bench_runs(scen, n, None))
+        from .bench.fear import fear_sweep
+
+        fear_sweep(a.out, shifts, seeds, cells)
         return 0
     if a.bench == "avoidance":
         seeds = _int_list(a.seeds, "--seeds")

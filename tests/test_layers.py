@@ -398,3 +398,16 @@ def test_bench_decision_flies_one_mission_both_ways_and_writes_its_figures(tmp_p
     assert row["numpy"]["cpu_ms_per_decision"]["n"] == row["torch"]["cpu_ms_per_decision"]["n"] > 0
     assert row["numpy"]["collision_rate"] == row["torch"]["collision_rate"]
     assert (tmp_path / "decision.json").is_file() and (tmp_path / "decision.png").stat().st_size > 1000
+
+
+def test_bench_fear_sweep_flies_the_shifted_model_and_the_probe_sees_the_shift(tmp_path):
+    """A raised bias must reach the flying agents (the probe's reading alone would not show
+    a hook that missed them): a large shift makes every UAV fear everything, and fewer
+    arrive than unshifted."""
+    from hfgat.bench.fear import fear_sweep
+
+    doc = fear_sweep(str(tmp_path), shifts=(0.0, 6.0), seeds=(3,), cells=(("swap", 6),))
+    base, far = doc["rows"]
+    assert far["probe"]["abeam"]["danger_straight"] > 10 * base["probe"]["abeam"]["danger_straight"]
+    assert base["success_rate"] == 1.0 and far["success_rate"] < base["success_rate"]
+    assert (tmp_path / "fear-sweep.json").is_file() and (tmp_path / "fear-sweep.png").stat().st_size > 1000
