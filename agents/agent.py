@@ -122,6 +122,9 @@ class AgentConfig:
     danger_weight: float | None = None
     """the learned cost's weight of the danger against the preference (None: the tuned
     ``agents.policy.W_SEP``; ``hfgat bench weight-sweep`` tries others)"""
+    danger_gate_m: float | None = None
+    """an experiment, off by default: count a pair's danger in a candidate's cost only below
+    this predicted closest approach (``agents.policy.FastHead.gate_m``)"""
     shield: bool = False
     """the safety shield (``agents.shield``) checks every command of the avoiding stacks"""
     report: bool = False
@@ -164,7 +167,8 @@ class Agent:
             from .hierarchy import HierarchicalPolicy    # torch: only the learned stacks load it
 
             self.policy = HierarchicalPolicy(model, cfg.n_uavs, cfg.controller, self.boxes,
-                                             dense_all=cfg.stack == "monolithic", w_sep=cfg.danger_weight)
+                                             dense_all=cfg.stack == "monolithic", w_sep=cfg.danger_weight,
+                                             danger_gate_m=cfg.danger_gate_m)
         self.critical: tuple[str, float, float, float] | None = None
         """the critical event of the last decision, to prove after the action is sent"""
         self._last_critical = -math.inf

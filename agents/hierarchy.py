@@ -93,7 +93,7 @@ class Decision:
 class HierarchicalPolicy:
     def __init__(self, model: HFGATModel, n_uavs: int, ctrl: ControllerParams, boxes: np.ndarray,
                  tau_critical: float = TAU_CRITICAL, dense_all: bool = False, align_gain: float = 0.15,
-                 w_sep: float | None = None, fast_blocks: bool = True) -> None:
+                 w_sep: float | None = None, fast_blocks: bool = True, danger_gate_m: float | None = None) -> None:
         self.model = model
         self.k = k_regional(n_uavs)
         self.ctrl = ctrl
@@ -101,7 +101,7 @@ class HierarchicalPolicy:
         self.tau = tau_critical
         self.dense_all = dense_all
         self.align_gain = align_gain
-        self.fast = (FastHead(model.policy, W_SEP if w_sep is None else w_sep)
+        self.fast = (FastHead(model.policy, W_SEP if w_sep is None else w_sep, danger_gate_m)
                      if model.policy is not None and not dense_all else None)
         """the policy head's numpy forward: with it, the networks choose the velocity"""
         self.blocks = ({id(b): FastBlock(b) for b in (model.local, model.regional)}

@@ -161,9 +161,13 @@ def _relu(x):
 class FastHead:
     """``PolicyHead``'s forward in numpy, for one decision (B = 1)."""
 
-    def __init__(self, head: PolicyHead, w_sep: float = W_SEP) -> None:
+    def __init__(self, head: PolicyHead, w_sep: float = W_SEP, gate_m: float | None = None) -> None:
         self.w_sep = w_sep
         """the danger's weight in the cost (a flight parameter: ``hfgat bench weight-sweep``)"""
+        self.gate_m = gate_m
+        """an experiment, off (None) by default: only pairs whose predicted closest approach
+        under a candidate is below this many metres add their danger to its cost, so that
+        distant neighbours' summed fear cannot outweigh the goal (``hfgat bench fear-sweep``)"""
 
         def w(m):
             # views of the torch weights, not copies: a federated update (in place) shows here
@@ -196,4 +200,5 @@ class FastHead:
             x = np.concatenate([cand, np.broadcast_to(own, (len(cand), PROJ)), np.broadcast_to(ctx, (len(cand), PROJ))],
                                axis=1)
             pref = (_relu(x @ self.p1[0] + self.p1[1]) @ self.p2[0] + self.p2[1])[:, 0]
-        return pref + self.w_sep * danger.sum(axis=1), danger
+        counted = danger if self.gate_m is None else np.where(geom[..., 0] * 10.0 < self.gate_m, danger, 0.0)
+        return pref + self.w_sep * counted.sum(axis=1), danger

@@ -66,6 +66,9 @@ def add_bench_parser(sub, parser_class) -> None:
     fs.add_argument("--shifts", default="0,1,2", help="bias shifts of the danger logit (comma-separated)")
     fs.add_argument("--seeds", default="901,902,903", help="mission seeds")
     fs.add_argument("--cells", default="crossing:30", help="scenario:uavs pairs (comma-separated)")
+    fs.add_argument("--danger-gate-m", type=float, default=None,
+                    help="an experiment: count a pair's danger only below this predicted closest approach, m "
+                         "(writes fear-sweep-gate-Xm.json)")
     fs.add_argument("--out", default="bench/results", help="folder for fear-sweep.json and fear-sweep.png")
     av = bs.add_parser("avoidance", help="collision/success: urban (clean, faults) and planar vs ORCA")
     av.add_argument("--uavs", type=int, default=100, help="UAVs of the urban runs")
@@ -353,12 +356,15 @@ def cmd_bench(a) -> int:
         if not all(-10 <= d <= 10 for d in shifts):
             raise ConfigError(f"--shifts: expected bias shifts in [-10, 10] (got {a.shifts!r})")
         seeds = _int_list(a.seeds, "--seeds")
+        gate = a.danger_gate_m
+        if gate is not None and not (math.isfinite(gate) and 0 < gate <= 100):
+            raise ConfigError(f"--danger-gate-m: expected a distance in (0, 100] m (got {gate!r})")
         from .bench.policy import parse_args
 
         cells, _ = parse_args(a.cells, "hfgat", lambda scen, n: _bench_runs(scen, n, None))
         from .bench.fear import fear_sweep
 
-        fear_sweep(a.out, shifts, seeds, cells)
+        fear_sweep(a.out, shifts, seeds, cells, gate)
         return 0
     if a.bench == "avoidance":
         seeds = _int_list(a.seeds, "--seeds")

@@ -242,6 +242,7 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "fear-sweep", "--shifts", "1,x"], ["--shifts"]),
     (["bench", "fear-sweep", "--shifts", "0,50"], ["--shifts", "[-10, 10]"]),
     (["bench", "fear-sweep", "--cells", "crossing:y"], ["--cells", "swap:30"]),
+    (["bench", "fear-sweep", "--danger-gate-m", "0"], ["--danger-gate-m", "(0, 100]"]),
     (["bench", "orca-sweep", "--seeds", "-1"], ["--seeds"]),
     (["bench", "federated", "--fl-pos-weight", "0"], ["--fl-pos-weight"]),
     (["bench", "federated", "--byzantine", "60"], ["--byzantine"]),

@@ -151,6 +151,28 @@ def test_the_numpy_head_is_the_torch_head():
             np.testing.assert_allclose(danger, torch.sigmoid(logit[0]).detach().numpy(), rtol=1e-5, atol=1e-6)
 
 
+def test_the_danger_gate_counts_only_the_pairs_predicted_near_and_reports_every_danger():
+    """``gate_m`` (an experiment of ``bench fear-sweep``): a pair adds its danger to a
+    candidate's cost only where its predicted closest approach (the geometry's first
+    column, in 10 m) is below the gate; the dangers returned are the ungated ones."""
+    from agents.policy import N_CAND, N_GEOM, FastHead, PolicyHead
+
+    torch.manual_seed(0)
+    head = PolicyHead(32)
+    rng = np.random.default_rng(2)
+    n, m = 6, 40
+    h_j, h_i, ctx = (rng.normal(size=s).astype(np.float32) for s in ((n, 32), (32,), (32,)))
+    geom = rng.normal(size=(m, n, N_GEOM)).astype(np.float32)
+    geom[..., 0] = rng.uniform(0.0, 3.0, size=(m, n))                   # closest approaches of 0-30 m
+    cand = rng.normal(size=(m, N_CAND)).astype(np.float32)
+    plain, danger = FastHead(head).cost(h_j, h_i, ctx, geom, cand)
+    gated, danger_g = FastHead(head, gate_m=12.0).cost(h_j, h_i, ctx, geom, cand)
+    np.testing.assert_array_equal(danger, danger_g)
+    far = (danger * (geom[..., 0] >= 1.2)).sum(axis=1)
+    assert (far > 0).mean() > 0.5                           # the gate had something to leave out
+    np.testing.assert_allclose(gated, plain - FastHead(head).w_sep * far, rtol=1e-5, atol=1e-6)
+
+
 def test_the_pair_geometry_follows_the_limited_lag_and_batches_as_in_flight():
     """The closest distance is that of the UAV's path through the autopilot's limited lag against
     the neighbour at constant velocity; a padded training batch gives each sample's

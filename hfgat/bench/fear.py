@@ -44,7 +44,9 @@ def _shifted(delta: float):
     return prepare
 
 
-def fear_sweep(out_dir: str, shifts=(0.0, 1.0, 2.0), seeds=(901, 902, 903), cells=(("crossing", 30),)) -> dict:
+def fear_sweep(out_dir: str, shifts=(0.0, 1.0, 2.0), seeds=(901, 902, 903), cells=(("crossing", 30),),
+               danger_gate_m: float | None = None) -> dict:
+    """``danger_gate_m``: fly with ``agents.policy.FastHead.gate_m`` (None: the shipped rule)."""
     import torch
 
     from agents.agent import DEFAULT_CHECKPOINT
@@ -63,7 +65,8 @@ def fear_sweep(out_dir: str, shifts=(0.0, 1.0, 2.0), seeds=(901, 902, 903), cell
         runs = []
         for (scenario, n), seed in itertools.product(cells, seeds):
             t0 = time.monotonic()
-            w = fly_world(scenario, n, seed, lambda c: replace(c, run="bench-fear", stack="hfgat", shield=False),
+            w = fly_world(scenario, n, seed, lambda c: replace(c, run="bench-fear", stack="hfgat", shield=False,
+                                                        danger_gate_m=danger_gate_m),
                           prepare=_shifted(delta))
             runs.append({"scenario": scenario, "uavs": n, "seed": seed, **mission_score(w.uav_results()),
                          "wall_s": round(time.monotonic() - t0, 1)})
@@ -76,12 +79,14 @@ def fear_sweep(out_dir: str, shifts=(0.0, 1.0, 2.0), seeds=(901, 902, 903), cell
            "checkpoint_sha256": hashlib.sha256(Path(DEFAULT_CHECKPOINT).read_bytes()).hexdigest(),
            "what": "the shipped model with its federated part's bias raised by bias_shift: every pair's danger "
                    "logit up by that much",
+           "danger_gate_m": danger_gate_m,
            "cells": [{"scenario": s, "uavs": n} for s, n in cells], "seeds": list(seeds), "rows": rows,
            "targets": {} if base is None else {
                f"success_within_{SUCCESS_KEPT_WITHIN:g}_of_the_unshifted_at_every_shift":
                    all(r["success_rate"] >= base["success_rate"] - SUCCESS_KEPT_WITHIN for r in rows),
                "no_collision_at_any_shift": all(r["collision_rate"] == 0.0 for r in rows)}}
-    return write_results(doc, Path(out_dir), "fear-sweep", _figure)
+    name = "fear-sweep" if danger_gate_m is None else f"fear-sweep-gate-{danger_gate_m:g}m"
+    return write_results(doc, Path(out_dir), name, _figure)
 
 
 def _figure(doc: dict, path: Path) -> None:
@@ -102,7 +107,8 @@ def _figure(doc: dict, path: Path) -> None:
                    label=f"{c['scenario']} {c['uavs']}")
         a.set(xlabel="bias shift", title=title)
         a.legend(fontsize=8)
-    fig.suptitle(f"the shipped model made uniformly more fearful, shield off; seeds {doc['seeds']}", fontsize=9)
+    gate = "" if doc.get("danger_gate_m") is None else f", danger counted below {doc['danger_gate_m']:g} m"
+    fig.suptitle(f"the shipped model made uniformly more fearful, shield off{gate}; seeds {doc['seeds']}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
