@@ -166,8 +166,9 @@ class FastHead:
         """the danger's weight in the cost (a flight parameter: ``hfgat bench weight-sweep``)"""
         self.gate_m = gate_m
         """an experiment, off (None) by default: only pairs whose predicted closest approach
-        under a candidate is below this many metres add their danger to its cost, so that
-        distant neighbours' summed fear cannot outweigh the goal (``hfgat bench fear-sweep``)"""
+        under a candidate is below this many metres add their danger to its cost. At 12 m it
+        neither kept the goals of a more fearful part nor stayed collision-free on swap
+        (``hfgat bench fear-sweep``, docs/design-policy.md)"""
 
         def w(m):
             # views of the torch weights, not copies: a federated update (in place) shows here

@@ -6,8 +6,8 @@ drift is made on purpose: the shipped model's federated part (the danger network
 layer) has its bias raised by each shift, every UAV flies it with the shield off and no
 federated learning, in the in-process world core (``bench.orca.fly_world``). Each shift's
 row gives what ``hfgat bench probe`` reads for that part (a head-on and an abeam neighbour)
-and the missions' collisions, success and time to goal. A decision rule that does not let
-distant neighbours' summed fear outweigh the goal keeps its success as the shift grows.
+and the missions' collisions, success and time to goal. A decision rule robust to that
+drift keeps its success as the shift grows.
 """
 
 from __future__ import annotations
