@@ -11,6 +11,7 @@ tensors, and refuses anything else.
 from __future__ import annotations
 
 import collections
+import io
 import pickle
 import zipfile
 from pathlib import Path
@@ -46,8 +47,6 @@ def _rebuild_tensor(storage, offset, size, stride, requires_grad=False, hooks=No
 
 class _Unpickler(pickle.Unpickler):
     def __init__(self, data: bytes, archive: zipfile.ZipFile, prefix: str) -> None:
-        import io
-
         super().__init__(io.BytesIO(data))
         self.archive, self.prefix = archive, prefix
 
@@ -87,7 +86,10 @@ def read_checkpoint(path: str | Path) -> dict:
             if order != "little":
                 raise CheckpointError(f"{path}: byte order {order!r} (only little-endian is read)")
             obj = _Unpickler(z.read(pkl[0]), z, prefix).load()
-    except (zipfile.BadZipFile, pickle.UnpicklingError, EOFError, TypeError, AttributeError) as exc:
+    except CheckpointError:
+        raise
+    except (zipfile.BadZipFile, pickle.UnpicklingError, EOFError, TypeError, AttributeError, ValueError, KeyError,
+            IndexError) as exc:        # a storage of an odd byte count, a truncated pickle, ...
         raise CheckpointError(f"{path}: {type(exc).__name__}: {exc}") from None
     if not isinstance(obj, dict):
         raise CheckpointError(f"{path}: holds a {type(obj).__name__}, not a dict")

@@ -344,13 +344,13 @@ class Launcher:
             for c in group:
                 while c.exitcode() is None and time.monotonic() < deadline:
                     time.sleep(0.02)
-                if c in signalled:
-                    self.stop_s[c.role] = round(max(self.stop_s.get(c.role, 0.0), time.monotonic() - t0), 2)
                 if c.exitcode() is None:
                     send_signal(c.pid, signal.SIGUSR1)      # its stacks to its log (install_stop_handlers)
                     time.sleep(0.3)
                     send_signal(c.pid, signal.SIGKILL)
                     self.killed_at_stop.append(f"{c.role} {c.label or c.ident} (pid {c.pid})")
+            if signalled:       # the last of them seen gone (the grace, if one had to be killed)
+                self.stop_s[group[0].role] = round(min(time.monotonic(), deadline) - t0, 2)
             for c in group:
                 if isinstance(c.proc, subprocess.Popen):
                     try:

@@ -63,16 +63,17 @@ def initial_head(checkpoint: str) -> list[float]:
     path = checkpoint or DEFAULT_CHECKPOINT
     try:
         ck = read_checkpoint(path)
-    except CheckpointError:             # a tensor type the reader does not know: torch reads it
+        state = ck["state"]
+        part = "policy.danger" if ck.get("policy") is True else "local.head"
+        last = max(int(k.split(".")[2]) for k in state if k.startswith(part + ".") and k.endswith(".weight"))
+        w, b = (np.asarray(state[f"{part}.{last}.{name}"], np.float32) for name in ("weight", "bias"))
+    except (CheckpointError, KeyError, ValueError, TypeError, AttributeError, IndexError):
+        # what the reader cannot take (another tensor type or layout) torch reads, or rejects
         from agents.tgat import HFGATModel
 
         model, _ = HFGATModel.load(path)
         head = model.policy.danger[-1] if model.policy is not None else model.local.head[-1]
         return [float(v) for v in list(head.weight.detach().ravel()) + list(head.bias.detach().ravel())]
-    state = ck["state"]
-    part = "policy.danger" if ck.get("policy") is True else "local.head"
-    last = max(int(k.split(".")[2]) for k in state if k.startswith(part + ".") and k.endswith(".weight"))
-    w, b = (np.asarray(state[f"{part}.{last}.{name}"], np.float32) for name in ("weight", "bias"))
     return [float(v) for v in np.concatenate([w.ravel(), b.ravel()])]
 
 

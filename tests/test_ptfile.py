@@ -70,7 +70,8 @@ class _Evil:
         return (print, ("pwned",))
 
 
-@pytest.mark.parametrize("make", ["global", "not-zip", "storage-out-of-range", "missing-storage"])
+@pytest.mark.parametrize("make", ["global", "not-zip", "storage-out-of-range", "missing-storage", "odd-bytes",
+                                  "truncated-pickle"])
 def test_anything_but_plain_tensors_is_refused(tmp_path, make):
     path = tmp_path / "bad.pt"
     if make == "not-zip":
@@ -85,6 +86,10 @@ def test_anything_but_plain_tensors_is_refused(tmp_path, make):
             items[pkl] = pickle.dumps({"w": _Evil()})
         elif make == "storage-out-of-range":
             items[storage] = items[storage][:8]
+        elif make == "odd-bytes":
+            items[storage] = items[storage][:7]             # not a whole number of float32s
+        elif make == "truncated-pickle":
+            items[pkl] = items[pkl][: len(items[pkl]) // 2]
         else:
             del items[storage]
         with zipfile.ZipFile(path, "w") as z:

@@ -51,15 +51,13 @@ def fear_sweep(out_dir: str, shifts=(0.0, 1.0, 2.0), seeds=(901, 902, 903), cell
 
     from agents.agent import DEFAULT_CHECKPOINT
 
-    from ..roles import initial_head
     from .probe import Prober
 
     torch.set_num_threads(1)
-    theta0 = np.asarray(initial_head(""), np.float32)
     prober = Prober()
     rows = []
     for k, delta in enumerate(shifts):
-        theta = theta0.copy()
+        theta = prober.shipped.astype(np.float32)
         theta[-1] += delta
         probe = prober.probe(theta)
         runs = []
