@@ -19,6 +19,31 @@ SERVER_LR = 0.2
 learning nor the DP noise moves the federated head within a mission (hfgat bench privacy)"""
 
 
+TRUST_RADIUS = 0.08
+"""the trust region of Algorithm 1's server: the federated part stays within this L2
+distance of the part it started from. Local DP at epsilon 1 moves the part about 1.3 in
+a 30 s mission, as a random walk, while the honest signal moves it about 0.015
+(docs/design-policy.md, "The drift is the privacy noise"); a walk is unbounded in time.
+0.08 bounds the shift of the mean pair's danger logit at 0.5 in the worst direction, where
+the fear sweep still kept success within 3 points"""
+
+
+def default_trust_radius(aggregation: str) -> float:
+    """The trust radius a run gets unless it names one: TRUST_RADIUS with the trimmed mean
+    (HF-GAT's server), none with FedAvg (the paper's baseline is the plain mean)."""
+    return TRUST_RADIUS if aggregation == "trimmed-mean" else 0.0
+
+
+def project_to_ball(theta: np.ndarray, center: np.ndarray, radius: float) -> tuple[np.ndarray, bool]:
+    """``theta`` moved onto the L2 ball of ``radius`` around ``center`` if it is outside
+    (the nearest point of the ball), and whether it was."""
+    d = theta - center
+    n = float(np.linalg.norm(d))
+    if n <= radius:
+        return theta, False
+    return center + d * (radius / n), True
+
+
 def byzantine_bound(n: int) -> int:
     """The largest f with f < n / 3 (Algorithm 1: f = floor(n / 3) would allow n = 3f)."""
     return max(0, (n - 1) // 3)

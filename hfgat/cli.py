@@ -7,7 +7,7 @@ import sys
 
 from agents.features import EXPERIENCE, POS_WEIGHT
 from agents.privacy import POSITION_EPSILON
-from fedmath.aggregate import AGGREGATIONS, SERVER_LR
+from fedmath.aggregate import AGGREGATIONS, SERVER_LR, TRUST_RADIUS
 
 from . import roles
 from .errors import ConfigError, RunError
@@ -46,6 +46,9 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--attack", default="", help="signflip, scale, gaussian, labelflip, alie, ipm, false-position")
     p.add_argument("--aggregation", default=AGGREGATIONS[0], choices=AGGREGATIONS)
     p.add_argument("--server-lr", type=finite_float, default=SERVER_LR, help=f"eta of Algorithm 1 (default {SERVER_LR:g})")
+    p.add_argument("--trust-radius", type=finite_float, default=None,
+                   help=f"keep each region's federated part within this L2 distance of the starting one "
+                        f"(default {TRUST_RADIUS:g} with trimmed-mean, none with fedavg; 0: none)")
     p.add_argument("--dp", default="adaptive", help="adaptive (eq. 5), static:<epsilon> or off")
     p.add_argument("--privacy-budget", type=finite_float, default=0.0, help="total epsilon per UAV (0: no limit)")
     p.add_argument("--fl-pos-weight", type=finite_float, default=POS_WEIGHT,
@@ -109,7 +112,7 @@ def _cmd_run(a) -> int:
                       fl=not a.no_fl, byzantine=a.byzantine, attack=a.attack, aggregation=a.aggregation, dp=a.dp,
                       privacy_budget=a.privacy_budget, ledger_peers=a.ledger_peers,
                       ledger_forkers=a.ledger_forkers, ledger_sth_interval=a.ledger_sth_interval,
-                      server_lr=a.server_lr, secure=a.secure, shield=a.shield == "on",
+                      server_lr=a.server_lr, trust_radius=a.trust_radius, secure=a.secure, shield=a.shield == "on",
                       fl_pos_weight=a.fl_pos_weight, fl_experience=a.fl_experience)
     launcher = Launcher(opts)
     res = launcher.run()

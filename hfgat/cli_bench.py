@@ -69,6 +69,9 @@ def add_bench_parser(sub, parser_class) -> None:
     fs.add_argument("--danger-gate-m", type=float, default=None,
                     help="an experiment: count a pair's danger only below this predicted closest approach, m "
                          "(writes fear-sweep-gate-Xm.json)")
+    fs.add_argument("--radius", type=float, default=None,
+                    help="instead of --shifts, fly the ends of a trust region of this radius: the most fearful and "
+                         "most fearless parts within it (writes fear-sweep-trust-R.json)")
     fs.add_argument("--out", default="bench/results", help="folder for fear-sweep.json and fear-sweep.png")
     av = bs.add_parser("avoidance", help="collision/success: urban (clean, faults) and planar vs ORCA")
     av.add_argument("--uavs", type=int, default=100, help="UAVs of the urban runs")
@@ -359,12 +362,14 @@ def cmd_bench(a) -> int:
         gate = a.danger_gate_m
         if gate is not None and not (math.isfinite(gate) and 0 < gate <= 100):
             raise ConfigError(f"--danger-gate-m: expected a distance in (0, 100] m (got {gate!r})")
+        if a.radius is not None and not (math.isfinite(a.radius) and 0 < a.radius <= 100):
+            raise ConfigError(f"--radius: expected a trust radius in (0, 100] (got {a.radius!r})")
         from .bench.policy import parse_args
 
         cells, _ = parse_args(a.cells, "hfgat", lambda scen, n: _bench_runs(scen, n, None))
         from .bench.fear import fear_sweep
 
-        fear_sweep(a.out, shifts, seeds, cells, gate)
+        fear_sweep(a.out, shifts, seeds, cells, gate, a.radius)
         return 0
     if a.bench == "avoidance":
         seeds = _int_list(a.seeds, "--seeds")

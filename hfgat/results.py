@@ -143,7 +143,8 @@ def fl_results(out: Path, opts, byzantine: list[int], server_deaths: list[dict])
     eps: dict[str, float] = {}
     for d in _read_all(out, "regions/region*.json"):
         regions.setdefault(d["region"], []).append(d)
-    out = {"aggregation": opts.aggregation, "server_lr": opts.server_lr, "dp": opts.dp,
+    out = {"aggregation": opts.aggregation, "server_lr": opts.server_lr, "trust_radius": opts.server_trust_radius,
+           "dp": opts.dp,
            "fl_pos_weight": opts.fl_pos_weight, "fl_experience": opts.fl_experience,
            "byzantine_uavs": byzantine,
            "attack": opts.attack or None, "server_deaths": server_deaths, "regions": []}
@@ -169,6 +170,7 @@ def fl_results(out: Path, opts, byzantine: list[int], server_deaths: list[dict])
                                "f": lead["f"], "quorum": lead["quorum"], "per_uav": per_uav,
                                "policy_refused": lead.get("policy_refused", 0),
                                "threat": lead["threat"], "models": lead["models"], "theta": lead.get("theta"),
+                               "from_theta0": lead.get("from_theta0"), "trust_bounded": lead.get("trust_bounded", 0),
                                "quarantine_proposed": lead.get("quarantine_proposed", []),
                                "quarantine_effective": sorted({u for s in servers
                                                                for u in s.get("quarantine_effective", [])}),

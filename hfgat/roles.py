@@ -87,6 +87,7 @@ def server_config(spec, opts: RunOptions, region: int, index: int, run: str, con
     cfg = {"run": run, "connect": list(connect), "region": region, "index": index,
            "members": members(region, spec.uavs, rs), "theta0": theta0, "out": out,
            "aggregation": opts.aggregation, "dp": opts.dp, "eta": opts.server_lr,
+           "trust_radius": opts.server_trust_radius,
            "regions": region_count(spec.uavs, rs), "ledger": to_dict(ledger), "seed": spec.seed,
            "control_pub": control_pub, "identity": identity}
     if identity:

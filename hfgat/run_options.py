@@ -11,7 +11,7 @@ from agents import DEFAULT_CHECKPOINT, STACKS
 from agents.attacks import ATTACKS
 from agents.features import EXPERIENCE, POS_WEIGHT
 from agents.privacy import POSITION_EPSILON
-from fedmath.aggregate import AGGREGATIONS, SERVER_LR
+from fedmath.aggregate import AGGREGATIONS, SERVER_LR, default_trust_radius
 from fedmath.privacy import parse_dp
 
 from .errors import ConfigError
@@ -54,6 +54,9 @@ class RunOptions:
     """one of fedmath.aggregate.AGGREGATIONS: trimmed-mean (the paper) or fedavg (baseline)"""
     server_lr: float = SERVER_LR
     """eta of Algorithm 1 (fedmath.aggregate.SERVER_LR)"""
+    trust_radius: float | None = None
+    """the servers' trust region around the starting federated part (0: none; None: the
+    aggregation's default, ``fedmath.aggregate.default_trust_radius``)"""
     dp: str = "adaptive"
     """adaptive, static:<eps> or off"""
     privacy_budget: float = 0.0
@@ -86,6 +89,11 @@ class RunOptions:
         return self.stack in ("hfgat", "monolithic") and self.avoid
 
     @property
+    def server_trust_radius(self) -> float:
+        """The trust radius the regional servers get."""
+        return default_trust_radius(self.aggregation) if self.trust_radius is None else self.trust_radius
+
+    @property
     def checkpoint_path(self) -> Path:
         return Path(self.checkpoint) if self.checkpoint else DEFAULT_CHECKPOINT
 
@@ -114,6 +122,8 @@ class RunOptions:
         parse_dp(self.dp)
         if not 0 < self.server_lr <= 10:
             raise ConfigError(f"--server-lr: expected in (0, 10] (got {self.server_lr})")
+        if self.trust_radius is not None and not 0 <= self.trust_radius <= 100:
+            raise ConfigError(f"--trust-radius: expected 0 (none) to 100 (got {self.trust_radius})")
         if self.ledger_peers and not 4 <= self.ledger_peers <= 10:
             raise ConfigError(f"--ledger-peers: expected 0 or 4 to 10 (got {self.ledger_peers})")
         if self.ledger_forkers and not (self.ledger_peers and 0 < 3 * self.ledger_forkers < self.ledger_peers):

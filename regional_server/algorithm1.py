@@ -31,6 +31,12 @@ buffer of one regional server.
 - When the buffer holds at least 2f + 1 updates (f = the Byzantine bound of the region),
   theta <- theta - eta * TrimmedMean(buffer, f) (eq. 2 and 6), the version increments
   and the buffer clears; the caller broadcasts the new model.
+- Trust region (``trust_radius`` > 0, an addition to the paper): after each step theta
+  is moved back onto the ball of that radius around ``anchor`` (the part the server
+  started from) if it left it, and so is an adopted global model. The DP noise of local
+  releases makes theta a random walk that no aggregation averages away within a mission
+  (fedmath.aggregate.TRUST_RADIUS); the ball bounds what it, or any update that gets
+  through, can do to the decisions, for a mission of any length.
 - Quarantine (on evidence: a UAV rejected as hostile 5 times) counts against f: a
   quarantined UAV is taken as one of the f Byzantine ones, so at most f_active = f - q
   are among the others. Its updates leave the buffer and the reference sets (a scaled
@@ -51,8 +57,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fedmath.aggregate import (anomaly_score, byzantine_bound, drift_score, fedavg, repeat_score, repeat_statistic,
-                        similarity_score, similarity_statistic, staleness_weight, trimmed_mean, window_statistic)
+from fedmath.aggregate import (anomaly_score, byzantine_bound, drift_score, fedavg, project_to_ball, repeat_score,
+                        repeat_statistic, similarity_score, similarity_statistic, staleness_weight, trimmed_mean,
+                        window_statistic)
 
 
 NO_FRESH_NOISE = "no fresh noise"
@@ -120,6 +127,29 @@ class RegionalAggregator:
     submissions: int = 0
     last_sent: dict = field(default_factory=dict)
     """per UAV, the submission count when it last sent (who is active)"""
+    trust_radius: float = 0.0
+    """the trust region's radius around ``anchor`` (0: none)"""
+    anchor: np.ndarray | None = None
+    """the trust region's centre (None: theta as the aggregator was made)"""
+    bounded: int = 0
+    """versions (and adopted models) moved back onto the trust region's boundary"""
+
+    def __post_init__(self) -> None:
+        if self.anchor is None:
+            self.anchor = np.array(self.theta, dtype=np.float64, copy=True)
+
+    def _in_trust(self, theta: np.ndarray) -> np.ndarray:
+        if self.trust_radius <= 0:
+            return theta
+        theta, moved = project_to_ball(theta, self.anchor, self.trust_radius)
+        self.bounded += int(moved)
+        return theta
+
+    def adopt(self, theta: np.ndarray) -> None:
+        """Take a global model as the next version (within the trust region)."""
+        self.theta = self._in_trust(np.asarray(theta, dtype=np.float64))
+        self.version += 1
+        self.buffer = {}
 
     @property
     def f(self) -> int:
@@ -283,7 +313,8 @@ class RegionalAggregator:
         else:
             # f per side, or as many as the buffer allows (at least f_active: see quorum)
             agg = trimmed_mean(deltas, min(self.f, (len(deltas) - 1) // 2), finite=True)
-        self.theta = self.theta - self.eta * agg
+        self.theta = self._in_trust(self.theta - self.eta * agg)
         self.version += 1
-        self.history.append({"version": self.version, "n": len(self.buffer), "norm": float(np.linalg.norm(agg))})
+        self.history.append({"version": self.version, "n": len(self.buffer), "norm": float(np.linalg.norm(agg)),
+                             "from_anchor": float(np.linalg.norm(self.theta - self.anchor))})
         self.buffer = {}

@@ -73,6 +73,8 @@ class ServerConfig:
     dp: str = "adaptive"
     """the region's privacy mode (adaptive, static:<eps>, off): which release epsilons
     its UAVs' updates may declare"""
+    trust_radius: float = 0.0
+    """the trust region around theta0 (``RegionalAggregator.trust_radius``; 0: none)"""
     eta: float = SERVER_LR
     """server learning rate (hfgat bench privacy: at 0.02 neither learning nor DP noise
     moves the head within a mission)"""
@@ -116,7 +118,7 @@ class RegionalServer:
         self.lock = threading.Lock()
         theta = np.asarray(cfg.theta0, dtype=np.float64)
         self.agg = RegionalAggregator(theta, region_size=max(len(cfg.members), 1), eta=cfg.eta,
-                                      aggregation=cfg.aggregation)
+                                      aggregation=cfg.aggregation, trust_radius=cfg.trust_radius)
         self.members = set(cfg.members)
         self.policy = ReleasePolicy(cfg.dp)
         self.verdicts: deque = deque(maxlen=200)
@@ -345,9 +347,7 @@ class RegionalServer:
             return
         with self.lock:
             self.global_version = m.version
-            self.agg.theta = m.theta.astype(np.float64)
-            self.agg.version += 1
-            self.agg.buffer = {}
+            self.agg.adopt(m.theta)
         self._publish_model()
 
     def _on_regional_model(self, sample) -> None:
@@ -455,6 +455,8 @@ class RegionalServer:
                     "quarantine_effective": self.quarantine_effective, "decisions_resubmitted": self.resubmitted,
                     "models_adopted": list(self.adopted), "coordinator": self.coordinator,
                     "coordinator_changes": list(self.coordinator_changes),
+                    "trust_radius": self.cfg.trust_radius, "trust_bounded": self.agg.bounded,
+                    "from_theta0": round(float(np.linalg.norm(self.agg.theta - self.agg.anchor)), 6),
                     "theta": self.agg.theta.round(6).tolist()}
 
     def close(self) -> None:

@@ -249,3 +249,77 @@ def test_the_quorum_is_2f_plus_1_without_quarantine_and_never_below_2_f_active_p
     assert agg.quorum == 13                                         # the 13 left
     agg.submissions += 3 * 25                                       # nobody sent for 3n submissions
     assert agg.active() == 0 and agg.quorum == 1                    # 2 f_active + 1
+
+
+def test_project_to_ball_keeps_inside_points_and_moves_outside_ones_to_the_nearest_point():
+    from fedmath.aggregate import project_to_ball
+
+    c = np.array([1.0, -2.0, 0.5])
+    inside = c + np.array([0.03, 0.0, -0.04])                        # 0.05 from c
+    th, moved = project_to_ball(inside, c, 0.08)
+    assert not moved and np.array_equal(th, inside)
+    out = c + np.array([3.0, 4.0, 0.0])                              # 5 from c
+    th, moved = project_to_ball(out, c, 0.08)
+    assert moved
+    np.testing.assert_allclose(th, c + np.array([0.048, 0.064, 0.0]))
+
+
+def test_the_trust_region_bounds_theta_for_any_number_of_noisy_versions_and_for_an_adopted_model():
+    """A mean of DP-noised releases is a random walk: without the trust region it leaves
+    any ball in a few hundred versions; with it theta never ends a version outside."""
+    rng = np.random.default_rng(4)
+    theta0 = rng.normal(0, 1, 33)
+    free = RegionalAggregator(theta0.copy(), region_size=4, f_override=0, eta=0.2, min_reference=0, drift_window=0,
+                              repeat_test=False)
+    held = RegionalAggregator(theta0.copy(), region_size=4, f_override=0, eta=0.2, min_reference=0, drift_window=0,
+                              repeat_test=False, trust_radius=0.08)
+    for k in range(300):
+        g = rng.normal(0, 1.0, 33)
+        free.submit(0, free.version, g)
+        held.submit(0, held.version, g)
+        assert np.linalg.norm(held.theta - theta0) <= 0.08 + 1e-12
+    assert free.version == held.version == 300
+    assert np.linalg.norm(free.theta - theta0) > 1.0 and held.bounded > 0
+    assert held.history[-1]["from_anchor"] <= 0.08 + 1e-12
+    held.adopt(theta0 + 10.0)
+    assert held.version == 301 and np.linalg.norm(held.theta - theta0) <= 0.08 + 1e-12
+
+
+def test_a_run_gets_the_trust_region_with_the_trimmed_mean_and_none_with_fedavg_unless_it_names_one():
+    from fedmath.aggregate import TRUST_RADIUS
+    from hfgat.run_options import RunOptions
+
+    assert RunOptions("swap", 4).server_trust_radius == TRUST_RADIUS
+    assert RunOptions("swap", 4, aggregation="fedavg").server_trust_radius == 0.0
+    assert RunOptions("swap", 4, aggregation="fedavg", trust_radius=0.5).server_trust_radius == 0.5
+    assert RunOptions("swap", 4, trust_radius=0.0).server_trust_radius == 0.0
+
+
+def test_a_bench_stack_names_its_trust_radius_and_the_probe_names_it_back():
+    from hfgat.bench.policy import parse_stack
+    from hfgat.bench.probe import _stack_of
+
+    assert parse_stack("hfgat+fl+scale/fedavg+trust=0.08") == {
+        "stack": "hfgat", "fl": True, "shield": False, "attack": "scale", "aggregation": "fedavg", "trust_radius": 0.08}
+    assert parse_stack("hfgat+fl+trust=0")["trust_radius"] == 0.0
+    assert parse_stack("hfgat+trust=0.1") is None and parse_stack("hfgat+fl+trust=-1") is None
+    assert "trust_radius" not in parse_stack("hfgat+fl+scale/fedavg")
+    fed = {"attack": "scale", "aggregation": "fedavg", "trust_radius": 0.08}
+    assert _stack_of({"federated": fed}) == "hfgat+fl+scale/fedavg+trust=0.08"
+    assert _stack_of({"federated": {**fed, "trust_radius": 0.0}}) == "hfgat+fl+scale/fedavg"
+    assert _stack_of({"federated": {"aggregation": "trimmed-mean", "trust_radius": 0.08}}) == "hfgat+fl"
+    assert _stack_of({"federated": {"aggregation": "trimmed-mean"}}) == "hfgat+fl"        # results from before
+
+
+def test_the_fear_direction_raises_the_mean_pair_logit_most_per_unit_move():
+    from hfgat.bench.fear import fear_direction
+
+    rng = np.random.default_rng(2)
+    z = np.abs(rng.normal(0, 2, (500, 32)))
+    u = fear_direction(z)
+    gain = z.mean(0) @ u[:-1] + u[-1]
+    np.testing.assert_allclose(gain, np.linalg.norm(np.append(z.mean(0), 1.0)))
+    for _ in range(100):
+        v = rng.normal(size=33)
+        v /= np.linalg.norm(v)
+        assert z.mean(0) @ v[:-1] + v[-1] <= gain + 1e-12

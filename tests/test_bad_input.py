@@ -210,6 +210,7 @@ def test_a_bad_checkpoint_is_rejected_before_anything_starts(tmp_path, make, nee
     (["--routers", "100000"], ["--routers", "16"]),
     (["--seed", "9223372036854775808"], ["seed", "below 2**63"]),
     (["--duration", "100000"], ["duration", "86400"]),
+    (["--trust-radius", "-0.1"], ["--trust-radius", "0 (none) to 100"]),
 ])
 def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needles):
     rejected(bad_run(tmp_path, *args), *needles)
@@ -243,6 +244,9 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "fear-sweep", "--shifts", "0,50"], ["--shifts", "[-10, 10]"]),
     (["bench", "fear-sweep", "--cells", "crossing:y"], ["--cells", "swap:30"]),
     (["bench", "fear-sweep", "--danger-gate-m", "0"], ["--danger-gate-m", "(0, 100]"]),
+    (["bench", "fear-sweep", "--radius", "0"], ["--radius", "(0, 100]"]),
+    (["bench", "policy", "--stacks", "hfgat+trust=0.1"], ["--stacks", "+trust=R"]),
+    (["bench", "policy", "--stacks", "hfgat+fl+trust=x"], ["--stacks", "+trust=R"]),
     (["bench", "orca-sweep", "--seeds", "-1"], ["--seeds"]),
     (["bench", "federated", "--fl-pos-weight", "0"], ["--fl-pos-weight"]),
     (["bench", "federated", "--byzantine", "60"], ["--byzantine"]),

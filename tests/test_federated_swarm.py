@@ -35,6 +35,13 @@ def test_a_region_of_10_with_3_byzantine_rejects_them_far_more_often(tmp_path):
     assert fl["regions"][0]["policy_refused"] == 0
     why = {p["uav"]: p["rejected_why"] for p in fl["regions"][0]["per_uav"]}
     assert all(why[u].get("anomalous", 0) >= 5 for u in quarantined), why
+    # the trimmed mean's trust region: the DP noise alone would carry the part about 1.4
+    # from where it started in this mission; it ends within the radius
+    from fedmath.aggregate import TRUST_RADIUS
+
+    assert fl["trust_radius"] == TRUST_RADIUS
+    assert fl["regions"][0]["model_version"] >= 3
+    assert fl["regions"][0]["from_theta0"] <= TRUST_RADIUS + 1e-5, fl["regions"][0]["from_theta0"]
 
 
 def test_killing_the_active_regional_server_hands_over_to_the_standby_within_2_s(tmp_path):

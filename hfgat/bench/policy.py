@@ -33,10 +33,19 @@ def parse_stack(stack: str) -> dict | None:
     ``hfgat+shield``, ``geometric``, ``orca``, ``hfgat+fl`` (federated learning on, clean,
     adaptive privacy), ``hfgat+fl+dp=MODE`` (clean, privacy ``static:EPS`` or ``off``) and
     ``hfgat+fl+ATTACK/AGG`` (an attack of agents.attacks.ATTACKS against an aggregation of
-    regional_server.AGGREGATIONS)."""
+    regional_server.AGGREGATIONS); a federated stack may end in ``+trust=R``, its servers'
+    trust radius (otherwise the aggregation's default)."""
     from agents.attacks import ATTACKS
     from fedmath.aggregate import AGGREGATIONS
 
+    base, sep, radius = stack.partition("+trust=")
+    if sep:
+        try:
+            r = float(radius)
+        except ValueError:
+            return None
+        kw = parse_stack(base) if 0 <= r <= 100 else None
+        return None if kw is None or not kw["fl"] else {**kw, "trust_radius": r}
     if stack in STACKS:
         return {"stack": stack.split("+")[0], "fl": False, "shield": stack.endswith("+shield")}
     if stack == "hfgat+fl":
@@ -101,7 +110,8 @@ def parse_args(cells_text: str, stacks_text: str, check_cell) -> tuple[tuple, tu
     stacks = tuple(x for x in stacks_text.split(",") if x)
     if not cells or not stacks or any(parse_stack(x) is None for x in stacks):
         raise ConfigError(f"--cells/--stacks: expected at least one cell, and stacks from hfgat, hfgat+shield, "
-                          f"geometric, orca, hfgat+fl, hfgat+fl+dp=static:EPS|off, hfgat+fl+ATTACK/AGG "
+                          f"geometric, orca, hfgat+fl, hfgat+fl+dp=static:EPS|off, hfgat+fl+ATTACK/AGG, a federated "
+                          f"one ending in +trust=R "
                           f"(ATTACK one of {', '.join(ATTACKS)}, "
                           f"AGG one of {', '.join(AGGREGATIONS)}) (got {cells_text!r}, {stacks_text!r})")
     return tuple(cells), stacks

@@ -220,12 +220,18 @@ def probe_runs(out_dir, heldout=HELDOUT) -> dict | None:
 
 def _stack_of(res: dict) -> str:
     """The bench policy stack name of a run's results."""
+    from fedmath.aggregate import default_trust_radius
+
     fed = res.get("federated") or {}
+    agg = fed.get("aggregation", "trimmed-mean")
     if fed.get("attack"):
-        return f"hfgat+fl+{fed['attack']}/{fed.get('aggregation')}"
-    if fed.get("dp", "adaptive") != "adaptive":
-        return f"hfgat+fl+dp={fed['dp']}"
-    return "hfgat+fl"
+        name = f"hfgat+fl+{fed['attack']}/{agg}"
+    elif fed.get("dp", "adaptive") != "adaptive":
+        name = f"hfgat+fl+dp={fed['dp']}"
+    else:
+        name = "hfgat+fl"
+    radius = fed.get("trust_radius")
+    return name if radius is None or radius == default_trust_radius(agg) else f"{name}+trust={radius:g}"
 
 
 def privacy_targets(summary: dict, value, what: str) -> dict:
