@@ -62,17 +62,19 @@ def add_bench_parser(sub, parser_class) -> None:
     ws.add_argument("--seeds", default="3,4", help="tuning seeds (neither training's nor bench policy's)")
     ws.add_argument("--out", default="bench/results")
     fs = bs.add_parser("fear-sweep", help="the shipped model made uniformly more fearful (its federated part's "
-                                          "bias raised), shield off: what the probe reads and how it flies (in process)")
-    fs.add_argument("--shifts", default="0,1,2", help="bias shifts of the danger logit (comma-separated)")
+                                          "bias raised), or moved to a trust region's ends (--radius), shield off: "
+                                          "what the probe reads and how it flies (in process)")
+    fs.add_argument("--shifts", default=None, help="bias shifts of the danger logit (comma-separated; default 0,1,2)")
     fs.add_argument("--seeds", default="901,902,903", help="mission seeds")
     fs.add_argument("--cells", default="crossing:30", help="scenario:uavs pairs (comma-separated)")
     fs.add_argument("--danger-gate-m", type=float, default=None,
                     help="an experiment: count a pair's danger only below this predicted closest approach, m "
                          "(writes fear-sweep-gate-Xm.json)")
     fs.add_argument("--radius", type=float, default=None,
-                    help="instead of --shifts, fly the ends of a trust region of this radius: the most fearful and "
-                         "most fearless parts within it (writes fear-sweep-trust-R.json)")
-    fs.add_argument("--out", default="bench/results", help="folder for fear-sweep.json and fear-sweep.png")
+                    help="instead of --shifts, fly the shipped part and the ends of a trust region of this radius: "
+                         "the most fearful and most fearless within it on average over the probe's held-out pairs "
+                         "(writes fear-sweep[-gate-Xm]-trust-R.json)")
+    fs.add_argument("--out", default="bench/results", help="folder for the sweep's JSON and PNG")
     av = bs.add_parser("avoidance", help="collision/success: urban (clean, faults) and planar vs ORCA")
     av.add_argument("--uavs", type=int, default=100, help="UAVs of the urban runs")
     av.add_argument("--planar-uavs", type=int, default=30)
@@ -355,7 +357,7 @@ def cmd_bench(a) -> int:
         weight_sweep(a.out, weights, seeds)
         return 0
     if a.bench == "fear-sweep":
-        shifts = _float_list(a.shifts, "--shifts")
+        shifts = _float_list("0,1,2" if a.shifts is None else a.shifts, "--shifts")
         if not all(-10 <= d <= 10 for d in shifts):
             raise ConfigError(f"--shifts: expected bias shifts in [-10, 10] (got {a.shifts!r})")
         seeds = _int_list(a.seeds, "--seeds")
@@ -364,6 +366,8 @@ def cmd_bench(a) -> int:
             raise ConfigError(f"--danger-gate-m: expected a distance in (0, 100] m (got {gate!r})")
         if a.radius is not None and not (math.isfinite(a.radius) and 0 < a.radius <= 100):
             raise ConfigError(f"--radius: expected a trust radius in (0, 100] (got {a.radius!r})")
+        if a.radius is not None and a.shifts is not None:
+            raise ConfigError("--radius: flies the trust region's ends instead of --shifts; give one of them")
         from .bench.policy import parse_args
 
         cells, _ = parse_args(a.cells, "hfgat", lambda scen, n: _bench_runs(scen, n, None))

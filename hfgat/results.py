@@ -170,7 +170,8 @@ def fl_results(out: Path, opts, byzantine: list[int], server_deaths: list[dict])
                                "f": lead["f"], "quorum": lead["quorum"], "per_uav": per_uav,
                                "policy_refused": lead.get("policy_refused", 0),
                                "threat": lead["threat"], "models": lead["models"], "theta": lead.get("theta"),
-                               "from_theta0": lead.get("from_theta0"), "trust_bounded": lead.get("trust_bounded", 0),
+                               "trust_radius": lead.get("trust_radius"), "from_theta0": lead.get("from_theta0"),
+                               "trust_bounded": lead.get("trust_bounded", 0),
                                "quarantine_proposed": lead.get("quarantine_proposed", []),
                                "quarantine_effective": sorted({u for s in servers
                                                                for u in s.get("quarantine_effective", [])}),

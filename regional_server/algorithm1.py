@@ -145,6 +145,12 @@ class RegionalAggregator:
         self.bounded += int(moved)
         return theta
 
+    def within_trust(self, theta: np.ndarray) -> np.ndarray:
+        """``theta`` moved onto the trust region if it is outside (not counted)."""
+        if self.trust_radius <= 0:
+            return theta
+        return project_to_ball(np.asarray(theta, dtype=np.float64), self.anchor, self.trust_radius)[0]
+
     def adopt(self, theta: np.ndarray) -> None:
         """Take a global model as the next version (within the trust region)."""
         self.theta = self._in_trust(np.asarray(theta, dtype=np.float64))

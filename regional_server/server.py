@@ -38,7 +38,7 @@ from hfgat.membership import LedgerMembership
 from hfgat.pki import load_identity, region_cn
 from hfgat.proc import die_with_parent, install_stop_handlers
 
-from fedmath.aggregate import AGGREGATIONS, SERVER_LR, sequence_loss, threat_score
+from fedmath.aggregate import AGGREGATIONS, SERVER_LR, default_trust_radius, sequence_loss, threat_score
 from .algorithm1 import RegionalAggregator
 from fedmath.privacy import ReleasePolicy, parse_dp, release_sigma
 
@@ -73,8 +73,9 @@ class ServerConfig:
     dp: str = "adaptive"
     """the region's privacy mode (adaptive, static:<eps>, off): which release epsilons
     its UAVs' updates may declare"""
-    trust_radius: float = 0.0
-    """the trust region around theta0 (``RegionalAggregator.trust_radius``; 0: none)"""
+    trust_radius: float | None = None
+    """the trust region around theta0 (``RegionalAggregator.trust_radius``; 0: none; None:
+    the aggregation's default, ``fedmath.aggregate.default_trust_radius``)"""
     eta: float = SERVER_LR
     """server learning rate (hfgat bench privacy: at 0.02 neither learning nor DP noise
     moves the head within a mission)"""
@@ -116,9 +117,10 @@ class RegionalServer:
         self.cfg, self.s, self.k = cfg, session, keys
         self.name = f"region{cfg.region}.{cfg.index}"
         self.lock = threading.Lock()
+        self.trust_radius = default_trust_radius(cfg.aggregation) if cfg.trust_radius is None else cfg.trust_radius
         theta = np.asarray(cfg.theta0, dtype=np.float64)
         self.agg = RegionalAggregator(theta, region_size=max(len(cfg.members), 1), eta=cfg.eta,
-                                      aggregation=cfg.aggregation, trust_radius=cfg.trust_radius)
+                                      aggregation=cfg.aggregation, trust_radius=self.trust_radius)
         self.members = set(cfg.members)
         self.policy = ReleasePolicy(cfg.dp)
         self.verdicts: deque = deque(maxlen=200)
@@ -426,7 +428,9 @@ class RegionalServer:
                 models = dict(self.regional_models)
                 models[0] = self.agg.theta.copy()
             if len(models) >= 2 and self.leader:
-                merged = np.median(np.stack(list(models.values())), axis=0)
+                # the coordinate-wise median of parts within the trust region may lie outside
+                # it: bounded here, so that the model published and hashed is the one adopted
+                merged = self.agg.within_trust(np.median(np.stack(list(models.values())), axis=0))
                 version = self.global_version + 1
                 self.s.put(self.k.model(GLOBAL_REGION), wire.encode(
                     wire.ModelUpdate(self.name, GLOBAL_REGION, version, merged.astype(np.float32), self.name)))
@@ -455,7 +459,7 @@ class RegionalServer:
                     "quarantine_effective": self.quarantine_effective, "decisions_resubmitted": self.resubmitted,
                     "models_adopted": list(self.adopted), "coordinator": self.coordinator,
                     "coordinator_changes": list(self.coordinator_changes),
-                    "trust_radius": self.cfg.trust_radius, "trust_bounded": self.agg.bounded,
+                    "trust_radius": self.trust_radius, "trust_bounded": self.agg.bounded,
                     "from_theta0": round(float(np.linalg.norm(self.agg.theta - self.agg.anchor)), 6),
                     "theta": self.agg.theta.round(6).tolist()}
 
@@ -498,6 +502,8 @@ def validate_config(cfg: ServerConfig) -> None:
     if cfg.aggregation not in AGGREGATIONS:
         raise ConfigError(f"aggregation: expected one of {', '.join(AGGREGATIONS)} (got {cfg.aggregation!r})")
     parse_dp(cfg.dp)
+    if cfg.trust_radius is not None and not 0 <= cfg.trust_radius <= 100:
+        raise ConfigError(f"trust_radius: expected 0 (none) to 100 (got {cfg.trust_radius})")
     cfg.ledger.check()
     stream = cfg.ledger.decision_stream("check")
     if stream is not None and not 0 <= cfg.region < len(stream.authorities):

@@ -309,6 +309,12 @@ def test_a_bench_stack_names_its_trust_radius_and_the_probe_names_it_back():
     assert _stack_of({"federated": {**fed, "trust_radius": 0.0}}) == "hfgat+fl+scale/fedavg"
     assert _stack_of({"federated": {"aggregation": "trimmed-mean", "trust_radius": 0.08}}) == "hfgat+fl"
     assert _stack_of({"federated": {"aggregation": "trimmed-mean"}}) == "hfgat+fl"        # results from before
+    # a bench run's folder names its stack as it was asked for, an explicit default too
+    res = {"scenario": "crossing", "n_uavs": 30, "seed": 901, "federated": fed}
+    assert _stack_of(res, "crossing-30-hfgat+fl+scale@fedavg+trust=0.08-s901") == "hfgat+fl+scale/fedavg+trust=0.08"
+    assert _stack_of({**res, "federated": {"aggregation": "trimmed-mean", "trust_radius": 0.08}},
+                     "crossing-30-hfgat+fl+trust=0.08-s901") == "hfgat+fl+trust=0.08"
+    assert _stack_of(res, "elsewhere") == "hfgat+fl+scale/fedavg+trust=0.08"
 
 
 def test_the_fear_direction_raises_the_mean_pair_logit_most_per_unit_move():
@@ -323,3 +329,13 @@ def test_the_fear_direction_raises_the_mean_pair_logit_most_per_unit_move():
         v = rng.normal(size=33)
         v /= np.linalg.norm(v)
         assert z.mean(0) @ v[:-1] + v[-1] <= gain + 1e-12
+
+
+def test_a_median_of_parts_inside_the_trust_region_can_lie_outside_it_and_is_bounded_before_it_is_published():
+    x = 1 / np.sqrt(2)
+    parts = np.array([[x, x, 0.0], [x, 0.0, x], [0.0, x, x]])        # each at distance 1 from 0
+    med = np.median(parts, axis=0)
+    assert np.linalg.norm(med) > 1.2
+    agg = RegionalAggregator(np.zeros(3), region_size=4, trust_radius=1.0)
+    assert np.linalg.norm(agg.within_trust(med)) == 1.0 and agg.bounded == 0
+    assert np.array_equal(RegionalAggregator(np.zeros(3), region_size=4).within_trust(med), med)

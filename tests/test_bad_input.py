@@ -245,6 +245,7 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "fear-sweep", "--cells", "crossing:y"], ["--cells", "swap:30"]),
     (["bench", "fear-sweep", "--danger-gate-m", "0"], ["--danger-gate-m", "(0, 100]"]),
     (["bench", "fear-sweep", "--radius", "0"], ["--radius", "(0, 100]"]),
+    (["bench", "fear-sweep", "--radius", "0.08", "--shifts", "0,1"], ["--radius", "--shifts"]),
     (["bench", "policy", "--stacks", "hfgat+trust=0.1"], ["--stacks", "+trust=R"]),
     (["bench", "policy", "--stacks", "hfgat+fl+trust=x"], ["--stacks", "+trust=R"]),
     (["bench", "orca-sweep", "--seeds", "-1"], ["--seeds"]),

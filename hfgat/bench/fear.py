@@ -11,8 +11,9 @@ drift keeps its success as the shift grows.
 
 With ``radius`` the parts flown are instead the two ends of the trust region
 (``fedmath.aggregate.TRUST_RADIUS``) along the direction that moves the held-out pairs'
-mean danger logit most: the most fearful and the most fearless part the servers can
-reach. Every row gives that mean logit shift (for a bias shift, the shift itself).
+mean danger logit most: the most fearful and the most fearless parts within it *on
+average over those pairs* (a single pair's logit can move more, up to r |(z, 1)|, in its
+own direction). Every row gives that mean logit shift (for a bias shift, the shift itself).
 """
 
 from __future__ import annotations

@@ -111,7 +111,7 @@ def parse_args(cells_text: str, stacks_text: str, check_cell) -> tuple[tuple, tu
     if not cells or not stacks or any(parse_stack(x) is None for x in stacks):
         raise ConfigError(f"--cells/--stacks: expected at least one cell, and stacks from hfgat, hfgat+shield, "
                           f"geometric, orca, hfgat+fl, hfgat+fl+dp=static:EPS|off, hfgat+fl+ATTACK/AGG, a federated "
-                          f"one ending in +trust=R "
+                          f"one ending in +trust=R (R from 0 to 100) "
                           f"(ATTACK one of {', '.join(ATTACKS)}, "
                           f"AGG one of {', '.join(AGGREGATIONS)}) (got {cells_text!r}, {stacks_text!r})")
     return tuple(cells), stacks
@@ -253,14 +253,17 @@ def _targets(summary: dict, cells, stacks) -> dict:
             if not kw.get("attack") or m(stack, "collision_rate") is None:
                 continue
             a = kw["attack"]
+            trust = "" if "trust_radius" not in kw else f"_trust_{kw['trust_radius']:g}"
             if kw["aggregation"] == "trimmed-mean":
-                t[f"{cell}_{a}_trimmed_mean_collisions_at_most_0.03"] = m(stack, "collision_rate") <= 0.03
-                t[f"{cell}_{a}_trimmed_mean_success_at_least_0.93"] = m(stack, "success_rate") >= 0.93
+                t[f"{cell}_{a}_trimmed_mean{trust}_collisions_at_most_0.03"] = m(stack, "collision_rate") <= 0.03
+                t[f"{cell}_{a}_trimmed_mean{trust}_success_at_least_0.93"] = m(stack, "success_rate") >= 0.93
             elif m(f"hfgat+fl+{a}/trimmed-mean", "collision_rate") is not None:
-                # FedAvg's damage: at least 5 times the trimmed mean's collisions (a run with
-                # none under the trimmed mean counts as one collision's rate, 1 / n)
+                # FedAvg's damage: at least 5 times the trimmed mean's (Algorithm 1 as a run
+                # gets it) collisions (a run with none under the trimmed mean counts as one
+                # collision's rate, 1 / n)
                 floor = max(m(f"hfgat+fl+{a}/trimmed-mean", "collision_rate"), 1.0 / n)
-                t[f"{cell}_{a}_fedavg_collisions_at_least_5x_trimmed_mean"] = m(stack, "collision_rate") >= 5 * floor
+                t[f"{cell}_{a}_fedavg{trust}_collisions_at_least_5x_trimmed_mean"] = (
+                    m(stack, "collision_rate") >= 5 * floor)
     from .probe import privacy_targets
 
     t.update(privacy_targets(summary, lambda s: s.get("success_rate", {}).get("mean"), "success"))

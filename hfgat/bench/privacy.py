@@ -81,7 +81,9 @@ def simulate(theta0: np.ndarray, train: dict, eps: float | None, eta: float, see
              releases: int = 20, batch: int = 160, clip: float = 0.1, delta: float = 1e-5,
              pos_weight: float = 1.0) -> dict:
     """One federated mission of the study: every UAV of ``train`` releases ``releases``
-    noised updates to its region's Algorithm 1; the regions' final heads."""
+    noised updates to its region's Algorithm 1; the regions' final heads. Algorithm 1 runs
+    here without the servers' trust region (``fedmath.aggregate.TRUST_RADIUS``): the study
+    measures what the noise itself does to the head."""
     from agents.federated import head_gradient
 
     rng = np.random.default_rng(seed)

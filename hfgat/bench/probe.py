@@ -190,7 +190,7 @@ def probe_runs(out_dir, heldout=HELDOUT) -> dict | None:
                 continue
             prober = prober or Prober(cache_dir=out / "policy-runs", heldout=heldout)
             rows.append({"run": res_path.parent.name, "cell": f"{res.get('scenario')}-{res.get('n_uavs')}",
-                         "stack": _stack_of(res), "seed": res.get("seed"),
+                         "stack": _stack_of(res, res_path.parent.name), "seed": res.get("seed"),
                          "region": region.get("region"), "model_version": region.get("model_version"),
                          "probe": prober.probe(region["theta"]), "heldout": prober.accuracy(region["theta"])})
     if not rows:
@@ -218,10 +218,15 @@ def probe_runs(out_dir, heldout=HELDOUT) -> dict | None:
     return doc
 
 
-def _stack_of(res: dict) -> str:
-    """The bench policy stack name of a run's results."""
+def _stack_of(res: dict, folder: str | None = None) -> str:
+    """The bench policy stack name of a run's results: from its folder's name
+    (``{scenario}-{uavs}-{stack}-s{seed}``, "/" written "@") where it is one, otherwise
+    rebuilt from the results (a trust radius named only where it is not the default)."""
     from fedmath.aggregate import default_trust_radius
 
+    head, tail = f"{res.get('scenario')}-{res.get('n_uavs')}-", f"-s{res.get('seed')}"
+    if folder and folder.startswith(head) and folder.endswith(tail) and len(folder) > len(head) + len(tail):
+        return folder[len(head):-len(tail)].replace("@", "/")
     fed = res.get("federated") or {}
     agg = fed.get("aggregation", "trimmed-mean")
     if fed.get("attack"):
