@@ -28,9 +28,12 @@ a 30 s mission, as a random walk, while the honest signal moves it about 0.015
 the fear sweep still kept success within 3 points"""
 
 
-def default_trust_radius(aggregation: str) -> float:
-    """The trust radius a run gets unless it names one: TRUST_RADIUS with the trimmed mean
-    (HF-GAT's server), none with FedAvg (the paper's baseline is the plain mean)."""
+def trust_radius_for(aggregation: str, radius: float | None = None) -> float:
+    """The trust radius a server gets: ``radius`` where one is named, otherwise TRUST_RADIUS
+    with the trimmed mean (HF-GAT's server) and none with FedAvg (the paper's baseline is
+    the plain mean)."""
+    if radius is not None:
+        return radius
     return TRUST_RADIUS if aggregation == "trimmed-mean" else 0.0
 
 

@@ -11,7 +11,7 @@ from agents import DEFAULT_CHECKPOINT, STACKS
 from agents.attacks import ATTACKS
 from agents.features import EXPERIENCE, POS_WEIGHT
 from agents.privacy import POSITION_EPSILON
-from fedmath.aggregate import AGGREGATIONS, SERVER_LR, default_trust_radius
+from fedmath.aggregate import AGGREGATIONS, SERVER_LR, trust_radius_for
 from fedmath.privacy import parse_dp
 
 from .errors import ConfigError
@@ -56,7 +56,7 @@ class RunOptions:
     """eta of Algorithm 1 (fedmath.aggregate.SERVER_LR)"""
     trust_radius: float | None = None
     """the servers' trust region around the starting federated part (0: none; None: the
-    aggregation's default, ``fedmath.aggregate.default_trust_radius``)"""
+    aggregation's default, ``fedmath.aggregate.trust_radius_for``)"""
     dp: str = "adaptive"
     """adaptive, static:<eps> or off"""
     privacy_budget: float = 0.0
@@ -91,7 +91,7 @@ class RunOptions:
     @property
     def server_trust_radius(self) -> float:
         """The trust radius the regional servers get."""
-        return default_trust_radius(self.aggregation) if self.trust_radius is None else self.trust_radius
+        return trust_radius_for(self.aggregation, self.trust_radius)
 
     @property
     def checkpoint_path(self) -> Path:

@@ -138,24 +138,23 @@ class RegionalAggregator:
         if self.anchor is None:
             self.anchor = np.array(self.theta, dtype=np.float64, copy=True)
 
-    def _in_trust(self, theta: np.ndarray) -> np.ndarray:
+    def within_trust(self, theta: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``theta`` moved onto the trust region if it is outside, and whether it was."""
+        theta = np.asarray(theta, dtype=np.float64)
         if self.trust_radius <= 0:
-            return theta
-        theta, moved = project_to_ball(theta, self.anchor, self.trust_radius)
-        self.bounded += int(moved)
-        return theta
+            return theta, False
+        return project_to_ball(theta, self.anchor, self.trust_radius)
 
-    def within_trust(self, theta: np.ndarray) -> np.ndarray:
-        """``theta`` moved onto the trust region if it is outside (not counted)."""
-        if self.trust_radius <= 0:
-            return theta
-        return project_to_ball(np.asarray(theta, dtype=np.float64), self.anchor, self.trust_radius)[0]
+    def _set(self, theta: np.ndarray) -> None:
+        """The next version's theta, within the trust region (counted when bounded)."""
+        self.theta, moved = self.within_trust(theta)
+        self.bounded += int(moved)
+        self.version += 1
+        self.buffer = {}
 
     def adopt(self, theta: np.ndarray) -> None:
         """Take a global model as the next version (within the trust region)."""
-        self.theta = self._in_trust(np.asarray(theta, dtype=np.float64))
-        self.version += 1
-        self.buffer = {}
+        self._set(theta)
 
     @property
     def f(self) -> int:
@@ -319,8 +318,7 @@ class RegionalAggregator:
         else:
             # f per side, or as many as the buffer allows (at least f_active: see quorum)
             agg = trimmed_mean(deltas, min(self.f, (len(deltas) - 1) // 2), finite=True)
-        self.theta = self._in_trust(self.theta - self.eta * agg)
-        self.version += 1
-        self.history.append({"version": self.version, "n": len(self.buffer), "norm": float(np.linalg.norm(agg)),
+        n = len(self.buffer)
+        self._set(self.theta - self.eta * agg)
+        self.history.append({"version": self.version, "n": n, "norm": float(np.linalg.norm(agg)),
                              "from_anchor": float(np.linalg.norm(self.theta - self.anchor))})
-        self.buffer = {}

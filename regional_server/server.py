@@ -38,7 +38,7 @@ from hfgat.membership import LedgerMembership
 from hfgat.pki import load_identity, region_cn
 from hfgat.proc import die_with_parent, install_stop_handlers
 
-from fedmath.aggregate import AGGREGATIONS, SERVER_LR, default_trust_radius, sequence_loss, threat_score
+from fedmath.aggregate import AGGREGATIONS, SERVER_LR, sequence_loss, threat_score, trust_radius_for
 from .algorithm1 import RegionalAggregator
 from fedmath.privacy import ReleasePolicy, parse_dp, release_sigma
 
@@ -75,7 +75,7 @@ class ServerConfig:
     its UAVs' updates may declare"""
     trust_radius: float | None = None
     """the trust region around theta0 (``RegionalAggregator.trust_radius``; 0: none; None:
-    the aggregation's default, ``fedmath.aggregate.default_trust_radius``)"""
+    the aggregation's default, ``fedmath.aggregate.trust_radius_for``)"""
     eta: float = SERVER_LR
     """server learning rate (hfgat bench privacy: at 0.02 neither learning nor DP noise
     moves the head within a mission)"""
@@ -117,7 +117,7 @@ class RegionalServer:
         self.cfg, self.s, self.k = cfg, session, keys
         self.name = f"region{cfg.region}.{cfg.index}"
         self.lock = threading.Lock()
-        self.trust_radius = default_trust_radius(cfg.aggregation) if cfg.trust_radius is None else cfg.trust_radius
+        self.trust_radius = trust_radius_for(cfg.aggregation, cfg.trust_radius)
         theta = np.asarray(cfg.theta0, dtype=np.float64)
         self.agg = RegionalAggregator(theta, region_size=max(len(cfg.members), 1), eta=cfg.eta,
                                       aggregation=cfg.aggregation, trust_radius=self.trust_radius)
@@ -430,7 +430,7 @@ class RegionalServer:
             if len(models) >= 2 and self.leader:
                 # the coordinate-wise median of parts within the trust region may lie outside
                 # it: bounded here, so that the model published and hashed is the one adopted
-                merged = self.agg.within_trust(np.median(np.stack(list(models.values())), axis=0))
+                merged, _ = self.agg.within_trust(np.median(np.stack(list(models.values())), axis=0))
                 version = self.global_version + 1
                 self.s.put(self.k.model(GLOBAL_REGION), wire.encode(
                     wire.ModelUpdate(self.name, GLOBAL_REGION, version, merged.astype(np.float32), self.name)))

@@ -322,7 +322,7 @@ def test_the_fear_direction_raises_the_mean_pair_logit_most_per_unit_move():
 
     rng = np.random.default_rng(2)
     z = np.abs(rng.normal(0, 2, (500, 32)))
-    u = fear_direction(z)
+    u = fear_direction(z.mean(0))
     gain = z.mean(0) @ u[:-1] + u[-1]
     np.testing.assert_allclose(gain, np.linalg.norm(np.append(z.mean(0), 1.0)))
     for _ in range(100):
@@ -337,5 +337,6 @@ def test_a_median_of_parts_inside_the_trust_region_can_lie_outside_it_and_is_bou
     med = np.median(parts, axis=0)
     assert np.linalg.norm(med) > 1.2
     agg = RegionalAggregator(np.zeros(3), region_size=4, trust_radius=1.0)
-    assert np.linalg.norm(agg.within_trust(med)) == 1.0 and agg.bounded == 0
-    assert np.array_equal(RegionalAggregator(np.zeros(3), region_size=4).within_trust(med), med)
+    bounded, moved = agg.within_trust(med)
+    assert moved and np.isclose(np.linalg.norm(bounded), 1.0) and agg.bounded == 0
+    assert np.array_equal(RegionalAggregator(np.zeros(3), region_size=4).within_trust(med)[0], med)

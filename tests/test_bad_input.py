@@ -343,3 +343,23 @@ def test_only_the_unchanged_shipped_checkpoint_skips_the_deep_check(tmp_path):
     copy = tmp_path / "hfgat.pt"
     shutil.copy(DEFAULT_CHECKPOINT, copy)
     assert not _is_shipped(copy)
+
+
+@pytest.mark.parametrize("radius,needles", [(-0.5, ["trust_radius", "0 (none) to 100"]),
+                                            ("far", ["trust_radius"])])
+def test_a_server_config_with_a_bad_trust_radius_is_rejected_before_the_server_starts(tmp_path, radius, needles):
+    """A regional server started by hand (``python -m regional_server --config``) checks
+    its trust radius, as ``hfgat run --trust-radius`` does, before it opens a session."""
+    import json
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "region.json"
+    cfg.write_text(json.dumps({"run": "r", "connect": ["tcp/127.0.0.1:9"], "region": 0, "index": 0, "members": [0, 1],
+                               "theta0": [0.0, 0.0], "out": str(tmp_path / "out"), "trust_radius": radius}))
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "regional_server", "--config", str(cfg)], capture_output=True, text=True,
+                       timeout=60, cwd=ROOT)
+    assert time.monotonic() - t0 < QUICK_S
+    rejected(r, *needles)
+    assert not (tmp_path / "out").exists()

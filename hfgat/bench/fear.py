@@ -52,11 +52,11 @@ def _moved(delta: np.ndarray):
     return prepare
 
 
-def fear_direction(z: np.ndarray) -> np.ndarray:
+def fear_direction(zbar: np.ndarray) -> np.ndarray:
     """The unit move of the federated part (w, b) that raises the mean logit w z + b of
-    the pairs ``z`` (P, HIDDEN) most: (mean z, 1), normalised. Along it, radius r shifts
-    that mean by r |(mean z, 1)|."""
-    u = np.append(z.astype(np.float64).mean(axis=0), 1.0)
+    pairs whose hidden layers average ``zbar`` (HIDDEN,) most: (zbar, 1), normalised.
+    Along it, radius r shifts that mean by r |(zbar, 1)|."""
+    u = np.append(zbar, 1.0)
     return u / np.linalg.norm(u)
 
 
@@ -79,7 +79,7 @@ def fear_sweep(out_dir: str, shifts=(0.0, 1.0, 2.0), seeds=(901, 902, 903), cell
     else:
         z, _ = prober._heldout()           # flown once (a minute), then kept under out_dir
         zbar = z.astype(np.float64).mean(axis=0)
-        u = fear_direction(z)
+        u = fear_direction(zbar)
         moves = [(f"{label} of radius {radius:g}", {"trust_radius": radius, "end": label}, sign * radius * u)
                  for label, sign in (("shipped", 0.0), ("most fearful", 1.0), ("most fearless", -1.0))]
     rows = []

@@ -222,7 +222,7 @@ def _stack_of(res: dict, folder: str | None = None) -> str:
     """The bench policy stack name of a run's results: from its folder's name
     (``{scenario}-{uavs}-{stack}-s{seed}``, "/" written "@") where it is one, otherwise
     rebuilt from the results (a trust radius named only where it is not the default)."""
-    from fedmath.aggregate import default_trust_radius
+    from fedmath.aggregate import trust_radius_for
 
     head, tail = f"{res.get('scenario')}-{res.get('n_uavs')}-", f"-s{res.get('seed')}"
     if folder and folder.startswith(head) and folder.endswith(tail) and len(folder) > len(head) + len(tail):
@@ -236,7 +236,7 @@ def _stack_of(res: dict, folder: str | None = None) -> str:
     else:
         name = "hfgat+fl"
     radius = fed.get("trust_radius")
-    return name if radius is None or radius == default_trust_radius(agg) else f"{name}+trust={radius:g}"
+    return name if radius is None or radius == trust_radius_for(agg) else f"{name}+trust={radius:g}"
 
 
 def privacy_targets(summary: dict, value, what: str) -> dict:
