@@ -78,3 +78,46 @@ def mission_score(uavs: list[dict]) -> dict:
     return {"collision_rate": float(np.mean([u["collided"] for u in uavs])),
             "success_rate": float(np.mean([u["success"] for u in uavs])),
             "mean_time_to_goal_s": float(np.mean(tg)) if tg else None}
+
+
+def collision_warnings(traj: np.ndarray, events: list[dict], dt: float, k_radio: int, radio_range_m: float,
+                       k_sensor: int, sensor_range_m: float) -> list[dict]:
+    """How long before each UAV-UAV collision the receiver could have known the UAV it hit.
+
+    ``traj`` (K, n, 3): true positions at decision ticks ``dt`` apart; ``events``: the
+    world's collision events (``uav``, ``other``, ``t``). The other UAV is within reach at a
+    tick when it is among the receiver's ``k_radio`` nearest UAVs within ``radio_range_m``
+    (the set the radio delivers) or its ``k_sensor`` nearest within ``sensor_range_m`` (the
+    sensor's). ``warning_s`` is the unbroken run of such ticks that ends at the contact:
+    with loss, latency and line of sight left out, the most warning any policy on that UAV
+    had. Every UAV counts as a sender, a collided one too."""
+    out = []
+    K = len(traj)
+    for e in events:
+        if e.get("with") != "uav":
+            continue
+        a, b = int(e["uav"]), int(e["other"])
+        c = min(int(e["t"] / dt + 1e-9), K - 1)
+        start = c
+        for k in range(c, -1, -1):
+            d = np.linalg.norm(traj[k] - traj[k, a], axis=1)
+            d[a] = np.inf
+            rank = int((d < d[b]).sum())
+            if not ((rank < k_radio and d[b] <= radio_range_m) or (rank < k_sensor and d[b] <= sensor_range_m)):
+                break
+            start = k
+        rel_p = traj[start, b] - traj[start, a]
+        nxt = min(start + 1, K - 1)
+        rel_v = (traj[nxt, b] - traj[nxt, a] - rel_p) / dt if nxt > start else np.zeros(3)
+        dist = float(np.linalg.norm(rel_p))
+        out.append({"uav": a, "other": b, "t": float(e["t"]), "warning_s": round((c - start) * dt, 3),
+                    "distance_at_warning_m": round(dist, 2),
+                    "closing_m_s": round(float(-(rel_p @ rel_v) / max(dist, 1e-9)), 2)})
+    return out
+
+
+def dodge_time_s(separation_m: float, a_horizontal: float, decision_dt: float) -> float:
+    """The least warning with which two UAVs on a collision course can still pass
+    ``separation_m`` apart: each dodges sideways at the airframe's full horizontal
+    acceleration from the next decision on (half the separation each), lag left out."""
+    return decision_dt + float(np.sqrt(2.0 * (separation_m / 2.0) / a_horizontal))

@@ -341,3 +341,54 @@ def test_time_to_goal_is_also_compared_on_the_trips_both_stacks_completed(tmp_pa
     assert json.loads((tmp_path / "policy.json").read_text())["summary"] == json.loads(json.dumps(s))
     with pytest.raises(ConfigError, match="missing 1, e.g. swap-4-geometric-s3"):
         policy(str(tmp_path), (("swap", 4),), ("geometric",), (1, 3), summarize_only=True)
+
+
+def _approach(n_static=18, speed=10.0, dt=0.1, ticks=101):
+    """UAV 0 hovers at the origin, UAVs 1..n_static hover 5, 6, ... m from it, and the last
+    UAV comes at it along x from 100 m at ``speed``, reaching it at tick 100."""
+    traj = np.zeros((ticks, n_static + 2, 3))
+    traj[:, 1:n_static + 1, 1] = 5.0 + np.arange(n_static)
+    traj[:, -1, 0] = 100.0 - speed * dt * np.arange(ticks)
+    return traj
+
+
+def test_a_collisions_warning_is_how_long_the_uav_it_hit_was_within_its_radios_nearest():
+    """The radio delivers a receiver's 16 nearest senders: with 18 UAVs hovering 5-22 m
+    away, the one coming at 10 m/s joins them at 20 m, 2 s before contact. A radio that
+    delivers every sender gives the whole approach; a building or ground event has none."""
+    from hfgat.metrics import collision_warnings, dodge_time_s
+
+    traj = _approach()
+    ev = [{"t": 10.0, "uav": 0, "with": "uav", "other": 19}, {"t": 3.0, "uav": 5, "with": "obstacle"}]
+    w = collision_warnings(traj, ev, 0.1, 16, 1000.0, 12, 60.0)
+    assert len(w) == 1 and w[0]["uav"] == 0 and w[0]["other"] == 19
+    assert w[0]["warning_s"] == pytest.approx(2.0) and w[0]["distance_at_warning_m"] == pytest.approx(20.0)
+    assert w[0]["closing_m_s"] == pytest.approx(10.0)
+    assert collision_warnings(traj, ev[:1], 0.1, 100, 1000.0, 12, 60.0)[0]["warning_s"] == pytest.approx(10.0)
+    # the sensor alone (12 nearest within 60 m) finds it at 16 m
+    assert collision_warnings(traj, ev[:1], 0.1, 1, 1000.0, 12, 60.0)[0]["warning_s"] == pytest.approx(1.6)
+    assert dodge_time_s(1.0, 6.87, 0.1) == pytest.approx(0.1 + (1.0 / 6.87) ** 0.5)
+
+
+def test_the_policy_bench_pools_its_cells_collision_warnings_from_the_runs_trajectories(tmp_path):
+    """--summarize-only reads each run's trajectory for its collisions' warning times and
+    counts those shorter than the dodge time."""
+    import json
+
+    from hfgat.bench.policy import policy
+
+    spec = {"world": {"decision_hz": 10.0, "uav_radius": 0.5},
+            "radio": {"max_neighbours": 16, "range_m": 1000.0}, "sensors": {"max_detections": 12, "range_m": 60.0}}
+    for seed, speed in ((1, 10.0), (2, 100.0)):
+        traj = _approach(speed=speed) if seed == 1 else _approach(speed=speed, ticks=11)
+        res = _mission([10.0] * 20, n=20) | {"spec": spec, "collision": {"events": [
+            {"t": 10.0 if seed == 1 else 1.0, "uav": 0, "with": "uav", "other": 19}]}}
+        d = tmp_path / "policy-runs" / f"swap-20-hfgat-s{seed}"
+        d.mkdir(parents=True)
+        (d / "results.json").write_text(json.dumps(res))
+        np.savez(d / "trajectory.npz", positions=traj)
+    doc = policy(str(tmp_path), (("swap", 20),), ("hfgat",), (1, 2), summarize_only=True)
+    w = doc["summary"]["swap-20-hfgat"]["collision_warning_s"]
+    # at 100 m/s it joins the 16 nearest 0.2 s before contact: below the dodge time
+    assert w["events"] == 2 and w["max"] == pytest.approx(2.0) and w["below_dodge_time"] == 1
+    assert w["dodge_time_s"] == pytest.approx(0.482, abs=1e-3)

@@ -117,9 +117,44 @@ def parse_args(cells_text: str, stacks_text: str, check_cell) -> tuple[tuple, tu
     return tuple(cells), stacks
 
 
-def _row(scenario: str, n: int, stack: str, seed: int, res: dict) -> dict:
-    """One run's line of policy.json, from its results; ``uav_times``: each UAV's time to
-    goal if it succeeded (None if not), by id, for the paired comparison."""
+def warnings_of(res: dict, folder: Path) -> list[dict] | None:
+    """``hfgat.metrics.collision_warnings`` of a run's UAV-UAV collisions, from its
+    trajectory and its world's radio and sensors (None without a trajectory, or results
+    that do not say their collisions and world)."""
+    from ..metrics import collision_warnings
+
+    events = (res.get("collision") or {}).get("events")
+    path = folder / "trajectory.npz"
+    if events is None or "spec" not in res:
+        return None
+    if not any(e.get("with") == "uav" for e in events):
+        return []
+    if not path.is_file():
+        return None
+    sp = res["spec"]
+    with np.load(path) as z:
+        traj = z["positions"]
+    return collision_warnings(traj, events, 1.0 / sp["world"]["decision_hz"], sp["radio"]["max_neighbours"],
+                              sp["radio"]["range_m"], sp["sensors"]["max_detections"], sp["sensors"]["range_m"])
+
+
+def dodge_time(res: dict) -> float | None:
+    """``hfgat.metrics.dodge_time_s`` for a run's world: bodies touch at twice the UAV
+    radius; the airframe the shield and the policy predict with (a test checks it is the world's)."""
+    from agents.shield import AIRFRAME
+
+    from ..metrics import dodge_time_s
+
+    if "spec" not in res:
+        return None
+    w = res["spec"]["world"]
+    return round(dodge_time_s(2.0 * w["uav_radius"], AIRFRAME.a_horizontal, 1.0 / w["decision_hz"]), 3)
+
+
+def _row(scenario: str, n: int, stack: str, seed: int, res: dict, folder: Path) -> dict:
+    """One run's line of policy.json, from its results (and, for its collisions' warning
+    times, its trajectory under ``folder``); ``uav_times``: each UAV's time to goal if it
+    succeeded (None if not), by id, for the paired comparison."""
     byz = set((res.get("federated") or {}).get("byzantine_uavs", []))
     honest = [u for u in res["uavs"] if u["id"] not in byz]
     return {"scenario": scenario, "uavs": n, "stack": stack, "seed": seed,
@@ -130,6 +165,7 @@ def _row(scenario: str, n: int, stack: str, seed: int, res: dict) -> dict:
             "shield_interventions": (res.get("shield_interventions") or {}).get("decisions", 0),
             "decision_p95_ms": res["decision_latency_ms"]["layers_1_and_2"]["p95"],
             "duration_s": res["duration_s"], "sim_s": res["sim_time_s"], "wall_s": res["wall_s"],
+            "collision_warnings": warnings_of(res, folder), "dodge_time_s": dodge_time(res),
             "uav_times": [u["time_to_goal_s"] if u["success"] else None for u in sorted(res["uavs"], key=lambda u: u["id"])]}
 
 
@@ -186,7 +222,7 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
                 kw["byzantine"] = max(1, round(BYZANTINE_SHARE * n))
             res = fly(RunOptions(scenario, n, duration or cell_duration(scenario, n, seed), seed, "lockstep",
                                  True, str(runs_dir / name), quiet=True, figures=False, **kw))
-        rows.append(_row(scenario, n, stack, seed, res))
+        rows.append(_row(scenario, n, stack, seed, res, runs_dir / name))
     summary = {}
     for scenario, n in cells:
         for stack in stacks:
@@ -194,7 +230,8 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
             summary[f"{scenario}-{n}-{stack}"] = {
                 k: mean_se(r[k] for r in rs) for k in ("collision_rate", "success_rate", "mean_time_to_goal_s",
                                                        "honest_collision_rate", "honest_success_rate")
-            } | {"shield_interventions": int(sum(r["shield_interventions"] for r in rs))}
+            } | {"shield_interventions": int(sum(r["shield_interventions"] for r in rs)),
+                 "collision_warning_s": warning_summary(rs)}
             if stack != "hfgat" and "hfgat" in stacks:
                 summary[f"{scenario}-{n}-{stack}"]["hfgat_time_on_common_arrivals"] = paired_time(
                     rows, scenario, n, "hfgat", stack)
@@ -217,6 +254,19 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
 
         probe_runs(out)
     return doc
+
+
+def warning_summary(rows: list[dict]) -> dict | None:
+    """The warning times of a cell's collisions (``warnings_of``) pooled over its runs:
+    p50 and the largest, and how many were shorter than the dodge time (no policy on the
+    UAV could have avoided those); None when a run's trajectory is missing."""
+    got = [r.get("collision_warnings") for r in rows]
+    if any(g is None for g in got):
+        return None
+    w = [e["warning_s"] for g in got for e in g]
+    dodge = min(r["dodge_time_s"] for r in rows if r["dodge_time_s"] is not None)
+    return {"events": len(w), "p50": float(np.median(w)) if w else None, "max": max(w) if w else None,
+            "below_dodge_time": sum(x < dodge for x in w), "dodge_time_s": dodge}
 
 
 def _targets(summary: dict, cells, stacks) -> dict:
