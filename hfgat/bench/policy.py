@@ -7,7 +7,8 @@ trained; ``hfgat+fl`` runs Algorithm 1 during the mission, ``hfgat+fl+dp=MODE`` 
 another privacy mode, and ``hfgat+fl+ATTACK/AGG`` with 30 % of the UAVs Byzantine running
 ATTACK against the aggregation AGG. Missions above 30 UAVs are stretched with their
 longer trips (``cell_duration``); after federated stacks ``hfgat bench probe`` reads what
-learning left in each run's model."""
+learning left in each run's model. Each collision's warning time (``warnings_of``) says
+whether any policy on that UAV could have known of it in time."""
 
 from __future__ import annotations
 
