@@ -125,11 +125,11 @@ def warnings_of(res: dict, folder: Path) -> list[dict] | None:
     from ..metrics import collision_warnings
 
     events = (res.get("collision") or {}).get("events")
-    path = folder / "trajectory.npz"
     if events is None or "spec" not in res:
         return None
     if not any(e.get("with") == "uav" for e in events):
         return []
+    path = folder / "trajectory.npz"
     if not path.is_file():
         return None
     sp = res["spec"]
@@ -265,7 +265,7 @@ def warning_summary(rows: list[dict]) -> dict | None:
     if any(g is None for g in got):
         return None
     w = [e["warning_s"] for g in got for e in g]
-    dodge = min(r["dodge_time_s"] for r in rows if r["dodge_time_s"] is not None)
+    dodge = min(r["dodge_time_s"] for r in rows)         # every run's results said their world
     return {"events": len(w), "p50": float(np.median(w)) if w else None, "max": max(w) if w else None,
             "below_dodge_time": sum(x < dodge for x in w), "dodge_time_s": dodge}
 
