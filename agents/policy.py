@@ -66,25 +66,40 @@ def pair_geometry(rel_p: np.ndarray, vel: np.ndarray, cand: np.ndarray, nvel: np
     constant velocity), the distance at the horizon, the distance now, the closing speed
     now, and two near-field terms. Leading dimensions broadcast (a training batch).
 
-    The squared distance |a - b|^2 of the neighbour's drift a (N per instant) and the
-    UAV's offset b (M per instant) is |a|^2 - 2 a.b + |b|^2, one matrix product per
-    instant, rather than an (M, N, S, 3) difference (a third of the time). ``offsets``:
-    ``lag_offsets(cand - vel, TIMES)[0]`` when the caller has them."""
-    t = TIMES
-    drift = rel_p[..., None, :, :] + (nvel - vel[..., None, :])[..., None, :, :] * t[:, None, None]   # (..., S, N, 3)
+    The closest distance is taken along each straight segment between consecutive
+    instants, from now on: at a closing speed of 20 m/s a pair moves 10 m between two
+    instants, so instants alone miss an encounter that is over within one.
+    The relative position r = a - b of the neighbour's drift a (N per instant) and the
+    UAV's offset b (M per instant) enters through dot products, |a|^2 - 2 a.b + |b|^2 and
+    the like, a few matrix products per segment rather than an (M, N, S, 3) difference.
+    ``offsets``: ``lag_offsets(cand - vel, TIMES)[0]`` when the caller has them."""
+    t = np.concatenate([[0.0], TIMES])
+    drift = rel_p[..., None, :, :] + (nvel - vel[..., None, :])[..., None, :, :] * t[:, None, None]   # (..., S+1, N, 3)
     if offsets is None:
-        offsets = lag_offsets(cand - vel[..., None, :], t)[0]
+        offsets = lag_offsets(cand - vel[..., None, :], TIMES)[0]
     off = np.swapaxes(offsets, -2, -3)                                                          # (..., S, M, 3)
-    d2 = ((drift * drift).sum(-1)[..., None, :] + (off * off).sum(-1)[..., :, None]
-          - 2.0 * (off @ np.swapaxes(drift, -1, -2)))                                              # (..., S, M, N)
+    off = np.concatenate([np.zeros_like(off[..., :1, :, :]), off], axis=-3)                     # (..., S+1, M, 3)
+    aa = (drift * drift).sum(-1)[..., None, :]                                                    # (..., S+1, 1, N)
+    bb = (off * off).sum(-1)[..., :, None]                                                        # (..., S+1, M, 1)
+    dt_ = np.swapaxes(drift, -1, -2)
+    d2 = aa + bb - 2.0 * (off @ dt_)                                                             # (..., S+1, M, N)
     np.maximum(d2, 0.0, out=d2)
-    k = d2.argmin(-3)
-    dmin = np.sqrt(np.take_along_axis(d2, k[..., None, :, :], -3)[..., 0, :, :])
+    # r_k . r_k+1 = a_k.a_k+1 - b_k+1.a_k - b_k.a_k+1 + b_k.b_k+1
+    cross = ((drift[..., :-1, :, :] * drift[..., 1:, :, :]).sum(-1)[..., None, :]
+             - off[..., 1:, :, :] @ dt_[..., :-1, :, :] - off[..., :-1, :, :] @ dt_[..., 1:, :, :]
+             + (off[..., :-1, :, :] * off[..., 1:, :, :]).sum(-1)[..., :, None])
+    r0e = cross - d2[..., :-1, :, :]                                                              # r_k . (r_k+1 - r_k)
+    ee = np.maximum(d2[..., 1:, :, :] + d2[..., :-1, :, :] - 2.0 * cross, 1e-12)
+    u = np.clip(-r0e / ee, 0.0, 1.0)
+    seg = np.maximum(d2[..., :-1, :, :] + u * (2.0 * r0e + u * ee), 0.0)                          # (..., S, M, N)
+    k = seg.argmin(-3)
+    dmin = np.sqrt(np.take_along_axis(seg, k[..., None, :, :], -3)[..., 0, :, :])
+    tk = t[k] + np.take_along_axis(u, k[..., None, :, :], -3)[..., 0, :, :] * (t[k + 1] - t[k])
     dist = np.sqrt((rel_p * rel_p).sum(-1))[..., None, :]
     rv = nvel[..., None, :, :] - cand[..., :, None, :]
     closing = -(rel_p[..., None, :, :] * rv).sum(-1) / np.maximum(dist, 1e-6)
     dist = np.broadcast_to(dist, dmin.shape)
-    return np.stack([dmin / 10.0, t[k] / HORIZON_S, np.sqrt(d2[..., -1, :, :]) / 50.0, dist / 50.0, closing / 20.0,
+    return np.stack([dmin / 10.0, tk / HORIZON_S, np.sqrt(d2[..., -1, :, :]) / 50.0, dist / 50.0, closing / 20.0,
                      np.exp(-dmin / 2.0), separation_penalty(dmin)], axis=-1).astype(np.float32)
 
 

@@ -24,8 +24,8 @@ import torch
 from agents.agent import Agent, AgentConfig
 from agents.controller import ControllerParams
 from agents.hierarchy import HierarchicalPolicy
-from agents.policy import TIMES, PolicyHead, pair_geometry, pref_target, separation_penalty
-from agents.shield import limited_paths
+from agents.policy import HORIZON_S, PolicyHead, pair_geometry, pref_target, separation_penalty
+from agents.shield import closest, limited_paths
 from agents.tgat import HFGATModel
 from hfgat.expert import ExpertParams, plan
 from hfgat.metrics import mission_score
@@ -115,15 +115,18 @@ def hindsight(samples: list[Sample], traj: np.ndarray, hz: float) -> None:
     to the neighbour, the worse of two futures of the neighbour: its true path (``traj``
     (K, n, 3) per tick: what it did, reacting to the UAV as it did) and its true state
     held at constant velocity (what it would do if it did not react). The second keeps
-    the danger from counting on a neighbour that will not give way."""
-    steps = np.round(TIMES * hz).astype(int)
+    the danger from counting on a neighbour that will not give way. The closest distance
+    is taken along the segments between ticks over the horizon, so that a pair that
+    passes between two ticks counts."""
+    steps = np.arange(round(HORIZON_S * hz) + 1)
+    t = steps / hz
     for s in samples:
         idx = np.minimum(s.tick + steps, len(traj) - 1)
-        did = traj[idx][:, s.ids].transpose(1, 0, 2)                            # (N, S, 3)
-        held = traj[s.tick, s.ids][:, None] + s.true_nvel[:, None] * TIMES[:, None]
-        own = limited_paths(s.true_pos, s.true_vel, s.cand.astype(float), TIMES)[0][:, None]   # (M, 1, S, 3)
-        d = np.minimum(np.linalg.norm(own - did[None], axis=-1).min(axis=2),
-                       np.linalg.norm(own - held[None], axis=-1).min(axis=2))   # (M, N)
+        did = traj[idx][:, s.ids].transpose(1, 0, 2)                            # (N, K, 3)
+        held = traj[s.tick, s.ids][:, None] + s.true_nvel[:, None] * t[:, None]
+        own = limited_paths(s.true_pos, s.true_vel, s.cand.astype(float), t[1:])[0]
+        own = np.concatenate([np.broadcast_to(s.true_pos, (len(own), 1, 3)), own], axis=1)[:, None]   # (M, 1, K, 3)
+        d = np.minimum(closest(did[None] - own).min(axis=2), closest(held[None] - own).min(axis=2))   # (M, N)
         s.danger = separation_penalty(d).astype(np.float16)
 
 

@@ -178,16 +178,17 @@ def test_the_pair_geometry_follows_the_limited_lag_and_batches_as_in_flight():
     the neighbour at constant velocity; a padded training batch gives each sample's
     flight geometry."""
     from agents.policy import TIMES, pair_geometry, separation_penalty
-    from agents.shield import limited_paths
+    from agents.shield import closest, limited_paths
 
     rng = np.random.default_rng(1)
     rel_p, nvel, cand = rng.normal(size=(6, 3)) * 20, rng.normal(size=(6, 3)) * 5, rng.normal(size=(40, 3)) * 6
     cand *= np.minimum(1.0, 12.0 / np.linalg.norm(cand, axis=1, keepdims=True))      # as the candidates: at most v_max
     vel = rng.normal(size=3) * 4
     g = pair_geometry(rel_p, vel, cand, nvel)
-    own = limited_paths(np.zeros(3), vel, cand, TIMES)[0]                           # (M, S, 3)
-    them = rel_p[:, None] + nvel[:, None] * TIMES[:, None]                          # (N, S, 3)
-    d = np.linalg.norm(own[:, None] - them[None], axis=-1).min(axis=2)
+    t = np.concatenate([[0.0], TIMES])                                              # from now on
+    own = np.concatenate([np.zeros((len(cand), 1, 3)), limited_paths(np.zeros(3), vel, cand, TIMES)[0]], axis=1)
+    them = rel_p[:, None] + nvel[:, None] * t[:, None]                              # (N, S + 1, 3)
+    d = closest(them[None] - own[:, None]).min(axis=2)                              # along the segments
     np.testing.assert_allclose(g[..., 0] * 10.0, d, rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(g[..., 6], separation_penalty(d), atol=1e-5)
     two = pair_geometry(np.stack([rel_p, rel_p[::-1]]), np.stack([vel, -vel]), np.stack([cand, cand]),
@@ -229,8 +230,8 @@ def test_the_lag_offsets_computed_once_give_the_same_geometry_and_obstacle_featu
 def test_the_danger_target_is_the_penalty_of_the_worse_of_the_true_and_the_held_future():
     """Neighbour 1 flies head-on and keeps on; neighbour 2 hovers aside but, at the
     sample, was moving at the UAV (its held future closes in, its true one does not)."""
-    from agents.policy import TIMES, separation_penalty
-    from agents.shield import limited_paths
+    from agents.policy import separation_penalty
+    from agents.shield import closest, limited_paths
     from hfgat.imitation import Sample, hindsight
 
     hz, K = 10.0, 80
@@ -243,14 +244,38 @@ def test_the_danger_target_is_the_penalty_of_the_worse_of_the_true_and_the_held_
     s = Sample(0, 0, np.array([1, 2]), None, None, None, None, None, None, cand, None, np.array([0.0, 0.0, 50.0]),
                np.array([6.0, 0.0, 0.0]), nvel)
     hindsight([s], traj, hz)
-    own = limited_paths(s.true_pos, s.true_vel, cand.astype(float), TIMES)[0][:, None]
-    did = traj[np.round(TIMES * hz).astype(int)][:, [1, 2]].transpose(1, 0, 2)
-    held = traj[0, [1, 2]][:, None] + nvel[:, None] * TIMES[:, None]
-    d = np.minimum(np.linalg.norm(own - did[None], axis=-1).min(2), np.linalg.norm(own - held[None], axis=-1).min(2))
+    tt = np.arange(41) / hz                                  # every tick of the 4 s horizon
+    own = np.concatenate([s.true_pos[None, None].repeat(3, 0),
+                          limited_paths(s.true_pos, s.true_vel, cand.astype(float), tt[1:])[0]], axis=1)[:, None]
+    did = traj[np.arange(41)][:, [1, 2]].transpose(1, 0, 2)
+    held = traj[0, [1, 2]][:, None] + nvel[:, None] * tt[:, None]
+    d = np.minimum(closest(did[None] - own).min(2), closest(held[None] - own).min(2))        # along the segments
     np.testing.assert_allclose(s.danger.astype(float), separation_penalty(d), atol=2e-3)
     assert s.danger[0, 0] > 0.9 and s.danger[2, 0] < s.danger[0, 0]
     assert s.danger[1, 1] > 0.2 and s.danger[2, 1] == 0     # toward the held future of neighbour 2, and away
     assert np.linalg.norm(own[1, 0] - did[1], axis=-1).min() > DANGER_FREE_M
+
+
+def test_an_encounter_over_between_two_instants_is_seen_by_the_geometry_and_the_labels():
+    """Head-on at 20 m/s closing from 5 m: contact within 0.25 s, before the geometry's
+    first instant (0.5 s) and between two of a 24 m/s pass's ticks. Both the pair
+    geometry's closest distance and the hindsight target see the contact; read at the
+    instants alone, they saw 5 m and more, and the policy flew into such pairs at swap 100."""
+    from agents.policy import pair_geometry
+    from hfgat.imitation import Sample, hindsight
+
+    g = pair_geometry(np.array([[5.0, 0.0, 0.0]]), np.array([10.0, 0.0, 0.0]), np.array([[10.0, 0.0, 0.0]]),
+                      np.array([[-10.0, 0.0, 0.0]]))
+    assert g[0, 0, 0] * 10.0 < 0.05 and abs(g[0, 0, 1] * 4.0 - 0.25) < 0.01      # closest 0 m, at 0.25 s
+    hz, K = 10.0, 60
+    t = np.arange(K) / hz
+    traj = np.zeros((K, 2, 3))
+    traj[:, 0] = np.array([0.0, 0.0, 50.0]) + np.array([12.0, 0.0, 0.0]) * t[:, None]
+    traj[:, 1] = np.array([1.2, 0.0, 50.0]) + np.array([-12.0, 0.0, 0.0]) * t[:, None]   # passes at t = 0.05 s
+    s = Sample(0, 0, np.array([1]), None, None, None, None, None, None, np.array([[12.0, 0.0, 0.0]], np.float32), None,
+               traj[0, 0].copy(), np.array([12.0, 0.0, 0.0]), np.array([[-12.0, 0.0, 0.0]]))
+    hindsight([s], traj, hz)
+    assert float(s.danger[0, 0]) > 0.95
 
 
 DANGER_FREE_M = 4.0
