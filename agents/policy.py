@@ -81,12 +81,12 @@ def pair_geometry(rel_p: np.ndarray, vel: np.ndarray, cand: np.ndarray, nvel: np
     off = np.concatenate([np.zeros_like(off[..., :1, :, :]), off], axis=-3)                     # (..., S+1, M, 3)
     aa = (drift * drift).sum(-1)[..., None, :]                                                    # (..., S+1, 1, N)
     bb = (off * off).sum(-1)[..., :, None]                                                        # (..., S+1, M, 1)
-    dt_ = np.swapaxes(drift, -1, -2)
-    d2 = aa + bb - 2.0 * (off @ dt_)                                                             # (..., S+1, M, N)
+    drift_t = np.swapaxes(drift, -1, -2)
+    d2 = aa + bb - 2.0 * (off @ drift_t)                                                             # (..., S+1, M, N)
     np.maximum(d2, 0.0, out=d2)
     # r_k . r_k+1 = a_k.a_k+1 - b_k+1.a_k - b_k.a_k+1 + b_k.b_k+1
     cross = ((drift[..., :-1, :, :] * drift[..., 1:, :, :]).sum(-1)[..., None, :]
-             - off[..., 1:, :, :] @ dt_[..., :-1, :, :] - off[..., :-1, :, :] @ dt_[..., 1:, :, :]
+             - off[..., 1:, :, :] @ drift_t[..., :-1, :, :] - off[..., :-1, :, :] @ drift_t[..., 1:, :, :]
              + (off[..., :-1, :, :] * off[..., 1:, :, :]).sum(-1)[..., :, None])
     r0e = cross - d2[..., :-1, :, :]                                                              # r_k . (r_k+1 - r_k)
     ee = np.maximum(d2[..., 1:, :, :] + d2[..., :-1, :, :] - 2.0 * cross, 1e-12)

@@ -124,8 +124,7 @@ def hindsight(samples: list[Sample], traj: np.ndarray, hz: float) -> None:
         idx = np.minimum(s.tick + steps, len(traj) - 1)
         did = traj[idx][:, s.ids].transpose(1, 0, 2)                            # (N, K, 3)
         held = traj[s.tick, s.ids][:, None] + s.true_nvel[:, None] * t[:, None]
-        own = limited_paths(s.true_pos, s.true_vel, s.cand.astype(float), t[1:])[0]
-        own = np.concatenate([np.broadcast_to(s.true_pos, (len(own), 1, 3)), own], axis=1)[:, None]   # (M, 1, K, 3)
+        own = limited_paths(s.true_pos, s.true_vel, s.cand.astype(float), t)[0][:, None]   # (M, 1, K, 3), from now
         d = np.minimum(closest(did[None] - own).min(axis=2), closest(held[None] - own).min(axis=2))   # (M, N)
         s.danger = separation_penalty(d).astype(np.float16)
 

@@ -245,8 +245,7 @@ def test_the_danger_target_is_the_penalty_of_the_worse_of_the_true_and_the_held_
                np.array([6.0, 0.0, 0.0]), nvel)
     hindsight([s], traj, hz)
     tt = np.arange(41) / hz                                  # every tick of the 4 s horizon
-    own = np.concatenate([s.true_pos[None, None].repeat(3, 0),
-                          limited_paths(s.true_pos, s.true_vel, cand.astype(float), tt[1:])[0]], axis=1)[:, None]
+    own = limited_paths(s.true_pos, s.true_vel, cand.astype(float), tt)[0][:, None]
     did = traj[np.arange(41)][:, [1, 2]].transpose(1, 0, 2)
     held = traj[0, [1, 2]][:, None] + nvel[:, None] * tt[:, None]
     d = np.minimum(closest(did[None] - own).min(2), closest(held[None] - own).min(2))        # along the segments
