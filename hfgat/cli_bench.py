@@ -60,6 +60,9 @@ def add_bench_parser(sub, parser_class) -> None:
     ws = bs.add_parser("weight-sweep", help="the learned cost's danger weight on tuning seeds (in process)")
     ws.add_argument("--weights", default="8,4,2", help="danger weights (comma-separated)")
     ws.add_argument("--seeds", default="3,4", help="tuning seeds (neither training's nor bench policy's)")
+    ws.add_argument("--cells", default=None,
+                    help="scenario:uavs pairs, each flown as long as bench policy flies it (default: swap:30 for "
+                         "30 s and crossing:30 for 40 s)")
     ws.add_argument("--out", default="bench/results")
     fs = bs.add_parser("fear-sweep", help="the shipped model made uniformly more fearful (its federated part's "
                                           "bias raised), or moved to a trust region's ends (--radius), shield off: "
@@ -352,9 +355,15 @@ def cmd_bench(a) -> int:
         if not all(0 < w <= 100 for w in weights):
             raise ConfigError(f"--weights: expected danger weights in (0, 100] (got {a.weights!r})")
         seeds = _int_list(a.seeds, "--seeds")
-        from .bench.weight import weight_sweep
+        from .bench.weight import SCENARIOS, weight_sweep
 
-        weight_sweep(a.out, weights, seeds)
+        scenarios = SCENARIOS
+        if a.cells is not None:
+            from .bench.policy import cell_duration, parse_args
+
+            cells, _ = parse_args(a.cells, "hfgat", lambda scen, n: _bench_runs(scen, n, None))
+            scenarios = tuple((scen, n, cell_duration(scen, n, seeds[0])) for scen, n in cells)
+        weight_sweep(a.out, weights, seeds, scenarios)
         return 0
     if a.bench == "fear-sweep":
         shifts = _float_list("0,1,2" if a.shifts is None else a.shifts, "--shifts")

@@ -240,6 +240,8 @@ def test_bad_numbers_on_the_run_command_line_are_rejected(tmp_path, args, needle
     (["bench", "orca-sweep", "--horizons", "0"], ["--horizons", "(0, 30]"]),
     (["bench", "weight-sweep", "--weights", "4,-1"], ["--weights", "(0, 100]"]),
     (["bench", "weight-sweep", "--seeds", "3,x"], ["--seeds"]),
+    (["bench", "weight-sweep", "--cells", "swap:x"], ["--cells", "scenario:uavs"]),
+    (["bench", "weight-sweep", "--cells", "swap:100000"], ["uavs"]),
     (["bench", "fear-sweep", "--shifts", "1,x"], ["--shifts"]),
     (["bench", "fear-sweep", "--shifts", "0,50"], ["--shifts", "[-10, 10]"]),
     (["bench", "fear-sweep", "--cells", "crossing:y"], ["--cells", "swap:30"]),

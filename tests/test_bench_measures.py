@@ -343,6 +343,37 @@ def test_time_to_goal_is_also_compared_on_the_trips_both_stacks_completed(tmp_pa
         policy(str(tmp_path), (("swap", 4),), ("geometric",), (1, 3), summarize_only=True)
 
 
+def test_a_policy_json_rebuilt_from_runs_of_several_sessions_says_what_flew_each_run(tmp_path):
+    """Runs flown by the bench carry their code's commit and checkpoint's sha256; a run
+    without them is attributed to the earlier policy.json of the same cells, stacks and
+    seeds, and said unknown when there is none."""
+    import json
+
+    from hfgat.bench.policy import policy, write_run_provenance
+
+    runs = tmp_path / "policy-runs"
+    ck = tmp_path / "model.pt"
+    for seed in (1, 2):
+        for stack in ("hfgat", "geometric"):
+            d = runs / f"swap-4-{stack}-s{seed}"
+            d.mkdir(parents=True)
+            (d / "results.json").write_text(json.dumps(_mission([10.0, 20.0, 30.0, 40.0])))
+            if stack == "hfgat":
+                ck.write_bytes(f"weights {seed}".encode())
+                write_run_provenance(d, ck)
+    doc = policy(str(tmp_path), (("swap", 4),), ("hfgat", "geometric"), (1, 2), summarize_only=True)
+    by = {tuple(e["runs"]): e for e in doc["runs_provenance"]}
+    import hashlib
+
+    assert by[("swap-4-hfgat-s1",)]["checkpoint_sha256"] == hashlib.sha256(b"weights 1").hexdigest()
+    assert by[("swap-4-hfgat-s2",)]["checkpoint_sha256"] == hashlib.sha256(b"weights 2").hexdigest()
+    assert by[("swap-4-hfgat-s1",)]["git_commit"] == doc["provenance"]["git_commit"]
+    assert by[("swap-4-geometric-s1", "swap-4-geometric-s2")]["flown_by"] == "unknown (no earlier policy.json)"
+    # rebuilt again: the geometric runs are now the earlier policy.json's, which was rebuilt
+    again = policy(str(tmp_path), (("swap", 4),), ("hfgat", "geometric"), (1, 2), summarize_only=True)
+    assert sorted(again["runs_provenance"], key=str) == sorted(doc["runs_provenance"], key=str)
+
+
 def _approach(n_static=18, speed=10.0, dt=0.1, ticks=101):
     """UAV 0 hovers at the origin, UAVs 1..n_static hover 5, 6, ... m from it, and the last
     UAV comes at it along x from 100 m at ``speed``, reaching it at tick 100."""

@@ -12,6 +12,7 @@ whether any policy on that UAV could have known of it in time."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -22,7 +23,7 @@ from ..errors import ConfigError
 from ..run_options import RunOptions
 from ..metrics import mission_score
 from ..stats import mean_se
-from .harness import fly, write_results
+from .harness import fly, provenance, write_results
 
 STACKS = ("hfgat", "hfgat+shield", "geometric", "orca")
 BYZANTINE_SHARE = 0.3
@@ -221,8 +222,10 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
             kw = parse_stack(stack)
             if kw.get("attack"):
                 kw["byzantine"] = max(1, round(BYZANTINE_SHARE * n))
-            res = fly(RunOptions(scenario, n, duration or cell_duration(scenario, n, seed), seed, "lockstep",
-                                 True, str(runs_dir / name), quiet=True, figures=False, **kw))
+            opts = RunOptions(scenario, n, duration or cell_duration(scenario, n, seed), seed, "lockstep",
+                              True, str(runs_dir / name), quiet=True, figures=False, **kw)
+            res = fly(opts)
+            write_run_provenance(runs_dir / name, opts.checkpoint_path)
         rows.append(_row(scenario, n, stack, seed, res, runs_dir / name))
     summary = {}
     for scenario, n in cells:
@@ -239,15 +242,7 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
     doc = {"benchmark": "policy", "clock": "lockstep", "byzantine_share": BYZANTINE_SHARE, "seeds": list(seeds),
            "cells": [{"scenario": s, "uavs": n} for s, n in cells], "stacks": list(stacks), "runs": rows,
            "summary": summary, "targets": _targets(summary, cells, stacks)}
-    if summarize_only:
-        # the runs were flown by the code of the policy.json they came with (when there is one)
-        try:
-            before = json.loads((out / "policy.json").read_text())
-            same = all(before.get(k) == doc[k] for k in ("cells", "stacks", "seeds"))
-            doc["runs_provenance"] = ((before.get("runs_provenance") or before["provenance"]) if same else
-                                      "unknown (the earlier policy.json was of other cells, stacks or seeds)")
-        except (OSError, ValueError, KeyError, AttributeError, TypeError):
-            doc["runs_provenance"] = "unknown (no earlier policy.json)"
+    doc["runs_provenance"] = runs_provenance(out, runs_dir, [name for *_, name in names], doc)
     doc = write_results(doc, out, "policy", _figure)
     print(json.dumps(summary, indent=1))
     if any(parse_stack(s)["fl"] for s in stacks) and not summarize_only:
@@ -255,6 +250,56 @@ def policy(out_dir: str, cells=(("swap", 30), ("crossing", 30)), stacks=STACKS, 
 
         probe_runs(out)
     return doc
+
+
+def write_run_provenance(folder: Path, checkpoint: Path) -> None:
+    """``provenance.json`` beside a run's results: the code (``harness.provenance``) and the
+    checkpoint's sha256 that flew it, so that a policy.json rebuilt from runs of several
+    sessions says what flew each one."""
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    (folder / "provenance.json").write_text(json.dumps(provenance() | {"checkpoint_sha256": digest}, indent=1))
+
+
+def runs_provenance(out: Path, runs_dir: Path, names: list[str], doc: dict) -> list[dict]:
+    """What flew the runs: one entry per (git commit, uncommitted changes, checkpoint) with
+    the runs it flew (their ``provenance.json``). Runs without one are attributed to the
+    earlier policy.json's runs when it was of the same cells, stacks and seeds, else said
+    unknown."""
+    groups: dict[tuple, dict] = {}
+    legacy = []
+    for name in names:
+        try:
+            p = json.loads((runs_dir / name / "provenance.json").read_text())
+            key = (p["git_commit"], p["uncommitted_changes"], p["checkpoint_sha256"])
+        except (OSError, ValueError, KeyError, TypeError):
+            legacy.append(name)
+            continue
+        g = groups.setdefault(key, {"git_commit": key[0], "uncommitted_changes": key[1],
+                                    "checkpoint_sha256": key[2], "first_written_utc": p.get("written_utc"),
+                                    "runs": []})
+        g["runs"].append(name)
+    entries = list(groups.values())
+    if legacy:
+        try:
+            before = json.loads((out / "policy.json").read_text())
+            same = all(before.get(k) == doc[k] for k in ("cells", "stacks", "seeds"))
+            was = before.get("runs_provenance") or before["provenance"]
+        except (OSError, ValueError, KeyError, AttributeError, TypeError):
+            same, was = False, "unknown (no earlier policy.json)"
+        if not same and not isinstance(was, str):
+            was = "unknown (the earlier policy.json was of other cells, stacks or seeds)"
+        if isinstance(was, list):
+            # an earlier rebuild: each run keeps the entry it had there
+            for e in was:
+                mine = [n for n in e.get("runs", []) if n in legacy]
+                if mine:
+                    entries.append(e | {"runs": mine})
+                    legacy = [n for n in legacy if n not in mine]
+            was = "unknown (not in the earlier policy.json's runs_provenance)"
+        if legacy:
+            entries.append({"flown_by": was, "checkpoint_sha256": "unknown (flown before runs recorded it)",
+                            "runs": legacy})
+    return entries
 
 
 def warning_summary(rows: list[dict]) -> dict | None:
