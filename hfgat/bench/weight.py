@@ -87,10 +87,12 @@ def _figure(doc: dict, path: Path) -> None:
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
     for a, key, title in zip(ax, ("collision_rate", "success_rate", "mean_time_to_goal_s"),
                              ("collision rate", "success rate", "mean time to goal (s)")):
-        for scen in sorted({c["scenario"] for r in rows for c in r["cells"]}):
-            a.plot(w, [np.mean([c[key] for c in r["cells"] if c["scenario"] == scen and c[key] is not None] or [np.nan])
-                       for r in rows], "o-", label=scen)
-        a.set(xlabel="danger weight W", title=title, xscale="log", xticks=w, xticklabels=[f"{x:g}" for x in w])
+        for scen, n in sorted({(c["scenario"], c["uavs"]) for r in rows for c in r["cells"]}):
+            a.plot(w, [np.mean([c[key] for c in r["cells"] if (c["scenario"], c["uavs"]) == (scen, n)
+                                and c[key] is not None] or [np.nan]) for r in rows], "o-", label=f"{scen} {n}")
+        a.set(xlabel="danger weight W", title=title, xscale="log")
+        a.set_xticks(w, [f"{x:g}" for x in w])
+        a.set_xticks([], minor=True)
         a.legend(fontsize=8)
     fig.suptitle(f"learned cost pref + W * sum danger, tuning seeds {doc['tuning_seeds']}; best W = "
                  f"{doc['best']['danger_weight']:g}, shipped {doc['shipped']['danger_weight']:g}", fontsize=9)
