@@ -39,6 +39,13 @@ def k_regional(n: int) -> int:
     return max(1, math.ceil(math.log2(max(n, 2))))
 
 
+def select_local(dist: np.ndarray) -> np.ndarray:
+    """Indices of layer 1's dense neighbourhood: the MAX_LOCAL nearest of the tracked
+    neighbours (``dist``: their distances), within LOCAL_RADIUS."""
+    local = np.argsort(dist)[:MAX_LOCAL]
+    return local[dist[local] < LOCAL_RADIUS]
+
+
 def select_regional(ids: np.ndarray, pos: np.ndarray, vel: np.ndarray, own_p: np.ndarray, own_v: np.ndarray,
                     k: int, coordinators: tuple[int, ...] = ()) -> np.ndarray:
     """Indices (into ids) of the sparse neighbours: 3 nearest, 2 most velocity-aligned,
@@ -141,8 +148,7 @@ class HierarchicalPolicy:
         gd = goal - pos
         own = own_features(vel, gd / max(np.linalg.norm(gd), 1e-9))
         dist = np.linalg.norm(npos - pos, axis=1) if len(ids) else np.zeros(0)
-        local = np.argsort(dist)[: MAX_LOCAL]
-        local = local[dist[local] < LOCAL_RADIUS]
+        local = select_local(dist)
         h_j, h_i, ctx, risk, feats = self._embed(self.model.local, tracks, ids[local], own)
         risk_local = float(risk.max()) if len(risk) else 0.0
         v_pref = goal_velocity(pos, goal, self.boxes, self.ctrl)
@@ -197,8 +203,7 @@ class HierarchicalPolicy:
         if self.dense_all:
             local = np.argsort(dist)
         else:
-            local = np.argsort(dist)[: MAX_LOCAL]
-            local = local[dist[local] < LOCAL_RADIUS]
+            local = select_local(dist)
         feats = None
         if len(local):
             risk, _, feats = self._infer(self.model.local, tracks, ids[local], own)

@@ -24,7 +24,7 @@ import torch
 
 from agents.agent import Agent, AgentConfig
 from agents.controller import ControllerParams
-from agents.hierarchy import LOCAL_RADIUS, MAX_LOCAL, k_regional, select_regional
+from agents.hierarchy import k_regional, select_local, select_regional
 from hfgat.metrics import (REGIONAL_HORIZON_S, REGIONAL_RADIUS_M, RISK_HORIZON_S, RISK_RADIUS_M, auc,
                            precision_recall, truth_labels)
 from agents.tgat import HFGATModel, TGATConfig
@@ -92,8 +92,7 @@ def generate(scenario: str, n: int, duration: float, params: dict, seed: int, ev
             gd = goal - pos
             own = own_features(vel, gd / max(np.linalg.norm(gd), 1e-9))
             dist = np.linalg.norm(npos - pos, axis=1)
-            local = np.argsort(dist)[:MAX_LOCAL]
-            local = local[dist[local] < LOCAL_RADIUS]
+            local = select_local(dist)
             if len(local):
                 rec["l1"].append((w.tick, o.uav, ids[local], a.tracks.features(ids[local]), own))
             reg = select_regional(ids, npos, nvel, pos, vel, k_reg, a.coordinators)
