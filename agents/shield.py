@@ -55,6 +55,9 @@ class ShieldParams:
     """predicted instants within the horizon"""
     brake_steps: int = 12
     """predicted instants of the stop after it"""
+    tie_m: float = 0.3
+    """when no command keeps every distance: how much less room than the most a command
+    may keep and still be taken for passing on the right, m"""
 
 
 def _times(p: ShieldParams) -> np.ndarray:
@@ -167,13 +170,22 @@ def clearance(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.nd
     """Per command (m,), the smallest margin it keeps over the horizon and the stop after
     it: min over neighbours of (distance - min_dist) and over buildings and the ground of
     (distance - obstacle_margin). Negative: the command breaks a distance."""
-    paths, nbr = futures(pos, vel, cmds, np.reshape(nbr_pos, (-1, 3)), np.reshape(nbr_vel, (-1, 3)), p)
+    margin, per_nbr = margins(pos, vel, cmds, nbr_pos, nbr_vel, boxes, p)
+    return np.minimum(margin, per_nbr.min(axis=1)) if per_nbr.shape[1] else margin
+
+
+def margins(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,
+            boxes: np.ndarray, p: ShieldParams) -> tuple[np.ndarray, np.ndarray]:
+    """``clearance``'s parts: per command the margin to the buildings and the ground (m,),
+    and to each neighbour (m, k)."""
+    nbr_pos, nbr_vel = np.reshape(nbr_pos, (-1, 3)), np.reshape(nbr_vel, (-1, 3))
+    paths, nbr = futures(pos, vel, cmds, nbr_pos, nbr_vel, p)
     margin = obstacle_clearance(paths, boxes) - p.obstacle_margin
-    if len(nbr_pos):
-        rel = paths[:, None] - nbr[None]                                 # (m, k, s, 3)
-        rel = np.concatenate([np.broadcast_to((pos - nbr_pos)[None, :, None], rel[:, :, :1].shape), rel], axis=2)
-        margin = np.minimum(margin, closest(rel).min(axis=(1, 2)) - p.min_dist)
-    return margin
+    if not len(nbr_pos):
+        return margin, np.zeros((len(cmds), 0))
+    rel = paths[:, None] - nbr[None]                                     # (m, k, s, 3)
+    rel = np.concatenate([np.broadcast_to((pos - nbr_pos)[None, :, None], rel[:, :, :1].shape), rel], axis=2)
+    return margin, closest(rel).min(axis=2) - p.min_dist
 
 
 def closest(rel: np.ndarray) -> np.ndarray:
@@ -187,8 +199,13 @@ def closest(rel: np.ndarray) -> np.ndarray:
 
 def shield(vcmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,
            boxes: np.ndarray, ctrl: ControllerParams, p: ShieldParams = ShieldParams()) -> tuple[np.ndarray, bool]:
-    """(the command to fly, whether the shield overrode ``vcmd``)."""
-    own = clearance(pos, vel, vcmd[None], nbr_pos, nbr_vel, boxes, p)[0]
+    """(the command to fly, whether the shield overrode ``vcmd``). When no candidate keeps
+    every distance, of those that keep nearly the most room (``tie_m``) it takes the one
+    that passes the neighbour the command came closest to on its right: both UAVs of a
+    pair follow the same rule, so they turn apart rather than into the same side, as two
+    shields that each chose the most room did at swap 100."""
+    obst, per_nbr = margins(pos, vel, vcmd[None], nbr_pos, nbr_vel, boxes, p)
+    own = float(min(obst[0], per_nbr[0].min())) if per_nbr.shape[1] else float(obst[0])
     if own >= 0.0:
         return vcmd, False
     cand = candidates(vcmd, vel, ctrl)[1:]
@@ -196,9 +213,13 @@ def shield(vcmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, nbr_pos: np.ndarr
     ok = keep >= 0.0
     if ok.any():
         dev = np.linalg.norm(cand - vcmd, axis=1)
-        best = int(np.argmin(np.where(ok, dev, np.inf)))
-    else:
-        best = int(np.argmax(keep))
-        if keep[best] <= own:
-            return vcmd, False          # nothing keeps more room than the command itself
+        return cand[int(np.argmin(np.where(ok, dev, np.inf)))], True
+    best = int(np.argmax(keep))
+    if keep[best] <= own:
+        return vcmd, False          # nothing keeps more room than the command itself
+    if per_nbr.shape[1] and per_nbr[0].min() <= obst[0]:
+        r = np.reshape(nbr_pos, (-1, 3))[int(np.argmin(per_nbr[0]))] - pos
+        right = np.array([r[1], -r[0], 0.0]) / max(float(np.hypot(r[0], r[1])), 1e-9)
+        near = keep >= keep[best] - p.tie_m
+        best = int(np.argmax(np.where(near, cand @ right, -np.inf)))
     return cand[best], True

@@ -4,6 +4,7 @@ The world runs in process here (``sim_world.world.World``: its dynamics, sensing
 radio); the UAVs keep their own track tables from what they sense, as in flight."""
 
 import numpy as np
+import pytest
 import torch
 
 from agents.controller import ControllerParams
@@ -85,6 +86,36 @@ def test_the_shield_keeps_off_buildings_and_the_ground():
     low = np.array([0.0, 0.0, 2.0])
     v, hit = shield(np.array([0.0, 0.0, -6.0]), low, np.zeros(3), none, none, np.zeros((0, 6)), ControllerParams())
     assert hit and clearance(low, np.zeros(3), v[None], none, none, np.zeros((0, 6)), ShieldParams())[0] >= 0
+
+
+def test_a_shield_that_finds_no_safe_command_passes_the_nearest_threat_on_its_right():
+    """Two UAVs 9 m apart head-on at 8 m/s each, 0.2 m off line, and a third beside the
+    first: no command keeps 2 m. Each shield takes, of the commands that keep nearly the
+    most room, the one most to the right of the UAV its command came closest to; so the
+    two turn apart (the first to -y, the second to +y), whatever the third does to the
+    margins."""
+    from agents.controller import candidates
+    from agents.shield import margins
+
+    ctrl = ControllerParams()
+    a_pos, a_vel = np.array([0.0, 0.0, 30.0]), np.array([8.0, 0.0, 0.0])
+    b_pos, b_vel = np.array([9.0, 0.2, 30.0]), np.array([-8.0, 0.0, 0.0])
+    c_pos, c_vel = np.array([-1.0, -4.0, 30.0]), np.array([8.0, 0.0, 0.0])
+    none = np.zeros((0, 6))
+    for pos, vel, nbr_pos, nbr_vel, sign in ((a_pos, a_vel, np.stack([b_pos, c_pos]), np.stack([b_vel, c_vel]), -1),
+                                             (b_pos, b_vel, np.stack([a_pos, c_pos]), np.stack([a_vel, c_vel]), 1)):
+        cand = candidates(vel, vel, ctrl)[1:]
+        keep = clearance(pos, vel, cand, nbr_pos, nbr_vel, none, ShieldParams())
+        assert keep.max() < 0                                    # nothing is safe
+        v, hit = shield(vel.copy(), pos, vel, nbr_pos, nbr_vel, none, ctrl)
+        assert hit and np.sign(v[1]) == sign
+        got = clearance(pos, vel, v[None], nbr_pos, nbr_vel, none, ShieldParams())[0]
+        assert got >= keep.max() - ShieldParams().tie_m
+        _, per = margins(pos, vel, vel[None], nbr_pos, nbr_vel, none, ShieldParams())
+        r = nbr_pos[int(np.argmin(per[0]))] - pos
+        right = np.array([r[1], -r[0], 0.0])
+        near = keep >= keep.max() - ShieldParams().tie_m
+        assert v @ right == pytest.approx((cand[near] @ right).max())
 
 
 def _fly(scenario, n, seed, duration, command, use_shield):
