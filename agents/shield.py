@@ -170,8 +170,12 @@ def clearance(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.nd
     """Per command (m,), the smallest margin it keeps over the horizon and the stop after
     it: min over neighbours of (distance - min_dist) and over buildings and the ground of
     (distance - obstacle_margin). Negative: the command breaks a distance."""
-    margin, per_nbr = margins(pos, vel, cmds, nbr_pos, nbr_vel, boxes, p)
-    return np.minimum(margin, per_nbr.min(axis=1)) if per_nbr.shape[1] else margin
+    return _least(*margins(pos, vel, cmds, nbr_pos, nbr_vel, boxes, p))
+
+
+def _least(obstacles: np.ndarray, per_nbr: np.ndarray) -> np.ndarray:
+    """``margins``' parts folded into one margin per command."""
+    return np.minimum(obstacles, per_nbr.min(axis=1)) if per_nbr.shape[1] else obstacles
 
 
 def margins(pos: np.ndarray, vel: np.ndarray, cmds: np.ndarray, nbr_pos: np.ndarray, nbr_vel: np.ndarray,
@@ -205,7 +209,7 @@ def shield(vcmd: np.ndarray, pos: np.ndarray, vel: np.ndarray, nbr_pos: np.ndarr
     pair follow the same rule, so they turn apart rather than into the same side, as two
     shields that each chose the most room did at swap 100."""
     obst, per_nbr = margins(pos, vel, vcmd[None], nbr_pos, nbr_vel, boxes, p)
-    own = float(min(obst[0], per_nbr[0].min())) if per_nbr.shape[1] else float(obst[0])
+    own = float(_least(obst, per_nbr)[0])
     if own >= 0.0:
         return vcmd, False
     cand = candidates(vcmd, vel, ctrl)[1:]

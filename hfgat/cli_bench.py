@@ -359,10 +359,10 @@ def cmd_bench(a) -> int:
 
         scenarios = SCENARIOS
         if a.cells is not None:
-            from .bench.policy import cell_duration, parse_args
+            from .bench.policy import parse_args
 
             cells, _ = parse_args(a.cells, "hfgat", lambda scen, n: _bench_runs(scen, n, None))
-            scenarios = tuple((scen, n, cell_duration(scen, n, seeds[0])) for scen, n in cells)
+            scenarios = tuple((scen, n, None) for scen, n in cells)
         weight_sweep(a.out, weights, seeds, scenarios)
         return 0
     if a.bench == "fear-sweep":

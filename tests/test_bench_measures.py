@@ -423,3 +423,22 @@ def test_the_policy_bench_pools_its_cells_collision_warnings_from_the_runs_traje
     # at 100 m/s it joins the 16 nearest 0.2 s before contact: below the dodge time
     assert w["events"] == 2 and w["max"] == pytest.approx(2.0) and w["below_dodge_time"] == 1
     assert w["dodge_time_s"] == pytest.approx(0.482, abs=1e-3)
+
+
+def test_a_weight_sweeps_cell_flies_each_seed_as_long_as_bench_policy_flies_it(tmp_path, monkeypatch):
+    """--cells gives no duration: each seed's mission is its own cell_duration (a swap 100
+    is 99.4 s on seed 32 and 99.5 s on seed 33), not the first seed's for all."""
+    from hfgat.bench import weight
+    from hfgat.bench.policy import cell_duration
+
+    flown = []
+
+    def fake_fly(scenario, n, duration, seed, configure):   # noqa: ARG001
+        flown.append((seed, duration))
+        return [{"collided": False, "success": True, "time_to_goal_s": 40.0}]
+
+    monkeypatch.setattr(weight, "fly", fake_fly)
+    doc = weight.weight_sweep(str(tmp_path), (6.0,), (32, 33), (("swap", 100, None),))
+    assert flown == [(32, cell_duration("swap", 100, 32)), (33, cell_duration("swap", 100, 33))]
+    assert flown[0][1] != flown[1][1]
+    assert doc["scenarios"][0]["duration_s"] == "per seed, as bench policy flies it"

@@ -266,7 +266,7 @@ def runs_provenance(out: Path, runs_dir: Path, names: list[str], doc: dict) -> l
     earlier policy.json's runs when it was of the same cells, stacks and seeds, else said
     unknown."""
     groups: dict[tuple, dict] = {}
-    legacy = []
+    legacy: list[str] = []
     for name in names:
         try:
             p = json.loads((runs_dir / name / "provenance.json").read_text())
@@ -278,28 +278,31 @@ def runs_provenance(out: Path, runs_dir: Path, names: list[str], doc: dict) -> l
                                     "checkpoint_sha256": key[2], "first_written_utc": p.get("written_utc"),
                                     "runs": []})
         g["runs"].append(name)
-    entries = list(groups.values())
-    if legacy:
-        try:
-            before = json.loads((out / "policy.json").read_text())
-            same = all(before.get(k) == doc[k] for k in ("cells", "stacks", "seeds"))
-            was = before.get("runs_provenance") or before["provenance"]
-        except (OSError, ValueError, KeyError, AttributeError, TypeError):
-            same, was = False, "unknown (no earlier policy.json)"
-        if not same and not isinstance(was, str):
-            was = "unknown (the earlier policy.json was of other cells, stacks or seeds)"
-        if isinstance(was, list):
-            # an earlier rebuild: each run keeps the entry it had there
-            for e in was:
-                mine = [n for n in e.get("runs", []) if n in legacy]
-                if mine:
-                    entries.append(e | {"runs": mine})
-                    legacy = [n for n in legacy if n not in mine]
-            was = "unknown (not in the earlier policy.json's runs_provenance)"
-        if legacy:
-            entries.append({"flown_by": was, "checkpoint_sha256": "unknown (flown before runs recorded it)",
-                            "runs": legacy})
-    return entries
+    return list(groups.values()) + (_inherited_provenance(out, doc, legacy) if legacy else [])
+
+
+def _inherited_provenance(out: Path, doc: dict, names: list[str]) -> list[dict]:
+    """``runs_provenance`` entries for runs without their own: what the earlier policy.json
+    under ``out`` (of the same cells, stacks and seeds) said of them, each run in the entry
+    it had there (or, from before runs recorded it, the earlier file's one provenance)."""
+    def unknown(why, runs):
+        return {"flown_by": why, "checkpoint_sha256": "unknown (flown before runs recorded it)", "runs": runs}
+
+    try:
+        before = json.loads((out / "policy.json").read_text())
+        same = all(before.get(k) == doc[k] for k in ("cells", "stacks", "seeds"))
+        was = before.get("runs_provenance") or before["provenance"]
+    except (OSError, ValueError, KeyError, AttributeError, TypeError):
+        return [unknown("unknown (no earlier policy.json)", names)]
+    if not same:
+        return [unknown("unknown (the earlier policy.json was of other cells, stacks or seeds)", names)]
+    if not isinstance(was, list):
+        return [unknown(was, names)]
+    entries = [e | {"runs": [n for n in e.get("runs", []) if n in names]} for e in was if isinstance(e, dict)]
+    entries = [e for e in entries if e["runs"]]
+    held = {n for e in entries for n in e["runs"]}
+    left = [n for n in names if n not in held]
+    return entries + ([unknown("unknown (not in the earlier policy.json's runs_provenance)", left)] if left else [])
 
 
 def warning_summary(rows: list[dict]) -> dict | None:

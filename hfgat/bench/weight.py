@@ -22,12 +22,15 @@ import numpy as np
 from ..metrics import mission_score
 from .harness import write_results
 from .orca import fly, sweep_means
+from .policy import cell_duration
 
 SCENARIOS = (("swap", 30, 30.0), ("crossing", 30, 40.0))
 TUNING_SEEDS = (3, 4)
 
 
 def weight_sweep(out_dir: str, weights=(8.0, 4.0, 2.0), seeds=TUNING_SEEDS, scenarios=SCENARIOS) -> dict:
+    """Fly every weight on every (scenario, uavs, duration) of ``scenarios`` and seed; a
+    duration of None is the seed's ``bench.policy.cell_duration``."""
     from agents.agent import DEFAULT_CHECKPOINT
     from agents.policy import W_SEP
 
@@ -36,7 +39,8 @@ def weight_sweep(out_dir: str, weights=(8.0, 4.0, 2.0), seeds=TUNING_SEEDS, scen
         cells = []
         for (scenario, n, duration), seed in itertools.product(scenarios, seeds):
             t0 = time.monotonic()
-            res = fly(scenario, n, duration, seed, lambda c: replace(c, stack="hfgat", danger_weight=wt))
+            res = fly(scenario, n, duration or cell_duration(scenario, n, seed), seed,
+                      lambda c: replace(c, stack="hfgat", danger_weight=wt))
             cells.append({"scenario": scenario, "uavs": n, "seed": seed, **mission_score(res),
                           "wall_s": round(time.monotonic() - t0, 1)})
         row = {"danger_weight": wt, **sweep_means(cells)}
@@ -47,7 +51,8 @@ def weight_sweep(out_dir: str, weights=(8.0, 4.0, 2.0), seeds=TUNING_SEEDS, scen
     best = choose(rows)
     doc = {"benchmark": "weight-sweep", "clock": "in-process world core, lockstep",
            "checkpoint_sha256": hashlib.sha256(Path(DEFAULT_CHECKPOINT).read_bytes()).hexdigest(),
-           "scenarios": [{"scenario": s, "uavs": n, "duration_s": d} for s, n, d in scenarios],
+           "scenarios": [{"scenario": s, "uavs": n, "duration_s": d or "per seed, as bench policy flies it"}
+                         for s, n, d in scenarios],
            "tuning_seeds": list(seeds), "rows": rows, "best_rule": BEST_RULE,
            "best": {"danger_weight": best["danger_weight"]},
            "shipped": {"danger_weight": W_SEP},
